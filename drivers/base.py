@@ -1,0 +1,122 @@
+"""Device interfaces shared by every backend (simulated, emulated or real).
+
+The interfaces are robot-agnostic: a 6-DoF UR5e and a 3-DoF delta robot are both an `Arm` with `dof` joints.
+Time is always the *device* clock (seconds), never the host's, so that release timing is done against the
+robot's own measurement stamps.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+# --------------------------------------------------------------------------------------------- errors
+class DeviceError(RuntimeError):
+    """Base class of every error a backend raises."""
+
+
+class BackendUnavailable(DeviceError):
+    """A backend's SDK or library is missing; the message says how to install it."""
+
+
+class ConnectionLost(DeviceError):
+    """The link to the device went away (no fresh sample, socket closed)."""
+
+
+class ProtectiveStop(DeviceError):
+    """The controller stopped the arm (limit exceeded, collision)."""
+
+
+class EmergencyStop(DeviceError):
+    """The emergency stop is engaged."""
+
+
+class SetpointRejected(DeviceError):
+    """A setpoint outside the arm's limits was refused before it was sent."""
+
+
+# --------------------------------------------------------------------------------------------- data
+@dataclass(frozen=True)
+class JointState:
+    """Measured joint state, stamped with the device clock."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits published by the maker (acceleration is a planning choice, not a maker figure)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    torque: np.ndarray
+
+    def check(self, q: np.ndarray, qd: np.ndarray | None = None) -> str | None:
+        """Return why (q, qd) breaks the limits, or None when it is inside them."""
+        q = np.asarray(q, dtype=float)
+        for i in np.flatnonzero((q < self.lower) | (q > self.upper)):
+            return (f"joint {i + 1} position {q[i]:.3f} rad outside "
+                    f"[{self.lower[i]:.3f}, {self.upper[i]:.3f}]")
+        if qd is not None:
+            qd = np.asarray(qd, dtype=float)
+            for i in np.flatnonzero(np.abs(qd) > self.velocity):
+                return f"joint {i + 1} speed {abs(qd[i]):.3f} rad/s above {self.velocity[i]:.3f}"
+        return None
+
+
+@dataclass(frozen=True)
+class GripperState:
+    holding: bool
+    t_command: float | None  # device time of the last open/close command
+
+
+# --------------------------------------------------------------------------------------------- interfaces
+@runtime_checkable
+class Clock(Protocol):
+    """The loop's clock. In lock-step simulation waiting advances the physics; on hardware it sleeps."""
+
+    def now(self) -> float: ...
+
+    def wait_until(self, t: float) -> None: ...
+
+
+@runtime_checkable
+class Arm(Protocol):
+    name: str
+    dof: int
+    period_s: float
+    limits: JointLimits
+
+    def connect(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def state(self) -> JointState:
+        """Latest measured state (device timestamp)."""
+
+    def servo(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        """Send one setpoint; called once per control period."""
+
+    def move_to(self, q: np.ndarray, speed: float = 0.5) -> None:
+        """Blocking point-to-point move to q at `speed` (fraction of the joint speed limits)."""
+
+    def stop(self) -> None:
+        """Bring the arm to rest now."""
+
+
+@runtime_checkable
+class Gripper(Protocol):
+    name: str
+
+    def close(self) -> float:
+        """Grasp; returns the command's device time."""
+
+    def open(self) -> float:
+        """Release; returns the command's device time (the object leaves after the gripper's delay)."""
+
+    def state(self) -> GripperState: ...

@@ -1,0 +1,52 @@
+"""Backends by type name. A rig names `[arm] type = "ur5e.sim"`; `open_devices` builds exactly that or fails.
+
+Factories are imported lazily ("module:function"), so a missing SDK only matters to the rig that asks for it,
+and the error says which backend needed what. There is no silent fallback to a simulated device.
+"""
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Any
+
+from drivers.base import Arm, BackendUnavailable, Clock, Gripper
+
+# kind -> type name -> "module:factory"; a factory takes (section, rig, shared) and returns the device.
+BACKENDS: dict[str, dict[str, str]] = {
+    "arm": {"ur5e.sim": "drivers.sim.factories:open_arm"},
+    "gripper": {"gripper.sim": "drivers.sim.factories:open_gripper"},
+}
+
+
+@dataclass
+class Devices:
+    arm: Arm
+    gripper: Gripper
+    clock: Clock
+    world: Any = None                      # the simulated cell's ground truth, None on hardware
+    backends: dict[str, str] = field(default_factory=dict)
+
+    def close(self) -> None:
+        self.arm.close()
+
+
+def _factory(kind: str, type_name: str):
+    known = BACKENDS.get(kind, {})
+    if type_name not in known:
+        raise BackendUnavailable(f"[{kind}] type {type_name!r} is not a known backend; "
+                                 f"allowed: {', '.join(sorted(known))}")
+    module, func = known[type_name].split(":")
+    try:
+        return getattr(importlib.import_module(module), func)
+    except ImportError as e:
+        raise BackendUnavailable(f"[{kind}] type {type_name!r} needs {e.name!r}, which is not installed") from e
+
+
+def open_devices(rig: dict) -> Devices:
+    """Build the arm and gripper the rig names. `rig` is the rig as plain data (sections of dicts)."""
+    shared: dict = {}
+    arm = _factory("arm", rig["arm"]["type"])(rig["arm"], rig, shared)
+    gripper = _factory("gripper", rig["gripper"]["type"])(rig["gripper"], rig, shared)
+    arm.connect()
+    return Devices(arm=arm, gripper=gripper, clock=arm.clock, world=shared.get("world"),
+                   backends={"arm": arm.name, "gripper": gripper.name})

@@ -1,0 +1,128 @@
+"""Simulated devices over one shared `SimWorld`: `ur5e.sim` arm, `gripper.sim`, and the simulation clock."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import ruckig
+
+from drivers.base import GripperState, JointLimits, JointState, SetpointRejected
+from drivers.sim.world import SimWorld
+from drivers.ur5e import spec
+
+
+class SimClock:
+    """Simulation time. Lock-step: waiting steps the physics. Paced: the same, then sleeps to the wall clock."""
+
+    def __init__(self, world: SimWorld, paced: bool = False):
+        self.world = world
+        self.paced = paced
+        self._wall0: float | None = None
+        self._sim0 = 0.0
+
+    def now(self) -> float:
+        return self.world.time
+
+    def wait_until(self, t: float) -> None:
+        self.world.step_until(t)
+        if self.paced:
+            if self._wall0 is None:
+                self._wall0, self._sim0 = time.perf_counter(), t
+            sleep_until_wall(self._wall0 + (t - self._sim0))
+
+
+def sleep_until_wall(deadline: float) -> None:
+    """Sleep most of the way, then spin: time.sleep alone overshoots by ~0.1 ms."""
+    remaining = deadline - time.perf_counter()
+    if remaining > 4e-4:
+        time.sleep(remaining - 3e-4)
+    while time.perf_counter() < deadline:
+        pass
+
+
+class SimArm:
+    name = "ur5e.sim"
+    dof = spec.DOF
+
+    def __init__(self, world: SimWorld, period_s: float = 0.002, paced: bool = False):
+        self.world = world
+        self.period_s = period_s
+        self.limits: JointLimits = spec.limits()
+        self.clock = SimClock(world, paced)
+        self.connected = False
+
+    def connect(self) -> None:
+        self.connected = True
+
+    def close(self) -> None:
+        self.connected = False
+
+    def state(self) -> JointState:
+        t, q, qd = self.world.arm_state()
+        return JointState(t, q, qd)
+
+    def servo(self, q, qd, qdd) -> None:
+        why = self.limits.check(q, qd)
+        if why:
+            raise SetpointRejected(f"setpoint refused: {why}")
+        self.world.push_setpoint(q, qd, qdd)
+
+    def move_to(self, q, speed: float = 0.5) -> None:
+        """Point-to-point like moveJ: a jerk-limited profile streamed through the servo, then settle."""
+        q = np.asarray(q, float)
+        why = self.limits.check(q)
+        if why:
+            raise SetpointRejected(f"move refused: {why}")
+        s = self.state()
+        gen = ruckig.Ruckig(self.dof, self.period_s)
+        inp, out = ruckig.InputParameter(self.dof), ruckig.OutputParameter(self.dof)
+        inp.current_position, inp.current_velocity = s.q.tolist(), s.qd.tolist()
+        inp.current_acceleration = [0.0] * self.dof
+        inp.target_position = q.tolist()
+        inp.max_velocity = (self.limits.velocity * speed).tolist()
+        inp.max_acceleration = [3.0] * self.dof
+        inp.max_jerk = [30.0] * self.dof
+        t = self.clock.now()
+        result = ruckig.Result.Working
+        while result == ruckig.Result.Working:
+            result = gen.update(inp, out)
+            t += self.period_s
+            self.servo(out.new_position, out.new_velocity, out.new_acceleration)
+            self.clock.wait_until(t)
+            out.pass_to_input(inp)
+        # wait out the tracking lag until the joints are at rest on the target
+        deadline = t + 2.0
+        while t < deadline:
+            s = self.state()
+            if np.abs(s.q - q).max() < 1e-3 and np.abs(s.qd).max() < 1e-2:
+                break
+            self.servo(q, np.zeros(self.dof), np.zeros(self.dof))
+            t += self.period_s
+            self.clock.wait_until(t)
+
+    def stop(self) -> None:
+        # The controller's own stop acts at once (no servo lag): hold where the joints will come to rest.
+        s = self.state()
+        stopping = s.qd * np.abs(s.qd) / (2 * 10.0)
+        self.world.hold(s.q + stopping)
+
+
+class SimGripper:
+    name = "gripper.sim"
+
+    def __init__(self, world: SimWorld):
+        self.world = world
+        self._t_command: float | None = None
+
+    def close(self) -> float:
+        self.world.attach_projectile()
+        self._t_command = self.world.time
+        return self._t_command
+
+    def open(self) -> float:
+        self._t_command = self.world.time
+        self.world.schedule_release(self._t_command)
+        return self._t_command
+
+    def state(self) -> GripperState:
+        return GripperState(holding=self.world.holding, t_command=self._t_command)

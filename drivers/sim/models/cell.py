@@ -1,0 +1,83 @@
+"""The simulated throwing cell as MJCF: floor, pedestal, UR5e with gripper, projectile, and the target.
+
+The target is a mocap body (a disc on a backing plate) so it can be moved between throws: a bin on the floor
+or a board on a wall. The projectile collides only with the floor and the plate, never with the arm, so a
+release is decided by the weld alone.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.sim.models import ur5e
+
+PLATE_HALF_SIZE_M = 0.6
+PLATE_HALF_THICKNESS_M = 0.01
+
+
+@dataclass(frozen=True)
+class CellGeometry:
+    base_position: tuple[float, float, float]
+    tool_length: float
+    floor_z: float
+    projectile_radius: float
+    projectile_mass: float
+    timestep: float
+
+
+def quat_z_to(normal) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) turning +z onto `normal`."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ n)
+    if c < -1 + 1e-12:
+        return np.array([0.0, 1.0, 0.0, 0.0])
+    axis = np.cross(z, n)
+    q = np.array([1.0 + c, *axis])
+    return q / np.linalg.norm(q)
+
+
+def cell_xml(g: CellGeometry) -> str:
+    bx, by, bz = g.base_position
+    pedestal_h = max(bz - g.floor_z, 0.01) / 2
+    fingers = ('<geom type="box" size="0.008 0.03 0.02" pos="0.045 0 {z}" contype="0" conaffinity="0" '
+               'rgba="0.15 0.15 0.15 1"/><geom type="box" size="0.008 0.03 0.02" pos="-0.045 0 {z}" '
+               'contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1"/>').format(z=g.tool_length)
+    r = g.projectile_radius
+    return f"""
+<mujoco model="throwctl-cell">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{g.timestep}" integrator="implicitfast"/>
+  <visual><global offwidth="1280" offheight="720"/><quality shadowsize="2048"/></visual>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" width="512" height="512" rgb1="0.82 0.82 0.8" rgb2="0.7 0.7 0.68"/>
+    <material name="floor" texture="grid" texrepeat="8 8"/>
+  </asset>
+  <worldbody>
+    <light pos="1 0 4" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>
+    <light pos="-1 -2 3" dir="0.3 0.6 -1" diffuse="0.4 0.4 0.4"/>
+    <geom name="floor" type="plane" size="10 10 0.1" pos="0 0 {g.floor_z}" material="floor"
+          contype="1" conaffinity="1" solref="0.005 0.5"/>
+    <geom name="pedestal" type="box" size="0.12 0.12 {pedestal_h}" pos="{bx} {by} {g.floor_z + pedestal_h}"
+          contype="0" conaffinity="0" rgba="0.4 0.4 0.45 1"/>
+    {ur5e.arm_body(g.base_position, g.tool_length, fingers)}
+    <body name="target" mocap="true" pos="1.7 0 {g.floor_z}">
+      <geom name="target_plate" type="box" size="{PLATE_HALF_SIZE_M} {PLATE_HALF_SIZE_M} {PLATE_HALF_THICKNESS_M}"
+            pos="0 0 {-PLATE_HALF_THICKNESS_M}" contype="1" conaffinity="1" rgba="0.95 0.95 0.92 1" solref="0.005 0.5"/>
+      <geom name="target_disc" type="cylinder" size="0.15 0.0005" pos="0 0 0.0005" contype="0" conaffinity="0"
+            rgba="0.85 0.15 0.15 1"/>
+    </body>
+    <body name="projectile" pos="{bx} {by} {bz + 1.0}">
+      <freejoint name="projectile"/>
+      <geom name="projectile" type="sphere" size="{r}" mass="{g.projectile_mass}" contype="2" conaffinity="1"
+            condim="3" friction="0.8 0.01 0.001" rgba="0.8 0.9 0.1 1"/>
+    </body>
+  </worldbody>
+  <equality>
+    <weld name="grip" body1="tool" body2="projectile" relpose="0 0 {g.tool_length} 1 0 0 0" solref="0.002 1"/>
+    <weld name="stick" body1="target" body2="projectile" relpose="0 0 0 1 0 0 0" active="false" solref="0.002 1"/>
+  </equality>
+  {ur5e.actuators()}
+</mujoco>
+"""

@@ -1,0 +1,250 @@
+"""The MuJoCo cell: model, data, the simulation clock, and the ground truth nobody on the controller side reads.
+
+One `SimWorld` backs every simulated device of a rig (arm, gripper, later the camera), so they share one
+physics state and one clock. Time advances only through `step_until`, which makes the cell lock-step with the
+control loop and deterministic for a seed. Per physics step it applies the delayed servo reference (the arm's
+tracking lag), the gripper's release at its true instant (the step is split so the release is exact), quadratic
+air drag on the free projectile, and it records the first touch-down.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from drivers.sim.models import ur5e
+from drivers.sim.models.cell import CellGeometry, cell_xml, quat_z_to
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What the simulated cell really does (hidden from the planner)."""
+
+    seed: int = 0
+    release_delay_s: float = 0.030
+    release_jitter_s: float = 0.002
+    servo_lag_s: float = 0.034
+
+
+@dataclass(frozen=True)
+class Landing:
+    point: np.ndarray      # projectile centre at first touch-down, projected onto the plane it touched
+    t: float
+    surface: str           # "target" or "floor"
+    velocity: np.ndarray
+
+
+class SimWorld:
+    def __init__(self, geometry: CellGeometry, truth: Truth, *, drag_coefficient: float,
+                 air_density: float = 1.2, home_q=None):
+        self.geometry = geometry
+        self.truth = truth
+        self.model = mujoco.MjModel.from_xml_string(cell_xml(geometry))
+        self.data = mujoco.MjData(self.model)
+        self.rng = np.random.default_rng(truth.seed)
+        m = self.model
+        self._dt = m.opt.timestep
+        self._ball_body = m.body("projectile").id
+        self._ball_geom = m.geom("projectile").id
+        self._ball_qpos = m.joint("projectile").qposadr[0]
+        self._ball_qvel = m.joint("projectile").dofadr[0]
+        self._plate_geom = m.geom("target_plate").id
+        self._floor_geom = m.geom("floor").id
+        self._disc_geom = m.geom("target_disc").id
+        self._target_body = m.body("target").id
+        self._target_mocap = m.body_mocapid[self._target_body]
+        self._grip = m.equality("grip").id
+        self._stick = m.equality("stick").id
+        self._tool_body = m.body("tool").id
+        self._tcp_site = m.site("tcp").id
+        area = np.pi * geometry.projectile_radius ** 2
+        self._drag = 0.5 * air_density * drag_coefficient * area  # F = -drag*|v|*v
+        self._kp, self._kv = ur5e.KP, ur5e.KV
+        self._ref: deque = deque()           # (t, q, qd, qdd) setpoints awaiting the tracking lag
+        self._hold = np.zeros(6)
+        self._ff = np.zeros(m.nv)
+        self._qacc_ref = np.zeros(m.nv)
+        self.sticky = False
+        self.release_at: float | None = None   # true instant the object will be free
+        self.released_t: float | None = None
+        self.landing: Landing | None = None
+        self.reset(home_q if home_q is not None else np.zeros(6))
+
+    # ------------------------------------------------------------------ state
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def reset(self, q) -> None:
+        """Arm at rest at q, the projectile in the gripper."""
+        d = self.data
+        d.qpos[:6] = q
+        d.qvel[:] = 0
+        self._hold = np.array(q, float)
+        self._ref.clear()
+        mujoco.mj_kinematics(self.model, d)
+        self.attach_projectile()
+
+    def attach_projectile(self) -> None:
+        """Put the object back in the gripper (a pick is outside this cell) and hold it by the weld."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        a = self._ball_qpos
+        d.qpos[a:a + 3] = d.site_xpos[self._tcp_site]
+        d.qpos[a + 3:a + 7] = d.xquat[self._tool_body]
+        d.qvel[self._ball_qvel:self._ball_qvel + 6] = 0
+        d.eq_active[self._grip] = 1
+        d.eq_active[self._stick] = 0
+        self.release_at = self.released_t = None
+        self.landing = None
+        mujoco.mj_forward(m, d)
+
+    @property
+    def holding(self) -> bool:
+        return bool(self.data.eq_active[self._grip])
+
+    def arm_state(self) -> tuple[float, np.ndarray, np.ndarray]:
+        d = self.data
+        return float(d.time), d.qpos[:6].copy(), d.qvel[:6].copy()
+
+    def projectile_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.data.xpos[self._ball_body].copy(), self.data.xquat[self._ball_body].copy()
+
+    def tcp_position(self) -> np.ndarray:
+        return self.data.site_xpos[self._tcp_site].copy()
+
+    # ------------------------------------------------------------------ target
+    def set_target(self, position, normal, radius: float, sticky: bool) -> None:
+        d = self.data
+        d.mocap_pos[self._target_mocap] = position
+        d.mocap_quat[self._target_mocap] = quat_z_to(normal)
+        self.model.geom_size[self._disc_geom, 0] = radius
+        self.sticky = sticky
+        mujoco.mj_forward(self.model, d)
+
+    # ------------------------------------------------------------------ commands
+    def push_setpoint(self, q, qd, qdd) -> None:
+        """A servo setpoint; the joints start following it `servo_lag_s` later, like servoJ's lookahead."""
+        self._ref.append((self.time, np.asarray(q, float), np.asarray(qd, float), np.asarray(qdd, float)))
+
+    def hold(self, q) -> None:
+        """Drop pending setpoints and hold q (the controller's own stop, no lag)."""
+        self._ref.clear()
+        self._hold = np.asarray(q, float)
+
+    def schedule_release(self, t_command: float) -> float:
+        """The gripper was told to open at t_command; the object is free after the true delay plus jitter."""
+        jitter = self.rng.normal(0.0, self.truth.release_jitter_s) if self.truth.release_jitter_s > 0 else 0.0
+        self.release_at = t_command + max(0.0, self.truth.release_delay_s + jitter)
+        return self.release_at
+
+    # ------------------------------------------------------------------ stepping
+    def step_until(self, t: float) -> None:
+        while self.data.time < t - 1e-9:
+            self._substep(min(self._dt, t - self.data.time))
+
+    def _reference(self, t_eff: float):
+        ref = self._ref
+        while len(ref) >= 2 and ref[1][0] <= t_eff:
+            ref.popleft()
+        if not ref or ref[0][0] > t_eff:
+            return self._hold, None, None
+        t0, q0, qd0, qdd0 = ref[0]
+        if len(ref) == 1:
+            self._hold = q0 + qd0 * (t_eff - t0)
+            return self._hold, qd0, qdd0
+        t1, q1, qd1, _ = ref[1]
+        w = (t_eff - t0) / (t1 - t0)
+        self._hold = q0 + w * (q1 - q0)
+        return self._hold, qd0 + w * (qd1 - qd0), qdd0
+
+    def _apply_servo(self) -> None:
+        m, d = self.model, self.data
+        q_ref, qd_ref, qdd_ref = self._reference(d.time - self.truth.servo_lag_s)
+        self._qacc_ref[:6] = 0.0 if qdd_ref is None else qdd_ref
+        mujoco.mj_mulM(m, d, self._ff, self._qacc_ref)
+        ff = self._ff[:6] + d.qfrc_bias[:6]
+        vel = 0.0 if qd_ref is None else self._kv * qd_ref
+        d.ctrl[:6] = q_ref + (vel + ff) / self._kp
+
+    def _apply_drag(self) -> None:
+        d = self.data
+        if self.holding or self.landing is not None:
+            d.xfrc_applied[self._ball_body, :3] = 0
+            return
+        v = d.qvel[self._ball_qvel:self._ball_qvel + 3]
+        d.xfrc_applied[self._ball_body, :3] = -self._drag * np.linalg.norm(v) * v
+
+    def _substep(self, dt: float) -> None:
+        m, d = self.model, self.data
+        if self.release_at is not None and self.holding and d.time + dt >= self.release_at - 1e-12:
+            first = self.release_at - d.time
+            if first > 1e-9:
+                self._raw_step(first)
+            d.eq_active[self._grip] = 0
+            self.released_t = float(d.time)
+            rest = dt - max(first, 0.0)
+            if rest > 1e-9:
+                self._raw_step(rest)
+            return
+        self._raw_step(dt)
+
+    def _raw_step(self, dt: float) -> None:
+        m, d = self.model, self.data
+        self._apply_servo()
+        self._apply_drag()
+        if dt != self._dt:
+            m.opt.timestep = dt
+            mujoco.mj_step(m, d)
+            m.opt.timestep = self._dt
+        else:
+            mujoco.mj_step(m, d)
+        if not self.holding and self.landing is None and d.ncon:
+            self._check_touchdown()
+
+    def _check_touchdown(self) -> None:
+        d = self.data
+        c = d.contact
+        n = d.ncon
+        g1, g2 = c.geom1[:n], c.geom2[:n]
+        hit = (g1 == self._ball_geom) | (g2 == self._ball_geom)
+        if not hit.any():
+            return
+        other = int(np.where(g1[hit] == self._ball_geom, g2[hit], g1[hit])[0])
+        on_target = other == self._plate_geom
+        if on_target:
+            normal = d.xmat[self._target_body].reshape(3, 3)[:, 2]
+            plane_pt = d.xpos[self._target_body]
+        else:
+            normal = np.array([0.0, 0.0, 1.0])
+            plane_pt = np.array([0.0, 0.0, self.geometry.floor_z])
+        p = d.xpos[self._ball_body].copy()
+        v = d.qvel[self._ball_qvel:self._ball_qvel + 3].copy()
+        # The contact appears a fraction of a step after touch-down: go back along v to where the surface
+        # was exactly one radius away, then project the centre onto the plane.
+        dist = (p - plane_pt) @ normal
+        vn = v @ normal
+        back = (self.geometry.projectile_radius - dist) / vn if vn < -1e-9 else 0.0
+        p_touch = p + v * back
+        point = p_touch - ((p_touch - plane_pt) @ normal) * normal
+        self.landing = Landing(point=point, t=float(d.time + back), surface="target" if on_target else "floor",
+                               velocity=v)
+        if on_target and self.sticky:
+            self._stick_to_target()
+
+    def _stick_to_target(self) -> None:
+        """Hold the object where it hit, like a magnetic dartboard: weld it at its current pose."""
+        m, d = self.model, self.data
+        rt = d.xmat[self._target_body].reshape(3, 3)
+        rel_pos = rt.T @ (d.xpos[self._ball_body] - d.xpos[self._target_body])
+        qt_inv = np.zeros(4)
+        mujoco.mju_negQuat(qt_inv, d.xquat[self._target_body])
+        rel_quat = np.zeros(4)
+        mujoco.mju_mulQuat(rel_quat, qt_inv, d.xquat[self._ball_body])
+        m.eq_data[self._stick, 3:6] = rel_pos
+        m.eq_data[self._stick, 6:10] = rel_quat
+        d.qvel[self._ball_qvel:self._ball_qvel + 6] = 0
+        d.eq_active[self._stick] = 1
+

@@ -1,0 +1,393 @@
+"""Recorder / session reader: real MCAP files in tmp_path, read back with the mcap package and with ours."""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import Counter
+
+import numpy as np
+import pytest
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
+
+from throwctl.record import (
+    TOPICS,
+    Recorder,
+    RecordingError,
+    SessionLogError,
+    lookup,
+    open_session,
+)
+from throwctl.record import writer as writer_module
+
+RIG_TOML = b'[arm]\ntype = "ur5e.sim"\nperiod_s = 0.002\n'
+METADATA = {"versions": {"throwctl": "0.1.0", "mcap": "1.6"}, "calibration": {"tool_length_m": "0.15"}}
+
+N_STATES = 2500  # 5 s at 500 Hz
+PERIOD = 0.002
+
+
+def joint(i: int) -> dict:
+    return {"q": [0.001 * i + j for j in range(6)], "qd": [0.5] * 6}
+
+
+def setpoint(i: int) -> dict:
+    return {"q": [0.001 * i] * 6, "qd": [0.2] * 6, "qdd": [1.0] * 6}
+
+
+def write_session(rec: Recorder) -> Counter:
+    """A 5 s session with two throws; returns messages written per topic."""
+    n = Counter()
+
+    def w(topic, t, msg):
+        rec.write(topic, t, msg)
+        n[topic] += 1
+
+    w("/log", 0.0, {"level": "info", "text": "session start"})
+    for i in range(N_STATES):
+        t = i * PERIOD
+        w("/arm/joint_state/measured", t, joint(i))
+        w("/arm/joint_state/commanded", t, setpoint(i))
+        if i % 1250 == 0:
+            throw = i // 1250
+            w("/throw/plan", t, {"throw": throw, "plan": {"target": [2.0, 0.0, 0.0], "release_t": t + 1.0}})
+            w("/gripper/command", t + 0.5, {"throw": throw, "command": "close"})
+        if i % 1250 == 500:
+            throw = i // 1250
+            w("/gripper/command", t, {"throw": throw, "command": "open"})
+            w("/gripper/release", t + 0.004, {"throw": throw, "source": "sim_truth"})
+            for k in range(50):
+                w("/projectile/pose", t + k * 0.01, {
+                    "throw": throw, "position": [k * 0.04, 0.0, 1.0], "orientation_wxyz": [1.0, 0.0, 0.0, 0.0]})
+        if i % 1250 == 1249:
+            throw = i // 1250
+            w("/throw/result", t, {"throw": throw, "result": {"landed": [1.98, 0.01, 0.0], "error_m": 0.022}})
+            w("/loop/stats", t, {"throw": throw, "cycles": 1250, "missed_deadlines": 0, "max_late_s": 1e-4,
+                                 "jitter_p99_s": 5e-5})
+            rec.flush()  # throw boundary
+    return n
+
+
+@pytest.fixture
+def session(tmp_path):
+    path = tmp_path / "session.mcap"
+    rec = Recorder(path, METADATA, {"rig.toml": RIG_TOML})
+    written = write_session(rec)
+    stats = rec.close()
+    return path, written, stats
+
+
+# ---------------------------------------------------------------- catalogue
+
+
+def test_catalogue_is_namespaced_json_schema():
+    assert len(TOPICS) == 9
+    for topic, (name, schema) in TOPICS.items():
+        assert topic.startswith("/")
+        assert name.startswith("throwctl.")
+        assert schema["type"] == "object" and "t" in schema["required"]
+        assert "$ref" not in json.dumps(schema)
+    assert lookup("/loop/stats")[1]["additionalProperties"] is True
+    assert lookup("/arm/joint_state/measured")[0] == "throwctl.JointState"
+    with pytest.raises(KeyError, match="/arm/joint_state/measured"):
+        lookup("/arm/joint_states")
+
+
+# ---------------------------------------------------------------- round trip
+
+
+def test_counts_summary_and_schemas_with_mcap_reader(session):
+    path, written, stats = session
+    assert stats.messages == dict(written)
+    assert stats.total == sum(written.values()) and stats.dropped_total == 0 and stats.dropped == {}
+    assert stats.messages["/arm/joint_state/measured"] == N_STATES
+    assert stats.bytes == path.stat().st_size
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        by_id = {cid: ch.topic for cid, ch in summary.channels.items()}
+        assert {by_id[c]: n for c, n in summary.statistics.channel_message_counts.items()} == dict(written)
+        assert summary.statistics.message_count == sum(written.values())
+        assert summary.statistics.chunk_count >= 2  # flushed at throw boundaries
+        assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
+
+        counts = Counter()
+        last_time = -1
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            counts[channel.topic] += 1
+            assert channel.message_encoding == "json"
+            assert schema.encoding == "jsonschema"
+            assert schema.name == TOPICS[channel.topic][0]
+            assert json.loads(schema.data) == TOPICS[channel.topic][1]
+            body = json.loads(message.data)
+            assert message.log_time == message.publish_time == round(body["t"] * 1e9)
+            assert message.log_time >= last_time
+            last_time = message.log_time
+        assert counts == written
+
+        assert {m.name: m.metadata for m in reader.iter_metadata()} == {
+            "throwctl.recording": {
+                "format_version": "1",
+                "time_base": "device clock; log_time = publish_time = round(t * 1e9) ns",
+                "message_encoding": "json",
+            },
+            **METADATA,
+        }
+        (att,) = list(reader.iter_attachments())
+        assert (att.name, att.media_type, att.data) == ("rig.toml", "application/toml", RIG_TOML)
+
+
+def test_session_reader(session):
+    path, written, _ = session
+    log = open_session(path)
+    assert log.summary == dict(written)
+    assert log.topics() == sorted(written)
+    assert log.schema_names["/gripper/release"] == "throwctl.Release"
+    assert log.metadata["versions"] == METADATA["versions"]
+    assert log.attachments == {"rig.toml": RIG_TOML}
+
+    states = log.messages("/arm/joint_state/measured")
+    assert len(states) == N_STATES
+    assert states[7] == {"t": 7 * PERIOD, **joint(7)}
+    assert [s["t"] for s in states] == [i * PERIOD for i in range(N_STATES)]
+    commands = log.messages("/gripper/command")
+    assert [c["command"] for c in commands] == ["close", "open", "close", "open"]  # log-time order
+    assert log.messages("/loop/stats")[0]["jitter_p99_s"] == 5e-5
+    with pytest.raises(KeyError):
+        log.messages("/no/such/topic")
+
+
+def test_catalogued_topic_never_written_reads_empty(tmp_path):
+    path = tmp_path / "s.mcap"
+    with Recorder(path, {}) as rec:
+        rec.write("/log", 1.0, {"level": "info", "text": "hi"})
+    log = open_session(path)
+    assert log.messages("/projectile/pose") == []
+    assert log.messages("/log") == [{"t": 1.0, "level": "info", "text": "hi"}]
+
+
+def test_t_argument_is_authoritative_and_numpy_tolerated(tmp_path):
+    path = tmp_path / "s.mcap"
+    with Recorder(path, {}) as rec:
+        rec.write("/arm/joint_state/measured", 0.5, {"t": 99.0, "q": np.zeros(6), "qd": [np.float32(0.25)] * 6})
+        rec.write("/loop/stats", np.float64(0.75), {
+            "throw": np.int64(3), "cycles": 10, "missed_deadlines": 0, "max_late_s": 0.0, "ok": np.bool_(True)})
+    stats = rec.close()
+    assert stats.total == 2 and stats.rejected == {}
+    log = open_session(path)
+    assert log.messages("/arm/joint_state/measured") == [{"t": 0.5, "q": [0.0] * 6, "qd": [0.25] * 6}]
+    assert log.messages("/loop/stats")[0]["throw"] == 3 and log.messages("/loop/stats")[0]["ok"] is True
+
+
+def test_unencodable_message_is_rejected_not_fatal(tmp_path):
+    with Recorder(tmp_path / "s.mcap", {}) as rec:
+        rec.write("/throw/result", 1.0, {"throw": 0, "result": {"bad": object()}})
+        rec.write("/throw/result", 2.0, {"throw": 1, "result": {}})
+    stats = rec.close()
+    assert stats.rejected == {"/throw/result": 1}
+    assert stats.messages == {"/throw/result": 1}
+    assert open_session(tmp_path / "s.mcap").summary == {"/throw/result": 1}
+
+
+# ---------------------------------------------------------------- caller-thread errors
+
+
+def test_unknown_topic_bad_time_and_write_after_close(tmp_path):
+    rec = Recorder(tmp_path / "s.mcap", {})
+    with pytest.raises(KeyError, match="known topics"):
+        rec.write("/arm/joint_state", 0.0, {})
+    for bad in (-0.001, float("nan"), float("inf")):
+        with pytest.raises(ValueError):
+            rec.write("/log", bad, {"level": "info", "text": ""})
+    stats = rec.close()
+    assert stats.total == 0 and stats.dropped_total == 0
+    with pytest.raises(RecordingError, match="after close"):
+        rec.write("/log", 0.0, {"level": "info", "text": ""})
+
+
+def test_bad_metadata_and_existing_file(tmp_path):
+    with pytest.raises(TypeError, match="metadata 'versions'"):
+        Recorder(tmp_path / "a.mcap", {"versions": {"throwctl": 1}})  # type: ignore[dict-item]
+    assert not (tmp_path / "a.mcap").exists()
+    (tmp_path / "b.mcap").write_bytes(b"precious")
+    with pytest.raises(FileExistsError):
+        Recorder(tmp_path / "b.mcap", {})
+    assert (tmp_path / "b.mcap").read_bytes() == b"precious"
+    Recorder(tmp_path / "b.mcap", {}, overwrite=True).close()
+    assert open_session(tmp_path / "b.mcap").summary == {}
+
+
+# ---------------------------------------------------------------- never block
+
+
+def test_full_queue_drops_and_counts_without_blocking(tmp_path, monkeypatch):
+    release = threading.Event()
+    real_encode = writer_module._encode
+
+    def stalled_encode(payload):
+        release.wait(10)
+        return real_encode(payload)
+
+    monkeypatch.setattr(writer_module, "_encode", stalled_encode)
+    rec = Recorder(tmp_path / "s.mcap", {}, queue_size=8)
+    attempted = 2000
+    worst = 0.0
+    start = time.perf_counter()
+    for i in range(attempted):
+        t0 = time.perf_counter()
+        rec.write("/arm/joint_state/measured", i * PERIOD, joint(i))
+        worst = max(worst, time.perf_counter() - t0)
+    rec.flush()  # non-blocking even when full
+    elapsed = time.perf_counter() - start
+    assert elapsed < 1.0 and worst < 0.05, (elapsed, worst)
+    live = rec.stats()
+    assert live.dropped_total >= attempted - 9
+    release.set()
+    rec.flush(wait=True)
+    rec.write("/arm/joint_state/measured", attempted * PERIOD, joint(attempted))  # room again
+    attempted += 1
+    stats = rec.close()
+    assert stats.dropped_total > 0
+    assert stats.total + stats.dropped_total == attempted
+    assert stats.dropped == {"/arm/joint_state/measured": stats.dropped_total}
+
+    # The MCAP sequence counts attempts, so the gap shows where the drops happened.
+    with open(tmp_path / "s.mcap", "rb") as f:
+        seqs = [m.sequence for _, _, m in make_reader(f).iter_messages()]
+    assert len(seqs) == stats.total and seqs[0] == 0 and seqs == sorted(seqs)
+    assert seqs[-1] == attempted - 1 > len(seqs)
+
+
+def test_accounting_holds_when_writing_faster_than_the_thread_drains(tmp_path):
+    rec = Recorder(tmp_path / "s.mcap", {}, queue_size=64)
+    attempted = 20_000
+    for i in range(attempted):
+        rec.write("/arm/joint_state/commanded", i * PERIOD, setpoint(i))
+    stats = rec.close()
+    assert stats.total + stats.dropped_total == attempted
+    assert open_session(tmp_path / "s.mcap").summary.get("/arm/joint_state/commanded", 0) == stats.total
+
+
+# ---------------------------------------------------------------- flush
+
+
+def count_readable_messages(path) -> int:
+    """Messages a second reader gets from a file still being written: records up to the first incomplete one."""
+    n = 0
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                n += isinstance(record, Message)
+        except EndOfFile:
+            pass
+    return n
+
+
+def test_flush_makes_data_readable_before_close(tmp_path):
+    path = tmp_path / "s.mcap"
+    rec = Recorder(path, {}, flush_interval_s=60.0)  # no periodic flush during the test
+    for i in range(1000):
+        rec.write("/arm/joint_state/measured", i * PERIOD, joint(i))
+    rec.flush(wait=True)
+    assert count_readable_messages(path) >= 1000
+    with pytest.raises(SessionLogError, match=r"file has no summary \(writer killed\?\)"):
+        open_session(path)
+    for i in range(1000, 1500):
+        rec.write("/arm/joint_state/measured", i * PERIOD, joint(i))
+    rec.flush(wait=True)
+    assert count_readable_messages(path) == 1500
+    rec.close()
+    assert open_session(path).summary == {"/arm/joint_state/measured": 1500}
+
+
+def test_writer_thread_flushes_by_itself(tmp_path):
+    path = tmp_path / "s.mcap"
+    rec = Recorder(path, {}, flush_interval_s=0.1)
+    for i in range(100):
+        rec.write("/log", i * 0.01, {"level": "info", "text": f"line {i}"})
+    deadline = time.monotonic() + 3.0
+    while count_readable_messages(path) < 100 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert count_readable_messages(path) == 100
+    rec.close()
+
+
+# ---------------------------------------------------------------- failures and close
+
+
+def test_writer_exception_surfaces_from_close(tmp_path, monkeypatch):
+    def disk_full(self, *args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Writer, "add_message", disk_full)
+    rec = Recorder(tmp_path / "s.mcap", {})
+    rec.write("/log", 0.0, {"level": "info", "text": "a"})
+    deadline = time.monotonic() + 3.0
+    while rec._thread.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with pytest.raises(RecordingError):
+        rec.flush(wait=True)
+    rec.write("/log", 0.1, {"level": "info", "text": "b"})  # does not raise on the control thread
+    with pytest.raises(RecordingError, match="No space left on device") as first:
+        rec.close()
+    assert first.value.stats is not None and first.value.stats.dropped == {"/log": 1}
+    with pytest.raises(RecordingError) as second:
+        rec.close()
+    assert second.value is first.value
+
+
+def test_close_is_idempotent_and_context_manager_closes(tmp_path):
+    with Recorder(tmp_path / "s.mcap", {}) as rec:
+        rec.write("/log", 0.0, {"level": "info", "text": "x"})
+    first = rec.close()
+    assert rec.close() is first and first.total == 1
+    rec.flush()
+    rec.flush(wait=True)  # no-ops after close
+    assert not rec._thread.is_alive()
+
+
+def test_exception_in_with_block_is_not_masked(tmp_path):
+    with pytest.raises(ZeroDivisionError):
+        with Recorder(tmp_path / "s.mcap", {}) as rec:
+            rec.write("/log", 0.0, {"level": "error", "text": "about to fail"})
+            1 / 0
+    assert open_session(tmp_path / "s.mcap").summary == {"/log": 1}
+
+
+def test_close_does_not_hang_on_a_stuck_writer_thread(tmp_path, monkeypatch):
+    release = threading.Event()
+    monkeypatch.setattr(writer_module, "_encode", lambda payload: release.wait(30) and b"{}")
+    rec = Recorder(tmp_path / "s.mcap", {}, close_timeout_s=0.2)
+    rec.write("/log", 0.0, {"level": "info", "text": "x"})
+    t0 = time.monotonic()
+    with pytest.raises(RecordingError, match="did not finish"):
+        rec.close()
+    assert time.monotonic() - t0 < 2.0
+    release.set()
+    rec._thread.join(5)
+
+
+# ---------------------------------------------------------------- reader errors
+
+
+def test_reader_refuses_missing_foreign_and_truncated_files(tmp_path, session):
+    with pytest.raises(SessionLogError, match="no such file"):
+        open_session(tmp_path / "missing.mcap")
+    (tmp_path / "notes.mcap").write_text("not an mcap file at all\n")
+    with pytest.raises(SessionLogError, match="not an MCAP file"):
+        open_session(tmp_path / "notes.mcap")
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    with pytest.raises(SessionLogError, match="not an MCAP file"):
+        open_session(tmp_path / "empty.mcap")
+    path, _, _ = session
+    data = path.read_bytes()
+    (tmp_path / "killed.mcap").write_bytes(data[: len(data) // 2])
+    with pytest.raises(SessionLogError, match=r"file has no summary \(writer killed\?\)") as err:
+        open_session(tmp_path / "killed.mcap")
+    assert "\n" not in str(err.value)

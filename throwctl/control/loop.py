@@ -1,0 +1,101 @@
+"""The real-time loop: one setpoint per control period on an injected clock, the release fired from the
+measured robot clock, and the arm stopped on Ctrl-C, on any exception and on a streak of missed deadlines.
+
+Each cycle: wait for the cycle's instant (in lock-step simulation this advances the physics) → read the
+measured state → sample the trajectory → send the setpoint → fire the gripper once the measured time has
+passed the release command time → hand the samples to the recorder (a non-blocking queue).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from drivers.base import Arm, Clock, Gripper, JointState
+
+Sampler = Callable[[float], tuple]   # trajectory time -> (q, qd, qdd)
+Record = Callable[[str, float, dict], None]
+
+
+class DeadlineMissed(RuntimeError):
+    """The loop missed too many control periods in a row; the arm was stopped."""
+
+
+@dataclass
+class LoopResult:
+    t_start: float                 # device time of the first cycle
+    cycles: int
+    missed_deadlines: int
+    max_late_s: float
+    t_open_command: float | None   # device time the gripper was told to open
+    stopped_early: bool            # `until` ended the run before the trajectory did
+    work_s: np.ndarray | None      # per-cycle loop work (wall seconds), when profiling
+
+
+def _noop(topic: str, t: float, msg: dict) -> None:
+    pass
+
+
+class Loop:
+    def __init__(self, arm: Arm, gripper: Gripper, clock: Clock, *, record: Record = _noop,
+                 realtime: bool = False, max_missed_streak: int = 5, wall=time.perf_counter):
+        self.arm, self.gripper, self.clock = arm, gripper, clock
+        self.period = arm.period_s
+        self.record = record
+        self.realtime = realtime          # deadlines are wall-clock deadlines (paced sim, hardware)
+        self.max_missed_streak = max_missed_streak
+        self.wall = wall
+
+    def run(self, sample: Sampler, duration: float, *, t_open: float | None = None,
+            until: Callable[[JointState], bool] | None = None, on_cycle: Callable[[float], None] | None = None,
+            profile: bool = False, tag: int = 0) -> LoopResult:
+        """Execute `sample` over [0, duration]; open the gripper when measured time ≥ start + t_open."""
+        period, arm, record, wall = self.period, self.arm, self.record, self.wall
+        n = int(math.ceil(duration / period - 1e-9)) + 1
+        work = np.zeros(n) if profile else None
+        t0 = self.clock.now()
+        t_fire = None if t_open is None else t0 + t_open - 1e-9
+        wall0 = wall()
+        missed = streak = 0
+        max_late = 0.0
+        opened: float | None = None
+        k = 0
+        try:
+            for k in range(n):
+                tk = t0 + k * period
+                self.clock.wait_until(tk)
+                w0 = wall()
+                if self.realtime:
+                    late = w0 - (wall0 + k * period)
+                    max_late = max(max_late, late)
+                    if late > period:
+                        missed += 1
+                        streak += 1
+                        if streak >= self.max_missed_streak:
+                            raise DeadlineMissed(f"missed {streak} control periods in a row "
+                                                 f"(last {late * 1e3:.1f} ms late)")
+                    else:
+                        streak = 0
+                s = arm.state()
+                q, qd, qdd = sample(k * period)
+                arm.servo(q, qd, qdd)
+                if t_fire is not None and opened is None and s.t >= t_fire:
+                    opened = self.gripper.open()
+                    record("/gripper/command", opened, {"t": opened, "throw": tag, "command": "open"})
+                record("/arm/joint_state/measured", s.t, {"t": s.t, "q": s.q.tolist(), "qd": s.qd.tolist()})
+                record("/arm/joint_state/commanded", tk, {"t": tk, "q": list(q), "qd": list(qd), "qdd": list(qdd)})
+                if on_cycle is not None:
+                    on_cycle(tk)
+                if work is not None:
+                    work[k] = wall() - w0
+                if until is not None and until(s):
+                    break
+        except BaseException:
+            arm.stop()
+            raise
+        return LoopResult(t_start=t0, cycles=k + 1, missed_deadlines=missed, max_late_s=max_late,
+                          t_open_command=opened, stopped_early=k + 1 < n,
+                          work_s=None if work is None else work[:k + 1])

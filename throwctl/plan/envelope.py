@@ -1,0 +1,69 @@
+"""The safety envelope every trajectory must stay inside over its whole duration, checked before motion."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from throwctl.plan.kinematics import SerialArm
+from throwctl.plan.trajectory import JointTrajectory
+
+
+@dataclass(frozen=True)
+class Workspace:
+    base_position: np.ndarray
+    floor_z: float
+    min_clearance: float      # lowest any moving frame (elbow … TCP) may go above the floor
+    fence_radius: float       # no moving point farther than this from the base axis (the cell fence)
+    base_keepout_radius: float
+
+
+@dataclass(frozen=True)
+class EnvelopeReport:
+    ok: bool
+    reason: str
+    min_height_m: float
+    max_radius_m: float
+    min_base_distance_m: float
+    max_speed_ratio: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def check(traj: JointTrajectory, arm: SerialArm, velocity_limit: np.ndarray, ws: Workspace,
+          dt: float = 0.01) -> EnvelopeReport:
+    """Joint positions (exact extrema), joint speeds and the workspace (sampled every dt) along `traj`."""
+    ts = np.append(np.arange(0.0, traj.duration, dt), traj.duration)
+    q, qd = traj.sample_many(ts)
+    pts = arm.frames_batch(q)                        # (n, 8, 3): DH frames 0..6 and the TCP
+    moving = pts[:, 2:, :]
+    heights = moving[:, :, 2] - ws.floor_z
+    # Points low enough to hit the pedestal or the base must keep out of the cylinder around the base axis.
+    near_base = moving[:, 2:, 2] < ws.base_position[2] + 0.25
+    radial_all = np.linalg.norm(moving[:, :, :2] - ws.base_position[:2], axis=2)
+    radial = radial_all[:, 2:]
+    base_dist = np.where(near_base, radial, np.inf).min()
+    speed_ratio = float((np.abs(qd) / velocity_limit).max())
+    lo, hi = traj.position_range()
+
+    def report(reason: str = "") -> EnvelopeReport:
+        return EnvelopeReport(not reason, reason, float(heights.min()), float(radial_all.max()),
+                              float(base_dist), speed_ratio)
+
+    for i in np.flatnonzero((lo < arm.lower) | (hi > arm.upper)):
+        return report(f"joint {i + 1} would travel to [{lo[i]:.2f}, {hi[i]:.2f}] rad, outside its limits "
+                      f"[{arm.lower[i]:.2f}, {arm.upper[i]:.2f}]")
+    if speed_ratio > 1.0 + 1e-6:
+        return report(f"a joint would move at {speed_ratio:.0%} of its speed limit")
+    if heights.min() < ws.min_clearance:
+        k = int(np.argmin(heights.min(axis=1)))
+        return report(f"the arm would come within {heights.min():.2f} m of the floor at t={ts[k]:.2f} s "
+                      f"(minimum clearance {ws.min_clearance:.2f} m)")
+    if radial_all.max() > ws.fence_radius:
+        return report(f"the arm would reach {radial_all.max():.2f} m from the base axis "
+                      f"(fence radius {ws.fence_radius:.2f} m)")
+    if base_dist < ws.base_keepout_radius:
+        return report(f"the arm would pass {base_dist:.2f} m from the base axis "
+                      f"(keep-out radius {ws.base_keepout_radius:.2f} m)")
+    return report()

@@ -1,0 +1,239 @@
+"""Plan one throw: target → release state → joint release state → Ruckig trajectory → envelope check.
+
+The release is made robust to release-time error: besides the ballistic position and velocity, the TCP is
+given the projectile's own acceleration (−g) at the release instant, so an object leaving a little early or
+late starts on nearly the same parabola. The joint acceleration that does this is the limit-weighted
+minimum-norm solution, which puts the work on the light wrist joints; when the limits do not allow all of it,
+the largest feasible share is used and reported as `accel_match`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from throwctl.plan import envelope
+from throwctl.plan.envelope import EnvelopeReport, Workspace
+from throwctl.plan.flight import G, Plane, Projectile, ReleaseVelocity, solve_velocity
+from throwctl.plan.kinematics import SerialArm
+from throwctl.plan.trajectory import JointTrajectory, MotionLimits, TrajectoryError, brake, reach
+
+
+class PlanRefused(ValueError):
+    """The target cannot be thrown at safely; the message says why. Nothing has moved."""
+
+
+@dataclass(frozen=True)
+class Target:
+    position: np.ndarray
+    normal: np.ndarray
+    radius: float
+
+    @property
+    def plane(self) -> Plane:
+        return Plane(point=self.position, normal=self.normal)
+
+
+@dataclass(frozen=True)
+class ThrowSettings:
+    release_points: np.ndarray    # (k, 2): candidate (forward, up) from the base, in the plane towards the target
+    seed_q: np.ndarray            # joint configuration family of the release pose (chooses the IK branch)
+    elevations_rad: tuple[float, ...]
+    motion: MotionLimits          # what throws may use (≤ the maker's limits)
+    approach_speed: float         # fraction of `motion` for the move to the wind-up pose
+    windup_margin: float          # wind-up distance as a multiple of the shortest accelerating distance
+    period_s: float               # control period: the release command is put on the cycle grid
+    tracking_lag_s: float         # calibrated: setpoint → measured motion
+    release_delay_s: float        # calibrated: open command → object free
+
+
+@dataclass(frozen=True)
+class ReleaseState:
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    speed: float
+    elevation_rad: float
+    accel_match: float            # share of the ballistic acceleration the TCP has at release (1 = all)
+
+
+@dataclass(frozen=True)
+class ThrowPlan:
+    target: Target
+    release: ReleaseState
+    predicted_landing: np.ndarray
+    flight_time_s: float
+    q_start: np.ndarray
+    q_windup: np.ndarray
+    trajectory: JointTrajectory = field(repr=False)
+    t_release: float              # trajectory time at which the *commanded* state is the release state
+    tracking_lag_s: float
+    release_delay_s: float
+    envelope: EnvelopeReport
+
+    @property
+    def t_release_measured(self) -> float:
+        """Trajectory time at which the measured arm passes the release state."""
+        return self.t_release + self.tracking_lag_s
+
+    @property
+    def t_release_command(self) -> float:
+        """Trajectory time at which to tell the gripper to open."""
+        return self.t_release_measured - self.release_delay_s
+
+    def to_dict(self) -> dict:
+        r = self.release
+        return {
+            "target": {"position": self.target.position.tolist(), "normal": self.target.normal.tolist(),
+                       "radius": self.target.radius},
+            "release": {"q": r.q.tolist(), "qd": r.qd.tolist(), "qdd": r.qdd.tolist(),
+                        "position": r.position.tolist(), "velocity": r.velocity.tolist(), "speed": r.speed,
+                        "elevation_deg": math.degrees(r.elevation_rad), "accel_match": r.accel_match},
+            "predicted_landing": self.predicted_landing.tolist(), "flight_time_s": self.flight_time_s,
+            "q_start": self.q_start.tolist(), "q_windup": self.q_windup.tolist(),
+            "segments": [{"name": n, "start_s": s, "end_s": self.trajectory.end_of(n)}
+                         for n, s in zip(self.trajectory.names, self.trajectory.starts)],
+            "hold_s": self.trajectory.hold_s, "duration_s": self.trajectory.duration,
+            "t_release": self.t_release, "t_release_measured": self.t_release_measured,
+            "t_release_command": self.t_release_command,
+            "tracking_lag_s": self.tracking_lag_s, "release_delay_s": self.release_delay_s,
+            "envelope": self.envelope.to_dict(),
+        }
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _check_target(target: Target, ws: Workspace, projectile: Projectile) -> None:
+    p = target.position
+    if p[2] < ws.floor_z - 1e-6:
+        raise PlanRefused(f"target z={p[2]:.2f} m is below the floor (z={ws.floor_z:.2f} m)")
+    horizontal = float(np.linalg.norm(p[:2] - ws.base_position[:2]))
+    if horizontal < ws.base_keepout_radius + target.radius + 0.2:
+        raise PlanRefused(f"target is {horizontal:.2f} m from the robot's base axis: the throw would "
+                          f"hit the robot itself (must be ≥ {ws.base_keepout_radius + target.radius + 0.2:.2f} m)")
+
+
+def release_pose(arm: SerialArm, settings: ThrowSettings, target: Target,
+                 point: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Joint configuration and TCP position for a release at `point` = (forward, up) from the base, in the
+    vertical plane from the base to the target; None when the arm cannot take that pose."""
+    base = arm.base[:3, 3]
+    d = target.position[:2] - base[:2]
+    yaw = math.atan2(d[1], d[0])
+    fwd, up = point
+    p = base + np.array([fwd * math.cos(yaw), fwd * math.sin(yaw), up])
+    seed = settings.seed_q.copy()
+    seed[0] += yaw
+    pose = np.eye(4)
+    pose[:3, :3] = _rot_z(yaw) @ arm.fk(settings.seed_q)[:3, :3]
+    pose[:3, 3] = p
+    q = arm.ik(pose, seed)
+    return None if q is None else (q, p)
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    ratio: float          # peak joint speed / allowed speed (drag-free estimate, then exact)
+    q: np.ndarray
+    p: np.ndarray
+    J: np.ndarray
+    map: np.ndarray       # TCP velocity -> joint velocity (limit-weighted minimum norm)
+    elevation: float
+
+
+def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius: float) -> list[_Candidate]:
+    """Every (release point, elevation), ranked by the joint speed its drag-free throw needs.
+
+    Drag-free speeds are closed-form, so the ranking is cheap; only the best few get the drag solve."""
+    vmax = settings.motion.velocity
+    th = np.asarray(settings.elevations_rad)
+    aim = target.position + radius * target.normal      # the centre's position at touch-down
+    out = []
+    for point in settings.release_points:
+        pose = release_pose(arm, settings, target, point)
+        if pose is None:
+            continue
+        q, p = pose
+        J = arm.jacobian(q)[:3]
+        vmap = vmax[:, None] * np.linalg.pinv(J * vmax)
+        dxy = aim[:2] - p[:2]
+        dist = float(np.linalg.norm(dxy))
+        if dist < 1e-6:
+            continue
+        u = np.array([dxy[0] / dist, dxy[1] / dist, 0.0])
+        rise = aim[2] - p[2]
+        den = 2 * np.cos(th) ** 2 * (dist * np.tan(th) - rise)
+        ok = den > 1e-9
+        speed = np.sqrt(G * dist ** 2 / np.where(ok, den, 1.0))
+        dirs = np.cos(th)[:, None] * u + np.sin(th)[:, None] * np.array([0.0, 0.0, 1.0])
+        ratios = np.abs((speed[:, None] * dirs) @ vmap.T / vmax).max(axis=1)
+        for k in np.flatnonzero(ok):
+            out.append(_Candidate(float(ratios[k]), q, p, J, vmap, float(th[k])))
+    out.sort(key=lambda c: c.ratio)
+    return out
+
+
+def plan_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: ThrowSettings,
+               projectile: Projectile, ws: Workspace, joint_velocity_limit: np.ndarray) -> ThrowPlan:
+    _check_target(target, ws, projectile)
+    vmax = settings.motion.velocity
+    amax = settings.motion.acceleration
+    ranked = _candidates(arm, settings, target, projectile.radius_m)
+    if not ranked:
+        raise PlanRefused("no release pose of the arm can throw towards the target")
+    chosen: tuple[_Candidate, ReleaseVelocity, np.ndarray, float] | None = None
+    for c in ranked[:4]:
+        rv = solve_velocity(c.p, target.position, target.plane, projectile, c.elevation)
+        if rv is None:
+            continue
+        qd = c.map @ rv.velocity
+        ratio = float(np.max(np.abs(qd) / vmax))
+        if chosen is None or ratio < chosen[3]:
+            chosen = (c, rv, qd, ratio)
+    if chosen is None:
+        raise PlanRefused(f"no throw lands on {np.round(target.position, 2).tolist()} (out of reach)")
+    c, rv, qd_r, ratio = chosen
+    if ratio > 0.98:
+        raise PlanRefused(f"the target needs {rv.speed:.2f} m/s at release, {ratio:.0%} of what the "
+                          f"joints may give there (out of reach)")
+    q_r, p_r, J = c.q, c.p, c.J
+
+    # Give the TCP the projectile's acceleration (−g) at release, as far as the joint limits allow.
+    bias = arm.jdot_qd(q_r, qd_r)[:3]
+    qdd_full = amax * (np.linalg.pinv(J * amax) @ (np.array([0.0, 0.0, -G]) - bias))
+    share = min(1.0, 0.9 / max(float(np.max(np.abs(qdd_full) / amax)), 1e-9))
+    qdd_r = qdd_full * share
+
+    # Wind-up: back along the release velocity, far enough to reach it under the acceleration limits.
+    t_acc = float(np.max(np.abs(qd_r) / amax + amax / settings.motion.jerk))
+    q_w = q_r - qd_r * (0.5 * t_acc * settings.windup_margin)
+    zero = np.zeros_like(q_r)
+    try:
+        approach = reach(q_now, q_w, zero, zero, settings.motion.scaled(settings.approach_speed,
+                                                                        settings.approach_speed ** 2))
+        swing = reach(q_w, q_r, qd_r, qdd_r, settings.motion)
+        stop = brake(q_r, qd_r, qdd_r, settings.motion)
+    except TrajectoryError as e:
+        raise PlanRefused(str(e)) from None
+    # Pad with a short hold so the release command falls exactly on a control cycle.
+    t_rel = approach.duration + swing.duration
+    t_cmd = t_rel + settings.tracking_lag_s - settings.release_delay_s
+    hold = (-t_cmd) % settings.period_s
+    if t_cmd + hold < 0:
+        raise PlanRefused("release delay is longer than the whole throw")
+    traj = JointTrajectory([("approach", approach), ("swing", swing), ("brake", stop)], hold_s=hold)
+    report = envelope.check(traj, arm, joint_velocity_limit, ws)
+    if not report.ok:
+        raise PlanRefused(f"unsafe: {report.reason}")
+    release = ReleaseState(q=q_r, qd=qd_r, qdd=qdd_r, position=p_r, velocity=rv.velocity,
+                           speed=rv.speed, elevation_rad=rv.elevation_rad, accel_match=share)
+    return ThrowPlan(target=target, release=release, predicted_landing=rv.flight.landing,
+                     flight_time_s=rv.flight.time_s, q_start=np.asarray(q_now, float), q_windup=q_w,
+                     trajectory=traj, t_release=hold + t_rel, tracking_lag_s=settings.tracking_lag_s,
+                     release_delay_s=settings.release_delay_s, envelope=report)

@@ -1,0 +1,100 @@
+"""Jerk-limited joint trajectories (Ruckig): reach a state *with velocity and acceleration*, brake to rest.
+
+A `JointTrajectory` is a sequence of Ruckig segments (plus an optional leading hold) sampled on one time axis.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import ruckig
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+    def scaled(self, speed: float = 1.0, accel: float = 1.0) -> "MotionLimits":
+        return MotionLimits(self.velocity * speed, self.acceleration * accel, self.jerk * accel)
+
+
+class TrajectoryError(ValueError):
+    pass
+
+
+def _solve(inp: ruckig.InputParameter, what: str) -> ruckig.Trajectory:
+    traj = ruckig.Trajectory(inp.degrees_of_freedom)
+    result = ruckig.Ruckig(inp.degrees_of_freedom).calculate(inp, traj)
+    if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+        raise TrajectoryError(f"no jerk-limited trajectory {what} ({result.name})")
+    return traj
+
+
+def _input(q, qd, qdd, limits: MotionLimits) -> ruckig.InputParameter:
+    inp = ruckig.InputParameter(len(q))
+    inp.current_position, inp.current_velocity, inp.current_acceleration = list(q), list(qd), list(qdd)
+    inp.max_velocity = limits.velocity.tolist()
+    inp.max_acceleration = limits.acceleration.tolist()
+    inp.max_jerk = limits.jerk.tolist()
+    return inp
+
+
+def reach(q0, q1, qd1, qdd1, limits: MotionLimits, qd0=None, qdd0=None) -> ruckig.Trajectory:
+    """Time-optimal, time-synchronised motion from (q0, qd0, qdd0) to the state (q1, qd1, qdd1)."""
+    n = len(q0)
+    inp = _input(q0, np.zeros(n) if qd0 is None else qd0, np.zeros(n) if qdd0 is None else qdd0, limits)
+    inp.target_position, inp.target_velocity, inp.target_acceleration = list(q1), list(qd1), list(qdd1)
+    return _solve(inp, "to the target state")
+
+
+def brake(q0, qd0, qdd0, limits: MotionLimits) -> ruckig.Trajectory:
+    """Come to rest as fast as the limits allow, wherever that is (checked by the envelope afterwards)."""
+    inp = _input(q0, qd0, qdd0, limits)
+    inp.control_interface = ruckig.ControlInterface.Velocity
+    inp.target_velocity = [0.0] * len(q0)
+    inp.target_acceleration = [0.0] * len(q0)
+    return _solve(inp, "to brake")
+
+
+class JointTrajectory:
+    """Segments back to back; `hold_s` of standing still at the first segment's start comes first."""
+
+    def __init__(self, segments: list[tuple[str, ruckig.Trajectory]], hold_s: float = 0.0):
+        self.names = [name for name, _ in segments]
+        self._trajs = [t for _, t in segments]
+        self.hold_s = hold_s
+        starts = [hold_s]
+        for t in self._trajs:
+            starts.append(starts[-1] + t.duration)
+        self.starts = starts[:-1]
+        self.duration = starts[-1]
+        self._q_first = np.array(self._trajs[0].at_time(0.0)[0])
+
+    def start_of(self, name: str) -> float:
+        return self.starts[self.names.index(name)]
+
+    def end_of(self, name: str) -> float:
+        i = self.names.index(name)
+        return self.starts[i] + self._trajs[i].duration
+
+    def sample(self, t: float) -> tuple[list, list, list]:
+        """(q, qd, qdd) at time t, clamped to [0, duration]."""
+        if t <= self.hold_s:
+            zero = [0.0] * len(self._q_first)
+            return self._q_first.tolist(), zero, zero
+        for start, traj in zip(reversed(self.starts), reversed(self._trajs)):
+            if t >= start:
+                return traj.at_time(min(t - start, traj.duration))
+        raise AssertionError("unreachable")
+
+    def sample_many(self, ts) -> tuple[np.ndarray, np.ndarray]:
+        q, qd = zip(*((s[0], s[1]) for s in map(self.sample, ts)))
+        return np.array(q), np.array(qd)
+
+    def position_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact per-joint extrema over the whole trajectory (Ruckig's analytic extrema)."""
+        lo = np.array([[e.min for e in t.position_extrema] for t in self._trajs]).min(axis=0)
+        hi = np.array([[e.max for e in t.position_extrema] for t in self._trajs]).max(axis=0)
+        return lo, hi

@@ -1,0 +1,110 @@
+"""Read a session written by the Recorder back into Python objects.
+
+``open_session(path)`` needs a complete file (footer and summary). A file whose writer was killed has
+none; it is refused with SessionLogError ("file has no summary (writer killed?)") — repairing such files
+is a separate step.
+"""
+from __future__ import annotations
+
+import json
+import os
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.stream_reader import MAGIC_SIZE
+
+from .topics import TOPICS
+
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+class SessionLogError(Exception):
+    """A file that cannot be read as a session; the message is one line naming the file and the reason."""
+
+
+@dataclass(frozen=True)
+class SessionLog:
+    """One recorded session. Messages are decoded on demand by ``messages(topic)``."""
+
+    path: Path
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes]
+    summary: dict[str, int]  # topic → message count, from the summary's statistics record
+    schema_names: dict[str, str]  # topic → schema name, e.g. "throwctl.JointState"
+    _cache: dict[str, list[dict[str, Any]]] = field(default_factory=dict, repr=False, compare=False)
+
+    def topics(self) -> list[str]:
+        """Topics present in the file, sorted."""
+        return sorted(self.schema_names)
+
+    def messages(self, topic: str) -> list[dict[str, Any]]:
+        """Decoded messages of ``topic`` in log-time order. A catalogued topic with no messages gives [];
+        a name that is neither in the file nor in the catalogue raises KeyError."""
+        if topic not in self.schema_names:
+            if topic in TOPICS:
+                return []
+            raise KeyError(f"{self.path.name}: no topic {topic!r}; topics: {', '.join(self.topics())}")
+        cached = self._cache.get(topic)
+        if cached is None:
+            cached = self._cache[topic] = self._read(topic)
+        return list(cached)
+
+    def _read(self, topic: str) -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        try:
+            with open(self.path, "rb") as stream:
+                for _schema, _channel, message in make_reader(stream).iter_messages(
+                    topics=[topic], log_time_order=True
+                ):
+                    out.append(json.loads(message.data))
+        except (OSError, McapError, ValueError, struct.error) as error:
+            raise SessionLogError(f"{self.path}: cannot read {topic}: {error}") from error
+        return out
+
+
+def open_session(path: str | os.PathLike[str]) -> SessionLog:
+    """Open a Recorder-written MCAP file; SessionLogError if it is missing, not MCAP, or has no summary."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as stream:
+            head = stream.read(MAGIC_SIZE)
+            if head != _MAGIC:
+                raise SessionLogError(f"{p}: not an MCAP file")
+            stream.seek(0, os.SEEK_END)
+            if stream.tell() < 2 * MAGIC_SIZE:
+                raise SessionLogError(f"{p}: file has no summary (writer killed?)")
+            stream.seek(-MAGIC_SIZE, os.SEEK_END)
+            if stream.read(MAGIC_SIZE) != _MAGIC:
+                raise SessionLogError(f"{p}: file has no summary (writer killed?)")
+            stream.seek(0)
+            reader = make_reader(stream)
+            summary = reader.get_summary()
+            if summary is None:
+                raise SessionLogError(f"{p}: file has no summary (writer killed?)")
+            if summary.statistics is None:
+                raise SessionLogError(f"{p}: summary has no statistics record")
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+    except FileNotFoundError:
+        raise SessionLogError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise SessionLogError(f"{p}: is a directory, not an MCAP file") from None
+    except (McapError, struct.error, ValueError) as error:
+        raise SessionLogError(f"{p}: damaged MCAP file: {type(error).__name__}: {error}") from error
+    except OSError as error:
+        raise SessionLogError(f"{p}: cannot read: {error.strerror or error}") from error
+
+    counts = summary.statistics.channel_message_counts
+    schema_names = {}
+    topic_counts = {}
+    for channel_id, channel in summary.channels.items():
+        schema = summary.schemas.get(channel.schema_id)
+        schema_names[channel.topic] = schema.name if schema is not None else ""
+        topic_counts[channel.topic] = topic_counts.get(channel.topic, 0) + counts.get(channel_id, 0)
+    return SessionLog(
+        path=p, metadata=metadata, attachments=attachments, summary=topic_counts, schema_names=schema_names
+    )

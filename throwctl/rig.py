@@ -1,0 +1,158 @@
+"""The rig file: which devices a cell has, where things are, and the calibration the planner trusts.
+
+A rig is TOML. `throwctl rig show` prints the built-in simulated rig, so a lab starts from a valid file.
+Unknown keys and bad values are errors that name the key and what is allowed.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+Vec3 = tuple[float, float, float]
+Vec6 = tuple[float, float, float, float, float, float]
+
+
+class RigError(ValueError):
+    """A rig file that cannot be used; the message names the key."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ArmConfig(_Section):
+    type: Literal["ur5e.sim"] = "ur5e.sim"
+    base_position_m: Vec3 = (0.0, 0.0, 0.75)
+    home_q_rad: Vec6 = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)
+    tool_length_m: float = Field(0.15, ge=0.0, le=0.5, description="flange → grasp point along tool z")
+    period_s: float = Field(0.002, gt=0.0, le=0.02)
+    speed_fraction: float = Field(0.9, gt=0.0, le=1.0, description="share of the joint speed limits plans may use")
+    max_acceleration_rad_s2: Vec6 = (12.0, 12.0, 14.0, 20.0, 20.0, 20.0)
+    max_jerk_rad_s3: Vec6 = (300.0, 300.0, 300.0, 500.0, 500.0, 500.0)
+
+
+class ThrowConfig(_Section):
+    """How throws are shaped: where the release happens and which launch angles the planner may pick."""
+
+    release_points_m: tuple[tuple[float, float], ...] = Field(
+        ((0.75, -0.3), (0.75, -0.15), (0.75, 0.0)), description="candidate (forward, up) from the base")
+    seed_q_rad: Vec6 = Field((0.0, -2.75, -1.4, -0.5, 1.571, 0.0), description="release pose family (IK branch)")
+    elevations_deg: tuple[float, ...] = tuple(float(e) for e in range(10, 70, 2))
+    approach_speed: float = Field(0.5, gt=0.0, le=1.0, description="share of the throw limits for the wind-up move")
+    windup_margin: float = Field(1.3, ge=1.0, le=3.0)
+
+
+class GripperConfig(_Section):
+    type: Literal["gripper.sim"] = "gripper.sim"
+
+
+class WorkspaceConfig(_Section):
+    floor_z_m: float = 0.0
+    min_clearance_m: float = Field(0.15, ge=0.0, description="lowest a TCP/wrist point may go above the floor")
+    fence_radius_m: float = Field(1.2, gt=0.0, description="no part of the arm beyond this from the base axis")
+    base_keepout_radius_m: float = Field(0.14, ge=0.0, description="TCP keeps out of this cylinder round the base")
+    air_density_kg_m3: float = Field(1.2, gt=0.0, le=2.0)
+
+
+class TargetConfig(_Section):
+    position_m: Vec3 = (1.7, 0.0, 0.0)
+    normal: Vec3 = (0.0, 0.0, 1.0)
+    radius_m: float = Field(0.15, gt=0.0, le=2.0)
+    sticky: bool = Field(False, description="the target holds what hits it (a magnetic/velcro board)")
+
+    @field_validator("normal")
+    @classmethod
+    def _unit(cls, v: Vec3) -> Vec3:
+        n = math.sqrt(sum(c * c for c in v))
+        if n < 1e-9:
+            raise ValueError("normal must be a non-zero vector")
+        return tuple(c / n for c in v)  # type: ignore[return-value]
+
+
+class ProjectileConfig(_Section):
+    shape: Literal["ball"] = "ball"
+    mass_kg: float = Field(0.057, gt=0.0, le=2.0)
+    radius_m: float = Field(0.033, gt=0.0, le=0.2)
+    drag_coefficient: float = Field(0.5, ge=0.0, le=2.0)
+
+
+class CalibrationConfig(_Section):
+    """What the planner believes about the cell (measured by `throwctl calibrate …`)."""
+
+    release_delay_s: float = Field(0.030, ge=0.0, le=1.0, description="gripper open command → object free")
+    tracking_lag_s: float = Field(0.034, ge=0.0, le=0.5, description="setpoint → measured motion")
+
+
+class SimConfig(_Section):
+    """Ground truth of the simulated cell. The planner never reads it."""
+
+    seed: int = 0
+    release_delay_s: float = Field(0.030, ge=0.0, le=1.0)
+    release_jitter_s: float = Field(0.002, ge=0.0, le=0.1, description="std of the per-throw release delay")
+    servo_lag_s: float = Field(0.034, ge=0.0, le=0.5)
+    timestep_s: float = Field(0.0005, gt=0.0, le=0.002)
+    paced: bool = Field(False, description="pace the simulation to the wall clock instead of lock-step")
+
+
+class Rig(_Section):
+    name: str = "sim-ur5e"
+    arm: ArmConfig = ArmConfig()
+    gripper: GripperConfig = GripperConfig()
+    throw: ThrowConfig = ThrowConfig()
+    workspace: WorkspaceConfig = WorkspaceConfig()
+    target: TargetConfig = TargetConfig()
+    projectile: ProjectileConfig = ProjectileConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
+    sim: SimConfig | None = SimConfig()
+
+    @model_validator(mode="after")
+    def _sim_needs_sim_section(self) -> "Rig":
+        if self.arm.type.endswith(".sim") and self.sim is None:
+            raise ValueError("a simulated arm needs a [sim] section")
+        return self
+
+    @property
+    def simulated(self) -> bool:
+        return self.arm.type.endswith(".sim")
+
+    def to_toml(self) -> str:
+        return tomli_w.dumps(self.model_dump(exclude_none=True))
+
+
+def _explain(err: ValidationError, source: str) -> str:
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif e["type"] == "literal_error":
+            msg = f"must be one of {e['ctx']['expected']}"
+        lines.append(f"{key}: {msg} (got {e.get('input')!r})" if e["type"] != "missing" else f"{key}: {msg}")
+    return f"{source}: " + "; ".join(lines)
+
+
+def parse_rig(data: dict, source: str = "rig") -> Rig:
+    try:
+        return Rig.model_validate(data)
+    except ValidationError as e:
+        raise RigError(_explain(e, source)) from None
+
+
+def load_rig(path: str | Path | None = None) -> Rig:
+    """The rig in `path`, or the built-in simulated rig when no path is given."""
+    if path is None:
+        return Rig()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise RigError(f"{p}: no such rig file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise RigError(f"{p}: not valid TOML: {e}") from None
+    return parse_rig(data, str(p))

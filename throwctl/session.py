@@ -1,0 +1,231 @@
+"""One operator session: rig → devices → recorder → planner → loop. Runs throws and always cleans up.
+
+Every session that moves or simulates is recorded to one MCAP file. The session's `close()` stops the arm and
+closes the recording whatever happened before it.
+"""
+from __future__ import annotations
+
+import math
+import platform
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from drivers.registry import Devices, open_devices
+from throwctl import __version__
+from throwctl.control.loop import Loop, LoopResult
+from throwctl.plan.envelope import Workspace
+from throwctl.plan.flight import Projectile
+from throwctl.plan.kinematics import SerialArm
+from throwctl.plan.throw import Target, ThrowPlan, ThrowSettings, plan_throw
+from throwctl.plan.trajectory import MotionLimits
+from throwctl.record.writer import Recorder
+from throwctl.rig import Rig
+
+FLIGHT_TIMEOUT_S = 3.0     # give up waiting for a landing this long after release
+AFTER_LANDING_S = 0.1      # keep recording the object briefly after touch-down
+
+
+@dataclass(frozen=True)
+class ThrowResult:
+    index: int
+    target: Target
+    landing: np.ndarray | None
+    landing_source: str
+    error_m: float | None
+    hit: bool
+    planned_t: float
+    commanded_t: float | None
+    actual_t: float | None
+    plan: ThrowPlan
+    loop: LoopResult
+
+    def to_dict(self) -> dict:
+        r = self.plan.release
+        return {
+            "throw": self.index,
+            "target": self.target.position.tolist(),
+            "landing": None if self.landing is None else self.landing.tolist(),
+            "landing_source": self.landing_source,
+            "error_m": self.error_m,
+            "hit": self.hit,
+            "predicted_landing": self.plan.predicted_landing.tolist(),
+            "release": {"planned_t": self.planned_t, "commanded_t": self.commanded_t, "actual_t": self.actual_t,
+                        "q": r.q.tolist(), "qd": r.qd.tolist(), "velocity": r.velocity.tolist(),
+                        "speed": r.speed, "elevation_deg": math.degrees(r.elevation_rad),
+                        "accel_match": r.accel_match},
+            "loop": {"cycles": self.loop.cycles, "missed_deadlines": self.loop.missed_deadlines,
+                     "max_late_s": self.loop.max_late_s},
+        }
+
+
+def plane_error(landing: np.ndarray, target: Target) -> float:
+    """Distance from the target centre to the landing, measured in the target plane."""
+    d = landing - target.position
+    d = d - (d @ target.normal) * target.normal
+    return float(np.linalg.norm(d))
+
+
+def target_from(rig: Rig, position=None, normal=None) -> Target:
+    t = rig.target
+    n = np.asarray(normal if normal is not None else t.normal, float)
+    return Target(position=np.asarray(position if position is not None else t.position_m, float),
+                  normal=n / np.linalg.norm(n), radius=t.radius_m)
+
+
+class Planner:
+    """The rig's planning model: kinematics, limits, workspace, projectile and calibration. Pure."""
+
+    def __init__(self, rig: Rig):
+        a = rig.arm
+        from drivers.ur5e import spec  # the UR5e's published limits and DH table
+        self.arm = SerialArm.ur5e(base_position=a.base_position_m, tool_length=a.tool_length_m)
+        self.velocity_limit = spec.VELOCITY_LIMIT_RAD_S.copy()
+        t = rig.throw
+        self.settings = ThrowSettings(
+            release_points=np.array(t.release_points_m), seed_q=np.array(t.seed_q_rad),
+            elevations_rad=tuple(math.radians(e) for e in t.elevations_deg),
+            motion=MotionLimits(self.velocity_limit * a.speed_fraction, np.array(a.max_acceleration_rad_s2),
+                                np.array(a.max_jerk_rad_s3)),
+            approach_speed=t.approach_speed, windup_margin=t.windup_margin, period_s=a.period_s,
+            tracking_lag_s=rig.calibration.tracking_lag_s, release_delay_s=rig.calibration.release_delay_s)
+        w = rig.workspace
+        self.workspace = Workspace(base_position=np.array(a.base_position_m), floor_z=w.floor_z_m,
+                                   min_clearance=w.min_clearance_m, fence_radius=w.fence_radius_m,
+                                   base_keepout_radius=w.base_keepout_radius_m)
+        p = rig.projectile
+        self.projectile = Projectile(mass_kg=p.mass_kg, radius_m=p.radius_m, drag_coefficient=p.drag_coefficient,
+                                     air_density_kg_m3=w.air_density_kg_m3)
+
+    def plan(self, target: Target, q_now) -> ThrowPlan:
+        return plan_throw(self.arm, target, np.asarray(q_now, float), self.settings, self.projectile,
+                          self.workspace, self.velocity_limit)
+
+
+def session_path(out_dir: Path, verb: str) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    path = out_dir / f"{stamp}-{verb}.mcap"
+    n = 1
+    while path.exists():
+        path = out_dir / f"{stamp}-{verb}-{n}.mcap"
+        n += 1
+    return path
+
+
+def _versions() -> dict[str, str]:
+    import importlib.metadata as md
+    out = {"throwctl": __version__, "python": platform.python_version()}
+    for pkg in ("mujoco", "ruckig", "mcap", "numpy", "ur-rtde", "rerun-sdk"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "missing"
+    return out
+
+
+class Session:
+    def __init__(self, rig: Rig, *, out_dir: Path | str = "logs", verb: str = "session",
+                 seed: int | None = None, profile: bool = False):
+        if seed is not None and rig.sim is not None:
+            rig = rig.model_copy(update={"sim": rig.sim.model_copy(update={"seed": seed})})
+        self.rig = rig
+        self.planner = Planner(rig)
+        self.devices: Devices = open_devices(rig.model_dump())
+        self.path = session_path(Path(out_dir), verb)
+        meta = {
+            "session": {"verb": verb, "rig": rig.name, "started": datetime.now().isoformat(timespec="seconds"),
+                        "clock": "sim" if rig.simulated else "robot",
+                        "seed": str(rig.sim.seed) if rig.sim else ""},
+            "versions": _versions(),
+            "backends": dict(self.devices.backends),
+            "calibration": {k: repr(v) for k, v in rig.calibration.model_dump().items()},
+        }
+        self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()})
+        self.loop = Loop(self.devices.arm, self.devices.gripper, self.devices.clock,
+                         record=self.recorder.write, realtime=bool(rig.sim and rig.sim.paced))
+        self.profile = profile
+        self.throws: list[ThrowResult] = []
+        self._closed = False
+
+    # ------------------------------------------------------------------ verbs
+    def plan(self, target: Target) -> ThrowPlan:
+        return self.planner.plan(target, self.devices.arm.state().q)
+
+    def throw(self, target: Target) -> ThrowResult:
+        dev, world, rec = self.devices, self.devices.world, self.recorder
+        index = len(self.throws)
+        plan = self.plan(target)                       # refuses before anything moves
+        t_now = dev.clock.now()
+        rec.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": plan.to_dict()})
+        if world is not None:                          # the simulated cell: place the board, load the object
+            world.set_target(target.position, target.normal, target.radius, self.rig.target.sticky)
+        if not dev.gripper.state().holding:
+            t_close = dev.gripper.close()
+            rec.write("/gripper/command", t_close, {"t": t_close, "throw": index, "command": "close"})
+
+        in_flight = {"released": False}
+
+        def observe(t: float) -> None:
+            if world is None or world.holding:
+                return
+            if not in_flight["released"]:
+                in_flight["released"] = True
+                rec.write("/gripper/release", world.released_t,
+                          {"t": world.released_t, "throw": index, "source": "sim_truth"})
+            pos, quat = world.projectile_pose()
+            rec.write("/projectile/pose", t, {"t": t, "throw": index, "position": pos.tolist(),
+                                              "orientation_wxyz": quat.tolist()})
+
+        traj = plan.trajectory
+        res = self.loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe,
+                            profile=self.profile, tag=index)
+        # Hold the final pose (still at control rate, still recorded) until the object has landed.
+        q_end = list(traj.sample(traj.duration)[0])
+        zero = [0.0] * len(q_end)
+
+        def landed(_s) -> bool:
+            if world is None:
+                return True
+            if world.landing is not None:
+                return dev.clock.now() >= world.landing.t + AFTER_LANDING_S
+            return world.released_t is not None and dev.clock.now() > world.released_t + FLIGHT_TIMEOUT_S
+
+        if not landed(None):
+            self.loop.run(lambda _t: (q_end, zero, zero), FLIGHT_TIMEOUT_S + 1.0, until=landed,
+                          on_cycle=observe, tag=index)
+        landing = None if world is None or world.landing is None else world.landing.point
+        err = None if landing is None else plane_error(landing, target)
+        result = ThrowResult(
+            index=index, target=target, landing=landing, landing_source="sim_truth" if world else "none",
+            error_m=err, hit=err is not None and err <= target.radius,
+            planned_t=res.t_start + plan.t_release_measured, commanded_t=res.t_open_command,
+            actual_t=None if world is None else world.released_t, plan=plan, loop=res)
+        t_end = dev.clock.now()
+        rec.write("/throw/result", t_end, {"t": t_end, "throw": index, "result": result.to_dict()})
+        rec.write("/loop/stats", t_end, {"t": t_end, "throw": index, "cycles": res.cycles,
+                                         "missed_deadlines": res.missed_deadlines, "max_late_s": res.max_late_s})
+        rec.flush()
+        self.throws.append(result)
+        return result
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self):
+        if self._closed:
+            return self.stats
+        self._closed = True
+        try:
+            self.devices.arm.stop()
+            self.devices.close()
+        finally:
+            self.stats = self.recorder.close()
+        return self.stats
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
