@@ -107,7 +107,8 @@ def _hermite(th, y0, m0, y1, m1):
     """Cubic Hermite on a step at fraction th, from end values y and end slopes m (per step)."""
     t2 = th * th
     t3 = t2 * th
-    return (2 * t3 - 3 * t2 + 1) * y0 + (t3 - 2 * t2 + th) * m0 + (3 * t2 - 2 * t3) * y1 + (t3 - t2) * m1
+    return ((2 * t3 - 3 * t2 + 1) * y0 + (t3 - 2 * t2 + th) * m0
+            + (3 * t2 - 2 * t3) * y1 + (t3 - t2) * m1)
 
 
 def _hermite_max(y0, r0, y1, r1, h):

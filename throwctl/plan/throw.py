@@ -15,7 +15,7 @@ import numpy as np
 
 from throwctl.plan import envelope
 from throwctl.plan.envelope import EnvelopeReport, Workspace
-from throwctl.plan.flight import G, Plane, Projectile, ReleaseVelocity, solve_velocity
+from throwctl.plan.flight import G, Plane, Projectile, ReleaseVelocity, fly, solve_velocity
 from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.trajectory import JointTrajectory, MotionLimits, TrajectoryError, brake, reach
 
@@ -58,6 +58,7 @@ class ReleaseState:
     speed: float
     elevation_rad: float
     accel_match: float            # share of the ballistic acceleration the TCP has at release (1 = all)
+    timing_sensitivity_mm_per_ms: float
 
 
 @dataclass(frozen=True)
@@ -91,7 +92,8 @@ class ThrowPlan:
                        "radius": self.target.radius},
             "release": {"q": r.q.tolist(), "qd": r.qd.tolist(), "qdd": r.qdd.tolist(),
                         "position": r.position.tolist(), "velocity": r.velocity.tolist(), "speed": r.speed,
-                        "elevation_deg": math.degrees(r.elevation_rad), "accel_match": r.accel_match},
+                        "elevation_deg": math.degrees(r.elevation_rad), "accel_match": r.accel_match,
+                        "timing_sensitivity_mm_per_ms": r.timing_sensitivity_mm_per_ms},
             "predicted_landing": self.predicted_landing.tolist(), "flight_time_s": self.flight_time_s,
             "q_start": self.q_start.tolist(), "q_windup": self.q_windup.tolist(),
             "segments": [{"name": n, "start_s": s, "end_s": self.trajectory.end_of(n)}
@@ -179,6 +181,41 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
     return out
 
 
+CANDIDATES_SOLVED = 6     # how many of the best-ranked releases get the full drag solve
+SPEED_MARGIN = 0.9        # releases below this share of the joint speed limit count as comfortable
+TIMING_PROBE_S = 0.002    # release-time error used to measure a release's sensitivity
+
+
+@dataclass(frozen=True)
+class _Option:
+    candidate: _Candidate
+    rv: ReleaseVelocity
+    qd: np.ndarray
+    qdd: np.ndarray
+    ratio: float
+    share: float
+    sensitivity: float    # landing shift per ms of release-time error (mm/ms), first order
+
+
+def _release_state(arm: SerialArm, c: _Candidate, rv: ReleaseVelocity, vmax, amax, target: Target,
+                   projectile: Projectile) -> _Option:
+    """Joint velocity for the release velocity, and the joint acceleration that gives the TCP the projectile's
+    own acceleration (−g) as far as the limits allow; then how far the landing moves when the object leaves
+    `TIMING_PROBE_S` early or late from that TCP motion (central difference of two flights)."""
+    qd = c.map @ rv.velocity
+    gravity = np.array([0.0, 0.0, -G])
+    need = gravity - arm.jdot_qd(c.q, qd)[:3]
+    qdd_full = amax * (np.linalg.pinv(c.J * amax) @ need)
+    share = min(1.0, 0.9 / max(float(np.max(np.abs(qdd_full) / amax)), 1e-9))
+    a_tcp = gravity - (1.0 - share) * need
+    ends = []
+    for dt in (-TIMING_PROBE_S, TIMING_PROBE_S):
+        f = fly(c.p + rv.velocity * dt + 0.5 * a_tcp * dt * dt, rv.velocity + a_tcp * dt, projectile, target.plane)
+        ends.append(None if f is None else f.landing)
+    sensitivity = math.inf if any(e is None for e in ends) else float(np.linalg.norm(ends[1] - ends[0])) / (2 * TIMING_PROBE_S)
+    return _Option(c, rv, qd, qdd_full * share, float(np.max(np.abs(qd) / vmax)), share, sensitivity)
+
+
 def plan_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: ThrowSettings,
                projectile: Projectile, ws: Workspace, joint_velocity_limit: np.ndarray) -> ThrowPlan:
     _check_target(target, ws, projectile)
@@ -187,28 +224,22 @@ def plan_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: Thro
     ranked = _candidates(arm, settings, target, projectile.radius_m)
     if not ranked:
         raise PlanRefused("no release pose of the arm can throw towards the target")
-    chosen: tuple[_Candidate, ReleaseVelocity, np.ndarray, float] | None = None
-    for c in ranked[:4]:
+    options = []
+    for c in ranked[:CANDIDATES_SOLVED]:
         rv = solve_velocity(c.p, target.position, target.plane, projectile, c.elevation)
-        if rv is None:
-            continue
-        qd = c.map @ rv.velocity
-        ratio = float(np.max(np.abs(qd) / vmax))
-        if chosen is None or ratio < chosen[3]:
-            chosen = (c, rv, qd, ratio)
-    if chosen is None:
+        if rv is not None:
+            options.append(_release_state(arm, c, rv, vmax, amax, target, projectile))
+    if not options:
         raise PlanRefused(f"no throw lands on {np.round(target.position, 2).tolist()} (out of reach)")
-    c, rv, qd_r, ratio = chosen
-    if ratio > 0.98:
-        raise PlanRefused(f"the target needs {rv.speed:.2f} m/s at release, {ratio:.0%} of what the "
+    # Among releases with speed margin, take the one least sensitive to release-time error (the seed's
+    # release-robust configuration); without margin, the one that needs the least joint speed.
+    relaxed = [o for o in options if o.ratio <= SPEED_MARGIN]
+    best = min(relaxed, key=lambda o: o.sensitivity) if relaxed else min(options, key=lambda o: o.ratio)
+    if best.ratio > 0.98:
+        raise PlanRefused(f"the target needs {best.rv.speed:.2f} m/s at release, {best.ratio:.0%} of what the "
                           f"joints may give there (out of reach)")
-    q_r, p_r, J = c.q, c.p, c.J
-
-    # Give the TCP the projectile's acceleration (−g) at release, as far as the joint limits allow.
-    bias = arm.jdot_qd(q_r, qd_r)[:3]
-    qdd_full = amax * (np.linalg.pinv(J * amax) @ (np.array([0.0, 0.0, -G]) - bias))
-    share = min(1.0, 0.9 / max(float(np.max(np.abs(qdd_full) / amax)), 1e-9))
-    qdd_r = qdd_full * share
+    c, rv, qd_r, qdd_r, share = best.candidate, best.rv, best.qd, best.qdd, best.share
+    q_r, p_r = c.q, c.p
 
     # Wind-up: back along the release velocity, far enough to reach it under the acceleration limits.
     t_acc = float(np.max(np.abs(qd_r) / amax + amax / settings.motion.jerk))
@@ -232,7 +263,8 @@ def plan_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: Thro
     if not report.ok:
         raise PlanRefused(f"unsafe: {report.reason}")
     release = ReleaseState(q=q_r, qd=qd_r, qdd=qdd_r, position=p_r, velocity=rv.velocity,
-                           speed=rv.speed, elevation_rad=rv.elevation_rad, accel_match=share)
+                           speed=rv.speed, elevation_rad=rv.elevation_rad, accel_match=share,
+                           timing_sensitivity_mm_per_ms=best.sensitivity)
     return ThrowPlan(target=target, release=release, predicted_landing=rv.flight.landing,
                      flight_time_s=rv.flight.time_s, q_start=np.asarray(q_now, float), q_windup=q_w,
                      trajectory=traj, t_release=hold + t_rel, tracking_lag_s=settings.tracking_lag_s,

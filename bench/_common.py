@@ -1,0 +1,159 @@
+"""Shared helpers for the benchmark scripts: stdout discipline, machine description, fixed targets, stats.
+
+Every bench script prints exactly one JSON line on stdout. `claim_stdout()` is called first: it moves file
+descriptor 1 to stderr (so nothing a library prints, from Python or from C, can reach stdout) and keeps a
+private handle on the real stdout for `emit()`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import random
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+_real_stdout = None
+
+
+def claim_stdout() -> None:
+    """Redirect fd 1 (and sys.stdout) to stderr; only `emit` writes to the real stdout afterwards."""
+    global _real_stdout
+    if _real_stdout is None:
+        sys.stdout.flush()
+        _real_stdout = os.fdopen(os.dup(1), "w")
+        os.dup2(2, 1)
+        sys.stdout = sys.stderr
+
+
+def emit(obj: dict) -> None:
+    out = _real_stdout if _real_stdout is not None else sys.stdout
+    out.write(json.dumps(obj, separators=(", ", ": "), allow_nan=False, default=_default) + "\n")
+    out.flush()
+
+
+def _default(o):
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+def log(*args) -> None:
+    print(*args, file=sys.stderr, flush=True)
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--quick", action="store_true", help="short run (smoke test; figures are noisier)")
+    return p
+
+
+# --------------------------------------------------------------------------------------------- machine
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _git() -> dict:
+    def run(*cmd):
+        try:
+            return subprocess.run(["git", "-C", str(REPO), *cmd], capture_output=True, text=True,
+                                  timeout=5).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+    return {"commit": run("rev-parse", "--short", "HEAD") or None,
+            "dirty": bool(run("status", "--porcelain", "--untracked-files=no"))}
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+    out = {}
+    for pkg in ("throwctl", "numpy", "ruckig", "mujoco", "mcap"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def machine() -> dict:
+    u = platform.uname()
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:
+        affinity = None
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load = None
+    return {
+        "cores": os.cpu_count(), "cores_usable": affinity, "cpu_model": _cpu_model(),
+        "processor": platform.processor(), "uname": f"{u.system} {u.release} {u.machine}",
+        "python": platform.python_version(), "python_impl": platform.python_implementation(),
+        "loadavg_1_5_15": load, "versions": _versions(), "git": _git(),
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def result(bench: str, quick: bool, **fields) -> dict:
+    return {"bench": bench, "quick": quick, **fields, "machine": machine()}
+
+
+# --------------------------------------------------------------------------------------------- workload
+def plan_targets() -> list[tuple[tuple[float, float, float], tuple[float, float, float], bool]]:
+    """Fixed reachable targets on the built-in cell: (position, normal, sticky).
+
+    Floor bins at 1.2-2.2 m from the base axis and -30..+30 deg round it (25), and a board on a wall at x=1.7 m
+    facing the robot, 0.6-0.9 m up (9)."""
+    out = []
+    for r in (1.2, 1.45, 1.7, 1.95, 2.2):
+        for az in (-30.0, -15.0, 0.0, 15.0, 30.0):
+            a = math.radians(az)
+            out.append(((round(r * math.cos(a), 6), round(r * math.sin(a), 6), 0.0), (0.0, 0.0, 1.0), False))
+    for y in (-0.3, 0.0, 0.3):
+        for z in (0.6, 0.75, 0.9):
+            out.append(((1.7, y, z), (-1.0, 0.0, 0.0), True))
+    return out
+
+
+def throw_targets(n: int) -> list:
+    """`n` targets for executed throws: the plan targets in a fixed shuffled order (floor and wall mixed)."""
+    ts = plan_targets()
+    random.Random(20240601).shuffle(ts)
+    return [ts[i % len(ts)] for i in range(n)]
+
+
+# --------------------------------------------------------------------------------------------- stats
+def pct(values, scale: float = 1.0, digits: int = 4) -> dict:
+    """p50/p90/p99/max/mean/min of `values` times `scale`."""
+    a = np.asarray(values, float) * scale
+    if a.size == 0:
+        return {"n": 0}
+    p50, p90, p99 = np.percentile(a, [50, 90, 99])
+    return {"n": int(a.size), "p50": round(float(p50), digits), "p90": round(float(p90), digits),
+            "p99": round(float(p99), digits), "max": round(float(a.max()), digits),
+            "mean": round(float(a.mean()), digits), "min": round(float(a.min()), digits)}
+
+
+class Stopwatch:
+    def __init__(self):
+        self.t0 = time.perf_counter()
+
+    @property
+    def s(self) -> float:
+        return time.perf_counter() - self.t0

@@ -1,0 +1,83 @@
+"""End-to-end throws on the simulated cell: accuracy, determinism, and what a throw records."""
+import math
+
+import numpy as np
+import pytest
+
+from throwctl.record.reader import open_session
+from throwctl.rig import load_rig
+from throwctl.session import Session, target_from
+
+
+def floor_targets():
+    out = []
+    for dist in (1.2, 1.45, 1.7, 1.95, 2.2):
+        for az in (-30.0, 0.0, 30.0):
+            a = math.radians(az)
+            out.append(((dist * math.cos(a), dist * math.sin(a), 0.0), (0.0, 0.0, 1.0)))
+    return out
+
+
+BOARD_TARGETS = [((1.7, y, z), (-1.0, 0.0, 0.0)) for y, z in ((0.0, 0.75), (0.1, 0.65), (-0.1, 0.85))]
+
+
+@pytest.fixture(scope="module")
+def accuracy_session(tmp_path_factory):
+    rig = load_rig()
+    out = tmp_path_factory.mktemp("logs")
+    with Session(rig, out_dir=out, verb="test") as s:
+        for pos, normal in floor_targets():
+            s.throw(target_from(rig, pos, normal))
+        board = rig.model_copy(update={"target": rig.target.model_copy(update={"sticky": True})})
+        s.rig = board
+        for pos, normal in BOARD_TARGETS:
+            s.throw(target_from(board, pos, normal))
+    return s
+
+
+@pytest.mark.timeout(300)
+def test_landing_error_within_bar_over_floor_and_board(accuracy_session):
+    """Built-in rig (true delay 30 ms, 2 ms jitter, calibrated = true mean): mean ≤ 2 cm, none worse than 4 cm."""
+    errors = [r.error_m for r in accuracy_session.throws]
+    assert len(errors) == 18 and None not in errors
+    assert np.mean(errors) <= 0.02, errors
+    assert max(errors) <= 0.04, errors
+    assert all(r.hit for r in accuracy_session.throws)
+    board = accuracy_session.throws[-3:]
+    assert all(abs(r.landing[0] - 1.7) < 1e-3 for r in board), "board throws land on the board plane"
+
+
+def test_release_times_are_consistent(accuracy_session):
+    for r in accuracy_session.throws:
+        # the command goes out the calibrated delay before the planned release, on the control grid
+        assert r.commanded_t == pytest.approx(r.planned_t - 0.030, abs=1e-9)
+        # the true release scatters by the 2 ms jitter around the plan
+        assert abs(r.actual_t - r.planned_t) < 0.008
+
+
+def test_session_mcap_has_channels_and_500hz_state(accuracy_session):
+    log = open_session(accuracy_session.path)
+    counts = log.summary
+    for topic in ("/arm/joint_state/measured", "/arm/joint_state/commanded", "/gripper/command",
+                  "/gripper/release", "/projectile/pose", "/throw/plan", "/throw/result", "/loop/stats"):
+        assert counts.get(topic, 0) > 0, topic
+    n = len(accuracy_session.throws)
+    assert counts["/throw/plan"] == n and counts["/throw/result"] == n and counts["/gripper/release"] == n
+    assert log.metadata["backends"] == {"arm": "ur5e.sim", "gripper": "gripper.sim"}
+    assert "mujoco" in log.metadata["versions"] and "rig.toml" in log.attachments
+    states = log.messages("/arm/joint_state/measured")
+    span = states[-1]["t"] - states[0]["t"]
+    assert len(states) == pytest.approx(span * 500 + 1, rel=0.01)
+    opens = [m for m in log.messages("/gripper/command") if m["command"] == "open"]
+    assert len(opens) == n
+
+
+def test_same_seed_same_landing(tmp_path):
+    rig = load_rig()
+    target = target_from(rig, (1.9, 0.4, 0.0))
+    landings = []
+    for seed in (7, 7, 8):
+        with Session(rig, out_dir=tmp_path, verb="seed", seed=seed) as s:
+            landings.append(s.throw(target).landing)
+    assert np.linalg.norm(landings[0] - landings[1]) < 1e-3
+    assert np.linalg.norm(landings[0] - landings[2]) > 1e-5, "a different seed draws a different jitter"
