@@ -10,7 +10,6 @@ import tomllib
 from pathlib import Path
 from typing import Literal
 
-import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 Vec3 = tuple[float, float, float]
@@ -42,9 +41,24 @@ class ThrowConfig(_Section):
     release_points_m: tuple[tuple[float, float], ...] = Field(
         ((0.75, -0.3), (0.75, -0.15), (0.75, 0.0)), description="candidate (forward, up) from the base")
     seed_q_rad: Vec6 = Field((0.0, -2.75, -1.4, -0.5, 1.571, 0.0), description="release pose family (IK branch)")
-    elevations_deg: tuple[float, ...] = tuple(float(e) for e in range(10, 70, 2))
+    elevation_range_deg: tuple[float, float] = Field((10.0, 68.0), description="launch angles the planner may pick")
+    elevation_step_deg: float = Field(2.0, gt=0.0, le=30.0)
     approach_speed: float = Field(0.5, gt=0.0, le=1.0, description="share of the throw limits for the wind-up move")
     windup_margin: float = Field(1.3, ge=1.0, le=3.0)
+
+
+    @field_validator("elevation_range_deg")
+    @classmethod
+    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not -80.0 <= v[0] <= v[1] <= 85.0:
+            raise ValueError("must be [low, high] with -80 ≤ low ≤ high ≤ 85")
+        return v
+
+    @property
+    def elevations_deg(self) -> list[float]:
+        lo, hi = self.elevation_range_deg
+        n = int((hi - lo) / self.elevation_step_deg + 1e-9)
+        return [lo + i * self.elevation_step_deg for i in range(n + 1)]
 
 
 class GripperConfig(_Section):
@@ -121,7 +135,27 @@ class Rig(_Section):
         return self.arm.type.endswith(".sim")
 
     def to_toml(self) -> str:
-        return tomli_w.dumps(self.model_dump(exclude_none=True))
+        """The rig as TOML, each key preceded by what it means (where the schema says)."""
+        lines = [f"name = {_toml_value(self.name)}"]
+        for section, value in self:
+            if not isinstance(value, BaseModel):
+                continue
+            lines += ["", f"[{section}]"]
+            for key, info in type(value).model_fields.items():
+                if info.description:
+                    lines.append(f"# {info.description}")
+                lines.append(f"{key} = {_toml_value(getattr(value, key))}")
+        return "\n".join(lines) + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
 
 
 def _explain(err: ValidationError, source: str) -> str:

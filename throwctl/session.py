@@ -19,7 +19,7 @@ from throwctl.control.loop import Loop, LoopResult
 from throwctl.plan.envelope import Workspace
 from throwctl.plan.flight import Projectile
 from throwctl.plan.kinematics import SerialArm
-from throwctl.plan.throw import Target, ThrowPlan, ThrowSettings, plan_throw
+from throwctl.plan.throw import PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw
 from throwctl.plan.trajectory import MotionLimits
 from throwctl.record.writer import Recorder
 from throwctl.rig import Rig
@@ -157,8 +157,12 @@ class Session:
     def throw(self, target: Target) -> ThrowResult:
         dev, world, rec = self.devices, self.devices.world, self.recorder
         index = len(self.throws)
-        plan = self.plan(target)                       # refuses before anything moves
         t_now = dev.clock.now()
+        try:
+            plan = self.plan(target)                   # refuses before anything moves
+        except PlanRefused as e:
+            rec.write("/log", t_now, {"t": t_now, "level": "error", "text": f"throw {index} refused: {e}"})
+            raise
         rec.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": plan.to_dict()})
         if world is not None:                          # the simulated cell: place the board, load the object
             world.set_target(target.position, target.normal, target.radius, self.rig.target.sticky)

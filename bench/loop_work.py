@@ -1,0 +1,127 @@
+"""The control loop's own work per cycle (excluding the physics step), recording on vs recording off.
+
+Lock-step simulated cell (built-in rig). Recording on: `Session(rig, profile=True).throw(...)`, the normal
+session, whose Loop writes joint states to the MCAP recorder (writer thread running). Recording off: a `Loop`
+built here on the *same* session's devices with `record` a no-op, executing the same steps as `Session.throw`
+(plan from the current joint state, place the board, close the gripper, run the throw with `profile=True`,
+hold until landing) but recording nothing. The two kinds alternate throw by throw over a fixed target list;
+before every throw the arm is moved home (`arm.move_to`, not timed), so both kinds run the same trajectories.
+
+`LoopResult.work_s` is each cycle's wall time from the end of `clock.wait_until` (where lock-step physics runs)
+to the end of the cycle: read state, sample, servo, release check, record calls and `on_cycle`. Only the throw
+itself is profiled (not the hold-until-landing that follows it).
+
+    /work/venv/bin/python bench/loop_work.py [--quick]
+"""
+from __future__ import annotations
+
+import gc
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as C  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+TARGET_P99_US = 100.0
+FLIGHT_TIMEOUT_S = 3.0
+AFTER_LANDING_S = 0.1
+
+
+def throw_unrecorded(session, loop, target, sticky: bool):
+    """What Session.throw does, with every record call a no-op; returns the throw's LoopResult."""
+    dev, world = session.devices, session.devices.world
+    plan = session.planner.plan(target, dev.arm.state().q)
+    world.set_target(target.position, target.normal, target.radius, sticky)
+    if not dev.gripper.state().holding:
+        dev.gripper.close()
+
+    def observe(_t: float) -> None:                  # same device reads as the session's observer
+        if world.holding:
+            return
+        world.projectile_pose()
+
+    traj = plan.trajectory
+    res = loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe, profile=True)
+    q_end = list(traj.sample(traj.duration)[0])
+    zero = [0.0] * len(q_end)
+
+    def landed(_s) -> bool:
+        if world.landing is not None:
+            return dev.clock.now() >= world.landing.t + AFTER_LANDING_S
+        return world.released_t is not None and dev.clock.now() > world.released_t + FLIGHT_TIMEOUT_S
+
+    if not landed(None):
+        loop.run(lambda _t: (q_end, zero, zero), FLIGHT_TIMEOUT_S + 1.0, until=landed, on_cycle=observe)
+    return res, world.landing
+
+
+def main() -> int:
+    a = C.parser(__doc__.splitlines()[0]).parse_args()
+    C.claim_stdout()
+    from throwctl.control.loop import Loop
+    from throwctl.plan.throw import PlanRefused
+    from throwctl.rig import Rig
+    from throwctl.session import Session, target_from
+
+    n = 3 if a.quick else 16
+    rig = Rig()
+    on_work, off_work, refused = [], [], []
+    on_cycles = off_cycles = 0
+    off_landed = 0
+    with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
+        session = Session(rig, out_dir=tmp, verb="bench", profile=True)
+        try:
+            dev = session.devices
+            quiet = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None, realtime=False)
+            home = list(rig.arm.home_q_rad)
+            gc.collect()
+            for i, (p, nrm, sticky) in enumerate(C.throw_targets(n)):
+                tg = target_from(rig, p, nrm)
+                # recording on: the normal session throw
+                session.rig = session.rig.model_copy(
+                    update={"target": session.rig.target.model_copy(update={"sticky": sticky})})
+                dev.arm.move_to(home)
+                try:
+                    r = session.throw(tg)
+                    on_work.append(r.loop.work_s)
+                    on_cycles += r.loop.cycles
+                except PlanRefused as e:
+                    refused.append({"target": p, "recording": True, "reason": str(e)})
+                # recording off: same devices, no-op record
+                dev.arm.move_to(home)
+                try:
+                    res, landing = throw_unrecorded(session, quiet, tg, sticky)
+                    off_work.append(res.work_s)
+                    off_cycles += res.cycles
+                    off_landed += landing is not None
+                except PlanRefused as e:
+                    refused.append({"target": p, "recording": False, "reason": str(e)})
+                C.log(f"throw {i}: target {p} on p99 {np.percentile(on_work[-1], 99) * 1e6:.1f} us, "
+                      f"off p99 {np.percentile(off_work[-1], 99) * 1e6:.1f} us")
+            hits = sum(t.hit for t in session.throws)
+        finally:
+            stats = session.close()
+    on = np.concatenate(on_work) if on_work else np.zeros(0)
+    off = np.concatenate(off_work) if off_work else np.zeros(0)
+    s_on, s_off = C.pct(on, 1e6, 2), C.pct(off, 1e6, 2)
+    ratio = round(s_on["p99"] / s_off["p99"], 3) if on.size and off.size else None
+    C.emit(C.result(
+        "loop_work", a.quick,
+        throws_per_mode=n, cycles={"recording_on": int(on.size), "recording_off": int(off.size)},
+        p50_us=s_on.get("p50"), p99_us=s_on.get("p99"), max_us=s_on.get("max"),
+        recording_on_us=s_on, recording_off_us=s_off, p99_ratio_on_over_off=ratio,
+        p999_us={"recording_on": round(float(np.percentile(on, 99.9)) * 1e6, 2) if on.size else None,
+                 "recording_off": round(float(np.percentile(off, 99.9)) * 1e6, 2) if off.size else None},
+        over_100us={"recording_on": int((on > 100e-6).sum()), "recording_off": int((off > 100e-6).sum())},
+        target_p99_us=TARGET_P99_US, meets_target=bool(on.size) and s_on["p99"] <= TARGET_P99_US,
+        hits_recorded=f"{hits}/{len(session.throws)}", landed_unrecorded=f"{off_landed}/{len(off_work)}",
+        recorder={"messages": stats.total, "dropped": stats.dropped_total},
+        refused=refused, clock="lock-step sim (physics excluded from work_s)"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

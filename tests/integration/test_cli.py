@@ -1,0 +1,90 @@
+"""The CLI contract, through the installed console script: one JSON object with --json, one clear line on
+errors, non-zero exit codes, and a session file for every verb that simulates."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from throwctl.record.reader import open_session
+from throwctl.rig import load_rig
+
+EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executable, "-m", "throwctl"]
+
+
+def run(*args, cwd=None):
+    return subprocess.run(EXE + list(args), capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+@pytest.mark.timeout(120)
+def test_throw_json(tmp_path):
+    p = run("throw", "--target", "1.8", "-0.4", "0", "--json", "--seed", "3", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)  # exactly one JSON object: anything else on stdout fails here
+    for key in ("target", "landing", "error_m", "hit", "release", "session"):
+        assert key in out
+    for key in ("planned_t", "commanded_t", "actual_t", "q", "qd", "velocity"):
+        assert key in out["release"]
+    assert out["hit"] and out["error_m"] < 0.04
+    assert Path(out["session"]).parent == tmp_path
+    log = open_session(out["session"])
+    assert log.summary["/throw/result"] == 1
+    assert log.messages("/throw/result")[0]["result"]["landing"] == out["landing"]
+
+
+@pytest.mark.timeout(120)
+def test_demo_prints_a_summary_and_the_session(tmp_path):
+    p = run("demo", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == ""                          # human text goes to stderr
+    assert "mean error" in p.stderr and "session:" in p.stderr
+    sessions = list(tmp_path.glob("*-demo.mcap"))
+    assert len(sessions) == 1 and open_session(sessions[0]).summary["/throw/result"] == 4
+
+
+@pytest.mark.parametrize("target,why", [(("10", "0", "0"), "out of reach"),
+                                        (("1.5", "0", "-0.5"), "below the floor"),
+                                        (("0.05", "0", "0.2"), "hit the robot itself")])
+def test_refused_targets_exit_nonzero_with_one_line(tmp_path, target, why):
+    p = run("throw", "--target", *target, "--json", "--out", str(tmp_path))
+    assert p.returncode != 0 and p.stdout == ""
+    assert len(p.stderr.strip().splitlines()) == 1 and why in p.stderr
+    # the session records the refusal, and that nothing moved
+    (session,) = tmp_path.glob("*.mcap")
+    log = open_session(session)
+    assert log.summary.get("/arm/joint_state/commanded", 0) == 0
+    assert why in log.messages("/log")[0]["text"]
+
+
+def test_plan_json_has_no_motion(tmp_path):
+    p = run("plan", "--target", "1.7", "0", "0.75", "--normal", "-1", "0", "0", "--json", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    plan = json.loads(p.stdout)
+    assert plan["envelope"]["ok"] and plan["t_release_command"] < plan["t_release_measured"]
+    assert not list(tmp_path.rglob("*.mcap"))
+
+
+def test_rig_show_is_a_valid_rig(tmp_path):
+    p = run("rig", "show")
+    assert p.returncode == 0
+    f = tmp_path / "cell.toml"
+    f.write_text(p.stdout)
+    assert load_rig(f) == load_rig()
+
+
+def test_malformed_rig_names_the_key(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text('[arm]\ntype = "ur5e.real"\n[projectile]\nmass = 1\n')
+    p = run("throw", "--target", "1.7", "0", "0", "--rig", str(f), "--out", str(tmp_path))
+    assert p.returncode != 0
+    assert "arm.type: must be one of 'ur5e.sim'" in p.stderr and "projectile.mass: unknown key" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_every_verb_has_help_with_an_example():
+    for verb in ("demo", "throw", "plan", "rig"):
+        p = run(verb, "--help")
+        assert p.returncode == 0 and "example: throwctl" in p.stdout

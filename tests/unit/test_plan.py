@@ -1,0 +1,101 @@
+"""The throw planner: what it produces, and what it refuses before anything moves."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from throwctl.plan.flight import fly
+from throwctl.plan.throw import PlanRefused
+from throwctl.rig import load_rig
+from throwctl.session import Planner, target_from
+
+RIG = load_rig()
+HOME = np.array(RIG.arm.home_q_rad)
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner(RIG)
+
+
+@pytest.mark.parametrize("pos,normal", [((1.2, 0.0, 0.0), None), ((2.2, -0.6, 0.0), None),
+                                        ((1.7, 0.0, 0.75), (-1.0, 0.0, 0.0))])
+def test_plan_reaches_release_state_with_velocity(planner, pos, normal):
+    plan = planner.plan(target_from(RIG, pos, normal), HOME)
+    r = plan.release
+    q, qd, qdd = plan.trajectory.sample(plan.t_release)
+    assert np.allclose(q, r.q, atol=1e-9) and np.allclose(qd, r.qd, atol=1e-9)
+    assert np.allclose(qdd, r.qdd, atol=1e-6)
+    # the arm's TCP then moves with the planned release velocity at the planned release point
+    assert np.allclose(planner.arm.fk(r.q)[:3, 3], r.position, atol=1e-6)
+    assert np.allclose(planner.arm.tcp_velocity(r.q, r.qd), r.velocity, atol=1e-9)
+    # and that ballistic state lands on the target
+    f = fly(r.position, r.velocity, planner.projectile, plan.target.plane)
+    assert np.linalg.norm(f.landing - plan.target.position) < 1e-3
+    # starts at rest where the arm is, ends at rest
+    q0, qd0, _ = plan.trajectory.sample(0.0)
+    assert np.allclose(q0, HOME) and np.allclose(qd0, 0)
+    assert np.allclose(plan.trajectory.sample(plan.trajectory.duration)[1], 0, atol=1e-9)
+
+
+def test_release_command_time_is_planned_release_minus_delay_on_the_cycle_grid(planner):
+    plan = planner.plan(target_from(RIG, (1.7, 0.3, 0.0)), HOME)
+    assert plan.t_release_measured == pytest.approx(plan.t_release + RIG.calibration.tracking_lag_s)
+    assert plan.t_release_command == pytest.approx(plan.t_release_measured - RIG.calibration.release_delay_s)
+    cycles = plan.t_release_command / RIG.arm.period_s
+    assert abs(cycles - round(cycles)) < 1e-6
+
+
+def test_whole_trajectory_within_joint_and_speed_limits(planner):
+    plan = planner.plan(target_from(RIG, (2.2, 0.6, 0.0)), HOME)
+    ts = np.arange(0, plan.trajectory.duration, 0.001)
+    q, qd = plan.trajectory.sample_many(ts)
+    assert np.all(np.abs(qd) <= planner.settings.motion.velocity + 1e-9)
+    assert np.all(q >= planner.arm.lower) and np.all(q <= planner.arm.upper)
+    pts = planner.arm.frames_batch(q)
+    assert pts[:, 2:, 2].min() >= RIG.workspace.min_clearance_m
+
+
+def test_release_is_chosen_for_low_timing_sensitivity(planner):
+    plan = planner.plan(target_from(RIG, (2.0, 0.0, 0.0)), HOME)
+    assert 0 < plan.release.timing_sensitivity_mm_per_ms < 6.0
+    assert 0 < plan.release.accel_match <= 1.0
+
+
+@pytest.mark.parametrize("pos,why", [
+    ((10.0, 0.0, 0.0), "out of reach"),
+    ((1.5, 0.0, -0.5), "below the floor"),
+    ((0.05, 0.0, 0.3), "hit the robot itself"),
+    ((-0.1, 0.05, 0.0), "hit the robot itself"),
+])
+def test_unreachable_or_unsafe_targets_are_refused(planner, pos, why):
+    with pytest.raises(PlanRefused, match=why):
+        planner.plan(target_from(RIG, pos), HOME)
+
+
+def test_envelope_refuses_a_plan_that_would_dip_too_low():
+    low_floor = RIG.model_copy(update={"workspace": RIG.workspace.model_copy(update={"min_clearance_m": 0.6})})
+    with pytest.raises(PlanRefused, match="unsafe: the arm would come within"):
+        Planner(low_floor).plan(target_from(low_floor, (1.7, 0.0, 0.0)), HOME)
+
+
+def test_envelope_refuses_a_plan_beyond_the_fence():
+    tight = RIG.model_copy(update={"workspace": RIG.workspace.model_copy(update={"fence_radius_m": 0.7})})
+    with pytest.raises(PlanRefused, match="fence radius"):
+        Planner(tight).plan(target_from(tight, (1.7, 0.0, 0.0)), HOME)
+
+
+def test_slower_joints_refuse_far_targets():
+    slow = RIG.model_copy(update={"arm": RIG.arm.model_copy(update={"speed_fraction": 0.4})})
+    with pytest.raises(PlanRefused, match="of what the joints may give"):
+        Planner(slow).plan(target_from(slow, (2.2, 0.0, 0.0)), HOME)
+
+
+def test_plan_dict_is_json_ready(planner):
+    import json
+    d = planner.plan(target_from(RIG, (1.5, 0.2, 0.0)), HOME).to_dict()
+    back = json.loads(json.dumps(d))
+    assert back["t_release_command"] < back["t_release_measured"]
+    assert [s["name"] for s in back["segments"]] == ["approach", "swing", "brake"]
+    assert math.isfinite(back["release"]["speed"])

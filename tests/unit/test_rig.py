@@ -1,0 +1,44 @@
+"""Rig files: the built-in rig round-trips, and bad input names the key and what is allowed."""
+import pytest
+
+from throwctl.rig import Rig, RigError, load_rig, parse_rig
+
+
+def test_builtin_rig_round_trips_through_toml(tmp_path):
+    p = tmp_path / "rig.toml"
+    p.write_text(Rig().to_toml())
+    assert load_rig(p) == Rig()
+    assert load_rig(None) == Rig()
+
+
+def test_required_keys_are_accepted():
+    rig = parse_rig({"sim": {"seed": 3, "release_delay_s": 0.05, "release_jitter_s": 0.001},
+                     "target": {"position_m": [1.5, 0.2, 0.0], "normal": [0, 0, 2], "radius_m": 0.1},
+                     "projectile": {"mass_kg": 0.1, "radius_m": 0.04},
+                     "calibration": {"release_delay_s": 0.045}})
+    assert rig.sim.release_delay_s == 0.05 and rig.calibration.release_delay_s == 0.045
+    assert rig.target.normal == (0.0, 0.0, 1.0)
+
+
+@pytest.mark.parametrize("data,expected", [
+    ({"arm": {"type": "ur5e.realtime"}}, "arm.type: must be one of 'ur5e.sim'"),
+    ({"target": {"radius": 0.1}}, "target.radius: unknown key"),
+    ({"sim": {"release_delay_s": -1}}, "sim.release_delay_s: Input should be greater than or equal to 0"),
+    ({"target": {"normal": [0, 0, 0]}}, "target.normal: Value error, normal must be a non-zero vector"),
+    ({"projectile": {"mass_kg": "heavy"}}, "projectile.mass_kg: Input should be a valid number"),
+    ({"sim": None}, "a simulated arm needs a [sim] section"),
+    ({"colour": "red"}, "colour: unknown key"),
+])
+def test_bad_values_name_the_key(data, expected):
+    with pytest.raises(RigError) as e:
+        parse_rig(data, "my.toml")
+    assert expected in str(e.value) and str(e.value).startswith("my.toml:")
+
+
+def test_unreadable_files(tmp_path):
+    with pytest.raises(RigError, match="no such rig file"):
+        load_rig(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[arm\ntype=1")
+    with pytest.raises(RigError, match="not valid TOML"):
+        load_rig(bad)

@@ -1,0 +1,5 @@
+import sys
+
+from throwctl.cli import main
+
+sys.exit(main())
