@@ -14,7 +14,6 @@ import platform
 import random
 import subprocess
 import sys
-import time
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -138,6 +137,41 @@ def throw_targets(n: int) -> list:
     return [ts[i % len(ts)] for i in range(n)]
 
 
+# --------------------------------------------------------------------------------------------- unrecorded throw
+def throw_unrecorded(session, loop, target, sticky: bool):
+    """What `Session.throw` does (plan from the current state, place the board, close the gripper, run the throw,
+    hold until landing), on the session's devices but through `loop`, recording nothing.
+
+    Returns the throw's LoopResult (profiled) and the landing (or None)."""
+    from throwctl import session as S
+    flight_timeout = getattr(S, "FLIGHT_TIMEOUT_S", 3.0)
+    after_landing = getattr(S, "AFTER_LANDING_S", 0.1)
+    dev, world = session.devices, session.devices.world
+    plan = session.planner.plan(target, dev.arm.state().q)
+    world.set_target(target.position, target.normal, target.radius, sticky)
+    if not dev.gripper.state().holding:
+        dev.gripper.close()
+
+    def observe(_t: float) -> None:                  # same device reads as the session's observer
+        if world.holding:
+            return
+        world.projectile_pose()
+
+    traj = plan.trajectory
+    res = loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe, profile=True)
+    q_end = list(traj.sample(traj.duration)[0])
+    zero = [0.0] * len(q_end)
+
+    def landed(_s) -> bool:
+        if world.landing is not None:
+            return dev.clock.now() >= world.landing.t + after_landing
+        return world.released_t is not None and dev.clock.now() > world.released_t + flight_timeout
+
+    if not landed(None):
+        loop.run(lambda _t: (q_end, zero, zero), flight_timeout + 1.0, until=landed, on_cycle=observe)
+    return res, world.landing
+
+
 # --------------------------------------------------------------------------------------------- stats
 def pct(values, scale: float = 1.0, digits: int = 4) -> dict:
     """p50/p90/p99/max/mean/min of `values` times `scale`."""
@@ -149,11 +183,3 @@ def pct(values, scale: float = 1.0, digits: int = 4) -> dict:
             "p99": round(float(p99), digits), "max": round(float(a.max()), digits),
             "mean": round(float(a.mean()), digits), "min": round(float(a.min()), digits)}
 
-
-class Stopwatch:
-    def __init__(self):
-        self.t0 = time.perf_counter()
-
-    @property
-    def s(self) -> float:
-        return time.perf_counter() - self.t0

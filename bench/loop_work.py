@@ -26,36 +26,6 @@ import _common as C  # noqa: E402
 import numpy as np  # noqa: E402
 
 TARGET_P99_US = 100.0
-FLIGHT_TIMEOUT_S = 3.0
-AFTER_LANDING_S = 0.1
-
-
-def throw_unrecorded(session, loop, target, sticky: bool):
-    """What Session.throw does, with every record call a no-op; returns the throw's LoopResult."""
-    dev, world = session.devices, session.devices.world
-    plan = session.planner.plan(target, dev.arm.state().q)
-    world.set_target(target.position, target.normal, target.radius, sticky)
-    if not dev.gripper.state().holding:
-        dev.gripper.close()
-
-    def observe(_t: float) -> None:                  # same device reads as the session's observer
-        if world.holding:
-            return
-        world.projectile_pose()
-
-    traj = plan.trajectory
-    res = loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe, profile=True)
-    q_end = list(traj.sample(traj.duration)[0])
-    zero = [0.0] * len(q_end)
-
-    def landed(_s) -> bool:
-        if world.landing is not None:
-            return dev.clock.now() >= world.landing.t + AFTER_LANDING_S
-        return world.released_t is not None and dev.clock.now() > world.released_t + FLIGHT_TIMEOUT_S
-
-    if not landed(None):
-        loop.run(lambda _t: (q_end, zero, zero), FLIGHT_TIMEOUT_S + 1.0, until=landed, on_cycle=observe)
-    return res, world.landing
 
 
 def main() -> int:
@@ -93,7 +63,7 @@ def main() -> int:
                 # recording off: same devices, no-op record
                 dev.arm.move_to(home)
                 try:
-                    res, landing = throw_unrecorded(session, quiet, tg, sticky)
+                    res, landing = C.throw_unrecorded(session, quiet, tg, sticky)
                     off_work.append(res.work_s)
                     off_cycles += res.cycles
                     off_landed += landing is not None

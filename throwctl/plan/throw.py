@@ -106,6 +106,13 @@ class ThrowPlan:
         }
 
 
+def weighted_min_norm_map(J: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """M with x = M b minimising |x / scale| subject to J x = b (J of full row rank): joints share the demand
+    in proportion to their limits. Jᵀ(JJᵀ)⁻¹ of the scaled Jacobian; a 3×3 inverse is cheaper than an SVD."""
+    Js = J * scale
+    return scale[:, None] * (Js.T @ np.linalg.inv(Js @ Js.T))
+
+
 def _rot_z(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -163,7 +170,7 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
             continue
         q, p = pose
         J = arm.jacobian(q)[:3]
-        vmap = vmax[:, None] * np.linalg.pinv(J * vmax)
+        vmap = weighted_min_norm_map(J, vmax)
         dxy = aim[:2] - p[:2]
         dist = float(np.linalg.norm(dxy))
         if dist < 1e-6:
@@ -181,7 +188,7 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
     return out
 
 
-CANDIDATES_SOLVED = 6     # how many of the best-ranked releases get the full drag solve
+CANDIDATES_SOLVED = 4     # how many of the best-ranked releases get the full drag solve
 SPEED_MARGIN = 0.9        # releases below this share of the joint speed limit count as comfortable
 TIMING_PROBE_S = 0.002    # release-time error used to measure a release's sensitivity
 
@@ -201,18 +208,16 @@ def _release_state(arm: SerialArm, c: _Candidate, rv: ReleaseVelocity, vmax, ama
                    projectile: Projectile) -> _Option:
     """Joint velocity for the release velocity, and the joint acceleration that gives the TCP the projectile's
     own acceleration (−g) as far as the limits allow; then how far the landing moves when the object leaves
-    `TIMING_PROBE_S` early or late from that TCP motion (central difference of two flights)."""
+    `TIMING_PROBE_S` late from that TCP motion."""
     qd = c.map @ rv.velocity
     gravity = np.array([0.0, 0.0, -G])
     need = gravity - arm.jdot_qd(c.q, qd)[:3]
-    qdd_full = amax * (np.linalg.pinv(c.J * amax) @ need)
+    qdd_full = weighted_min_norm_map(c.J, amax) @ need
     share = min(1.0, 0.9 / max(float(np.max(np.abs(qdd_full) / amax)), 1e-9))
     a_tcp = gravity - (1.0 - share) * need
-    ends = []
-    for dt in (-TIMING_PROBE_S, TIMING_PROBE_S):
-        f = fly(c.p + rv.velocity * dt + 0.5 * a_tcp * dt * dt, rv.velocity + a_tcp * dt, projectile, target.plane)
-        ends.append(None if f is None else f.landing)
-    sensitivity = math.inf if any(e is None for e in ends) else float(np.linalg.norm(ends[1] - ends[0])) / (2 * TIMING_PROBE_S)
+    dt = TIMING_PROBE_S
+    late = fly(c.p + rv.velocity * dt + 0.5 * a_tcp * dt * dt, rv.velocity + a_tcp * dt, projectile, target.plane)
+    sensitivity = math.inf if late is None else float(np.linalg.norm(late.landing - rv.flight.landing)) / dt
     return _Option(c, rv, qd, qdd_full * share, float(np.max(np.abs(qd) / vmax)), share, sensitivity)
 
 

@@ -58,6 +58,32 @@ def brake(q0, qd0, qdd0, limits: MotionLimits) -> ruckig.Trajectory:
     return _solve(inp, "to brake")
 
 
+class _Polynomials:
+    """One Ruckig trajectory's jerk profiles as arrays, evaluated for many times at once."""
+
+    def __init__(self, traj: ruckig.Trajectory):
+        profs = traj.profiles[0]
+        self.traj = traj
+        # Pre-braking phases (an initial state beyond the limits) are rare: then sample Ruckig itself.
+        self.exact = any(p.brake.duration > 0 or p.accel.duration > 0 for p in profs)
+        self.edges = np.cumsum(np.array([[0.0, *p.t] for p in profs]), axis=1)   # (dof, 8) phase starts
+        self.p = np.array([p.p for p in profs])
+        self.v = np.array([p.v for p in profs])
+        self.a = np.array([p.a for p in profs])
+        self.j = np.array([[*p.j, 0.0] for p in profs])   # after its last phase a joint keeps its final state
+        self.dof = np.arange(len(profs))
+
+    def __call__(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.exact:
+            q, qd, _ = zip(*(self.traj.at_time(float(t)) for t in ts))
+            return np.array(q), np.array(qd)
+        k = np.clip((ts[:, None, None] >= self.edges[None]).sum(axis=2) - 1, 0, 7)   # (n, dof) phase
+        d = self.dof
+        dt = ts[:, None] - self.edges[d, k]
+        v0, a0, j = self.v[d, k], self.a[d, k], self.j[d, k]
+        return self.p[d, k] + dt * (v0 + dt * (a0 / 2 + dt * j / 6)), v0 + dt * (a0 + dt * j / 2)
+
+
 class JointTrajectory:
     """Segments back to back; `hold_s` of standing still at the first segment's start comes first."""
 
@@ -71,6 +97,7 @@ class JointTrajectory:
         self.starts = starts[:-1]
         self.duration = starts[-1]
         self._q_first = np.array(self._trajs[0].at_time(0.0)[0])
+        self._polys = [_Polynomials(t) for t in self._trajs]
 
     def start_of(self, name: str) -> float:
         return self.starts[self.names.index(name)]
@@ -90,8 +117,18 @@ class JointTrajectory:
         raise AssertionError("unreachable")
 
     def sample_many(self, ts) -> tuple[np.ndarray, np.ndarray]:
-        q, qd = zip(*((s[0], s[1]) for s in map(self.sample, ts)))
-        return np.array(q), np.array(qd)
+        """(q, qd) at many times at once, evaluating Ruckig's jerk profiles as polynomials (vectorised)."""
+        ts = np.clip(np.asarray(ts, float), 0.0, self.duration)
+        n = len(self._q_first)
+        q = np.empty((len(ts), n))
+        qd = np.zeros((len(ts), n))
+        q[:] = self._q_first
+        bounds = self.starts + [self.duration]
+        for i, poly in enumerate(self._polys):
+            sel = (ts >= bounds[i]) & ((ts < bounds[i + 1]) | (i == len(self._polys) - 1))
+            if sel.any():
+                q[sel], qd[sel] = poly(ts[sel] - bounds[i])
+        return q, qd
 
     def position_range(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact per-joint extrema over the whole trajectory (Ruckig's analytic extrema)."""

@@ -1,0 +1,139 @@
+"""The wall-clock-paced loop: period error of a 500 Hz loop on the paced simulated cell.
+
+A rig with `sim.paced = true` (each `clock.wait_until` steps the physics, then sleeps/spins to the wall clock).
+The arm tracks a slow smooth trajectory (each joint 0.1 rad out and back, 1-cos profile, 4 s period) from home
+for 20 s (`--quick`: 3 s) in one `Loop.run(realtime=True)`. Two runs, each on freshly opened devices (the paced
+clock anchors its wall-clock grid at its first wait):
+
+* recording on: the session's own Loop (`Session(rig).loop`, joint states to the MCAP recorder);
+* recording off: a Loop on freshly opened devices with a no-op `record`.
+
+Every cycle an `on_cycle` callback stamps `time.perf_counter()`; the cycle's error is that stamp minus its
+ideal instant on the grid (grid start + k * period; the grid start is the clock's own wall anchor, else the
+first stamp). The stamp is taken after the cycle's work, so the error is "deadline overshoot + loop work";
+the loop's own lateness at cycle start (`LoopResult.max_late_s`, `missed_deadlines`) is reported too.
+Also reported: the spacing of consecutive stamps minus the period (jitter). Missed cycles: error > one period.
+
+    /work/venv/bin/python bench/paced_loop.py [--quick]
+"""
+from __future__ import annotations
+
+import gc
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as C  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+TARGET_P99_MS = 0.25
+AMPLITUDE_RAD = 0.1
+CYCLE_S = 4.0
+
+
+def slow_sampler(home):
+    home = np.asarray(home, float)
+    w = 2 * math.pi / CYCLE_S
+    amp = AMPLITUDE_RAD * np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+
+    def sample(t: float):
+        c, s = math.cos(w * t), math.sin(w * t)
+        q = home + 0.5 * amp * (1 - c)
+        qd = 0.5 * amp * w * s
+        qdd = 0.5 * amp * w * w * c
+        return q.tolist(), qd.tolist(), qdd.tolist()
+    return sample
+
+
+def run(loop, clock, sample, duration: float) -> dict:
+    from throwctl.control.loop import DeadlineMissed
+    stamps = np.zeros(int(math.ceil(duration / loop.period - 1e-9)) + 1)
+    n = [0]
+    wall = time.perf_counter
+
+    def stamp(_t: float) -> None:
+        stamps[n[0]] = wall()
+        n[0] += 1
+
+    gc.collect()
+    error = None
+    res = None
+    try:
+        res = loop.run(sample, duration, on_cycle=stamp)
+    except DeadlineMissed as e:
+        error = str(e)
+    s = stamps[:n[0]]
+    period = loop.period
+    anchor = getattr(clock, "_wall0", None)
+    anchor_src = "clock"
+    if anchor is None or not s.size or abs(anchor - s[0]) > 0.05:
+        anchor, anchor_src = (s[0] if s.size else 0.0), "first_stamp"
+    err = s - (anchor + np.arange(s.size) * period)
+    jitter = np.abs(np.diff(s) - period)
+    a = np.abs(err)
+    return {
+        "cycles": int(s.size),
+        "error_ms": C.pct(a, 1e3, 4),
+        "signed_error_min_ms": round(float(err.min()) * 1e3, 4) if s.size else None,
+        "jitter_ms": C.pct(jitter, 1e3, 4),
+        "missed_cycles": int((err > period).sum()),
+        "over_0p25ms": int((a > 0.25e-3).sum()),
+        "loop_missed_deadlines": None if res is None else res.missed_deadlines,
+        "loop_max_late_ms": None if res is None else round(res.max_late_s * 1e3, 4),
+        "deadline_missed_error": error,
+        "wall_s": round(float(s[-1] - s[0]), 3) if s.size > 1 else 0.0,
+        "grid_anchor": anchor_src,
+    }
+
+
+def main() -> int:
+    a = C.parser(__doc__.splitlines()[0]).parse_args()
+    C.claim_stdout()
+    from drivers.registry import open_devices
+    from throwctl.control.loop import Loop
+    from throwctl.rig import Rig
+    from throwctl.session import Session
+
+    duration = 3.0 if a.quick else 20.0
+    base = Rig()
+    rig = base.model_copy(update={"sim": base.sim.model_copy(update={"paced": True})})
+    sample = slow_sampler(rig.arm.home_q_rad)
+    period = rig.arm.period_s
+
+    with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
+        session = Session(rig, out_dir=tmp, verb="bench")
+        try:
+            assert session.loop.realtime, "paced rig should give a realtime loop"
+            C.log(f"paced_loop: recording on, {duration} s at {1 / period:.0f} Hz")
+            on = run(session.loop, session.devices.clock, sample, duration)
+        finally:
+            stats = session.close()
+    on["recorder"] = {"messages": stats.total, "dropped": stats.dropped_total}
+
+    dev = open_devices(rig.model_dump())
+    try:
+        loop = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None, realtime=True)
+        C.log(f"paced_loop: recording off, {duration} s")
+        off = run(loop, dev.clock, sample, duration)
+    finally:
+        dev.arm.stop()
+        dev.close()
+
+    e = on["error_ms"]
+    C.emit(C.result(
+        "paced_loop", a.quick,
+        duration_s=duration, rate_hz=round(1 / period), cycles=on["cycles"],
+        p50_ms=e["p50"], p99_ms=e["p99"], max_ms=e["max"], missed_cycles=on["missed_cycles"],
+        recording_on=on, recording_off=off,
+        gil_switch_interval_s=sys.getswitchinterval(),
+        target_p99_ms=TARGET_P99_MS, meets_target=e["p99"] <= TARGET_P99_MS and on["deadline_missed_error"] is None,
+        trajectory=f"each joint {AMPLITUDE_RAD} rad out and back from home, 1-cos, {CYCLE_S} s period"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,304 @@
+"""throwctl.control.loop.Loop on the real simulated cell (MuJoCo, lock-step): cadence, release timing, stops."""
+import math
+
+import numpy as np
+import pytest
+
+from drivers.base import SetpointRejected
+from throwctl.control.loop import DeadlineMissed, Loop
+
+MEASURED, COMMANDED, GRIPPER = "/arm/joint_state/measured", "/arm/joint_state/commanded", "/gripper/command"
+AMPLITUDE = np.array([0.2, 0.15, 0.2, 0.25, 0.25, 0.3])   # rad
+OMEGA = 2 * math.pi * 1.0                                  # rad/s: peak joint speed ≈ 1.9 rad/s < π
+
+
+def swing(q0):
+    """Smooth motion from rest at q0: q0 + A(1 − cos ωt); joint speeds peak a quarter period in."""
+    q0 = np.asarray(q0, float)
+
+    def sample(t):
+        c, s = math.cos(OMEGA * t), math.sin(OMEGA * t)
+        return (q0 + AMPLITUDE * (1 - c)).tolist(), (AMPLITUDE * OMEGA * s).tolist(), \
+            (AMPLITUDE * OMEGA ** 2 * c).tolist()
+
+    return sample
+
+
+def recorder():
+    records = []
+    return records, lambda topic, t, msg: records.append((topic, t, msg))
+
+
+def stamps(records, topic):
+    return [t for name, t, _ in records if name == topic]
+
+
+def spy_setpoints(monkeypatch, world):
+    """Every setpoint that reaches the world, with the device time it arrived (the world itself still runs)."""
+    pushed = []
+    original = world.push_setpoint
+
+    def push(q, qd, qdd):
+        pushed.append((world.time, np.array(q, float)))
+        original(q, qd, qdd)
+
+    monkeypatch.setattr(world, "push_setpoint", push)
+    return pushed
+
+
+def hold_and_check_at_rest(dev, q_stop, settle_s=0.5):
+    """Step the clock with nobody commanding; the joints must come to rest near where the stop caught them."""
+    world = dev.world
+    assert len(world._ref) == 0, "pending setpoints survived the stop"
+    dev.clock.wait_until(world.time + settle_s)
+    _, q1, qd1 = world.arm_state()
+    dev.clock.wait_until(world.time + 0.1)
+    _, q2, qd2 = world.arm_state()
+    assert np.abs(qd1).max() < 1e-3 and np.abs(qd2).max() < 1e-3, qd2
+    # (the joints are still creeping onto the hold point by a few µrad; an arm still following its
+    # setpoints would have moved tens of mrad in these 0.1 s)
+    assert np.abs(q2 - q1).max() < 1e-4, "the arm kept moving after the stop"
+    # A stopped arm ends within its braking distance of where it was (≤ |qd|²/20 ≈ 0.2 rad at 2 rad/s),
+    # not wherever the trajectory, or the extrapolation of its last setpoint, would have taken it.
+    assert np.abs(q2 - q_stop).max() < 0.25
+
+
+class LateWall:
+    """A fake wall clock that tracks device time plus an injected lateness per cycle index."""
+
+    def __init__(self, clock, period, late):
+        self.clock, self.period, self.late = clock, period, late
+        self.t0 = clock.now()
+
+    def __call__(self):
+        t = self.clock.now()
+        k = round((t - self.t0) / self.period)
+        return t + self.late(k)
+
+
+class StaleClock:
+    """A device clock whose measurements lag the cycle grid: waiting for t only brings samples up to t − lag."""
+
+    def __init__(self, world, lag):
+        self.world, self.lag = world, lag
+
+    def now(self):
+        return self.world.time
+
+    def wait_until(self, t):
+        self.world.step_until(t - self.lag)
+
+
+# --------------------------------------------------------------------------------------------- cadence
+def test_one_setpoint_per_period_on_the_device_clock(make_cell, monkeypatch):
+    dev = make_cell()
+    dev.clock.wait_until(0.0173)                      # start off the physics-step grid
+    pushed = spy_setpoints(monkeypatch, dev.world)
+    records, record = recorder()
+    period = dev.arm.period_s
+    sample = swing(dev.arm.state().q)
+    res = Loop(dev.arm, dev.gripper, dev.clock, record=record).run(sample, 0.2)
+
+    assert res.cycles == 101 and not res.stopped_early and res.t_open_command is None
+    commanded = stamps(records, COMMANDED)
+    measured = stamps(records, MEASURED)
+    assert len(commanded) == len(measured) == len(pushed) == res.cycles
+    assert commanded[0] == res.t_start == pytest.approx(0.0173, abs=1e-12)
+    np.testing.assert_allclose(np.diff(commanded), period, rtol=0, atol=1e-12)
+    # lock-step: each setpoint is sent at its cycle's instant, stamped with the measurement of that instant
+    np.testing.assert_allclose([t for t, _ in pushed], commanded, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(measured, commanded, rtol=0, atol=1e-9)
+    # and it is the trajectory sampled at that cycle's trajectory time
+    for k in (0, 37, 100):
+        np.testing.assert_allclose(pushed[k][1], sample(k * period)[0], rtol=0, atol=1e-12)
+    assert dev.arm.state().t == pytest.approx(commanded[-1], abs=1e-9), "the loop ran the clock past its last cycle"
+
+
+def test_until_ends_the_run_early_and_counts_cycles(make_cell):
+    dev = make_cell()
+    records, record = recorder()
+    t_start = dev.clock.now()
+    res = Loop(dev.arm, dev.gripper, dev.clock, record=record).run(
+        swing(dev.arm.state().q), 1.0, until=lambda s: s.t >= t_start + 0.05 - 1e-9)
+    assert res.stopped_early and res.cycles == 26
+    assert len(stamps(records, COMMANDED)) == len(stamps(records, MEASURED)) == 26
+
+
+# --------------------------------------------------------------------------------------------- release timing
+@pytest.mark.parametrize("t_open, k_fire", [
+    (0.0, 0),            # on the grid: fires at exactly that cycle
+    (0.02, 10),
+    (0.1, 50),
+    (0.0201, 11),        # between two cycles: the next cycle, never the one before
+    (0.0213, 11),
+    (0.0219999, 11),
+])
+def test_gripper_fires_at_first_cycle_at_or_after_t_open(make_cell, t_open, k_fire):
+    dev = make_cell(release_jitter_s=0.0)
+    dev.clock.wait_until(0.0311)
+    records, record = recorder()
+    period = dev.arm.period_s
+    res = Loop(dev.arm, dev.gripper, dev.clock, record=record).run(swing(dev.arm.state().q), 0.2, t_open=t_open)
+
+    assert res.t_open_command == pytest.approx(res.t_start + k_fire * period, abs=1e-9)
+    assert res.t_open_command >= res.t_start + t_open - 1e-9
+    if k_fire * period == pytest.approx(t_open, abs=1e-12):
+        assert abs(res.t_open_command - (res.t_start + t_open)) <= 1e-9
+    opens = [(i, t, m) for i, (name, t, m) in enumerate(records) if name == GRIPPER]
+    assert len(opens) == 1, "exactly one open command per run"
+    i, t, msg = opens[0]
+    assert msg["command"] == "open" and t == msg["t"] == res.t_open_command
+    assert sum(1 for name, _, _ in records[:i] if name == MEASURED) == k_fire, "opened in the wrong cycle"
+    # the gripper really was told then: the world's release is due one true delay later
+    assert dev.gripper.state().t_command == res.t_open_command
+    assert dev.world.release_at == pytest.approx(res.t_open_command + 0.030, abs=1e-12)
+
+
+def test_gripper_never_fires_when_t_open_is_past_the_run(make_cell):
+    dev = make_cell()
+    records, record = recorder()
+    res = Loop(dev.arm, dev.gripper, dev.clock, record=record).run(swing(dev.arm.state().q), 0.1, t_open=0.103)
+    assert res.t_open_command is None and not stamps(records, GRIPPER)
+    assert dev.world.release_at is None and dev.world.holding
+
+
+def test_release_follows_the_measured_timestamp_not_the_cycle_grid(make_cell):
+    """Samples that arrive 1.4 ms behind the grid: t_open = 20 ms on the grid is first *measured* a cycle later."""
+    dev = make_cell(release_jitter_s=0.0)
+    dev.clock.wait_until(0.05)
+    lag = 0.0014
+    records, record = recorder()
+    loop = Loop(dev.arm, dev.gripper, StaleClock(dev.world, lag), record=record)
+    res = loop.run(swing(dev.arm.state().q), 0.1, t_open=0.02)
+    assert res.t_open_command == pytest.approx(res.t_start + 11 * 0.002 - lag, abs=1e-9)
+    assert res.t_open_command >= res.t_start + 0.02
+    opens = [i for i, (name, _, _) in enumerate(records) if name == GRIPPER]
+    assert len(opens) == 1
+    assert sum(1 for name, _, _ in records[:opens[0]] if name == MEASURED) == 11
+
+
+# --------------------------------------------------------------------------------------------- stops
+@pytest.mark.timeout(60)
+def test_ctrl_c_mid_motion_stops_the_arm_and_keeps_the_samples(make_cell, monkeypatch):
+    dev = make_cell()
+    pushed = spy_setpoints(monkeypatch, dev.world)
+    records, record = recorder()
+    period, t_start, k_stop = dev.arm.period_s, dev.clock.now(), 80
+
+    def on_cycle(t):
+        if t >= t_start + k_stop * period - 1e-9:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        Loop(dev.arm, dev.gripper, dev.clock, record=record).run(swing(dev.arm.state().q), 1.0, on_cycle=on_cycle)
+
+    _, q_stop, qd_stop = dev.world.arm_state()
+    assert np.abs(qd_stop).max() > 0.5, "not interrupted mid-motion"
+    n_pushed = len(pushed)
+    assert n_pushed == k_stop + 1
+    hold_and_check_at_rest(dev, q_stop)
+    assert len(pushed) == n_pushed, "setpoints were sent after the interrupt"
+    expected = t_start + period * np.arange(k_stop + 1)
+    np.testing.assert_allclose(stamps(records, MEASURED), expected, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(stamps(records, COMMANDED), expected, rtol=0, atol=1e-9)
+
+
+@pytest.mark.timeout(60)
+def test_sampler_exception_stops_the_arm_and_propagates(make_cell):
+    dev = make_cell()
+    records, record = recorder()
+    smooth = swing(dev.arm.state().q)
+
+    def sample(t):
+        if t >= 0.15 - 1e-9:
+            raise RuntimeError("trajectory sampler broke")
+        return smooth(t)
+
+    with pytest.raises(RuntimeError, match="sampler broke"):
+        Loop(dev.arm, dev.gripper, dev.clock, record=record).run(sample, 1.0)
+    _, q_stop, qd_stop = dev.world.arm_state()
+    assert np.abs(qd_stop).max() > 0.5
+    hold_and_check_at_rest(dev, q_stop)
+    assert len(stamps(records, COMMANDED)) == 75
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("max_streak", [3, 5])
+def test_streak_of_missed_deadlines_raises_and_stops_the_arm(make_cell, monkeypatch, max_streak):
+    dev = make_cell()
+    dev.clock.wait_until(0.01)
+    period = dev.arm.period_s
+    pushed = spy_setpoints(monkeypatch, dev.world)
+    # from cycle 60 on (mid-motion), every wall reading is 3 periods later than the one before
+    wall = LateWall(dev.clock, period, lambda k: 3 * period * max(0, k - 59))
+    records, record = recorder()
+    loop = Loop(dev.arm, dev.gripper, dev.clock, record=record, realtime=True, max_missed_streak=max_streak,
+                wall=wall)
+    with pytest.raises(DeadlineMissed, match=f"missed {max_streak} control periods in a row"):
+        loop.run(swing(dev.arm.state().q), 1.0)
+    # cycles 0..59 on time, 60.. late: the streak completes at cycle 59 + max_streak, before its setpoint
+    assert len(pushed) == len(stamps(records, COMMANDED)) == 59 + max_streak
+    _, q_stop, qd_stop = dev.world.arm_state()
+    assert np.abs(qd_stop).max() > 0.5
+    hold_and_check_at_rest(dev, q_stop)
+
+
+def test_isolated_late_cycles_are_counted_but_do_not_stop(make_cell):
+    dev = make_cell()
+    period = dev.arm.period_s
+    late = {5: 3 * period, 20: 3 * period, 21: 2.5 * period, 40: 3 * period, 41: 3 * period, 42: 1.5 * period,
+            43: 4 * period,             # four in a row: one short of the default streak of 5
+            60: 0.5 * period, 61: 0.9 * period}    # late, but within a period: not a missed deadline
+    wall = LateWall(dev.clock, period, lambda k: late.get(k, 0.0))
+    loop = Loop(dev.arm, dev.gripper, dev.clock, realtime=True, wall=wall)
+    res = loop.run(swing(dev.arm.state().q), 0.2)
+    assert res.cycles == 101 and not res.stopped_early
+    assert res.missed_deadlines == 7
+    assert res.max_late_s == pytest.approx(4 * period, abs=1e-9)
+
+
+def test_wall_clock_is_ignored_in_lock_step(make_cell):
+    dev = make_cell()
+    period = dev.arm.period_s
+    wall = LateWall(dev.clock, period, lambda k: 3 * period * k)
+    res = Loop(dev.arm, dev.gripper, dev.clock, wall=wall).run(swing(dev.arm.state().q), 0.1)
+    assert res.cycles == 51 and res.missed_deadlines == 0
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("bad, why", [("position", "joint 3 position"), ("velocity", "joint 1 speed")])
+def test_setpoint_outside_limits_is_refused_before_the_world_and_stops_the_arm(make_cell, monkeypatch, bad, why):
+    dev = make_cell()
+    world, arm = dev.world, dev.arm
+    pushed = spy_setpoints(monkeypatch, world)
+    smooth = swing(arm.state().q)
+    k_bad = 40
+
+    def sample(t):
+        q, qd, qdd = smooth(t)
+        if t >= k_bad * arm.period_s - 1e-9:
+            if bad == "position":
+                q[2] = 3.3                   # elbow limit is ±π
+            else:
+                qd[0] = 4.0                  # speed limit is π rad/s
+        return q, qd, qdd
+
+    buffer_at_stop = []
+    stop = arm.stop
+
+    def spy_stop():
+        buffer_at_stop.append([entry[1].copy() for entry in world._ref])
+        stop()
+
+    monkeypatch.setattr(arm, "stop", spy_stop)
+    with pytest.raises(SetpointRejected, match=why):
+        Loop(arm, dev.gripper, dev.clock).run(sample, 1.0)
+
+    assert len(buffer_at_stop) == 1, "the loop did not stop the arm exactly once"
+    assert len(pushed) == k_bad
+    assert all(arm.limits.check(q) is None for _, q in pushed)
+    # the world's buffer at the moment of the stop ends with the last *accepted* setpoint
+    np.testing.assert_array_equal(buffer_at_stop[0][-1], pushed[-1][1])
+    _, q_stop, _ = world.arm_state()
+    hold_and_check_at_rest(dev, q_stop)
+    assert world.arm_state()[1][2] < 3.0
