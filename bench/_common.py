@@ -14,6 +14,7 @@ import platform
 import random
 import subprocess
 import sys
+import time
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -21,11 +22,14 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 _real_stdout = None
+_load0 = None
 
 
 def claim_stdout() -> None:
-    """Redirect fd 1 (and sys.stdout) to stderr; only `emit` writes to the real stdout afterwards."""
-    global _real_stdout
+    """Redirect fd 1 (and sys.stdout) to stderr; only `emit` writes to the real stdout afterwards.
+    Also starts the load meter (see `_load`)."""
+    global _real_stdout, _load0
+    _load0 = _cpu_snapshot()
     if _real_stdout is None:
         sys.stdout.flush()
         _real_stdout = os.fdopen(os.dup(1), "w")
@@ -90,6 +94,30 @@ def _versions() -> dict:
     return out
 
 
+def _cpu_snapshot():
+    """(wall, busy CPU seconds of the whole machine, this process's CPU seconds) now."""
+    try:
+        f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+        busy = (sum(f[:8]) - f[3] - f[4]) / os.sysconf("SC_CLK_TCK")   # all but idle and iowait
+    except (OSError, ValueError, IndexError):
+        busy = None
+    t = os.times()
+    return time.monotonic(), busy, t.user + t.system
+
+
+def _load() -> dict | None:
+    """CPU used by *other* processes while this bench ran: machine busy time minus ours, as a share of
+    all cores over the run's wall time (0 = the machine was otherwise idle)."""
+    if _load0 is None or _load0[1] is None:
+        return None
+    w1, b1, o1 = _cpu_snapshot()
+    wall, busy, ours = w1 - _load0[0], b1 - _load0[1], o1 - _load0[2]
+    cores = os.cpu_count() or 1
+    return {"wall_s": round(wall, 2), "own_cpu_s": round(ours, 2),
+            "other_cpu_s": round(max(busy - ours, 0.0), 2),
+            "other_cpu_share": round(max(busy - ours, 0.0) / (wall * cores), 3) if wall > 0 else None}
+
+
 def machine() -> dict:
     u = platform.uname()
     try:
@@ -104,7 +132,7 @@ def machine() -> dict:
         "cores": os.cpu_count(), "cores_usable": affinity, "cpu_model": _cpu_model(),
         "processor": platform.processor(), "uname": f"{u.system} {u.release} {u.machine}",
         "python": platform.python_version(), "python_impl": platform.python_implementation(),
-        "loadavg_1_5_15": load, "versions": _versions(), "git": _git(),
+        "loadavg_1_5_15": load, "other_processes": _load(), "versions": _versions(), "git": _git(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
 

@@ -14,6 +14,13 @@ first stamp). The stamp is taken after the cycle's work, so the error is "deadli
 the loop's own lateness at cycle start (`LoopResult.max_late_s`, `missed_deadlines`) is reported too.
 Also reported: the spacing of consecutive stamps minus the period (jitter). Missed cycles: error > one period.
 
+The loops are built with the safety stop on missed deadlines disabled (`max_missed_streak` huge) so that one
+stall does not end the measurement; `longest_miss_streak` and `session_would_stop` (a streak reaching the
+session's own limit, 5) say whether a real session would have stopped the arm.
+
+Baseline (`platform_sleep_only`): the same 500 Hz grid, same duration, paced by the library's own
+`sleep_until_wall` with no simulation, no loop and no recorder: what this machine's sleep/wake-up gives.
+
     /work/venv/bin/python bench/paced_loop.py [--quick]
 """
 from __future__ import annotations
@@ -49,8 +56,50 @@ def slow_sampler(home):
     return sample
 
 
+def streaks(err, period: float) -> int:
+    longest = cur = 0
+    for late in (err > period):
+        cur = cur + 1 if late else 0
+        longest = max(longest, cur)
+    return longest
+
+
+def stats(s, anchor: float, period: float, limit: int) -> dict:
+    err = s - (anchor + np.arange(s.size) * period)
+    jitter = np.abs(np.diff(s) - period)
+    a = np.abs(err)
+    longest = streaks(err, period)
+    return {
+        "cycles": int(s.size),
+        "error_ms": C.pct(a, 1e3, 4),
+        "signed_error_min_ms": round(float(err.min()) * 1e3, 4) if s.size else None,
+        "jitter_ms": C.pct(jitter, 1e3, 4),
+        "missed_cycles": int((err > period).sum()),
+        "over_0p25ms": int((a > 0.25e-3).sum()),
+        "over_1ms": int((a > 1e-3).sum()),
+        "longest_miss_streak": longest,
+        "session_would_stop": longest >= limit,
+        "wall_s": round(float(s[-1] - s[0]), 3) if s.size > 1 else 0.0,
+    }
+
+
+def sleep_only(duration: float, period: float, limit: int) -> dict:
+    from drivers.sim.backends import sleep_until_wall
+    n = int(math.ceil(duration / period - 1e-9)) + 1
+    stamps = np.zeros(n)
+    wall = time.perf_counter
+    gc.collect()
+    w0 = wall()
+    for k in range(n):
+        sleep_until_wall(w0 + k * period)
+        stamps[k] = wall()
+    return stats(stamps, w0, period, limit)
+
+
 def run(loop, clock, sample, duration: float) -> dict:
     from throwctl.control.loop import DeadlineMissed
+    limit = loop.max_missed_streak
+    loop.max_missed_streak = 10 ** 9                 # measure through stalls; see session_would_stop
     stamps = np.zeros(int(math.ceil(duration / loop.period - 1e-9)) + 1)
     n = [0]
     wall = time.perf_counter
@@ -66,28 +115,21 @@ def run(loop, clock, sample, duration: float) -> dict:
         res = loop.run(sample, duration, on_cycle=stamp)
     except DeadlineMissed as e:
         error = str(e)
+    finally:
+        loop.max_missed_streak = limit
     s = stamps[:n[0]]
-    period = loop.period
     anchor = getattr(clock, "_wall0", None)
     anchor_src = "clock"
     if anchor is None or not s.size or abs(anchor - s[0]) > 0.05:
         anchor, anchor_src = (s[0] if s.size else 0.0), "first_stamp"
-    err = s - (anchor + np.arange(s.size) * period)
-    jitter = np.abs(np.diff(s) - period)
-    a = np.abs(err)
-    return {
-        "cycles": int(s.size),
-        "error_ms": C.pct(a, 1e3, 4),
-        "signed_error_min_ms": round(float(err.min()) * 1e3, 4) if s.size else None,
-        "jitter_ms": C.pct(jitter, 1e3, 4),
-        "missed_cycles": int((err > period).sum()),
-        "over_0p25ms": int((a > 0.25e-3).sum()),
+    out = stats(s, anchor, loop.period, limit)
+    out.update({
         "loop_missed_deadlines": None if res is None else res.missed_deadlines,
         "loop_max_late_ms": None if res is None else round(res.max_late_s * 1e3, 4),
         "deadline_missed_error": error,
-        "wall_s": round(float(s[-1] - s[0]), 3) if s.size > 1 else 0.0,
         "grid_anchor": anchor_src,
-    }
+    })
+    return out
 
 
 def main() -> int:
@@ -123,14 +165,21 @@ def main() -> int:
         dev.arm.stop()
         dev.close()
 
+    C.log(f"paced_loop: platform baseline (sleep only), {duration} s")
+    try:
+        base_line = sleep_only(duration, period, 5)
+    except ImportError as e:
+        base_line = {"error": str(e)}
+
     e = on["error_ms"]
     C.emit(C.result(
         "paced_loop", a.quick,
         duration_s=duration, rate_hz=round(1 / period), cycles=on["cycles"],
         p50_ms=e["p50"], p99_ms=e["p99"], max_ms=e["max"], missed_cycles=on["missed_cycles"],
-        recording_on=on, recording_off=off,
+        session_would_stop=on["session_would_stop"],
+        recording_on=on, recording_off=off, platform_sleep_only=base_line,
         gil_switch_interval_s=sys.getswitchinterval(),
-        target_p99_ms=TARGET_P99_MS, meets_target=e["p99"] <= TARGET_P99_MS and on["deadline_missed_error"] is None,
+        target_p99_ms=TARGET_P99_MS, meets_target=e["p99"] <= TARGET_P99_MS and not on["session_would_stop"],
         trajectory=f"each joint {AMPLITUDE_RAD} rad out and back from home, 1-cos, {CYCLE_S} s period"))
     return 0
 

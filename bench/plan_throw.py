@@ -98,30 +98,31 @@ class StageTimer:
         return ns, calls
 
 
-def stage_breakdown(planner, targets, home, rounds: int) -> dict:
-    timer = StageTimer()
+def instrumented_round(timer: StageTimer, planner, targets, home, out: dict) -> None:
+    """One pass over `targets` with the stage timers installed; per-plan records appended to `out`."""
+    clock = time.perf_counter_ns
     timer.install()
     try:
-        for tg in targets:                           # warm the wrappers
-            planner.plan(tg, home)
         timer.take()
-        gc.collect()
-        per_plan_ns, per_plan_calls, totals = [], [], []
-        clock = time.perf_counter_ns
-        for _ in range(rounds):
-            for tg in targets:
-                t0 = clock()
-                planner.plan(tg, home)
-                totals.append(clock() - t0)
-                ns, calls = timer.take()
-                per_plan_ns.append(ns)
-                per_plan_calls.append(calls)
+        for tg in targets:
+            t0 = clock()
+            planner.plan(tg, home)
+            out["totals"].append(clock() - t0)
+            ns, calls = timer.take()
+            out["ns"].append(ns)
+            out["calls"].append(calls)
     finally:
         timer.uninstall()
+
+
+def summarise_stages(rec: dict, missing: list) -> dict:
+    per_plan_ns, per_plan_calls, totals = rec["ns"], rec["calls"], rec["totals"]
     names = [s for *_, s in STAGES if any(s in p for p in per_plan_ns)]
     # Planner.plan's own work outside plan_throw (np.asarray of q) is folded into the body.
     for p, tot in zip(per_plan_ns, totals):
         p["plan_throw_body"] = p.get("plan_throw_body", 0) + tot - sum(p.values())
+    if "plan_throw_body" not in names:
+        names.append("plan_throw_body")
     mat = np.array([[p.get(s, 0) for s in names] for p in per_plan_ns], float) * 1e-6   # ms
     mean = mat.mean(axis=0)
     med = np.median(mat, axis=0)
@@ -144,12 +145,15 @@ def stage_breakdown(planner, targets, home, rounds: int) -> dict:
         "calls_per_plan": calls,
         "groups_mean_ms": {g: round(sum(float(mean[idx[s]]) for s in ss if s in idx), 4)
                            for g, ss in groups.items()},
+        "groups_share": {g: round(sum(float(mean[idx[s]]) for s in ss if s in idx) / total_mean, 3)
+                         for g, ss in groups.items()},
         "instrumented_plan_median_ms": round(float(np.median(totals)) * 1e-6, 4),
         "instrumented_plan_mean_ms": round(total_mean, 4),
         "plans": len(totals),
-        "missing": timer.missing,
-        "note": "exclusive time per stage (nested stages subtracted); shares are of the instrumented mean, "
-                "stage means add up to it. Wrapper overhead is roughly 0.5 us per wrapped call.",
+        "missing": missing,
+        "note": "exclusive time per stage (nested stages subtracted); stage means add up to the instrumented "
+                "mean, shares are of it. Instrumented rounds alternate with the clean timing rounds (same "
+                "load). Wrapper overhead is roughly 0.5 us per wrapped call.",
     }
 
 
@@ -175,26 +179,40 @@ def main() -> int:
         C.log("refused targets:", refused)
 
     rounds = 3 if a.quick else 60                    # x 34 targets: 102 / 2040 timed plans
+    stage_every = 1 if a.quick else 3                # an instrumented round after every 3rd clean round
     warm = 1 if a.quick else 5
+    timer = StageTimer()
+    rec = {"ns": [], "calls": [], "totals": []}
+    stage_error = None
     for _ in range(warm):
         for tg in ok:
             planner.plan(tg, home)
+    try:                                             # warm the wrappers once
+        instrumented_round(timer, planner, ok, home, {"ns": [], "calls": [], "totals": []})
+    except Exception as e:                           # keep the end-to-end figure whatever happens here
+        stage_error = f"{type(e).__name__}: {e}"
     gc.collect()
     C.log(f"plan_throw: timing {rounds * len(ok)} plans over {len(ok)} targets")
     clock = time.perf_counter_ns
     times = []
-    for _ in range(rounds):
+    for r in range(rounds):
         for tg in ok:
             t0 = clock()
             planner.plan(tg, home)
             times.append(clock() - t0)
+        if stage_error is None and r % stage_every == stage_every - 1:
+            try:
+                instrumented_round(timer, planner, ok, home, rec)
+            except Exception as e:
+                stage_error = f"{type(e).__name__}: {e}"
     e2e = C.pct(times, 1e-6)
-
-    stages, stage_error = None, None
-    try:
-        stages = stage_breakdown(planner, ok, home, 2 if a.quick else 20)
-    except Exception as e:                           # keep the end-to-end figure whatever happens here
-        stage_error = f"{type(e).__name__}: {e}"
+    stages = None
+    if stage_error is None:
+        try:
+            stages = summarise_stages(rec, sorted(set(timer.missing)))
+        except Exception as e:
+            stage_error = f"{type(e).__name__}: {e}"
+    if stage_error:
         C.log("stage breakdown failed:", stage_error)
 
     C.emit(C.result(

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -155,8 +156,14 @@ def cmd_rig(a) -> int:
     return 0
 
 
+def _terminate(signum, frame):
+    # SIGTERM unwinds like Ctrl-C: the loop stops the arm, the session closes its recording.
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _terminate)
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig}[a.verb]
     try:
         return handler(a)
@@ -167,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     except (DeviceError, RecordingError) as e:
         return _fail(f"{type(e).__name__}: {e}", 3)
     except KeyboardInterrupt:
-        return _fail("interrupted; the arm was stopped", 130)
+        return _fail("interrupted: the arm was stopped and the session closed", 130)
 
 
 if __name__ == "__main__":

@@ -155,10 +155,10 @@ class SimWorld:
         if len(ref) == 1:
             self._hold = q0 + qd0 * (t_eff - t0)
             return self._hold, qd0, qdd0
-        t1, q1, qd1, _ = ref[1]
+        t1, q1, qd1, qdd1 = ref[1]
         w = (t_eff - t0) / (t1 - t0)
         self._hold = q0 + w * (q1 - q0)
-        return self._hold, qd0 + w * (qd1 - qd0), qdd0
+        return self._hold, qd0 + w * (qd1 - qd0), qdd0 + w * (qdd1 - qdd0)
 
     def _apply_servo(self) -> None:
         m, d = self.model, self.data
@@ -166,6 +166,8 @@ class SimWorld:
         self._qacc_ref[:6] = 0.0 if qdd_ref is None else qdd_ref
         mujoco.mj_mulM(m, d, self._ff, self._qacc_ref)
         ff = self._ff[:6] + d.qfrc_bias[:6]
+        if qd_ref is not None:
+            ff = ff + m.dof_damping[:6] * qd_ref       # the joints' own viscous friction
         vel = 0.0 if qd_ref is None else self._kv * qd_ref
         d.ctrl[:6] = q_ref + (vel + ff) / self._kp
 
@@ -195,16 +197,22 @@ class SimWorld:
         m, d = self.model, self.data
         self._apply_servo()
         self._apply_drag()
+        flying = not self.holding and self.landing is None
+        if flying:
+            # mj_step finds contacts at the state *before* it integrates: keep that state's time and velocity
+            t_before = float(d.time)
+            v_before = d.qvel[self._ball_qvel:self._ball_qvel + 3].copy()
         if dt != self._dt:
             m.opt.timestep = dt
             mujoco.mj_step(m, d)
             m.opt.timestep = self._dt
         else:
             mujoco.mj_step(m, d)
-        if not self.holding and self.landing is None and d.ncon:
-            self._check_touchdown()
+        if flying and d.ncon:
+            self._check_touchdown(t_before, v_before)
 
-    def _check_touchdown(self) -> None:
+    def _check_touchdown(self, t: float, v: np.ndarray) -> None:
+        """Contacts, xpos, t and v all describe the state before the last step."""
         d = self.data
         c = d.contact
         n = d.ncon
@@ -221,7 +229,6 @@ class SimWorld:
             normal = np.array([0.0, 0.0, 1.0])
             plane_pt = np.array([0.0, 0.0, self.geometry.floor_z])
         p = d.xpos[self._ball_body].copy()
-        v = d.qvel[self._ball_qvel:self._ball_qvel + 3].copy()
         # The contact appears a fraction of a step after touch-down: go back along v to where the surface
         # was exactly one radius away, then project the centre onto the plane.
         dist = (p - plane_pt) @ normal
@@ -229,16 +236,17 @@ class SimWorld:
         back = (self.geometry.projectile_radius - dist) / vn if vn < -1e-9 else 0.0
         p_touch = p + v * back
         point = p_touch - ((p_touch - plane_pt) @ normal) * normal
-        self.landing = Landing(point=point, t=float(d.time + back), surface="target" if on_target else "floor",
-                               velocity=v)
+        self.landing = Landing(point=point, t=t + back, surface="target" if on_target else "floor",
+                               velocity=v + self.model.opt.gravity * back)
         if on_target and self.sticky:
-            self._stick_to_target()
+            self._stick_to_target(p_touch)
 
-    def _stick_to_target(self) -> None:
-        """Hold the object where it hit, like a magnetic dartboard: weld it at its current pose."""
+    def _stick_to_target(self, p_touch: np.ndarray) -> None:
+        """Hold the object where it touched down, like a magnetic dartboard: weld it there."""
         m, d = self.model, self.data
         rt = d.xmat[self._target_body].reshape(3, 3)
-        rel_pos = rt.T @ (d.xpos[self._ball_body] - d.xpos[self._target_body])
+        rel_pos = rt.T @ (p_touch - d.xpos[self._target_body])
+        d.qpos[self._ball_qpos:self._ball_qpos + 3] = p_touch
         qt_inv = np.zeros(4)
         mujoco.mju_negQuat(qt_inv, d.xquat[self._target_body])
         rel_quat = np.zeros(4)

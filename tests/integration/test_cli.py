@@ -88,3 +88,24 @@ def test_every_verb_has_help_with_an_example():
     for verb in ("demo", "throw", "plan", "rig"):
         p = run(verb, "--help")
         assert p.returncode == 0 and "example: throwctl" in p.stdout
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_interrupt_mid_throw_stops_and_keeps_the_recording(tmp_path, sig):
+    import signal
+    import time
+    rig = tmp_path / "paced.toml"
+    rig.write_text(load_rig().to_toml().replace("paced = false", "paced = true"))
+    proc = subprocess.Popen(EXE + ["throw", "--target", "1.7", "0", "0", "--rig", str(rig), "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.5)  # start-up, then about a second of a ~4 s wall-clock-paced throw
+    proc.send_signal(getattr(signal, sig))
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and len(err.strip().splitlines()) == 1
+    (session,) = tmp_path.glob("*.mcap")
+    log = open_session(session)                    # closed properly: it has its summary
+    n = log.summary["/arm/joint_state/measured"]
+    assert 50 < n < 1500, n                        # part of the throw, every sample up to the interrupt
+    assert log.summary.get("/throw/result", 0) == 0

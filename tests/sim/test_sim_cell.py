@@ -195,7 +195,8 @@ FLIGHTS = {
 @pytest.mark.parametrize("name", list(FLIGHTS))
 def test_free_flight_lands_where_the_planner_says(make_cell, name):
     """MuJoCo steps the ball with (semi-implicit) Euler at 0.5 ms, the planner with RK4: their landings agree to
-    ~1 mm (measured 0.8–1.1 mm on these flights), all of it MuJoCo's O(dt) error, ~g·dt·t/2 in height."""
+    ~1 mm (measured 0.84–1.14 mm on these 0.48–0.83 s flights), MuJoCo's O(dt) error of ~g·dt·t/2 in height.
+    (The landing time is also compared, to 1 ms only: see test_landing_time_is_the_touch_down_instant.)"""
     p0, v0, (plane_point, normal) = FLIGHTS[name]
     on_floor = (plane_point, normal) == FLOOR
     dev = make_cell()
@@ -232,10 +233,6 @@ BOARD = ((2.2, 0.0, 1.3), (-1.0, 0.0, 0.0))
 NEAR_NORMAL = ((0.3, 0.0, 1.0), (6.0, 0.0, 3.1))     # arrives near its apex: little speed along the board
 # Arrive 1.8–2.8 m/s along the board, at different phases of the 0.5 ms physics step.
 OBLIQUE = [((0.3, 0.0, 1.2), (4.0, 0.3, vz)) for vz in (1.8, 2.0, 2.2, 2.4, 2.6)]
-STUCK_OFF_THE_LANDING_POINT = pytest.mark.xfail(strict=True, reason=(
-    "SimWorld._stick_to_target welds the ball at its pose when the contact is first seen, up to a physics step "
-    "after touch-down, not at the touch-down pose Landing.point is computed from: the stuck ball rests up to "
-    "v_t*dt from the reported landing point (1.44 mm at 2.8 m/s along the board)"))
 
 
 def stick(make_cell, release):
@@ -273,7 +270,7 @@ def rest_gaps(make_cell, releases):
 
 @pytest.mark.parametrize("releases", [
     pytest.param([NEAR_NORMAL], id="near-normal"),
-    pytest.param(OBLIQUE, id="oblique", marks=STUCK_OFF_THE_LANDING_POINT),
+    pytest.param(OBLIQUE, id="oblique"),
 ])
 def test_stuck_ball_rests_at_the_touch_down_point(make_cell, releases):
     gaps = rest_gaps(make_cell, releases)
@@ -343,17 +340,11 @@ def drop_and_trace(make_cell, height=1.0):
     return world.landing, t_touch, vz[i - 1]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "SimWorld._check_touchdown reads d.xpos and the contacts after mj_step, i.e. at the state *before* the step, "
-    "but stamps the landing from d.time *after* it: Landing.t is ~0.47 ms (one 0.5 ms physics step) late"))
 def test_landing_time_is_the_touch_down_instant(make_cell):
     landing, t_touch, _ = drop_and_trace(make_cell)
     assert abs(landing.t - t_touch) < 1e-4, f"landing.t {landing.t:.6f} vs touch-down {t_touch:.6f}"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "SimWorld._check_touchdown takes d.qvel after the step in which the contact already pushed back: "
-    "Landing.velocity is the post-impact velocity (-4.03 m/s instead of -4.39 for a 1 m drop)"))
 def test_landing_velocity_is_the_arrival_velocity(make_cell):
     landing, _, vz_before = drop_and_trace(make_cell)
     assert landing.velocity[2] == pytest.approx(vz_before, rel=0.01)

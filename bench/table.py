@@ -1,0 +1,74 @@
+"""Render bench/out/results.jsonl (or the file given) as the Markdown results table used in bench/README.md.
+
+    /work/venv/bin/python bench/table.py [bench/out/results.jsonl]
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def rows(d: dict) -> list[tuple[str, str, str, str]]:
+    b = d["bench"]
+    ok = lambda v: "yes" if v else "**no**"  # noqa: E731
+    if b == "plan_throw":
+        g = (d.get("stages") or {}).get("groups_mean_ms", {})
+        split = ", ".join(f"{k} {v:.2f}" for k, v in sorted(g.items(), key=lambda kv: -kv[1]))
+        return [("plan_throw", f"plan median / p90 / p99 ({d['plans']} plans, {d['targets']} targets)",
+                 f"{d['median_ms']:.2f} / {d['p90_ms']:.2f} / {d['p99_ms']:.2f} ms",
+                 f"median ≤ {d['target_median_ms']} ms: {ok(d['meets_target'])}"),
+                ("", "mean per stage group (instrumented)", split + " ms" if split else "—", "")]
+    if b == "loop_work":
+        off = d["recording_off_us"]
+        return [("loop_work", f"loop work p50 / p99 / max, recording on ({d['cycles']['recording_on']} cycles)",
+                 f"{d['p50_us']:.1f} / {d['p99_us']:.1f} / {d['max_us']:.1f} µs",
+                 f"p99 ≤ {d['target_p99_us']:.0f} µs: {ok(d['meets_target'])}"),
+                ("", "same, recording off (no-op record)",
+                 f"{off['p50']:.1f} / {off['p99']:.1f} / {off['max']:.1f} µs",
+                 f"p99 ratio on/off {d['p99_ratio_on_over_off']}")]
+    if b == "paced_loop":
+        on, off, base = d["recording_on"], d["recording_off"], d.get("platform_sleep_only", {})
+        fmt = lambda x: (f"{x['error_ms']['p50']:.3f} / {x['error_ms']['p99']:.3f} / {x['error_ms']['max']:.2f} ms, "  # noqa: E731
+                         f"{x['missed_cycles']} missed, longest streak {x.get('longest_miss_streak', '?')}")
+        out = [("paced_loop", f"period error p50 / p99 / max, recording on ({d['duration_s']:.0f} s, "
+                              f"{d['rate_hz']} Hz, {on['cycles']} cycles)", fmt(on),
+                f"p99 ≤ {d['target_p99_ms']} ms: {ok(d['meets_target'])}"),
+               ("", "same, recording off", fmt(off), "")]
+        if "error_ms" in base:
+            out.append(("", "platform baseline: sleep_until_wall only", fmt(base), ""))
+        return out
+    if b == "sim_throughput":
+        off = d["recording_off"]
+        return [("sim_throughput", f"real-time factor, throws/s, wall per throw p50 ({d['throws']} throws)",
+                 f"{d['real_time_factor']:.1f}×, {d['throws_per_s']:.2f}/s, {d['wall_per_throw_ms']['p50']:.0f} ms",
+                 f"RTF ≥ {d['target_real_time_factor']:.0f}×: {ok(d['meets_target'])}"),
+                ("", "same, recording off",
+                 f"{off['real_time_factor']:.1f}×, {off['throws_per_s']:.2f}/s, {off['wall_per_throw_ms']['p50']:.0f} ms",
+                 "")]
+    return [(b, "?", "?", "?")]
+
+
+def main() -> int:
+    path = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).parent / "out" / "results.jsonl")
+    ds = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    print("| bench | figure | result | target |")
+    print("|---|---|---|---|")
+    for d in ds:
+        for r in rows(d):
+            print("| " + " | ".join(r) + " |")
+    m = ds[0]["machine"]
+    quick = any(d["quick"] for d in ds)
+    print()
+    print(f"Machine: {m['cores']} cores (nproc), {m['cpu_model']}, {m['uname']}, Python {m['python']}; "
+          f"{m['date']}; commit {m['git']['commit']}{' (dirty)' if m['git']['dirty'] else ''}"
+          f"{'; QUICK runs' if quick else ''}.")
+    loads = ", ".join(f"{d['bench']} {d['machine']['other_processes']['other_cpu_share']:.0%}"
+                      for d in ds if d["machine"].get("other_processes"))
+    if loads:
+        print(f"CPU used by other processes during each run (share of both cores): {loads}.")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
