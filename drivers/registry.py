@@ -13,8 +13,9 @@ from drivers.base import Arm, BackendUnavailable, Clock, Gripper
 
 # kind -> type name -> "module:factory"; a factory takes (section, rig, shared) and returns the device.
 BACKENDS: dict[str, dict[str, str]] = {
-    "arm": {"ur5e.sim": "drivers.sim.factories:open_arm"},
-    "gripper": {"gripper.sim": "drivers.sim.factories:open_gripper"},
+    "arm": {"ur5e.sim": "drivers.sim.factories:open_arm", "ur5e.rtde": "drivers.ur5e.factories:open_arm"},
+    "gripper": {"gripper.sim": "drivers.sim.factories:open_gripper",
+                "gripper.ur_io": "drivers.ur5e.factories:open_gripper"},
 }
 
 
@@ -27,7 +28,10 @@ class Devices:
     backends: dict[str, str] = field(default_factory=dict)
 
     def close(self) -> None:
-        self.arm.close()
+        for device in (self.gripper, self.arm):
+            closer = getattr(device, "disconnect", None) if device is self.gripper else device.close
+            if closer is not None:
+                closer()
 
 
 def _factory(kind: str, type_name: str):

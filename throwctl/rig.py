@@ -25,7 +25,8 @@ class _Section(BaseModel):
 
 
 class ArmConfig(_Section):
-    type: Literal["ur5e.sim"] = "ur5e.sim"
+    type: Literal["ur5e.sim", "ur5e.rtde"] = "ur5e.sim"
+    host: str = Field("127.0.0.1", description="controller address (ur5e.rtde)")
     base_position_m: Vec3 = (0.0, 0.0, 0.75)
     home_q_rad: Vec6 = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)
     tool_length_m: float = Field(0.15, ge=0.0, le=0.5, description="flange → grasp point along tool z")
@@ -33,6 +34,9 @@ class ArmConfig(_Section):
     speed_fraction: float = Field(0.9, gt=0.0, le=1.0, description="share of the joint speed limits plans may use")
     max_acceleration_rad_s2: Vec6 = (12.0, 12.0, 14.0, 20.0, 20.0, 20.0)
     max_jerk_rad_s3: Vec6 = (300.0, 300.0, 300.0, 500.0, 500.0, 500.0)
+    servo_lookahead_s: float = Field(0.1, ge=0.03, le=0.2, description="servoJ lookahead (ur5e.rtde)")
+    servo_gain: float = Field(300.0, ge=100.0, le=2000.0, description="servoJ gain (ur5e.rtde)")
+    upper_range_registers: bool = Field(False, description="use RTDE registers 24-47 (ur5e.rtde)")
 
 
 class ThrowConfig(_Section):
@@ -62,7 +66,18 @@ class ThrowConfig(_Section):
 
 
 class GripperConfig(_Section):
-    type: Literal["gripper.sim"] = "gripper.sim"
+    type: Literal["gripper.sim", "gripper.ur_io"] = "gripper.sim"
+    output: str = Field("tool:0", description='digital output wired to the gripper: "tool:0", "tool:1" or '
+                                              '"standard:0" … "standard:7"')
+    open_level: bool = Field(True, description="output level that opens the gripper")
+
+    @field_validator("output")
+    @classmethod
+    def _known_output(cls, v: str) -> str:
+        allowed = [f"tool:{i}" for i in range(2)] + [f"standard:{i}" for i in range(8)]
+        if v not in allowed:
+            raise ValueError(f"must be one of {', '.join(allowed)}")
+        return v
 
 
 class WorkspaceConfig(_Section):
@@ -128,6 +143,10 @@ class Rig(_Section):
     def _sim_needs_sim_section(self) -> "Rig":
         if self.arm.type.endswith(".sim") and self.sim is None:
             raise ValueError("a simulated arm needs a [sim] section")
+        pairs = {"ur5e.sim": "gripper.sim", "ur5e.rtde": "gripper.ur_io"}
+        if pairs[self.arm.type] != self.gripper.type:
+            raise ValueError(f"gripper.type {self.gripper.type!r} does not work with arm.type {self.arm.type!r} "
+                             f"(use {pairs[self.arm.type]!r})")
         return self
 
     @property
@@ -162,12 +181,13 @@ def _explain(err: ValidationError, source: str) -> str:
     lines = []
     for e in err.errors():
         key = ".".join(str(p) for p in e["loc"]) or "(top level)"
-        msg = e["msg"]
+        msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
         elif e["type"] == "literal_error":
             msg = f"must be one of {e['ctx']['expected']}"
-        lines.append(f"{key}: {msg} (got {e.get('input')!r})" if e["type"] != "missing" else f"{key}: {msg}")
+        shown = e["type"] != "missing" and e["loc"]    # a whole-rig error would echo the whole file
+        lines.append(f"{key}: {msg} (got {e.get('input')!r})" if shown else f"{key}: {msg}")
     return f"{source}: " + "; ".join(lines)
 
 

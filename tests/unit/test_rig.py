@@ -24,7 +24,7 @@ def test_required_keys_are_accepted():
     ({"arm": {"type": "ur5e.realtime"}}, "arm.type: must be one of 'ur5e.sim'"),
     ({"target": {"radius": 0.1}}, "target.radius: unknown key"),
     ({"sim": {"release_delay_s": -1}}, "sim.release_delay_s: Input should be greater than or equal to 0"),
-    ({"target": {"normal": [0, 0, 0]}}, "target.normal: Value error, normal must be a non-zero vector"),
+    ({"target": {"normal": [0, 0, 0]}}, "target.normal: normal must be a non-zero vector"),
     ({"projectile": {"mass_kg": "heavy"}}, "projectile.mass_kg: Input should be a valid number"),
     ({"sim": None}, "a simulated arm needs a [sim] section"),
     ({"colour": "red"}, "colour: unknown key"),
@@ -42,3 +42,10 @@ def test_unreadable_files(tmp_path):
     bad.write_text("[arm\ntype=1")
     with pytest.raises(RigError, match="not valid TOML"):
         load_rig(bad)
+
+
+def test_mismatched_devices_and_outputs_are_named():
+    with pytest.raises(RigError, match="gripper.type 'gripper.sim' does not work with arm.type 'ur5e.rtde'"):
+        parse_rig({"arm": {"type": "ur5e.rtde", "host": "10.0.0.5"}})
+    with pytest.raises(RigError, match=r"gripper.output: must be one of tool:0, tool:1, standard:0"):
+        parse_rig({"gripper": {"output": "tool:5"}})

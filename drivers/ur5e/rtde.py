@@ -1,0 +1,203 @@
+"""The real UR5e over RTDE (`ur-rtde` 1.6.5): `ur5e.rtde` arm and `gripper.ur_io` gripper.
+
+The loop's clock is the robot's own `timestamp`: a cycle starts when the controller has published the sample for
+that instant, so release timing is done against the measured state the controller stamped. A sample that does
+not change for `stale_after_s` is a lost connection. The driver never reconnects by itself: ur_rtde 1.6.5's
+`reconnect()` races its own receive thread, and a throw must not resume on a link that dropped mid-motion —
+a new session constructs fresh interfaces instead.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.base import (BackendUnavailable, ConnectionLost, EmergencyStop, GripperState, JointLimits,
+                          JointState, ProtectiveStop, SetpointRejected)
+from drivers.ur5e import spec
+
+
+def _import(name: str):
+    try:
+        return __import__(name)
+    except ImportError as e:
+        raise BackendUnavailable(f"the ur5e.rtde backend needs ur-rtde: pip install ur-rtde==1.6.5 ({e})") from e
+
+
+@dataclass(frozen=True)
+class RtdeConfig:
+    host: str
+    period_s: float = 0.002
+    lookahead_s: float = 0.1        # servoJ lookahead (0.03–0.2): smoothing against lag
+    gain: float = 300.0             # servoJ proportional gain (100–2000)
+    stop_deceleration: float = 4.0  # rad/s² for servoStop / stopJ
+    watchdog_hz: float = 20.0       # the program stops the arm if the loop goes silent for 1/f s
+    stale_after_s: float = 0.1      # no fresh robot sample for this long = connection lost
+    upper_range_registers: bool = False
+
+
+class RobotClock:
+    """The controller's `timestamp`. Waiting polls until the robot has published the sample for `t`."""
+
+    def __init__(self, arm: "RtdeArm"):
+        self.arm = arm
+
+    def now(self) -> float:
+        return self.arm.receive.getTimestamp()
+
+    def wait_until(self, t: float) -> None:
+        rcv, stale = self.arm.receive, self.arm.config.stale_after_s
+        last, wall = rcv.getTimestamp(), time.perf_counter()
+        while last < t - 1e-6:
+            time.sleep(1e-4)
+            ts = rcv.getTimestamp()
+            now = time.perf_counter()
+            if ts != last:
+                last, wall = ts, now
+            elif now - wall > stale:
+                raise ConnectionLost(f"no fresh sample from the robot for {1e3 * (now - wall):.0f} ms "
+                                     f"(last timestamp {last:.3f} s)")
+
+
+class RtdeArm:
+    name = "ur5e.rtde"
+    dof = spec.DOF
+
+    def __init__(self, config: RtdeConfig):
+        self.config = config
+        self.period_s = config.period_s
+        self.limits: JointLimits = spec.limits()
+        self.clock = RobotClock(self)
+        self.receive = self.control = None
+        self._servoing = False
+
+    # ------------------------------------------------------------------ lifetime
+    def connect(self) -> None:
+        rtde_receive, rtde_control = _import("rtde_receive"), _import("rtde_control")
+        c = self.config
+        try:
+            self.receive = rtde_receive.RTDEReceiveInterface(c.host, 1.0 / c.period_s, [], False,
+                                                             c.upper_range_registers)
+            flags = rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT
+            if c.upper_range_registers:
+                flags |= rtde_control.RTDEControlInterface.FLAG_UPPER_RANGE_REGISTERS
+            self.control = rtde_control.RTDEControlInterface(c.host, 1.0 / c.period_s, flags)
+        except RuntimeError as e:
+            raise ConnectionLost(f"cannot connect to the UR controller at {c.host}: {e}") from e
+        self._check_safety()
+
+    def close(self) -> None:
+        for iface in (self.control, self.receive):
+            if iface is not None:
+                try:
+                    iface.disconnect()
+                except RuntimeError:
+                    pass
+        self.control = self.receive = None
+
+    # ------------------------------------------------------------------ state
+    def _check_safety(self) -> None:
+        rcv = self.receive
+        if not rcv.isConnected():
+            raise ConnectionLost(f"lost the RTDE connection to {self.config.host}")
+        if rcv.isEmergencyStopped():
+            raise EmergencyStop("the robot's emergency stop is engaged")
+        if rcv.isProtectiveStopped():
+            raise ProtectiveStop("the robot is in a protective stop (limit exceeded or collision); "
+                                 "unlock it on the pendant or via the dashboard")
+
+    def state(self) -> JointState:
+        rcv = self.receive
+        self._check_safety()
+        return JointState(rcv.getTimestamp(), np.array(rcv.getActualQ()), np.array(rcv.getActualQd()))
+
+    # ------------------------------------------------------------------ motion
+    def servo(self, q, qd, qdd) -> None:
+        why = self.limits.check(q, qd)
+        if why:
+            raise SetpointRejected(f"setpoint refused before sending: {why}")
+        if not self._servoing:
+            self.control.setWatchdog(self.config.watchdog_hz)
+            self._servoing = True
+        else:
+            self.control.kickWatchdog()
+        c = self.config
+        if not self.control.servoJ(list(map(float, q)), 0.0, 0.0, c.period_s, c.lookahead_s, c.gain):
+            self._check_safety()
+            raise ConnectionLost("the controller did not accept servoJ")
+
+    def move_to(self, q, speed: float = 0.5) -> None:
+        why = self.limits.check(q)
+        if why:
+            raise SetpointRejected(f"move refused before sending: {why}")
+        self._end_servo()
+        if not self.control.moveJ(list(map(float, q)), float(speed * math.pi), 1.4, False):
+            self._check_safety()
+            raise ConnectionLost("moveJ did not complete")
+
+    def _end_servo(self) -> None:
+        if self._servoing:
+            self.control.servoStop(self.config.stop_deceleration)
+            self._servoing = False
+
+    def stop(self) -> None:
+        if self.control is None:
+            return
+        try:
+            if self._servoing:
+                self._end_servo()
+            else:
+                self.control.stopJ(self.config.stop_deceleration, False)
+        except RuntimeError:
+            pass  # the link is gone: the controller's watchdog stops the arm
+
+
+class UrIoGripper:
+    """A gripper wired to one of the controller's digital outputs (tool or standard), opened by a level."""
+
+    name = "gripper.ur_io"
+
+    def __init__(self, host: str, output: str, open_level: bool, arm: RtdeArm,
+                 upper_range_registers: bool = False):
+        bank, pin = output.split(":")
+        self.bank, self.pin, self.open_level = bank, int(pin), open_level
+        self.arm = arm
+        self.host, self.upper = host, upper_range_registers
+        self.io = None
+        self._t_command: float | None = None
+        self._holding = True
+
+    def _io(self):
+        if self.io is None:
+            rtde_io = _import("rtde_io")
+            self.io = rtde_io.RTDEIOInterface(self.host, False, self.upper)
+        return self.io
+
+    def _set(self, level: bool) -> float:
+        io = self._io()
+        ok = (io.setToolDigitalOut if self.bank == "tool" else io.setStandardDigitalOut)(self.pin, level)
+        if not ok:
+            raise ConnectionLost(f"could not set {self.bank} digital output {self.pin}")
+        self._t_command = self.arm.clock.now()
+        return self._t_command
+
+    def open(self) -> float:
+        self._holding = False
+        return self._set(self.open_level)
+
+    def close(self) -> float:
+        self._holding = True
+        return self._set(not self.open_level)
+
+    def state(self) -> GripperState:
+        return GripperState(holding=self._holding, t_command=self._t_command)
+
+    def disconnect(self) -> None:
+        if self.io is not None:
+            try:
+                self.io.disconnect()
+            except RuntimeError:
+                pass
+            self.io = None
