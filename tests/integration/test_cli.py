@@ -99,7 +99,10 @@ def test_interrupt_mid_throw_stops_and_keeps_the_recording(tmp_path, sig):
     rig.write_text(load_rig().to_toml().replace("paced = false", "paced = true"))
     proc = subprocess.Popen(EXE + ["throw", "--target", "1.7", "0", "0", "--rig", str(rig), "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.5)  # start-up, then about a second of a ~4 s wall-clock-paced throw
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.05)                           # the session has started once its file exists
+    time.sleep(1.0)                                # then about a second into a ~4 s wall-clock-paced throw
     proc.send_signal(getattr(signal, sig))
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err

@@ -351,7 +351,7 @@ def test_landing_velocity_is_the_arrival_velocity(make_cell):
 
 
 # --------------------------------------------------------------------------------------------- registry
-@pytest.mark.parametrize("kind, bad, allowed", [("arm", "ur5e.rtde", "ur5e.sim"), ("gripper", "robotiq", "gripper.sim")])
+@pytest.mark.parametrize("kind, bad, allowed", [("arm", "ur10.sim", "ur5e.rtde, ur5e.sim"), ("gripper", "robotiq", "gripper.sim")])
 def test_unknown_backend_type_is_refused_with_the_allowed_types(kind, bad, allowed):
     rig = load_rig().model_dump()
     rig[kind]["type"] = bad

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import threading
 import time
 from collections import Counter
 
@@ -12,7 +11,6 @@ from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
 
 from throwctl.record import (
     TOPICS,
@@ -22,7 +20,6 @@ from throwctl.record import (
     lookup,
     open_session,
 )
-from throwctl.record import writer as writer_module
 
 RIG_TOML = b'[arm]\ntype = "ur5e.sim"\nperiod_s = 0.002\n'
 METADATA = {"versions": {"throwctl": "0.1.0", "mcap": "1.6"}, "calibration": {"tool_length_m": "0.15"}}
@@ -226,16 +223,9 @@ def test_bad_metadata_and_existing_file(tmp_path):
 # ---------------------------------------------------------------- never block
 
 
-def test_full_queue_drops_and_counts_without_blocking(tmp_path, monkeypatch):
-    release = threading.Event()
-    real_encode = writer_module._encode
-
-    def stalled_encode(payload):
-        release.wait(10)
-        return real_encode(payload)
-
-    monkeypatch.setattr(writer_module, "_encode", stalled_encode)
-    rec = Recorder(tmp_path / "s.mcap", {}, queue_size=8)
+def test_full_queue_drops_and_counts_without_blocking(tmp_path):
+    # test hook: the writer process stalls for 1.5 s at its first message, so the pipe and then the queue fill
+    rec = Recorder(tmp_path / "s.mcap", {}, queue_size=8, _faults={"stall_at": 0, "stall_s": 1.5})
     attempted = 2000
     worst = 0.0
     start = time.perf_counter()
@@ -247,8 +237,7 @@ def test_full_queue_drops_and_counts_without_blocking(tmp_path, monkeypatch):
     elapsed = time.perf_counter() - start
     assert elapsed < 1.0 and worst < 0.05, (elapsed, worst)
     live = rec.stats()
-    assert live.dropped_total >= attempted - 9
-    release.set()
+    assert live.dropped_total > attempted // 2
     rec.flush(wait=True)
     rec.write("/arm/joint_state/measured", attempted * PERIOD, joint(attempted))  # room again
     attempted += 1
@@ -321,22 +310,16 @@ def test_writer_thread_flushes_by_itself(tmp_path):
 # ---------------------------------------------------------------- failures and close
 
 
-def test_writer_exception_surfaces_from_close(tmp_path, monkeypatch):
-    def disk_full(self, *args, **kwargs):
-        raise OSError(28, "No space left on device")
-
-    monkeypatch.setattr(Writer, "add_message", disk_full)
-    rec = Recorder(tmp_path / "s.mcap", {})
+def test_writer_exception_surfaces_from_close(tmp_path):
+    # test hook: the writer process fails like a full disk at its first message
+    rec = Recorder(tmp_path / "s.mcap", {}, _faults={"fail_at": 0})
     rec.write("/log", 0.0, {"level": "info", "text": "a"})
-    deadline = time.monotonic() + 3.0
-    while rec._thread.is_alive() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    with pytest.raises(RecordingError):
+    with pytest.raises(RecordingError, match="No space left on device"):
         rec.flush(wait=True)
     rec.write("/log", 0.1, {"level": "info", "text": "b"})  # does not raise on the control thread
     with pytest.raises(RecordingError, match="No space left on device") as first:
         rec.close()
-    assert first.value.stats is not None and first.value.stats.dropped == {"/log": 1}
+    assert first.value.stats is not None and first.value.stats.dropped == {"/log": 2}
     with pytest.raises(RecordingError) as second:
         rec.close()
     assert second.value is first.value
@@ -360,17 +343,15 @@ def test_exception_in_with_block_is_not_masked(tmp_path):
     assert open_session(tmp_path / "s.mcap").summary == {"/log": 1}
 
 
-def test_close_does_not_hang_on_a_stuck_writer_thread(tmp_path, monkeypatch):
-    release = threading.Event()
-    monkeypatch.setattr(writer_module, "_encode", lambda payload: release.wait(30) and b"{}")
-    rec = Recorder(tmp_path / "s.mcap", {}, close_timeout_s=0.2)
+def test_close_does_not_hang_on_a_stuck_writer(tmp_path):
+    # test hook: the writer process hangs for 30 s at its first message
+    rec = Recorder(tmp_path / "s.mcap", {}, close_timeout_s=0.5, _faults={"stall_at": 0, "stall_s": 30})
     rec.write("/log", 0.0, {"level": "info", "text": "x"})
     t0 = time.monotonic()
     with pytest.raises(RecordingError, match="did not finish"):
         rec.close()
-    assert time.monotonic() - t0 < 2.0
-    release.set()
-    rec._thread.join(5)
+    assert time.monotonic() - t0 < 3.0
+    assert rec._proc.poll() is not None, "the stuck writer was killed"
 
 
 # ---------------------------------------------------------------- reader errors
@@ -391,3 +372,31 @@ def test_reader_refuses_missing_foreign_and_truncated_files(tmp_path, session):
     with pytest.raises(SessionLogError, match=r"file has no summary \(writer killed\?\)") as err:
         open_session(tmp_path / "killed.mcap")
     assert "\n" not in str(err.value)
+
+
+def test_session_survives_the_recording_process_being_killed(tmp_path):
+    """kill -9 of the controller: the writer process sees its input end and still writes summary and footer."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(f"""
+        import os, signal
+        from throwctl.record import Recorder
+        rec = Recorder({str(path)!r}, {{}})
+        for i in range(1000):
+            rec.write("/arm/joint_state/measured", i * 0.002, {{"q": [0.0] * 6, "qd": [0.0] * 6}})
+        rec.flush(wait=True)
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], timeout=60)
+    assert proc.returncode == -9
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            log = open_session(path)
+            break
+        except SessionLogError:
+            time.sleep(0.1)
+    assert log.summary == {"/arm/joint_state/measured": 1000}

@@ -1,71 +1,52 @@
-"""Recorder: writes a session to one MCAP file without ever blocking the control loop.
+"""Recorder: writes a session to one MCAP file without ever blocking — or slowing — the control loop.
 
-Control thread                          writer thread ("throwctl-recorder")
---------------                          -----------------------------------
-write(topic, t, msg)  --put_nowait-->   bounded queue  -->  json.dumps, mcap Writer (zstd chunks)
-   full? count a drop, return                              flush every flush_interval_s, at flush()
-                                                           and at close() (footer + summary)
+Control thread               feeder thread (this process)          writer process (writer_process.py)
+--------------               ----------------------------          ----------------------------------
+write(topic, t, msg) -append->  bounded deque  --every 10 ms-->    pipe  -->  JSON, MCAP zstd chunks,
+   full? count a drop              one pickled batch per wake-up             flush ≤ flush_interval_s,
+                                                                             footer + summary at close
 
-* ``write()`` checks the topic and the time on the caller's thread (both are programming errors) and then
-  only does ``queue.put_nowait``. A full queue drops the message and counts it per topic.
-* Every message carries an MCAP ``sequence`` = number of earlier write() calls on its topic (dropped ones
-  included, mod 2³²), so gaps in a file show where messages were dropped.
-* The recording starts in ``__init__`` (the file is created, the header, metadata and attachments are written
-  and the writer thread runs); ``with Recorder(...) as rec:`` closes it on exit.
-* A failure on the writer thread (disk full, ...) is kept; later writes are counted as dropped and
-  ``close()`` raises ``RecordingError`` with the reason. A message that cannot be encoded as JSON is not fatal:
-  it is counted in ``RecordStats.rejected`` and logged once per topic.
+Why a process: JSON encoding and the Python MCAP writer cost ~15 µs a message and a chunk flush holds the
+interpreter for tens of ms; on a writer *thread* that work competes for the GIL with the control loop
+(measured: loop work p99 3.3× with recording on). In its own process it competes for nothing, and it
+finishes the file even when the controller is killed (it sees its stdin close).
 
-Facts behind this design: /work/shared/facts/rerun-mcap.md (mcap writer latency spikes of 100–200 ms; a
-killed writer leaves no summary but every chunk flushed before the kill is recoverable).
+* ``write()`` checks the topic and the time (programming errors) and only appends to a deque; a full deque
+  drops the message and counts it per topic. Every message carries an MCAP ``sequence`` = earlier write()
+  calls on its topic (dropped ones included), so gaps in a file show where messages were dropped.
+* A failure in the writer process (disk full, …) is kept: later messages are counted as dropped and
+  ``close()`` raises ``RecordingError`` with the reason. A message that cannot be encoded as JSON is counted
+  in ``RecordStats.rejected``.
 """
 from __future__ import annotations
 
 import atexit
 import itertools
-import json
 import logging
 import os
-import queue
+import subprocess
+import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any, BinaryIO, Mapping
+from typing import Any, Mapping
 
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
-
-from .topics import MESSAGE_ENCODING, SCHEMA_ENCODING, TOPICS, lookup
+from throwctl.record import frames
+from throwctl.record.topics import MESSAGE_ENCODING, TOPICS, lookup
 
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = "1"
-# Largest t whose nanoseconds still fit MCAP's uint64 times (≈ 584 years).
-_MAX_T_S = 18_446_744_073.0
-
-_MEDIA_TYPES = {
-    ".toml": "application/toml",
-    ".json": "application/json",
-    ".yaml": "application/yaml",
-    ".yml": "application/yaml",
-    ".txt": "text/plain",
-    ".md": "text/markdown",
-    ".csv": "text/csv",
-    ".urdf": "application/xml",
-    ".xml": "application/xml",
-    ".png": "image/png",
-    ".jpg": "image/jpeg",
-}
+_MAX_T_S = 18_446_744_073.0       # largest t whose nanoseconds fit MCAP's uint64 times
+BATCH_INTERVAL_S = 0.01
 
 
 class RecordingError(RuntimeError):
-    """The recording failed (writer thread error, or close() timed out); the message says why.
+    """The recording failed (writer error, or close() timed out); ``stats`` holds the counts when known."""
 
-    ``stats`` holds the counts at that point when close() raised it (None otherwise).
-    """
-
-    def __init__(self, message: str, stats: RecordStats | None = None) -> None:
+    def __init__(self, message: str, stats: "RecordStats | None" = None) -> None:
         super().__init__(message)
         self.stats = stats
 
@@ -75,273 +56,173 @@ class RecordStats:
     """What a recording holds. Per-topic dicts list only topics with a non-zero count."""
 
     path: Path
-    messages: dict[str, int]  # written to the file
-    dropped: dict[str, int]  # queue full, or writer thread failed, or never reached the writer
+    messages: dict[str, int]   # written to the file
+    dropped: dict[str, int]    # queue full, writer failed, or never reached the writer
     total: int
     dropped_total: int
-    bytes: int  # file size
-    rejected: dict[str, int]  # could not be encoded as JSON (see the log for the first reason per topic)
-
-
-def _json_default(obj: Any) -> Any:
-    # numpy arrays and numpy scalars (np.float32, np.int64, np.bool_) all have tolist(); so does
-    # anything array-like enough. Without this a stray numpy value would raise TypeError.
-    tolist = getattr(obj, "tolist", None)
-    if callable(tolist):
-        return tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
-
-
-def _encode(payload: dict[str, Any]) -> bytes:
-    # NaN/±Infinity are written as Python's json writes them (NaN, Infinity): our reader reads them,
-    # strict JSON parsers do not.
-    return json.dumps(payload, separators=(",", ":"), default=_json_default).encode()
-
-
-def _flush_mcap(writer: Writer, stream: BinaryIO) -> None:
-    """End the chunk in progress and hand every byte written so far to the OS (no fsync).
-
-    mcap ≥ 1.6 has a public ``Writer.flush()`` that does exactly this. Older versions only have the private,
-    name-mangled ``Writer.__finalize_chunk`` (reached as ``_Writer__finalize_chunk``), which compresses and
-    writes the open chunk and its message indexes. If neither exists, data reaches the file only when a
-    chunk fills up (``chunk_size``) and at close; we warn once instead of failing.
-    """
-    public = getattr(writer, "flush", None)
-    if callable(public):
-        public()
-    else:
-        finalize = getattr(writer, "_Writer__finalize_chunk", None)
-        if callable(finalize):
-            finalize()
-        elif not getattr(_flush_mcap, "warned", False):
-            _flush_mcap.warned = True  # type: ignore[attr-defined]
-            log.warning("this mcap version cannot end a chunk early: flush() only flushes complete chunks")
-    stream.flush()
-
-
-def _library() -> str:
-    try:
-        ours = version("throwctl")
-    except PackageNotFoundError:
-        ours = "unknown"
-    return f"throwctl/{ours}; {LIBRARY_IDENTIFIER}"
+    bytes: int
+    rejected: dict[str, int]   # could not be encoded as JSON
 
 
 class _Flush:
-    __slots__ = ("done",)
+    __slots__ = ("id", "done", "error")
 
-    def __init__(self) -> None:
-        self.done = threading.Event()
+    def __init__(self, ident: int) -> None:
+        self.id, self.done, self.error = ident, threading.Event(), None
 
 
-_WAKE = object()  # put by close() so the writer thread notices the stop request at once
+_CLOSE = object()
+
+
+def _nonzero(d: Mapping[str, int]) -> dict[str, int]:
+    return {k: v for k, v in d.items() if v}
 
 
 class Recorder:
     """Records one session to an MCAP file. Starts in ``__init__``; use as a context manager or call close().
 
-    :param path: the ``.mcap`` file to create. An existing file is an error unless ``overwrite=True``.
-    :param metadata: MCAP metadata records, name → {key: value} (all str), e.g. software versions,
-        calibration in force. A record ``throwctl.recording`` (format version, time base) is added.
-    :param attachments: file name → bytes (e.g. ``{"rig.toml": ...}``); the media type follows the extension.
-    :param queue_size: messages the queue holds before write() starts dropping.
-    :param flush_interval_s: the writer thread ends the open chunk at least this often while data comes in.
-    :param chunk_size: uncompressed bytes after which a chunk is ended anyway.
-    :param close_timeout_s: how long close() waits for the writer thread before giving up.
+    :param metadata: MCAP metadata records, name → {key: value} (all str). ``throwctl.recording`` is added.
+    :param attachments: file name → bytes (e.g. ``{"rig.toml": …}``); the media type follows the extension.
+    :param queue_size: messages waiting in this process before write() starts dropping.
+    :param flush_interval_s: the writer ends the open chunk at least this often while data comes in.
+    :param overwrite: an existing file is an error unless this is set.
+    :param _faults: test hooks for the writer process (``stall_at``/``stall_s``, ``fail_at``), named as such.
     """
 
-    def __init__(
-        self,
-        path: str | os.PathLike[str],
-        metadata: Mapping[str, Mapping[str, str]],
-        attachments: Mapping[str, bytes] = {},
-        queue_size: int = 100_000,
-        flush_interval_s: float = 0.5,
-        *,
-        chunk_size: int = 1024 * 1024,
-        close_timeout_s: float = 10.0,
-        overwrite: bool = False,
-    ) -> None:
+    def __init__(self, path: str | os.PathLike[str], metadata: Mapping[str, Mapping[str, str]],
+                 attachments: Mapping[str, bytes] = {}, queue_size: int = 100_000, flush_interval_s: float = 0.5,
+                 *, chunk_size: int = 1024 * 1024, close_timeout_s: float = 10.0, overwrite: bool = False,
+                 _faults: Mapping[str, Any] | None = None) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be ≥ 1, got {queue_size}")
         if not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
-        meta = _check_metadata(metadata)
+        meta = {"throwctl.recording": {"format_version": FORMAT_VERSION, "message_encoding": MESSAGE_ENCODING,
+                                       "time_base": "device clock; log_time = publish_time = round(t * 1e9) ns"},
+                **_check_metadata(metadata)}
         atts = _check_attachments(attachments)
-        if "throwctl.recording" not in meta:
-            meta = {
-                "throwctl.recording": {
-                    "format_version": FORMAT_VERSION,
-                    "time_base": "device clock; log_time = publish_time = round(t * 1e9) ns",
-                    "message_encoding": MESSAGE_ENCODING,
-                },
-                **meta,
-            }
-
         self.path = Path(path)
-        self._flush_interval_s = float(flush_interval_s)
+        open(self.path, "wb" if overwrite else "xb").close()   # refuse an existing session now, not later
+        self._queue_size = queue_size
         self._close_timeout_s = float(close_timeout_s)
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
+        self._pending: deque = deque()
         self._sequence = {topic: itertools.count() for topic in TOPICS}
+        self._sent = dict.fromkeys(TOPICS, 0)
         self._dropped = dict.fromkeys(TOPICS, 0)
-        self._drop_lock = threading.Lock()
-        # Written by the writer thread only.
-        self._written = dict.fromkeys(TOPICS, 0)
-        self._rejected = dict.fromkeys(TOPICS, 0)
-        self._channels: dict[str, int] = {}
-        self._schemas: dict[str, int] = {}
-        self._error: BaseException | None = None
-        self._flush_asap = threading.Event()
-        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._flush_ids = itertools.count()
+        self._flushes: dict[int, _Flush] = {}
+        self._wake = threading.Event()
+        self._error: str | None = None
         self._closed = False
-        self._close_lock = threading.Lock()
         self._result: RecordStats | RecordingError | None = None
-
-        self._file: BinaryIO = open(self.path, "wb" if overwrite else "xb")
-        try:
-            self._mcap = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-            self._mcap.start(profile="", library=_library())
-            for name, record in meta.items():
-                self._mcap.add_metadata(name, record)
-            created = time.time_ns()
-            for name, data in atts.items():
-                self._mcap.add_attachment(
-                    create_time=created, log_time=0, name=name, media_type=_media_type(name), data=data
-                )
-            self._file.flush()
-        except BaseException:
-            self._file.close()
-            raise
-        self._thread = threading.Thread(target=self._run, name="throwctl-recorder", daemon=True)
+        self._proc = subprocess.Popen([sys.executable, "-m", "throwctl.record.writer_process"],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
+        self._out = self._proc.stdin.fileno()
+        self._replies = frames.FrameReader(self._proc.stdout.fileno())
+        frames.send(self._out, ("open", str(self.path), meta, atts, chunk_size, float(flush_interval_s),
+                                dict(_faults or {})))
+        self._thread = threading.Thread(target=self._feed, name="throwctl-recorder", daemon=True)
         self._thread.start()
-        # A safety net for a forgotten close(): still writes the summary at interpreter exit.
-        atexit.register(self._close_at_exit)
+        atexit.register(self._close_at_exit)   # a forgotten close() still writes the summary
 
     # ------------------------------------------------------------------ caller side
-
     def write(self, topic: str, t: float, message: dict[str, Any]) -> None:
-        """Queue one message; never blocks. Safe to call from the real-time thread.
-
-        ``t`` (device clock, seconds, 0 ≤ t < 1.8e10) is written as the message's ``"t"`` field (replacing any
-        ``"t"`` in ``message``) and as its MCAP log/publish time in ns. ``message`` is encoded later on the
-        writer thread: do not mutate it, or lists inside it, after the call — pass fresh objects.
-
-        Raises KeyError for a topic not in the catalogue, ValueError for a bad ``t``, RecordingError after
-        close(). A full queue (or a failed writer thread) is not an error: the message is counted as dropped.
-        """
+        """Queue one message; never blocks. ``t`` (device seconds) becomes the message's ``"t"`` and its log
+        time. Do not mutate ``message`` after the call. Raises KeyError for an unknown topic, ValueError for a
+        bad ``t``, RecordingError after close(); a full queue or a failed writer counts a drop instead."""
         if topic not in TOPICS:
-            lookup(topic)  # raises KeyError naming the known topics
-        if not 0.0 <= t < _MAX_T_S:  # also rejects NaN
+            lookup(topic)   # raises KeyError naming the known topics
+        if not 0.0 <= t < _MAX_T_S:
             raise ValueError(f"{topic}: t must be device-clock seconds in [0, {_MAX_T_S:.0f}), got {t!r}")
         if self._closed:
             raise RecordingError(f"{self.path}: write() after close()")
         seq = next(self._sequence[topic])
-        if self._error is None:
-            try:
-                self._queue.put_nowait((topic, t, message, seq))
-                return
-            except queue.Full:
-                pass
-        with self._drop_lock:
-            self._dropped[topic] += 1
+        if self._error is None and len(self._pending) < self._queue_size:
+            self._pending.append((topic, t, message, seq))
+        else:
+            with self._lock:
+                self._dropped[topic] += 1
 
     def flush(self, wait: bool = False, timeout: float = 5.0) -> None:
-        """End the current chunk so that everything written before this call is in the file (no fsync).
-
-        ``wait=False`` (for the control thread) only queues the request and returns at once; if the queue is
-        full, the writer flushes as soon as it gets to it. ``wait=True`` blocks until the data is handed to the
-        OS and raises RecordingError if the writer thread failed or took longer than ``timeout``.
-        No-op after close().
-        """
+        """End the current chunk so everything written before is in the file. ``wait=False`` (control thread)
+        only asks; ``wait=True`` blocks until the writer has done it, raising RecordingError on failure."""
         if self._closed:
             return
-        request = _Flush()
+        request = _Flush(next(self._flush_ids))
+        with self._lock:
+            self._flushes[request.id] = request
+        self._pending.append(request)
         if not wait:
-            try:
-                self._queue.put_nowait(request)
-            except queue.Full:
-                self._flush_asap.set()
             return
-        deadline = time.monotonic() + timeout
-        while True:
-            self._raise_if_failed()
-            try:
-                self._queue.put(request, timeout=0.05)
-                break
-            except queue.Full:
-                if time.monotonic() > deadline:
-                    raise RecordingError(f"{self.path}: flush() timed out after {timeout} s (queue full)")
-        while not request.done.wait(0.05):
-            self._raise_if_failed()
-            if time.monotonic() > deadline:
-                raise RecordingError(f"{self.path}: flush() timed out after {timeout} s")
+        self._wake.set()
+        if not request.done.wait(timeout):
+            raise RecordingError(f"{self.path}: flush() timed out after {timeout} s")
+        if request.error:
+            raise RecordingError(f"{self.path}: recording failed in the writer: {request.error}")
 
     def stats(self) -> RecordStats:
-        """A snapshot of the counts so far (while recording; close() returns the final one)."""
-        try:
-            size = self.path.stat().st_size
-        except OSError:
-            size = 0
-        return self._make_stats(size)
+        """A snapshot so far: messages handed to the writer, and drops."""
+        with self._lock:
+            sent, dropped = _nonzero(self._sent), _nonzero(self._dropped)
+        return RecordStats(self.path, sent, dropped, sum(sent.values()), sum(dropped.values()),
+                           self._size(), {})
 
     def close(self) -> RecordStats:
-        """Drain the queue, write the summary and footer, stop the thread. Idempotent.
-
-        Raises RecordingError if the writer thread failed (then the file has no summary; chunks flushed
-        before the failure are still in it) or did not finish within ``close_timeout_s``. A second close()
-        returns the same stats or raises the same error.
-        """
-        with self._close_lock:
-            if self._result is None:
-                self._result = self._close()
-                atexit.unregister(self._close_at_exit)
+        """Send what is queued, have the writer write summary and footer, wait for it. Idempotent; raises
+        RecordingError (the same one on a second call) if the writer failed or did not finish in time."""
+        with self._lock:
+            first = self._result is None and not self._closed
+            self._closed = True
+        if first:
+            self._result = self._close()
+            atexit.unregister(self._close_at_exit)
+        while self._result is None:      # another thread is closing
+            time.sleep(0.01)
         if isinstance(self._result, RecordingError):
             raise self._result
         return self._result
 
-    def __enter__(self) -> Recorder:
+    def __enter__(self) -> "Recorder":
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        if exc_type is None:
-            self.close()
-            return
-        try:  # do not hide the exception that ended the with-block
+        try:
             self.close()
         except RecordingError as error:
-            log.error("%s", error)
+            if exc_type is None:
+                raise
+            log.error("%s", error)   # do not hide the exception that ended the with-block
 
     # ------------------------------------------------------------------ internals
+    def _size(self) -> int:
+        try:
+            return self.path.stat().st_size
+        except OSError:
+            return 0
 
     def _close(self) -> RecordStats | RecordingError:
-        self._closed = True  # write() refuses from now on
-        self._stop.set()
-        try:
-            self._queue.put_nowait(_WAKE)
-        except queue.Full:
-            pass  # the writer is busy draining; it checks _stop before waiting again
+        self._pending.append(_CLOSE)
+        self._wake.set()
         self._thread.join(self._close_timeout_s)
-        if self._thread.is_alive():
-            return RecordingError(
-                f"{self.path}: writer thread did not finish within {self._close_timeout_s} s; "
-                "the file may have no summary"
-            )
-        # Whatever the thread did not take (it failed, or a write() raced with close()) was never written.
-        while True:
-            try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
-                break
-            if type(item) is tuple:
-                with self._drop_lock:
-                    self._dropped[item[0]] += 1
-        stats = self._make_stats(self.path.stat().st_size)
-        if self._error is not None:
-            err = self._error
-            return RecordingError(
-                f"{self.path}: recording failed on the writer thread: {type(err).__name__}: {err}", stats
-            )
+        if self._thread.is_alive() or self._proc.poll() is None and not self._final:
+            self._proc.kill()
+            self._proc.wait()
+            return RecordingError(f"{self.path}: the writer did not finish within {self._close_timeout_s} s; "
+                                  "the file may have no summary")
+        self._proc.wait()
+        written, rejected, discarded, error = self._final
+        with self._lock:
+            for topic, n in discarded.items():
+                self._dropped[topic] += n
+            dropped = _nonzero(self._dropped)
+        stats = RecordStats(self.path, _nonzero(written), dropped, sum(written.values()), sum(dropped.values()),
+                            self._size(), _nonzero(rejected))
+        if error:
+            return RecordingError(f"{self.path}: recording failed in the writer: {error}", stats)
         return stats
+
+    _final: tuple | None = None
 
     def _close_at_exit(self) -> None:
         try:
@@ -349,94 +230,75 @@ class Recorder:
         except RecordingError as error:
             log.error("%s", error)
 
-    def _make_stats(self, size: int) -> RecordStats:
-        with self._drop_lock:
-            dropped = {k: v for k, v in self._dropped.items() if v}
-        messages = {k: v for k, v in self._written.items() if v}
-        return RecordStats(
-            path=self.path,
-            messages=messages,
-            dropped=dropped,
-            total=sum(messages.values()),
-            dropped_total=sum(dropped.values()),
-            bytes=size,
-            rejected={k: v for k, v in self._rejected.items() if v},
-        )
-
-    def _raise_if_failed(self) -> None:
-        if self._error is not None or not self._thread.is_alive():
-            raise RecordingError(f"{self.path}: writer thread is not running: {self._error!r}")
-
-    def _run(self) -> None:
-        q = self._queue
-        interval = self._flush_interval_s
-        last_flush = time.monotonic()
-        dirty = False
+    def _feed(self) -> None:
+        """Every BATCH_INTERVAL_S: ship what is queued as one frame; pass flushes on in order; read replies."""
         try:
             while True:
-                if self._stop.is_set():
-                    try:
-                        item = q.get_nowait()
-                    except queue.Empty:
+                self._wake.wait(BATCH_INTERVAL_S)
+                self._wake.clear()
+                batch: list = []
+                closing = False
+                while self._pending:
+                    item = self._pending.popleft()
+                    if type(item) is tuple:
+                        batch.append(item)
+                        continue
+                    if batch:
+                        self._send_batch(batch)
+                        batch = []
+                    if item is _CLOSE:
+                        closing = True
                         break
-                else:
-                    wait = max(0.0, last_flush + interval - time.monotonic()) if dirty else interval
-                    try:
-                        item = q.get(timeout=wait)
-                    except queue.Empty:
-                        item = None
-                if type(item) is tuple:
-                    self._write_one(*item)
-                    dirty = True
-                elif isinstance(item, _Flush):
-                    _flush_mcap(self._mcap, self._file)
-                    item.done.set()
-                    dirty, last_flush = False, time.monotonic()
-                    continue
-                if self._flush_asap.is_set() or (dirty and time.monotonic() - last_flush >= interval):
-                    self._flush_asap.clear()
-                    _flush_mcap(self._mcap, self._file)
-                    dirty, last_flush = False, time.monotonic()
-            self._mcap.finish()
-        except BaseException as error:  # kept for close(); never die silently
-            self._error = error
-            log.error("recorder %s: writer thread failed: %r", self.path, error)
-        finally:
-            try:
-                self._file.close()
-            except OSError as error:
-                if self._error is None:
-                    self._error = error
+                    frames.send(self._out, ("flush", item.id))
+                if batch:
+                    self._send_batch(batch)
+                if closing:
+                    frames.send(self._out, ("close",))
+                    self._read_replies(until_stats=True)
+                    return
+                self._read_replies(until_stats=False)
+        except (BrokenPipeError, OSError) as e:
+            self._fail(f"the writer process exited ({type(e).__name__}: {e})")
 
-    def _write_one(self, topic: str, t: float, message: dict[str, Any], seq: int) -> None:
-        channel = self._channels.get(topic)
-        if channel is None:
-            channel = self._register(topic)
-        payload = {"t": t}
-        try:
-            payload.update(message)
-            payload["t"] = t
-            data = _encode(payload)
-        except (TypeError, ValueError, OverflowError, RecursionError) as error:
-            self._rejected[topic] += 1
-            if self._rejected[topic] == 1:
-                log.warning("recorder: %s message not written (not encodable as JSON): %s", topic, error)
-            return
-        ns = round(t * 1e9)
-        self._mcap.add_message(channel, log_time=ns, data=data, publish_time=ns, sequence=seq & 0xFFFFFFFF)
-        self._written[topic] += 1
+    def _send_batch(self, batch: list) -> None:
+        if self._error is None:
+            frames.send(self._out, ("batch", batch))
+            with self._lock:
+                for item in batch:
+                    self._sent[item[0]] += 1
+        else:
+            with self._lock:
+                for item in batch:
+                    self._dropped[item[0]] += 1
 
-    def _register(self, topic: str) -> int:
-        schema_name, schema = lookup(topic)
-        schema_id = self._schemas.get(schema_name)
-        if schema_id is None:
-            schema_id = self._mcap.register_schema(
-                name=schema_name, encoding=SCHEMA_ENCODING, data=json.dumps(schema).encode()
-            )
-            self._schemas[schema_name] = schema_id
-        channel = self._mcap.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=schema_id)
-        self._channels[topic] = channel
-        return channel
+    def _read_replies(self, until_stats: bool) -> None:
+        while True:
+            reply = self._replies.poll(self._close_timeout_s if until_stats else 0.0)
+            if reply is None:
+                if until_stats:
+                    self._fail("the writer process ended without reporting")
+                return
+            if reply[0] == "flushed":
+                with self._lock:
+                    request = self._flushes.pop(reply[1], None)
+                if reply[2] and self._error is None:
+                    self._error = reply[2]
+                if request is not None:
+                    request.error = reply[2]
+                    request.done.set()
+            elif reply[0] == "stats":
+                self._final = reply[1:]
+                return
+
+    def _fail(self, why: str) -> None:
+        self._error = self._error or why
+        if self._final is None:
+            self._final = ({}, {}, {}, self._error)
+        with self._lock:
+            for request in self._flushes.values():
+                request.error = self._error
+                request.done.set()
+            self._flushes.clear()
 
 
 def _check_metadata(metadata: Mapping[str, Mapping[str, str]]) -> dict[str, dict[str, str]]:
@@ -458,7 +320,3 @@ def _check_attachments(attachments: Mapping[str, bytes]) -> dict[str, bytes]:
             raise TypeError(f"attachment {name!r} must be bytes, got {type(data).__name__}")
         out[name] = bytes(data)
     return out
-
-
-def _media_type(name: str) -> str:
-    return _MEDIA_TYPES.get(os.path.splitext(name)[1].lower(), "application/octet-stream")

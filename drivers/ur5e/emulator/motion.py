@@ -1,0 +1,198 @@
+"""Joint-space motions the emulated controller generates, one setpoint per 2 ms control cycle.
+
+Each motion is asked `setpoint(t)` once per cycle and answers the commanded (q, qd, qdd) for controller time t,
+or None when nothing needs sending this cycle (a servo target that did not change). `finished(t)` is True once
+the commanded motion is at rest at its end; the controller adds the arm's servo lag before it reports done.
+
+* `Trapezoid` — URScript movej: the leading joint (largest travel) runs a trapezoidal (or triangular) speed
+  profile with the given speed and acceleration; the other joints are scaled so that all start and stop
+  together (a straight line in joint space).
+* `Servo` — servoj: the latest target is the setpoint; its velocity is estimated by differencing successive
+  targets over the time between them (at least the client's `t`). If the client stops streaming, the last
+  target is held at rest.
+* `Speed` — speedj: the commanded joint velocity ramps towards the target velocity at the given
+  acceleration (leading joint; the others scaled to arrive together) and is integrated until stopped.
+* `Stop` — stopj: every joint decelerates to rest together, the fastest one at the given deceleration.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+Setpoint = tuple[np.ndarray, np.ndarray, np.ndarray]
+_ZERO = np.zeros(6)
+
+
+def trapezoid_duration(distance: float, speed: float, acceleration: float) -> float:
+    """Duration of a rest-to-rest trapezoidal profile over `distance` (triangular when too short to cruise)."""
+    if distance <= 0.0:
+        return 0.0
+    if distance <= speed * speed / acceleration:
+        return 2.0 * math.sqrt(distance / acceleration)
+    return distance / speed + speed / acceleration
+
+
+class Trapezoid:
+    kind = "movej"
+
+    def __init__(self, t0: float, q0, q1, speed: float, acceleration: float):
+        self.t0 = t0
+        self.q0 = np.asarray(q0, float).copy()
+        self.q1 = np.asarray(q1, float).copy()
+        self.delta = self.q1 - self.q0
+        self.distance = float(np.max(np.abs(self.delta))) if self.delta.size else 0.0
+        speed = max(float(speed), 1e-6)
+        acc = max(float(acceleration), 1e-6)
+        self.duration = trapezoid_duration(self.distance, speed, acc)
+        if self.distance <= 0.0:
+            self.t_acc, self.v_peak, self.a = 0.0, 0.0, acc
+        elif self.distance <= speed * speed / acc:
+            self.t_acc = self.duration / 2.0
+            self.v_peak, self.a = acc * self.t_acc, acc
+        else:
+            self.t_acc, self.v_peak, self.a = speed / acc, speed, acc
+
+    def _path(self, s: float) -> tuple[float, float, float]:
+        """Leading-joint distance, speed and acceleration at profile time s."""
+        T, ta, a, vp, d = self.duration, self.t_acc, self.a, self.v_peak, self.distance
+        if s <= 0.0:
+            return 0.0, 0.0, 0.0
+        if s >= T:
+            return d, 0.0, 0.0
+        if s < ta:
+            return 0.5 * a * s * s, a * s, a
+        if s <= T - ta:
+            return 0.5 * a * ta * ta + vp * (s - ta), vp, 0.0
+        r = T - s
+        return d - 0.5 * a * r * r, a * r, -a
+
+    def setpoint(self, t: float) -> Setpoint:
+        if self.distance <= 0.0:
+            return self.q1.copy(), _ZERO.copy(), _ZERO.copy()
+        p, v, a = self._path(t - self.t0)
+        u = self.delta / self.distance
+        if t - self.t0 >= self.duration:
+            return self.q1.copy(), _ZERO.copy(), _ZERO.copy()
+        return self.q0 + u * p, u * v, u * a
+
+    def finished(self, t: float) -> bool:
+        return t - self.t0 >= self.duration
+
+    @property
+    def t_end(self) -> float:
+        return self.t0 + self.duration
+
+
+class Servo:
+    kind = "servoj"
+    STALE_CYCLES = 2   # targets unchanged for this many cycles: the stream stopped, hold at rest
+
+    def __init__(self, t0: float, q_start, period: float):
+        self.period = period
+        self.q = np.asarray(q_start, float).copy()
+        self.qd = np.zeros(6)
+        self.qdd = np.zeros(6)
+        self.t_last = t0
+        self.target_t = 0.002
+        self._pending: np.ndarray | None = None
+        self._held = False
+
+    def update(self, q_target, t_servo: float) -> None:
+        """The registers' target this cycle (the client may or may not have sent a new one)."""
+        q_target = np.asarray(q_target, float)
+        if not np.array_equal(q_target, self.q):
+            self._pending = q_target.copy()
+        self.target_t = t_servo if t_servo > 0 else self.period
+
+    def setpoint(self, t: float) -> Setpoint | None:
+        if self._pending is not None:
+            dt = max(t - self.t_last, self.target_t, 1e-6)
+            qd = (self._pending - self.q) / dt
+            self.qdd = (qd - self.qd) / dt
+            self.q, self.qd, self.t_last = self._pending, qd, t
+            self._pending = None
+            self._held = False
+            return self.q.copy(), self.qd.copy(), self.qdd.copy()
+        if not self._held and t - self.t_last >= self.STALE_CYCLES * self.period - 1e-9:
+            self.qd, self.qdd = np.zeros(6), np.zeros(6)
+            self._held = True
+            return self.q.copy(), self.qd.copy(), self.qdd.copy()
+        return None
+
+    def commanded(self) -> Setpoint:
+        return self.q.copy(), self.qd.copy(), self.qdd.copy()
+
+    def finished(self, t: float) -> bool:
+        return False
+
+
+def _synchronised_rate(dv: np.ndarray, rate: float) -> tuple[np.ndarray, float]:
+    """Per-joint rates that take every joint through `dv` in the same time, the leading one at `rate`."""
+    lead = float(np.max(np.abs(dv)))
+    if lead <= 0.0:
+        return np.zeros_like(dv), 0.0
+    duration = lead / rate
+    return dv / duration, duration
+
+
+class Speed:
+    kind = "speedj"
+
+    def __init__(self, t0: float, q0, qd0, period: float):
+        self.period = period
+        self.q = np.asarray(q0, float).copy()
+        self.qd = np.asarray(qd0, float).copy()
+        self.qdd = np.zeros(6)
+        self.target = self.qd.copy()
+        self.acc = 1.0
+        self.t_last = t0
+
+    def update(self, qd_target, acceleration: float) -> None:
+        self.target = np.asarray(qd_target, float).copy()
+        self.acc = max(float(acceleration), 1e-6)
+
+    def setpoint(self, t: float) -> Setpoint:
+        dt = max(t - self.t_last, 0.0)
+        self.t_last = t
+        dv = self.target - self.qd
+        rate, _ = _synchronised_rate(dv, self.acc)
+        step = rate * dt
+        # do not overshoot the target velocity
+        step = np.where(np.abs(step) >= np.abs(dv), dv, step)
+        qd_new = self.qd + step
+        self.qdd = step / dt if dt > 0 else np.zeros(6)
+        self.q = self.q + 0.5 * (self.qd + qd_new) * dt
+        self.qd = qd_new
+        return self.q.copy(), self.qd.copy(), self.qdd.copy()
+
+    def commanded(self) -> Setpoint:
+        return self.q.copy(), self.qd.copy(), self.qdd.copy()
+
+    def finished(self, t: float) -> bool:
+        return False
+
+
+class Stop:
+    kind = "stopj"
+
+    def __init__(self, t0: float, q0, qd0, deceleration: float):
+        self.t0 = t0
+        self.q0 = np.asarray(q0, float).copy()
+        self.v0 = np.asarray(qd0, float).copy()
+        dec = max(float(deceleration), 1e-6)
+        self.rate, self.duration = _synchronised_rate(-self.v0, dec)   # rate = per-joint deceleration (signed)
+        self.q_end = self.q0 + 0.5 * self.v0 * self.duration
+
+    def setpoint(self, t: float) -> Setpoint:
+        s = min(max(t - self.t0, 0.0), self.duration)
+        if s >= self.duration:
+            return self.q_end.copy(), _ZERO.copy(), _ZERO.copy()
+        return self.q0 + self.v0 * s + 0.5 * self.rate * s * s, self.v0 + self.rate * s, self.rate.copy()
+
+    def finished(self, t: float) -> bool:
+        return t - self.t0 >= self.duration
+
+    @property
+    def t_end(self) -> float:
+        return self.t0 + self.duration
