@@ -59,12 +59,16 @@ class JointLimits:
     def check(self, q: np.ndarray, qd: np.ndarray | None = None) -> str | None:
         """Return why (q, qd) breaks the limits, or None when it is inside them."""
         q = np.asarray(q, dtype=float)
-        for i in np.flatnonzero((q < self.lower) | (q > self.upper)):
+        bad_q = (q < self.lower) | (q > self.upper)
+        if bad_q.any():
+            i = int(np.argmax(bad_q))
             return (f"joint {i + 1} position {q[i]:.3f} rad outside "
                     f"[{self.lower[i]:.3f}, {self.upper[i]:.3f}]")
         if qd is not None:
             qd = np.asarray(qd, dtype=float)
-            for i in np.flatnonzero(np.abs(qd) > self.velocity):
+            bad_qd = np.abs(qd) > self.velocity
+            if bad_qd.any():
+                i = int(np.argmax(bad_qd))
                 return f"joint {i + 1} speed {abs(qd[i]):.3f} rad/s above {self.velocity[i]:.3f}"
         return None
 

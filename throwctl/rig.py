@@ -47,7 +47,7 @@ class ThrowConfig(_Section):
     seed_q_rad: Vec6 = Field((0.0, -2.75, -1.4, -0.5, 1.571, 0.0), description="release pose family (IK branch)")
     elevation_range_deg: tuple[float, float] = Field((10.0, 68.0), description="launch angles the planner may pick")
     elevation_step_deg: float = Field(2.0, gt=0.0, le=30.0)
-    approach_speed: float = Field(0.5, gt=0.0, le=1.0, description="share of the throw limits for the wind-up move")
+    approach_speed: float = Field(0.7, gt=0.0, le=1.0, description="share of the throw limits for the wind-up move")
     windup_margin: float = Field(1.3, ge=1.0, le=3.0)
 
 

@@ -62,6 +62,7 @@ class SimWorld:
         area = np.pi * geometry.projectile_radius ** 2
         self._drag = 0.5 * air_density * drag_coefficient * area  # F = -drag*|v|*v
         self._kp, self._kv = ur5e.KP, ur5e.KV
+        self._damping = m.dof_damping[:6].copy()
         self._ref: deque = deque()           # (t, q, qd, qdd) setpoints awaiting the tracking lag
         self._hold = np.zeros(6)
         self._ff = np.zeros(m.nv)
@@ -167,7 +168,7 @@ class SimWorld:
         mujoco.mj_mulM(m, d, self._ff, self._qacc_ref)
         ff = self._ff[:6] + d.qfrc_bias[:6]
         if qd_ref is not None:
-            ff = ff + m.dof_damping[:6] * qd_ref       # the joints' own viscous friction
+            ff = ff + self._damping * qd_ref           # the joints' own viscous friction
         vel = 0.0 if qd_ref is None else self._kv * qd_ref
         d.ctrl[:6] = q_ref + (vel + ff) / self._kp
 

@@ -128,10 +128,13 @@ def _check_target(target: Target, ws: Workspace, projectile: Projectile) -> None
                           f"hit the robot itself (must be ≥ {ws.base_keepout_radius + target.radius + 0.2:.2f} m)")
 
 
-def release_pose(arm: SerialArm, settings: ThrowSettings, target: Target,
-                 point: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def release_pose(arm: SerialArm, settings: ThrowSettings, target: Target, point: np.ndarray,
+                 seed_rotation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
     """Joint configuration and TCP position for a release at `point` = (forward, up) from the base, in the
-    vertical plane from the base to the target; None when the arm cannot take that pose."""
+    vertical plane from the base to the target, the tool turned like the seed pose (whose orientation the
+    caller may pass precomputed); None when the arm cannot take that pose."""
+    if seed_rotation is None:
+        seed_rotation = arm.fk(settings.seed_q)[:3, :3]
     base = arm.base[:3, 3]
     d = target.position[:2] - base[:2]
     yaw = math.atan2(d[1], d[0])
@@ -140,7 +143,7 @@ def release_pose(arm: SerialArm, settings: ThrowSettings, target: Target,
     seed = settings.seed_q.copy()
     seed[0] += yaw
     pose = np.eye(4)
-    pose[:3, :3] = _rot_z(yaw) @ arm.fk(settings.seed_q)[:3, :3]
+    pose[:3, :3] = _rot_z(yaw) @ seed_rotation
     pose[:3, 3] = p
     q = arm.ik(pose, seed)
     return None if q is None else (q, p)
@@ -156,16 +159,18 @@ class _Candidate:
     elevation: float
 
 
-def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius: float) -> list[_Candidate]:
-    """Every (release point, elevation), ranked by the joint speed its drag-free throw needs.
+def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius: float,
+                keep: int) -> list[_Candidate]:
+    """The `keep` best (release point, elevation) pairs, ranked by the joint speed their drag-free throw needs.
 
-    Drag-free speeds are closed-form, so the ranking is cheap; only the best few get the drag solve."""
+    Drag-free speeds are closed-form, so ranking every pair is cheap; only the best few get the drag solve."""
     vmax = settings.motion.velocity
     th = np.asarray(settings.elevations_rad)
     aim = target.position + radius * target.normal      # the centre's position at touch-down
-    out = []
+    seed_rotation = arm.fk(settings.seed_q)[:3, :3]
+    poses, scores = [], []
     for point in settings.release_points:
-        pose = release_pose(arm, settings, target, point)
+        pose = release_pose(arm, settings, target, point, seed_rotation)
         if pose is None:
             continue
         q, p = pose
@@ -182,13 +187,21 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
         speed = np.sqrt(G * dist ** 2 / np.where(ok, den, 1.0))
         dirs = np.cos(th)[:, None] * u + np.sin(th)[:, None] * np.array([0.0, 0.0, 1.0])
         ratios = np.abs((speed[:, None] * dirs) @ vmap.T / vmax).max(axis=1)
-        for k in np.flatnonzero(ok):
-            out.append(_Candidate(float(ratios[k]), q, p, J, vmap, float(th[k])))
-    out.sort(key=lambda c: c.ratio)
+        poses.append((q, p, J, vmap))
+        scores.append(np.where(ok, ratios, np.inf))
+    if not poses:
+        return []
+    scores = np.array(scores)                            # (release points, elevations)
+    best = np.argsort(scores, axis=None)[:keep]
+    out = []
+    for i, k in zip(*np.unravel_index(best, scores.shape)):
+        if np.isfinite(scores[i, k]):
+            q, p, J, vmap = poses[i]
+            out.append(_Candidate(float(scores[i, k]), q, p, J, vmap, float(th[k])))
     return out
 
 
-CANDIDATES_SOLVED = 4     # how many of the best-ranked releases get the full drag solve
+CANDIDATES_SOLVED = 3     # how many of the best-ranked releases get the full drag solve
 SPEED_MARGIN = 0.9        # releases below this share of the joint speed limit count as comfortable
 TIMING_PROBE_S = 0.002    # release-time error used to measure a release's sensitivity
 
@@ -226,11 +239,11 @@ def plan_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: Thro
     _check_target(target, ws, projectile)
     vmax = settings.motion.velocity
     amax = settings.motion.acceleration
-    ranked = _candidates(arm, settings, target, projectile.radius_m)
+    ranked = _candidates(arm, settings, target, projectile.radius_m, CANDIDATES_SOLVED)
     if not ranked:
         raise PlanRefused("no release pose of the arm can throw towards the target")
     options = []
-    for c in ranked[:CANDIDATES_SOLVED]:
+    for c in ranked:
         rv = solve_velocity(c.p, target.position, target.plane, projectile, c.elevation)
         if rv is not None:
             options.append(_release_state(arm, c, rv, vmax, amax, target, projectile))
