@@ -11,6 +11,9 @@ from drivers.sim.world import SimWorld
 from drivers.ur5e import spec
 
 
+REANCHOR_AFTER_S = 0.05
+
+
 class SimClock:
     """Simulation time. Lock-step: waiting steps the physics. Paced: the same, then sleeps to the wall clock."""
 
@@ -26,9 +29,12 @@ class SimClock:
     def wait_until(self, t: float) -> None:
         self.world.step_until(t)
         if self.paced:
-            if self._wall0 is None:
+            deadline = None if self._wall0 is None else self._wall0 + (t - self._sim0)
+            if deadline is None or time.perf_counter() - deadline > REANCHOR_AFTER_S:
+                # first wait, or the simulation stood still (between throws): pace from now on, do not race
                 self._wall0, self._sim0 = time.perf_counter(), t
-            sleep_until_wall(self._wall0 + (t - self._sim0))
+                return
+            sleep_until_wall(deadline)
 
 
 def sleep_until_wall(deadline: float) -> None:

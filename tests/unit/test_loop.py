@@ -302,3 +302,23 @@ def test_setpoint_outside_limits_is_refused_before_the_world_and_stops_the_arm(m
     _, q_stop, _ = world.arm_state()
     hold_and_check_at_rest(dev, q_stop)
     assert world.arm_state()[1][2] < 3.0
+
+
+def test_paced_clock_does_not_race_after_a_pause():
+    """Between throws the simulation stands still; a paced clock then resumes at wall speed, not flat out."""
+    import time as _time
+    from drivers.registry import open_devices
+    from throwctl.rig import load_rig
+    rig = load_rig()
+    rig = rig.model_copy(update={"sim": rig.sim.model_copy(update={"paced": True})})
+    clock = open_devices(rig.model_dump()).clock
+    t = clock.now()
+    for _ in range(10):
+        t += 0.002
+        clock.wait_until(t)
+    _time.sleep(0.3)                    # the operator thinks
+    w0 = _time.perf_counter()
+    for _ in range(100):                # 0.2 s of simulation
+        t += 0.002
+        clock.wait_until(t)
+    assert _time.perf_counter() - w0 > 0.15
