@@ -52,6 +52,43 @@ def _rot_vec_err(rc, rd):
     return vx * k, vy * k, vz * k, theta
 
 
+def _dh_step(frame: tuple, q: float, joint: tuple) -> tuple:
+    """world <- frame i from world <- frame i-1 (12 floats) through one DH joint: Rz(q) Tz(d) Tx(a) Rx(alpha).
+
+    Twists of 0 and ±π/2 (every UR joint) take exact shortcuts instead of multiplying by cos/sin of alpha."""
+    r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz = frame
+    kind, d, a, ca, sa = joint
+    c = math.cos(q)
+    s = math.sin(q)
+    if d != 0.0:
+        px += d * r02
+        py += d * r12
+        pz += d * r22
+    x0 = c * r00 + s * r01
+    x1 = c * r10 + s * r11
+    x2 = c * r20 + s * r21
+    u0 = c * r01 - s * r00
+    u1 = c * r11 - s * r10
+    u2 = c * r21 - s * r20
+    if a != 0.0:
+        px += a * x0
+        py += a * x1
+        pz += a * x2
+    if kind == _K_ZERO:
+        r01, r11, r21 = u0, u1, u2
+    elif kind == _K_PLUS:
+        r01, r11, r21 = r02, r12, r22
+        r02, r12, r22 = -u0, -u1, -u2
+    elif kind == _K_MINUS:
+        r01, r11, r21 = -r02, -r12, -r22
+        r02, r12, r22 = u0, u1, u2
+    else:
+        r01, r02 = ca * u0 + sa * r02, ca * r02 - sa * u0
+        r11, r12 = ca * u1 + sa * r12, ca * r12 - sa * u1
+        r21, r22 = ca * u2 + sa * r22, ca * r22 - sa * u2
+    return (x0, r01, r02, px, x1, r11, r12, py, x2, r21, r22, pz)
+
+
 def _mul12(a, b):
     """Product of two rigid transforms given as their top 3x4 rows flattened (12 floats each)."""
     a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23 = a
@@ -168,84 +205,27 @@ class SerialArm:
     # ------------------------------------------------------------------ float cores
     def _fk12(self, qs) -> tuple:
         """world <- TCP as 12 floats (top 3x4, row-major)."""
-        r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz = self._base12
-        cos, sin = math.cos, math.sin
-        for q, (kind, d, a, ca, sa) in zip(qs, self._joints):
-            c = cos(q)
-            s = sin(q)
-            if d != 0.0:
-                px += d * r02
-                py += d * r12
-                pz += d * r22
-            x0 = c * r00 + s * r01
-            x1 = c * r10 + s * r11
-            x2 = c * r20 + s * r21
-            u0 = c * r01 - s * r00
-            u1 = c * r11 - s * r10
-            u2 = c * r21 - s * r20
-            if a != 0.0:
-                px += a * x0
-                py += a * x1
-                pz += a * x2
-            r00, r10, r20 = x0, x1, x2
-            if kind == _K_ZERO:
-                r01, r11, r21 = u0, u1, u2
-            elif kind == _K_PLUS:
-                r01, r11, r21 = r02, r12, r22
-                r02, r12, r22 = -u0, -u1, -u2
-            elif kind == _K_MINUS:
-                r01, r11, r21 = -r02, -r12, -r22
-                r02, r12, r22 = u0, u1, u2
-            else:
-                r01, r02 = ca * u0 + sa * r02, ca * r02 - sa * u0
-                r11, r12 = ca * u1 + sa * r12, ca * r12 - sa * u1
-                r21, r22 = ca * u2 + sa * r22, ca * r22 - sa * u2
-        t = (r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz)
+        frame = self._base12
+        for q, joint in zip(qs, self._joints):
+            frame = _dh_step(frame, q, joint)
         if self._tool_rot_identity:
+            r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz = frame
             tx, ty, tz = self._tool_p
             return (r00, r01, r02, px + r00 * tx + r01 * ty + r02 * tz,
                     r10, r11, r12, py + r10 * tx + r11 * ty + r12 * tz,
                     r20, r21, r22, pz + r20 * tx + r21 * ty + r22 * tz)
-        return _mul12(t, self._tool12)
+        return _mul12(frame, self._tool12)
 
     def _chain(self, qs):
         """Joint axes z_0..z_5 and origins p_0..p_6 (world), and the TCP position: all as float tuples."""
-        r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz = self._base12
-        cos, sin = math.cos, math.sin
+        frame = self._base12
         zs = []
         ps = []
-        for q, (kind, d, a, ca, sa) in zip(qs, self._joints):
-            zs.append((r02, r12, r22))
-            ps.append((px, py, pz))
-            c = cos(q)
-            s = sin(q)
-            if d != 0.0:
-                px += d * r02
-                py += d * r12
-                pz += d * r22
-            x0 = c * r00 + s * r01
-            x1 = c * r10 + s * r11
-            x2 = c * r20 + s * r21
-            u0 = c * r01 - s * r00
-            u1 = c * r11 - s * r10
-            u2 = c * r21 - s * r20
-            if a != 0.0:
-                px += a * x0
-                py += a * x1
-                pz += a * x2
-            r00, r10, r20 = x0, x1, x2
-            if kind == _K_ZERO:
-                r01, r11, r21 = u0, u1, u2
-            elif kind == _K_PLUS:
-                r01, r11, r21 = r02, r12, r22
-                r02, r12, r22 = -u0, -u1, -u2
-            elif kind == _K_MINUS:
-                r01, r11, r21 = -r02, -r12, -r22
-                r02, r12, r22 = u0, u1, u2
-            else:
-                r01, r02 = ca * u0 + sa * r02, ca * r02 - sa * u0
-                r11, r12 = ca * u1 + sa * r12, ca * r12 - sa * u1
-                r21, r22 = ca * u2 + sa * r22, ca * r22 - sa * u2
+        for q, joint in zip(qs, self._joints):
+            zs.append((frame[2], frame[6], frame[10]))
+            ps.append((frame[3], frame[7], frame[11]))
+            frame = _dh_step(frame, q, joint)
+        r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz = frame
         ps.append((px, py, pz))
         tx, ty, tz = self._tool_p
         tcp = (px + r00 * tx + r01 * ty + r02 * tz,
