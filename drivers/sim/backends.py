@@ -11,9 +11,6 @@ from drivers.sim.world import SimWorld
 from drivers.ur5e import spec
 
 
-REANCHOR_AFTER_S = 0.05
-
-
 class SimClock:
     """Simulation time. Lock-step: waiting steps the physics. Paced: the same, then sleeps to the wall clock."""
 
@@ -22,6 +19,7 @@ class SimClock:
         self.paced = paced
         self._wall0: float | None = None
         self._sim0 = 0.0
+        self._last = -1.0
 
     def now(self) -> float:
         return self.world.time
@@ -29,12 +27,13 @@ class SimClock:
     def wait_until(self, t: float) -> None:
         self.world.step_until(t)
         if self.paced:
-            deadline = None if self._wall0 is None else self._wall0 + (t - self._sim0)
-            if deadline is None or time.perf_counter() - deadline > REANCHOR_AFTER_S:
-                # first wait, or the simulation stood still (between throws): pace from now on, do not race
+            if self._wall0 is None or t <= self._last + 1e-6:
+                # a wait that does not advance time starts a run (the sim stood still in between):
+                # pace from now on instead of racing to catch up with the wall clock
                 self._wall0, self._sim0 = time.perf_counter(), t
-                return
-            sleep_until_wall(deadline)
+            else:
+                sleep_until_wall(self._wall0 + (t - self._sim0))
+            self._last = t
 
 
 def sleep_until_wall(deadline: float) -> None:

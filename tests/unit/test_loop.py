@@ -318,6 +318,7 @@ def test_paced_clock_does_not_race_after_a_pause():
         clock.wait_until(t)
     _time.sleep(0.3)                    # the operator thinks
     w0 = _time.perf_counter()
+    clock.wait_until(t)                 # a new run starts where the last one stopped (as Loop.run does)
     for _ in range(100):                # 0.2 s of simulation
         t += 0.002
         clock.wait_until(t)

@@ -527,7 +527,7 @@ class Controller:
         tcp = kinematics.pose_to_matrix(self.tcp_offset)
         actual = kinematics.flange(q) @ tcp
         target = kinematics.flange(self.cmd_q) @ tcp
-        gravity_tool = actual[:3, :3].T @ np.array([0.0, 0.0, -9.81])
+        gravity_tool = actual[:3, :3].T @ np.array([0.0, 0.0, 9.81])   # specific force at rest
         playing = self.runtime_state == RUNTIME_PLAYING
         torque = getattr(getattr(w, "data", None), "qfrc_actuator", np.zeros(6))[:6]
         v = {

@@ -1,0 +1,136 @@
+"""A protocol-level UR5e controller emulator that the unmodified ur_rtde 1.6.5 client drives over loopback.
+
+    python -m drivers.ur5e.emulator --host 127.0.0.2 --version 5.15 [--rig FILE] [--drop-at T]
+           [--protective-stop-at T] [--latency-ms X --jitter-ms Y] [--gripper-output tool:0]
+
+serves the dashboard (29999), script (30003) and RTDE (30004) ports on that address, backed by the same
+MuJoCo cell as `ur5e.sim` (same model, gripper, projectile and target, built from the rig by
+`drivers.sim.factories.world_for`). It prints "emulating UR5e <version> on <host> (ports 29999, 30003, 30004)"
+to stderr once all three listen, and runs until SIGINT/SIGTERM. Run it in its own process: ur_rtde's
+constructors hold the GIL while they block on sockets, so an emulator thread in the client's interpreter
+deadlocks them. One emulator per address (the ports are fixed); every 127.0.0.x is loopback on Linux.
+
+Modules: `protocol` (RTDE framing, UR's type table, recipes), `controller` (registers, outputs, program
+state, safety, the command loop), `motion` (movej/servoj/speedj/stopj profiles), `kinematics` (DH TCP pose),
+`physics` (the 2 ms real-time thread), `servers` (TCP servers, input ownership), `dashboard` (the text
+commands), `faults` (`Faults`, the package delay line).
+
+What a driver author must know (all measured against ur_rtde 1.6.5):
+* Robot time is `RTDEReceiveInterface.getTimestamp()`: controller uptime in s, advancing 2 ms per cycle with
+  the physics; it starts at 0 when the emulator starts. Time releases against it, not the host clock.
+* `moveJ(q, speed, acc)` returns True when the commanded trapezoid has ended *and* the arm's servo lag
+  (rig `[sim] servo_lag_s`) has elapsed: the measured arm is then at the target. `moveJ(..., True)` returns at
+  once; `getAsyncOperationProgress()` is ≥ 0 while the move runs and < 0 once it has finished.
+* `stopJ(a, asynchronous)` returns None (not a bool). Synchronous it returns once the arm has decelerated
+  (fastest joint at `a` rad/s²) plus the servo lag. It stops whatever moves (moveJ, servoJ, speedJ).
+  `servoStop(a)` / `speedStop(a)` do the same with `a` taken as a joint deceleration.
+* servoJ: only the latest target counts (registers are overwritten, as on the robot); the velocity
+  feed-forward is estimated from successive targets; lookahead and gain are ignored — the arm follows with
+  the rig's fixed servo lag. When the client stops streaming, the arm holds the last target.
+* `setWatchdog(f)`: the program stops (runtime_state STOPPED, arm decelerates) when no RTDE package updating
+  `input_int_register_0` (24 in the upper range) arrived for 1/f s. Every control command and
+  `kickWatchdog()` update it; nothing else does.
+* Protective stop: the program is PAUSED, safety bit 2 set, `isProtectiveStopped()` true; the dashboard
+  `unlock protective stop` is refused for 5 s after the stop (as PolyScope does); then upload a new program
+  (construct a fresh RTDEControlInterface) to continue.
+* `reconnect()` on RTDEControlInterface: do not use it; construct a fresh interface instead (see
+  tests/integration/test_emulator.py::test_reconnect_in_a_subprocess for what happens).
+* FLAG_UPPER_RANGE_REGISTERS with controller version ≥ 5.23: ur_rtde 1.6.5 sets up its recipes on the lower
+  registers (input_int_register_0 …) but uploads a script whose register offset is 24, so the program never
+  sees a command (on a real robot too). Use the lower range there, or a version below 5.23.
+* Speed slider values are reported in `target_speed_fraction` but do not scale motions; `speed_scaling` is 1.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+from drivers.ur5e.emulator.controller import Controller
+from drivers.ur5e.emulator.faults import Faults
+from drivers.ur5e.emulator.physics import RealtimeLoop
+from drivers.ur5e.emulator.servers import Servers
+
+__all__ = ["Emulator", "Faults", "parse_version", "run"]
+
+BUILD = 123456
+
+
+def parse_version(text: str) -> tuple[int, int, int, int]:
+    """'5.15' → (5, 15, 0, BUILD); '5.15.2' → (5, 15, 2, BUILD); '5.15.2.99' → as given."""
+    parts = [int(p) for p in str(text).split(".")]
+    if not 2 <= len(parts) <= 4 or parts[0] < 1:
+        raise ValueError(f"controller version {text!r}: use MAJOR.MINOR[.BUGFIX[.BUILD]], e.g. 5.15")
+    parts += [0] * (3 - len(parts)) if len(parts) < 3 else []
+    if len(parts) == 3:
+        parts.append(BUILD)
+    return tuple(parts)  # type: ignore[return-value]
+
+
+class Emulator:
+    """World + controller + real-time loop + servers; `start()` binds and runs, `stop()` tears down."""
+
+    def __init__(self, host: str, version: str, rig: dict, faults: Faults | None = None,
+                 gripper_output: str = "tool:0", gripper_open_high: bool = True):
+        from drivers.sim.factories import world_for
+
+        self.host = host
+        self.version_text = version
+        self.version = parse_version(version)
+        self.faults = faults or Faults()
+        self.world = world_for(rig, {})
+        tool = float(rig["arm"]["tool_length_m"])
+        period = float(rig["arm"].get("period_s", 0.002))
+        self.controller = Controller(self.world, period_s=period, tcp_offset=(0, 0, tool, 0, 0, 0),
+                                     gripper_output=gripper_output, gripper_open_high=gripper_open_high,
+                                     faults=self.faults)
+        self.loop = RealtimeLoop(self.controller, period, on_cycle=self._on_cycle)
+        self.servers = Servers(host, self.controller, self.loop, self.version, self.faults)
+        self._dropping = False
+
+    def _on_cycle(self, snap) -> None:
+        t = self.faults.drop_at_s
+        if t is not None and not self._dropping and snap.t >= t:
+            self._dropping = True
+            threading.Thread(target=self.servers.drop, name="drop", daemon=True).start()
+
+    @property
+    def ready_line(self) -> str:
+        return f"emulating UR5e {self.version_text} on {self.host} (ports 29999, 30003, 30004)"
+
+    def start(self) -> None:
+        self.servers.start()
+        self.loop.start()
+
+    def stop(self) -> None:
+        self.servers.stop()
+        self.loop.stop()
+
+
+def run(host: str = "127.0.0.1", version: str = "5.15", rig: dict | None = None, faults: Faults | None = None,
+        ready=None, *, gripper_output: str = "tool:0", gripper_open_high: bool = True) -> None:
+    """Run the emulator in the foreground until SIGINT/SIGTERM (call from the main thread).
+
+    `rig` is the rig as plain data (`throwctl.rig.load_rig(path).model_dump()`); `ready()` is called once all
+    servers listen (after the ready line is printed to stderr)."""
+    if rig is None:
+        raise ValueError("run() needs the rig as a dict (throwctl.rig.load_rig(path).model_dump())")
+    sys.setswitchinterval(5e-4)        # keep the GIL hand-over short: the physics thread must not wait 5 ms
+    emu = Emulator(host, version, rig, faults, gripper_output, gripper_open_high)
+    done = threading.Event()
+
+    def _stop(signum, frame):
+        done.set()
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        emu.start()
+        print(emu.ready_line, file=sys.stderr, flush=True)
+        if ready is not None:
+            ready()
+        while not done.wait(0.5):
+            pass
+    finally:
+        emu.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
