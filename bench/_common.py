@@ -174,7 +174,7 @@ def throw_unrecorded(session, loop, target, sticky: bool):
     from throwctl import session as S
     flight_timeout = getattr(S, "FLIGHT_TIMEOUT_S", 3.0)
     after_landing = getattr(S, "AFTER_LANDING_S", 0.1)
-    dev, world = session.devices, session.devices.world
+    dev, world = session.devices, session.devices.truth
     plan = session.planner.plan(target, dev.arm.state().q)
     world.set_target(target.position, target.normal, target.radius, sticky)
     if not dev.gripper.state().holding:

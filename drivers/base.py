@@ -74,6 +74,14 @@ class JointLimits:
 
 
 @dataclass(frozen=True)
+class Landing:
+    point: np.ndarray      # the object's centre at first touch-down, projected onto the surface it touched
+    t: float
+    surface: str           # "target" or "floor"
+    velocity: np.ndarray
+
+
+@dataclass(frozen=True)
 class GripperState:
     holding: bool
     t_command: float | None  # device time of the last open/close command
@@ -124,3 +132,25 @@ class Gripper(Protocol):
         """Release; returns the command's device time (the object leaves after the gripper's delay)."""
 
     def state(self) -> GripperState: ...
+
+
+@runtime_checkable
+class GroundTruth(Protocol):
+    """What a simulated or emulated cell knows and real hardware does not say: where the object really is."""
+
+    source: str                     # "sim_truth", "emulator_truth"
+
+    @property
+    def holding(self) -> bool: ...
+
+    @property
+    def released_t(self) -> float | None: ...
+
+    @property
+    def landing(self) -> Landing | None: ...
+
+    def set_target(self, position, normal, radius: float, sticky: bool) -> None:
+        """Place the target (bin or board) where the next throw goes."""
+
+    def projectile_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Position and orientation (w, x, y, z) of the object."""

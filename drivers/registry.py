@@ -7,9 +7,8 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
-from typing import Any
 
-from drivers.base import Arm, BackendUnavailable, Clock, Gripper
+from drivers.base import Arm, BackendUnavailable, Clock, Gripper, GroundTruth
 
 # kind -> type name -> "module:factory"; a factory takes (section, rig, shared) and returns the device.
 BACKENDS: dict[str, dict[str, str]] = {
@@ -24,7 +23,7 @@ class Devices:
     arm: Arm
     gripper: Gripper
     clock: Clock
-    world: Any = None                      # the simulated cell's ground truth, None on hardware
+    truth: GroundTruth | None = None       # a simulated or emulated cell's ground truth; None on hardware
     backends: dict[str, str] = field(default_factory=dict)
 
     def close(self) -> None:
@@ -52,5 +51,5 @@ def open_devices(rig: dict) -> Devices:
     arm = _factory("arm", rig["arm"]["type"])(rig["arm"], rig, shared)
     gripper = _factory("gripper", rig["gripper"]["type"])(rig["gripper"], rig, shared)
     arm.connect()
-    return Devices(arm=arm, gripper=gripper, clock=arm.clock, world=shared.get("world"),
+    return Devices(arm=arm, gripper=gripper, clock=arm.clock, truth=shared.get("world") or shared.get("truth"),
                    backends={"arm": arm.name, "gripper": gripper.name})

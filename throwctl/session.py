@@ -155,7 +155,7 @@ class Session:
         return self.planner.plan(target, self.devices.arm.state().q)
 
     def throw(self, target: Target) -> ThrowResult:
-        dev, world, rec = self.devices, self.devices.world, self.recorder
+        dev, truth, rec = self.devices, self.devices.truth, self.recorder
         index = len(self.throws)
         t_now = dev.clock.now()
         try:
@@ -164,8 +164,8 @@ class Session:
             rec.write("/log", t_now, {"t": t_now, "level": "error", "text": f"throw {index} refused: {e}"})
             raise
         rec.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": plan.to_dict()})
-        if world is not None:                          # the simulated cell: place the board, load the object
-            world.set_target(target.position, target.normal, target.radius, self.rig.target.sticky)
+        if truth is not None:                          # a simulated cell: place the board or bin
+            truth.set_target(target.position, target.normal, target.radius, self.rig.target.sticky)
         if not dev.gripper.state().holding:
             t_close = dev.gripper.close()
             rec.write("/gripper/command", t_close, {"t": t_close, "throw": index, "command": "close"})
@@ -173,13 +173,13 @@ class Session:
         in_flight = {"released": False}
 
         def observe(t: float) -> None:
-            if world is None or world.holding:
+            if truth is None or truth.holding:
                 return
             if not in_flight["released"]:
                 in_flight["released"] = True
-                rec.write("/gripper/release", world.released_t,
-                          {"t": world.released_t, "throw": index, "source": "sim_truth"})
-            pos, quat = world.projectile_pose()
+                rec.write("/gripper/release", truth.released_t,
+                          {"t": truth.released_t, "throw": index, "source": truth.source})
+            pos, quat = truth.projectile_pose()
             rec.write("/projectile/pose", t, {"t": t, "throw": index, "position": pos.tolist(),
                                               "orientation_wxyz": quat.tolist()})
 
@@ -191,22 +191,22 @@ class Session:
         zero = [0.0] * len(q_end)
 
         def landed(_s) -> bool:
-            if world is None:
+            if truth is None:
                 return True
-            if world.landing is not None:
-                return dev.clock.now() >= world.landing.t + AFTER_LANDING_S
-            return world.released_t is not None and dev.clock.now() > world.released_t + FLIGHT_TIMEOUT_S
+            if truth.landing is not None:
+                return dev.clock.now() >= truth.landing.t + AFTER_LANDING_S
+            return truth.released_t is not None and dev.clock.now() > truth.released_t + FLIGHT_TIMEOUT_S
 
         if not landed(None):
             self.loop.run(lambda _t: (q_end, zero, zero), FLIGHT_TIMEOUT_S + 1.0, until=landed,
                           on_cycle=observe, tag=index)
-        landing = None if world is None or world.landing is None else world.landing.point
+        landing = None if truth is None or truth.landing is None else truth.landing.point
         err = None if landing is None else plane_error(landing, target)
         result = ThrowResult(
-            index=index, target=target, landing=landing, landing_source="sim_truth" if world else "none",
+            index=index, target=target, landing=landing, landing_source=truth.source if truth else "none",
             error_m=err, hit=err is not None and err <= target.radius,
             planned_t=res.t_start + plan.t_release_measured, commanded_t=res.t_open_command,
-            actual_t=None if world is None else world.released_t, plan=plan, loop=res)
+            actual_t=None if truth is None else truth.released_t, plan=plan, loop=res)
         t_end = dev.clock.now()
         rec.write("/throw/result", t_end, {"t": t_end, "throw": index, "result": result.to_dict()})
         rec.write("/loop/stats", t_end, {"t": t_end, "throw": index, "cycles": res.cycles,

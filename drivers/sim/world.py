@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from drivers.base import Landing
 from drivers.sim.models import ur5e
 from drivers.sim.models.cell import CellGeometry, cell_xml, quat_z_to
 
@@ -28,15 +29,9 @@ class Truth:
     servo_lag_s: float = 0.034
 
 
-@dataclass(frozen=True)
-class Landing:
-    point: np.ndarray      # projectile centre at first touch-down, projected onto the plane it touched
-    t: float
-    surface: str           # "target" or "floor"
-    velocity: np.ndarray
-
-
 class SimWorld:
+    source = "sim_truth"          # as a GroundTruth: the simulation's own knowledge
+
     def __init__(self, geometry: CellGeometry, truth: Truth, *, drag_coefficient: float,
                  air_density: float = 1.2, home_q=None):
         self.geometry = geometry

@@ -58,7 +58,7 @@ def step_to_landing(world, timeout=3.0):
 @pytest.mark.parametrize("delay", [0.03, 0.0173])
 def test_weld_releases_exactly_one_true_delay_after_open(make_cell, delay):
     dev = make_cell(release_jitter_s=0.0, release_delay_s=delay)
-    world, clock = dev.world, dev.clock
+    world, clock = dev.truth, dev.clock
     clock.wait_until(0.1231)                          # command off the physics-step grid
     t = dev.gripper.open()
     assert t == pytest.approx(0.1231, abs=1e-12) and dev.gripper.state().t_command == t
@@ -89,17 +89,17 @@ def release_errors(world, n=200, delay=0.03):
 
 def test_release_jitter_has_the_true_spread_and_repeats_per_seed(make_cell):
     sigma = 0.002
-    errors = release_errors(make_cell(seed=7, release_jitter_s=sigma).world)
+    errors = release_errors(make_cell(seed=7, release_jitter_s=sigma).truth)
     assert abs(np.std(errors, ddof=1) - sigma) <= 0.2 * sigma
     assert abs(np.mean(errors)) <= 0.0005
-    np.testing.assert_array_equal(release_errors(make_cell(seed=7, release_jitter_s=sigma).world), errors)
-    other = release_errors(make_cell(seed=8, release_jitter_s=sigma).world)
+    np.testing.assert_array_equal(release_errors(make_cell(seed=7, release_jitter_s=sigma).truth), errors)
+    other = release_errors(make_cell(seed=8, release_jitter_s=sigma).truth)
     assert not np.allclose(other, errors)
     assert abs(np.std(other, ddof=1) - sigma) <= 0.2 * sigma
 
 
 def test_zero_jitter_releases_at_the_delay_every_time(make_cell):
-    errors = release_errors(make_cell(release_jitter_s=0.0).world, n=20)
+    errors = release_errors(make_cell(release_jitter_s=0.0).truth, n=20)
     np.testing.assert_allclose(errors, 0.0, atol=1e-12)
 
 
@@ -166,7 +166,7 @@ def test_cross_correlation_sees_the_lag_difference(make_cell):
 def test_actuator_force_never_exceeds_rated_torque(make_cell):
     """A 0.8 rad setpoint step on every joint (PD alone would ask for up to 3200 N·m): clipped to the ratings."""
     dev = make_cell(servo_lag_s=0.0)
-    world, arm = dev.world, dev.arm
+    world, arm = dev.truth, dev.arm
     rated = spec.TORQUE_LIMIT_NM
     np.testing.assert_array_equal(rated, [150, 150, 150, 28, 28, 28])
     q_goal = arm.state().q + np.array([0.8, -0.8, 0.8, 0.8, -0.8, 0.8])
@@ -200,7 +200,7 @@ def test_free_flight_lands_where_the_planner_says(make_cell, name):
     p0, v0, (plane_point, normal) = FLIGHTS[name]
     on_floor = (plane_point, normal) == FLOOR
     dev = make_cell()
-    world = dev.world
+    world = dev.truth
     world.set_target(*(OUT_OF_THE_WAY if on_floor else (plane_point, normal)), 0.15, False)
     launch(world, p0, v0)
     t0 = world.time
@@ -220,9 +220,9 @@ def test_drag_matters_at_this_tolerance(make_cell):
     """The flight comparison above can fail: a drag-free planner misses the simulated landing by far more."""
     p0, v0, _ = FLIGHTS["floor-lob"]
     dev = make_cell()
-    dev.world.set_target(*OUT_OF_THE_WAY, 0.15, False)
-    launch(dev.world, p0, v0)
-    landing = step_to_landing(dev.world)
+    dev.truth.set_target(*OUT_OF_THE_WAY, 0.15, False)
+    launch(dev.truth, p0, v0)
+    landing = step_to_landing(dev.truth)
     no_drag = Projectile(mass_kg=0.057, radius_m=0.033, drag_coefficient=0.0)
     planned = fly(np.array(p0), np.array(v0), no_drag, Plane(np.zeros(3), np.array([0.0, 0.0, 1.0])))
     assert np.linalg.norm(landing.point - planned.landing) > 0.01
@@ -238,7 +238,7 @@ OBLIQUE = [((0.3, 0.0, 1.2), (4.0, 0.3, vz)) for vz in (1.8, 2.0, 2.2, 2.4, 2.6)
 def stick(make_cell, release):
     p0, v0 = release
     dev = make_cell()
-    world = dev.world
+    world = dev.truth
     world.set_target(*BOARD, 0.15, True)
     launch(world, p0, v0)
     landing = step_to_landing(world)
@@ -281,7 +281,7 @@ def test_stuck_ball_rests_at_the_touch_down_point(make_cell, releases):
 def test_non_sticky_surface_lets_the_ball_bounce_or_roll(make_cell, surface, sticky):
     """A sticky board holds only what hits the board; the floor, and a board that is not sticky, let go."""
     dev = make_cell()
-    world = dev.world
+    world = dev.truth
     if surface == "floor":
         world.set_target(*OUT_OF_THE_WAY, 0.15, sticky)
         launch(world, *FLIGHTS["floor-lob"][:2])
@@ -302,7 +302,7 @@ def test_landing_of_a_straight_drop_is_below_the_release(make_cell, x, y, height
     rig = load_rig()
     rig = rig.model_copy(update={"workspace": rig.workspace.model_copy(update={"floor_z_m": floor_z})})
     dev = make_cell(rig)
-    world = dev.world
+    world = dev.truth
     world.set_target(*OUT_OF_THE_WAY, 0.15, False)
     launch(world, (x, y, floor_z + rig.projectile.radius_m + height), (0.0, 0.0, 0.0))
     landing = step_to_landing(world)
@@ -312,7 +312,7 @@ def test_landing_of_a_straight_drop_is_below_the_release(make_cell, x, y, height
 
 def test_landing_on_a_horizontal_target_is_on_its_plane(make_cell):
     dev = make_cell()
-    world = dev.world
+    world = dev.truth
     world.set_target((1.7, 0.0, 0.3), (0.0, 0.0, 1.0), 0.15, False)
     launch(world, (1.9, 0.25, 1.0), (0.0, 0.0, 0.0))
     landing = step_to_landing(world)
@@ -325,7 +325,7 @@ def drop_and_trace(make_cell, height=1.0):
     ball's integrated state, step by step: where its centre crosses one radius above the floor)."""
     rig = load_rig()
     dev = make_cell()
-    world = dev.world
+    world = dev.truth
     world.set_target(*OUT_OF_THE_WAY, 0.15, False)
     r = rig.projectile.radius_m
     launch(world, (0.5, 0.4, r + height), (0.0, 0.0, 0.0))
@@ -365,8 +365,8 @@ def test_unknown_backend_type_is_refused_with_the_allowed_types(kind, bad, allow
 def test_open_devices_builds_the_named_sim_backends_on_one_world(make_cell):
     dev = make_cell()
     assert dev.backends == {"arm": "ur5e.sim", "gripper": "gripper.sim"}
-    assert isinstance(dev.world, SimWorld)
-    assert dev.arm.world is dev.world and dev.gripper.world is dev.world and dev.clock.world is dev.world
+    assert isinstance(dev.truth, SimWorld)
+    assert dev.arm.world is dev.truth and dev.gripper.world is dev.truth and dev.clock.world is dev.truth
     assert dev.arm.connected
     np.testing.assert_allclose(dev.arm.state().q, load_rig().arm.home_q_rad, atol=1e-12)
     assert dev.gripper.state().holding

@@ -48,7 +48,7 @@ def spy_setpoints(monkeypatch, world):
 
 def hold_and_check_at_rest(dev, q_stop, settle_s=0.5):
     """Step the clock with nobody commanding; the joints must come to rest near where the stop caught them."""
-    world = dev.world
+    world = dev.truth
     assert len(world._ref) == 0, "pending setpoints survived the stop"
     dev.clock.wait_until(world.time + settle_s)
     _, q1, qd1 = world.arm_state()
@@ -93,7 +93,7 @@ class StaleClock:
 def test_one_setpoint_per_period_on_the_device_clock(make_cell, monkeypatch):
     dev = make_cell()
     dev.clock.wait_until(0.0173)                      # start off the physics-step grid
-    pushed = spy_setpoints(monkeypatch, dev.world)
+    pushed = spy_setpoints(monkeypatch, dev.truth)
     records, record = recorder()
     period = dev.arm.period_s
     sample = swing(dev.arm.state().q)
@@ -151,7 +151,7 @@ def test_gripper_fires_at_first_cycle_at_or_after_t_open(make_cell, t_open, k_fi
     assert sum(1 for name, _, _ in records[:i] if name == MEASURED) == k_fire, "opened in the wrong cycle"
     # the gripper really was told then: the world's release is due one true delay later
     assert dev.gripper.state().t_command == res.t_open_command
-    assert dev.world.release_at == pytest.approx(res.t_open_command + 0.030, abs=1e-12)
+    assert dev.truth.release_at == pytest.approx(res.t_open_command + 0.030, abs=1e-12)
 
 
 def test_gripper_never_fires_when_t_open_is_past_the_run(make_cell):
@@ -159,7 +159,7 @@ def test_gripper_never_fires_when_t_open_is_past_the_run(make_cell):
     records, record = recorder()
     res = Loop(dev.arm, dev.gripper, dev.clock, record=record).run(swing(dev.arm.state().q), 0.1, t_open=0.103)
     assert res.t_open_command is None and not stamps(records, GRIPPER)
-    assert dev.world.release_at is None and dev.world.holding
+    assert dev.truth.release_at is None and dev.truth.holding
 
 
 def test_release_follows_the_measured_timestamp_not_the_cycle_grid(make_cell):
@@ -168,7 +168,7 @@ def test_release_follows_the_measured_timestamp_not_the_cycle_grid(make_cell):
     dev.clock.wait_until(0.05)
     lag = 0.0014
     records, record = recorder()
-    loop = Loop(dev.arm, dev.gripper, StaleClock(dev.world, lag), record=record)
+    loop = Loop(dev.arm, dev.gripper, StaleClock(dev.truth, lag), record=record)
     res = loop.run(swing(dev.arm.state().q), 0.1, t_open=0.02)
     assert res.t_open_command == pytest.approx(res.t_start + 11 * 0.002 - lag, abs=1e-9)
     assert res.t_open_command >= res.t_start + 0.02
@@ -181,7 +181,7 @@ def test_release_follows_the_measured_timestamp_not_the_cycle_grid(make_cell):
 @pytest.mark.timeout(60)
 def test_ctrl_c_mid_motion_stops_the_arm_and_keeps_the_samples(make_cell, monkeypatch):
     dev = make_cell()
-    pushed = spy_setpoints(monkeypatch, dev.world)
+    pushed = spy_setpoints(monkeypatch, dev.truth)
     records, record = recorder()
     period, t_start, k_stop = dev.arm.period_s, dev.clock.now(), 80
 
@@ -192,7 +192,7 @@ def test_ctrl_c_mid_motion_stops_the_arm_and_keeps_the_samples(make_cell, monkey
     with pytest.raises(KeyboardInterrupt):
         Loop(dev.arm, dev.gripper, dev.clock, record=record).run(swing(dev.arm.state().q), 1.0, on_cycle=on_cycle)
 
-    _, q_stop, qd_stop = dev.world.arm_state()
+    _, q_stop, qd_stop = dev.truth.arm_state()
     assert np.abs(qd_stop).max() > 0.5, "not interrupted mid-motion"
     n_pushed = len(pushed)
     assert n_pushed == k_stop + 1
@@ -216,7 +216,7 @@ def test_sampler_exception_stops_the_arm_and_propagates(make_cell):
 
     with pytest.raises(RuntimeError, match="sampler broke"):
         Loop(dev.arm, dev.gripper, dev.clock, record=record).run(sample, 1.0)
-    _, q_stop, qd_stop = dev.world.arm_state()
+    _, q_stop, qd_stop = dev.truth.arm_state()
     assert np.abs(qd_stop).max() > 0.5
     hold_and_check_at_rest(dev, q_stop)
     assert len(stamps(records, COMMANDED)) == 75
@@ -228,7 +228,7 @@ def test_streak_of_missed_deadlines_raises_and_stops_the_arm(make_cell, monkeypa
     dev = make_cell()
     dev.clock.wait_until(0.01)
     period = dev.arm.period_s
-    pushed = spy_setpoints(monkeypatch, dev.world)
+    pushed = spy_setpoints(monkeypatch, dev.truth)
     # from cycle 60 on (mid-motion), every wall reading is 3 periods later than the one before
     wall = LateWall(dev.clock, period, lambda k: 3 * period * max(0, k - 59))
     records, record = recorder()
@@ -238,7 +238,7 @@ def test_streak_of_missed_deadlines_raises_and_stops_the_arm(make_cell, monkeypa
         loop.run(swing(dev.arm.state().q), 1.0)
     # cycles 0..59 on time, 60.. late: the streak completes at cycle 59 + max_streak, before its setpoint
     assert len(pushed) == len(stamps(records, COMMANDED)) == 59 + max_streak
-    _, q_stop, qd_stop = dev.world.arm_state()
+    _, q_stop, qd_stop = dev.truth.arm_state()
     assert np.abs(qd_stop).max() > 0.5
     hold_and_check_at_rest(dev, q_stop)
 
@@ -269,7 +269,7 @@ def test_wall_clock_is_ignored_in_lock_step(make_cell):
 @pytest.mark.parametrize("bad, why", [("position", "joint 3 position"), ("velocity", "joint 1 speed")])
 def test_setpoint_outside_limits_is_refused_before_the_world_and_stops_the_arm(make_cell, monkeypatch, bad, why):
     dev = make_cell()
-    world, arm = dev.world, dev.arm
+    world, arm = dev.truth, dev.arm
     pushed = spy_setpoints(monkeypatch, world)
     smooth = swing(arm.state().q)
     k_bad = 40

@@ -205,11 +205,14 @@ class Recorder:
         self._pending.append(_CLOSE)
         self._wake.set()
         self._thread.join(self._close_timeout_s)
-        if self._thread.is_alive() or self._proc.poll() is None and not self._final:
+        if self._thread.is_alive() or self._final is None:
             self._proc.kill()
             self._proc.wait()
-            return RecordingError(f"{self.path}: the writer did not finish within {self._close_timeout_s} s; "
-                                  "the file may have no summary")
+            why = self._error or f"the writer did not finish within {self._close_timeout_s} s"
+            with self._lock:
+                dropped = _nonzero(self._dropped)
+            stats = RecordStats(self.path, {}, dropped, 0, sum(dropped.values()), self._size(), {})
+            return RecordingError(f"{self.path}: {why}; the file may have no summary", stats)
         self._proc.wait()
         written, rejected, discarded, error = self._final
         with self._lock:
@@ -276,7 +279,7 @@ class Recorder:
             reply = self._replies.poll(self._close_timeout_s if until_stats else 0.0)
             if reply is None:
                 if until_stats:
-                    self._fail("the writer process ended without reporting")
+                    self._fail(f"the writer did not finish within {self._close_timeout_s} s")
                 return
             if reply[0] == "flushed":
                 with self._lock:
@@ -292,8 +295,6 @@ class Recorder:
 
     def _fail(self, why: str) -> None:
         self._error = self._error or why
-        if self._final is None:
-            self._final = ({}, {}, {}, self._error)
         with self._lock:
             for request in self._flushes.values():
                 request.error = self._error

@@ -172,6 +172,8 @@ class Controller:
         if self._gripper_open:
             world.schedule_release(t)
         self._prev_tcp = None
+        self._target_pose_cache = None
+        self._tcp_cache = None
         self.work_s = 0.0
         self.snapshot = self._snapshot(t)
 
@@ -512,6 +514,11 @@ class Controller:
             return BIT_PROTECTIVE | BIT_STOPPED_BY_SAFETY
         return BIT_ROBOT_ESTOP | BIT_ESTOP | BIT_STOPPED_BY_SAFETY
 
+    def _tcp_matrix(self) -> np.ndarray:
+        if self._tcp_cache is None or self._tcp_cache[0] != self.tcp_offset:
+            self._tcp_cache = (self.tcp_offset, kinematics.pose_to_matrix(self.tcp_offset))
+        return self._tcp_cache[1]
+
     def _tcp_speed(self, t: float, pose_m: np.ndarray) -> tuple:
         prev, self._prev_tcp = self._prev_tcp, (t, pose_m)
         if prev is None or t <= prev[0]:
@@ -524,46 +531,44 @@ class Controller:
     def _snapshot(self, t: float) -> Snapshot:
         w = self.world
         _, q, qd = w.arm_state()
-        tcp = kinematics.pose_to_matrix(self.tcp_offset)
-        actual = kinematics.flange(q) @ tcp
-        target = kinematics.flange(self.cmd_q) @ tcp
-        gravity_tool = actual[:3, :3].T @ np.array([0.0, 0.0, 9.81])   # specific force at rest
+        q_l, qd_l = q.tolist(), qd.tolist()
+        actual = kinematics.flange(q_l) @ self._tcp_matrix()
+        cmd_q = tuple(self.cmd_q.tolist())
+        if self._target_pose_cache is None or self._target_pose_cache[0] != (cmd_q, self.tcp_offset):
+            target = kinematics.flange(cmd_q) @ self._tcp_matrix()
+            self._target_pose_cache = ((cmd_q, self.tcp_offset), kinematics.matrix_to_pose(target))
+        r = actual[:3, :3]
         playing = self.runtime_state == RUNTIME_PLAYING
-        torque = getattr(getattr(w, "data", None), "qfrc_actuator", np.zeros(6))[:6]
-        v = {
+        torque = getattr(getattr(w, "data", None), "qfrc_actuator", None)
+        v = dict(_CONSTANT_VALUES)
+        v.update({
             "timestamp": t,
-            "target_q": _f6(self.cmd_q), "target_qd": _f6(self.cmd_qd), "target_qdd": _f6(self.cmd_qdd),
-            "actual_q": _f6(q), "actual_qd": _f6(qd),
+            "target_q": cmd_q, "target_qd": tuple(self.cmd_qd.tolist()), "target_qdd": tuple(self.cmd_qdd.tolist()),
+            "actual_q": tuple(q_l), "actual_qd": tuple(qd_l),
             "actual_TCP_pose": kinematics.matrix_to_pose(actual),
             "actual_TCP_speed": self._tcp_speed(t, actual),
-            "target_TCP_pose": kinematics.matrix_to_pose(target),
-            "actual_current_as_torque": _f6(torque),
-            "joint_temperatures": (30.0,) * 6,
+            "target_TCP_pose": self._target_pose_cache[1],
+            "actual_current_as_torque": (0.0,) * 6 if torque is None else tuple(torque[:6].tolist()),
             "actual_execution_time": self.work_s * 1e3,
-            "robot_mode": ROBOT_MODE_RUNNING,
-            "joint_mode": (JOINT_MODE_RUNNING,) * 6,
             "safety_mode": self.safety_mode, "safety_status": self.safety_mode,
             "safety_status_bits": self._safety_bits(),
             "robot_status_bits": STATUS_POWER_ON | (STATUS_PROGRAM_RUNNING if playing else 0),
             "runtime_state": self.runtime_state,
-            "actual_tool_accelerometer": _f6(gravity_tool)[:3],
-            "speed_scaling": 1.0, "target_speed_fraction": self.speed_slider,
-            "actual_main_voltage": 48.0, "actual_robot_voltage": 48.0, "actual_robot_current": 0.5,
-            "actual_joint_voltage": (48.0,) * 6,
+            # specific force at rest, in the tool frame (what the tool accelerometer reads)
+            "actual_tool_accelerometer": (9.81 * r[2, 0], 9.81 * r[2, 1], 9.81 * r[2, 2]),
+            "target_speed_fraction": self.speed_slider,
             "actual_digital_output_bits": self.digital_out,
             "standard_analog_output0": self.analog_out[0], "standard_analog_output1": self.analog_out[1],
             "payload": self.payload, "payload_cog": self.payload_cog,
-            "tool_output_voltage": 24,
             "output_bit_registers0_to_31": self.out_bits & 0xFFFFFFFF,
             "output_bit_registers32_to_63": (self.out_bits >> 32) & 0xFFFFFFFF,
             "input_bit_registers0_to_31": self.in_bits & 0xFFFFFFFF,
             "input_bit_registers32_to_63": (self.in_bits >> 32) & 0xFFFFFFFF,
-        }
-        for i in range(N_REGISTERS):
-            v[_OUT_INT[i]] = self.out_int[i]
-            v[_OUT_DOUBLE[i]] = self.out_double[i]
-            v[_IN_INT[i]] = self.in_int[i]
-            v[_IN_DOUBLE[i]] = self.in_double[i]
+        })
+        v.update(zip(_OUT_INT, self.out_int))
+        v.update(zip(_OUT_DOUBLE, self.out_double))
+        v.update(zip(_IN_INT, self.in_int))
+        v.update(zip(_IN_DOUBLE, self.in_double))
         landing = getattr(w, "landing", None)
         truth = {
             "time": t,
@@ -572,7 +577,7 @@ class Controller:
             "released_t": getattr(w, "released_t", None),
             "landing": None if landing is None else {"point": [float(x) for x in landing.point],
                                                      "t": float(landing.t), "surface": landing.surface},
-            "q": list(v["actual_q"]),
+            "q": q_l,
             "runtime_state": self.runtime_state,
             "safety_mode": self.safety_mode,
             "protective_stop_t": self.protective_stop_t,
@@ -587,6 +592,15 @@ class Controller:
         return Snapshot(t=t, values=v, truth=truth)
 
 
+_CONSTANT_VALUES = {
+    "joint_temperatures": (30.0,) * 6,
+    "robot_mode": ROBOT_MODE_RUNNING,
+    "joint_mode": (JOINT_MODE_RUNNING,) * 6,
+    "speed_scaling": 1.0,
+    "actual_main_voltage": 48.0, "actual_robot_voltage": 48.0, "actual_robot_current": 0.5,
+    "actual_joint_voltage": (48.0,) * 6,
+    "tool_output_voltage": 24,
+}
 _OUT_INT = [f"output_int_register_{i}" for i in range(N_REGISTERS)]
 _OUT_DOUBLE = [f"output_double_register_{i}" for i in range(N_REGISTERS)]
 _IN_INT = [f"input_int_register_{i}" for i in range(N_REGISTERS)]

@@ -59,7 +59,34 @@ def matrix_to_pose(t: np.ndarray) -> tuple[float, ...]:
 
 
 def flange(q) -> np.ndarray:
-    """Base ← flange (DH frame 6) for joint angles q."""
+    """Base ← flange (DH frame 6) for joint angles q (plain floats: numpy's per-call cost dominates at 4x4)."""
+    r00, r01, r02, px = 1.0, 0.0, 0.0, 0.0
+    r10, r11, r12, py = 0.0, 1.0, 0.0, 0.0
+    r20, r21, r22, pz = 0.0, 0.0, 1.0, 0.0
+    for qi, d, a, ca, sa in zip(q, _D, _A, _CA, _SA):
+        c, s = math.cos(qi), math.sin(qi)
+        # T_i = Rz(q) Tz(d) Tx(a) Rx(alpha): columns x = (c, s, 0), y = (-s ca, c ca, sa), z = (s sa, -c sa, ca)
+        x0, x1, x2 = r00 * c + r01 * s, r10 * c + r11 * s, r20 * c + r21 * s
+        y0, y1, y2 = -r00 * s + r01 * c, -r10 * s + r11 * c, -r20 * s + r21 * c
+        px, py, pz = px + r02 * d + x0 * a, py + r12 * d + x1 * a, pz + r22 * d + x2 * a
+        r00, r01, r02 = x0, y0 * ca + r02 * sa, -y0 * sa + r02 * ca
+        r10, r11, r12 = x1, y1 * ca + r12 * sa, -y1 * sa + r12 * ca
+        r20, r21, r22 = x2, y2 * ca + r22 * sa, -y2 * sa + r22 * ca
+    return np.array([[r00, r01, r02, px], [r10, r11, r12, py], [r20, r21, r22, pz], [0.0, 0.0, 0.0, 1.0]])
+
+
+def _snap(v: float) -> float:
+    return 0.0 if abs(v) < 1e-12 else (math.copysign(1.0, v) if abs(abs(v) - 1.0) < 1e-12 else v)
+
+
+_D = spec.DH_D.tolist()
+_A = spec.DH_A.tolist()
+_CA = [_snap(math.cos(al)) for al in spec.DH_ALPHA]
+_SA = [_snap(math.sin(al)) for al in spec.DH_ALPHA]
+
+
+def flange_reference(q) -> np.ndarray:
+    """The same product written as 4x4 matrices (slow; for checking `flange`)."""
     t = np.eye(4)
     for i in range(spec.DOF):
         t = t @ _dh(float(q[i]), spec.DH_D[i], spec.DH_A[i], spec.DH_ALPHA[i])
