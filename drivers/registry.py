@@ -27,8 +27,8 @@ class Devices:
     backends: dict[str, str] = field(default_factory=dict)
 
     def close(self) -> None:
-        for device in (self.gripper, self.arm):
-            closer = getattr(device, "disconnect", None) if device is self.gripper else device.close
+        for closer in (getattr(self.gripper, "disconnect", None), getattr(self.truth, "close", None),
+                       self.arm.close):
             if closer is not None:
                 closer()
 

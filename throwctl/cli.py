@@ -14,10 +14,10 @@ from rich.table import Table
 from drivers.base import DeviceError
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.writer import RecordingError
-from throwctl.rig import RigError, load_rig
-from throwctl.session import Session, target_from
+from throwctl.rig import RigError, load_rig, parse_rig
+from throwctl.session import Planner, Session, target_from
 
-err = Console(stderr=True, highlight=False)
+err = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 120)
 
 # The demo's preset targets on the built-in cell: floor bins from 1.2 m to 2.2 m, ±30° round the base, and a
 # board on a wall 1.7 m away (normal towards the robot) that holds what hits it.
@@ -33,6 +33,8 @@ EXAMPLES = {
     "throw": "throwctl throw --target 1.7 0.3 0 --json",
     "plan": "throwctl plan --target 1.7 0 1.0 --normal -1 0 0",
     "rig": "throwctl rig show > my-cell.toml",
+    "emulate": "throwctl emulate ur5e --host 127.0.0.2   # then: throwctl throw --backend rtde --host 127.0.0.2 …",
+    "doctor": "throwctl doctor --host 192.168.1.10",
 }
 
 
@@ -64,12 +66,29 @@ def _parser() -> argparse.ArgumentParser:
     common(t)
     target(t)
     t.add_argument("--seed", type=int, help="simulation seed (same seed, same landing)")
+    t.add_argument("--backend", choices=["sim", "rtde"], help="sim: in-process MuJoCo; rtde: a UR controller "
+                   "(real, or `throwctl emulate`) over RTDE (default: the rig's)")
+    t.add_argument("--host", help="UR controller address for --backend rtde (default: the rig's)")
+    t.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
     pl = verb("plan", "plan and check a throw without moving anything")
     common(pl, out=False)
     target(pl)
     r = verb("rig", "show the effective rig file")
     r.add_argument("action", choices=["show"])
     common(r, json_flag=False, out=False)
+    e = verb("emulate", "run a UR controller emulator (dashboard, script, RTDE) over the simulated cell, "
+             "in the foreground until Ctrl-C")
+    e.add_argument("robot", choices=["ur5e"])
+    e.add_argument("--host", default="127.0.0.1", help="address to listen on (loopback by default)")
+    e.add_argument("--version", default="5.15", help="controller version to report (e.g. 5.4, 5.15, 5.23)")
+    common(e, json_flag=False, out=False)
+    e.add_argument("--drop-at", type=float, metavar="T", help="fault: drop every connection at controller time T")
+    e.add_argument("--protective-stop-at", type=float, metavar="T", help="fault: protective stop at time T")
+    e.add_argument("--latency-ms", type=float, default=0.0, help="fault: delay each RTDE data package")
+    e.add_argument("--jitter-ms", type=float, default=0.0, help="fault: ± jitter on that delay")
+    dr = verb("doctor", "check a UR controller is ready for throwctl and say what to fix")
+    dr.add_argument("--host", required=True, help="UR controller address")
+    common(dr, out=False)
     return p
 
 
@@ -120,10 +139,38 @@ def cmd_demo(a) -> int:
     return 0
 
 
+def _with_backend(rig, backend: str | None, host: str | None):
+    """The rig with the arm and gripper the command line asks for."""
+    if backend == "sim":
+        arm, gripper = "ur5e.sim", "gripper.sim"
+    elif backend == "rtde" or host:
+        arm, gripper = "ur5e.rtde", "gripper.ur_io"
+    else:
+        return rig
+    update = {"type": arm} | ({"host": host} if host else {})
+    return parse_rig(rig.model_dump() | {"arm": rig.arm.model_dump() | update,
+                                         "gripper": rig.gripper.model_dump() | {"type": gripper}}, "command line")
+
+
+def _confirm_motion(rig, yes: bool, what: str) -> None:
+    """Real hardware moves only when the operator said so: --yes, or 'y' at a terminal."""
+    if rig.simulated or yes:
+        return
+    if not sys.stdin.isatty():
+        raise PlanRefused(f"{what} would move the arm at {rig.arm.host}; no terminal to ask on: pass --yes")
+    answer = input(f"{what} will move the UR5e at {rig.arm.host}. Is the cell clear? [y/N] ")
+    if answer.strip().lower() not in ("y", "yes"):
+        raise PlanRefused("not confirmed; nothing moved")
+
+
 def cmd_throw(a) -> int:
-    rig = load_rig(a.rig)
+    rig = _with_backend(load_rig(a.rig), a.backend, a.host)
+    target = target_from(rig, a.target, a.normal)
+    if not rig.simulated:
+        Planner(rig).plan(target, rig.arm.home_q_rad)  # refuse an impossible target before asking anyone
+        _confirm_motion(rig, a.yes, f"throw at {list(a.target)}")
     with Session(rig, out_dir=a.out, verb="throw", seed=a.seed) as s:
-        r = s.throw(target_from(rig, a.target, a.normal))
+        r = s.throw(target)
     out = r.to_dict() | {"session": str(s.path)}
     if a.json:
         _emit(out, True)
@@ -134,7 +181,6 @@ def cmd_throw(a) -> int:
 
 def cmd_plan(a) -> int:
     from drivers.ur5e import spec
-    from throwctl.session import Planner
     rig = load_rig(a.rig)
     plan = Planner(rig).plan(target_from(rig, a.target, a.normal), rig.arm.home_q_rad)
     d = plan.to_dict()
@@ -161,10 +207,42 @@ def _terminate(signum, frame):
     raise KeyboardInterrupt
 
 
+def cmd_emulate(a) -> int:
+    from drivers.ur5e.emulator import Faults, run
+    faults = Faults(drop_at_s=a.drop_at, protective_stop_at_s=a.protective_stop_at,
+                    latency_s=a.latency_ms / 1e3, jitter_s=a.jitter_ms / 1e3)
+    rig = load_rig(a.rig)
+    try:
+        run(a.host, a.version, rig.model_dump(), faults, gripper_output=rig.gripper.output,
+            gripper_open_high=rig.gripper.open_level)
+    except OSError as e:
+        return _fail(f"cannot listen on {a.host}: {e}")
+    return 0
+
+
+def cmd_doctor(a) -> int:
+    from throwctl.doctor import diagnose
+    rig = load_rig(a.rig)
+    checks = diagnose(a.host, rig.gripper.output, rig.gripper.open_level)
+    ok = all(c.ok for c in checks)
+    if a.json:
+        _emit({"host": a.host, "ok": ok, "checks": [c.to_dict() for c in checks]}, True)
+    else:
+        table = Table(title=f"UR controller at {a.host}")
+        for col in ("check", "", "detail", "what to do"):
+            table.add_column(col)
+        for c in checks:
+            table.add_row(c.name, "ok" if c.ok else "FAIL", c.detail, c.fix)
+        err.print(table)
+        err.print("ready for throwctl" if ok else "not ready: fix the FAIL lines above")
+    return 0 if ok else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _terminate)
-    handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig}[a.verb]
+    handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
+               "doctor": cmd_doctor}[a.verb]
     try:
         return handler(a)
     except PlanRefused as e:

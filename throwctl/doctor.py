@@ -42,13 +42,12 @@ def _output_level(host: str, output: str) -> bool:
 
 
 def diagnose(host: str, output: str = "tool:0", open_level: bool = True, timeout: float = 2.0) -> list[Check]:
-    checks = []
-    for port, what in PORTS.items():
-        err = _reachable(host, port, timeout)
-        checks.append(Check(f"reach {what} ({port})", err is None, "open" if err is None else err,
-                            "" if err is None else f"check the robot is on, the cable, and that {host} is the "
-                            "controller's address (Settings → System → Network on the pendant)"))
-    if not all(c.ok for c in checks):
+    closed = {port: err for port in PORTS if (err := _reachable(host, port, timeout))}
+    checks = [Check("reach " + ", ".join(f"{what} ({port})" for port, what in PORTS.items()), not closed,
+                    "all open" if not closed else "; ".join(f"{port}: {e}" for port, e in closed.items()),
+                    "" if not closed else f"check the robot is on, the cable, and that {host} is the "
+                    "controller's address (Settings → System → Network on the pendant)")]
+    if closed:
         return checks
     try:
         with Dashboard(host, timeout) as dash:

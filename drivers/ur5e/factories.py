@@ -1,6 +1,7 @@
 """Registry factories for the RTDE-driven UR5e and a gripper on one of its digital outputs."""
 from __future__ import annotations
 
+from drivers.ur5e.emulator_truth import EmulatorTruth
 from drivers.ur5e.rtde import RtdeArm, RtdeConfig, UrIoGripper
 
 
@@ -8,6 +9,8 @@ def open_arm(section: dict, rig: dict, shared: dict) -> RtdeArm:
     cfg = RtdeConfig(host=section["host"], period_s=section["period_s"], lookahead_s=section["servo_lookahead_s"],
                      gain=section["servo_gain"], upper_range_registers=section["upper_range_registers"])
     shared["arm"] = RtdeArm(cfg)
+    # throwctl's own emulator tells where the object really went; a real controller does not (None)
+    shared["truth"] = EmulatorTruth.probe(cfg.host)
     return shared["arm"]
 
 

@@ -128,6 +128,8 @@ def _f6(v) -> tuple:
 
 
 class Controller:
+    _IN_INT_NAMES = [f"input_int_register_{i}" for i in range(N_REGISTERS)]
+
     def __init__(self, world, *, period_s: float = 0.002, tcp_offset=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
                  gripper_output: str = "tool:0", gripper_open_high: bool = True, faults: Faults | None = None,
                  log=None):
@@ -141,8 +143,10 @@ class Controller:
         self.log = log or (lambda msg: print(f"emulator: {msg}", file=sys.stderr, flush=True))
         self.q_limit = spec.POSITION_LIMIT_RAD.copy()
         self.qd_limit = spec.VELOCITY_LIMIT_RAD_S.copy()
+        self._q_limit, self._qd_limit = self.q_limit.tolist(), self.qd_limit.tolist()
 
         self._posted: deque = deque()
+        self._servo_packets = 0
         self.in_int = [0] * N_REGISTERS
         self.in_double = [0.0] * N_REGISTERS
         self.in_bits = 0                       # input bit registers 0..127
@@ -213,6 +217,9 @@ class Controller:
 
     # ------------------------------------------------------------------ inputs
     def _apply_inputs(self, values: dict, t: float) -> None:
+        cmd_register = self._IN_INT_NAMES[self.program.offset_int if self.program else 0]
+        if values.get(cmd_register) == 11:
+            self._servo_packets += 1
         for name, v in values.items():
             self.last_write[name] = t
             if name.startswith("input_int_register_"):
@@ -383,7 +390,8 @@ class Controller:
         elif cmd == 11:                                # servoJ(q, speed, acc, t, lookahead, gain)
             if not isinstance(self.motion, Servo):
                 self.motion = Servo(t, self.cmd_q, self.period)
-            self.motion.update(q6(0), d(8))
+            self.motion.update(q6(0), d(8), self._servo_packets)
+            self._servo_packets = 0
         elif cmd == 9:                                 # speedJ(qd, acc, t)
             qd = q6(0)
             if not isinstance(self.motion, Speed):
@@ -453,17 +461,15 @@ class Controller:
         return m
 
     def _position_violation(self, q) -> str | None:
-        over = np.flatnonzero(np.abs(q) > self.q_limit + 1e-9)
-        if over.size:
-            i = int(over[0])
-            return f"joint {i + 1} position {q[i]:.3f} rad outside ±{self.q_limit[i]:.3f}"
+        for i, (v, lim) in enumerate(zip(q.tolist() if hasattr(q, "tolist") else q, self._q_limit)):
+            if abs(v) > lim + 1e-9:
+                return f"joint {i + 1} position {v:.3f} rad outside ±{lim:.3f}"
         return None
 
     def _speed_violation(self, qd, tolerance: float = 0.0) -> str | None:
-        over = np.flatnonzero(np.abs(qd) > self.qd_limit * (1.0 + tolerance) + 1e-9)
-        if over.size:
-            i = int(over[0])
-            return f"joint {i + 1} speed {abs(qd[i]):.3f} rad/s above {self.qd_limit[i]:.3f}"
+        for i, (v, lim) in enumerate(zip(qd.tolist() if hasattr(qd, "tolist") else qd, self._qd_limit)):
+            if abs(v) > lim * (1.0 + tolerance) + 1e-9:
+                return f"joint {i + 1} speed {abs(v):.3f} rad/s above {lim:.3f}"
         return None
 
     def _command_arm(self, t: float) -> None:
@@ -525,8 +531,8 @@ class Controller:
             return (0.0,) * 6
         dt = t - prev[0]
         v = (pose_m[:3, 3] - prev[1][:3, 3]) / dt
-        w = kinematics.matrix_to_rotvec(pose_m[:3, :3] @ prev[1][:3, :3].T) / dt
-        return (*map(float, v), *map(float, w))
+        w = kinematics.matrix_to_rotvec(pose_m[:3, :3] @ prev[1][:3, :3].T)
+        return (*v.tolist(), w[0] / dt, w[1] / dt, w[2] / dt)
 
     def _snapshot(self, t: float) -> Snapshot:
         w = self.world

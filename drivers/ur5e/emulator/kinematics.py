@@ -30,21 +30,31 @@ def rotvec_to_matrix(r) -> np.ndarray:
     return np.eye(3) + math.sin(theta) * kx + (1 - math.cos(theta)) * (kx @ kx)
 
 
-def matrix_to_rotvec(m: np.ndarray) -> np.ndarray:
-    c = max(-1.0, min(1.0, (np.trace(m) - 1.0) / 2.0))
-    theta = math.acos(c)
-    v = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
+def matrix_to_rotvec(m) -> tuple[float, float, float]:
+    """Rotation vector (axis × angle, angle in [0, π]) of a 3x3 rotation (plain floats, accurate up to π)."""
+    m00, m01, m02 = float(m[0][0]), float(m[0][1]), float(m[0][2])
+    m10, m11, m12 = float(m[1][0]), float(m[1][1]), float(m[1][2])
+    m20, m21, m22 = float(m[2][0]), float(m[2][1]), float(m[2][2])
+    vx, vy, vz = m21 - m12, m02 - m20, m10 - m01          # 2 sin(θ) k
+    s2 = math.sqrt(vx * vx + vy * vy + vz * vz)
+    c = (m00 + m11 + m22 - 1.0) / 2.0
+    theta = math.atan2(0.5 * s2, c)
     if theta < 1e-9:
-        return 0.5 * v
-    if math.pi - theta > 1e-6:
-        return v * (theta / (2.0 * math.sin(theta)))
-    # near π: the axis from the symmetric part (sign fixed by the small skew part when it exists)
-    b = (m + np.eye(3)) / 2.0
-    i = int(np.argmax(np.diag(b)))
-    axis = b[:, i] / math.sqrt(max(b[i, i], 1e-300))
-    if axis @ v < 0:
-        axis = -axis
-    return axis * theta
+        return 0.5 * vx, 0.5 * vy, 0.5 * vz
+    if theta < math.pi / 2:
+        k = theta / s2
+        return vx * k, vy * k, vz * k
+    # large angles: the axis from the symmetric part, k kᵀ = (sym(R) - cos θ I) / (1 - cos θ), sign from the skew part
+    inv = 1.0 / (1.0 - c)
+    d = ((m00 - c) * inv, (m11 - c) * inv, (m22 - c) * inv)
+    s01, s02, s12 = (m01 + m10) * 0.5 * inv, (m02 + m20) * 0.5 * inv, (m12 + m21) * 0.5 * inv
+    i = max(range(3), key=lambda j: d[j])
+    col = [(d[0], s01, s02), (s01, d[1], s12), (s02, s12, d[2])][i]
+    n = math.sqrt(max(d[i], 1e-300))
+    ax, ay, az = col[0] / n, col[1] / n, col[2] / n
+    if ax * vx + ay * vy + az * vz < 0:
+        ax, ay, az = -ax, -ay, -az
+    return ax * theta, ay * theta, az * theta
 
 
 def pose_to_matrix(pose) -> np.ndarray:
@@ -55,7 +65,8 @@ def pose_to_matrix(pose) -> np.ndarray:
 
 
 def matrix_to_pose(t: np.ndarray) -> tuple[float, ...]:
-    return (*map(float, t[:3, 3]), *map(float, matrix_to_rotvec(t[:3, :3])))
+    rows = t.tolist()
+    return (rows[0][3], rows[1][3], rows[2][3], *matrix_to_rotvec(rows))
 
 
 def flange(q) -> np.ndarray:

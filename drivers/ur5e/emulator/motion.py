@@ -8,8 +8,8 @@ the commanded motion is at rest at its end; the controller adds the arm's servo 
   profile with the given speed and acceleration; the other joints are scaled so that all start and stop
   together (a straight line in joint space).
 * `Servo` — servoj: the latest target is the setpoint; its velocity is estimated by differencing successive
-  targets over the time between them (at least the client's `t`). If the client stops streaming, the last
-  target is held at rest.
+  targets over the client's `t` times the number of servoJ packages that brought the step (network bunching
+  does not fake speed). If the client stops streaming, the last target is held at rest.
 * `Speed` — speedj: the commanded joint velocity ramps towards the target velocity at the given
   acceleration (leading joint; the others scaled to arrive together) and is integrated until stopped.
 * `Stop` — stopj: every joint decelerates to rest together, the fastest one at the given deceleration.
@@ -86,7 +86,7 @@ class Trapezoid:
 
 class Servo:
     kind = "servoj"
-    STALE_CYCLES = 2   # targets unchanged for this many cycles: the stream stopped, hold at rest
+    STALE_CYCLES = 5   # no new target for this many cycles: the stream stopped, hold the last target at rest
 
     def __init__(self, t0: float, q_start, period: float):
         self.period = period
@@ -94,22 +94,28 @@ class Servo:
         self.qd = np.zeros(6)
         self.qdd = np.zeros(6)
         self.t_last = t0
-        self.target_t = 0.002
+        self.target_t = period
         self._pending: np.ndarray | None = None
+        self._steps = 0
         self._held = False
 
-    def update(self, q_target, t_servo: float) -> None:
-        """The registers' target this cycle (the client may or may not have sent a new one)."""
+    def update(self, q_target, t_servo: float, packets: int = 1) -> None:
+        """The registers' target this cycle; `packets` servoJ packages arrived since the last cycle.
+
+        Successive targets are `t_servo` apart in the client's stream (servoj's `t`), however their packages
+        were bunched or spread by the network: the velocity is the step over packets × t_servo."""
         q_target = np.asarray(q_target, float)
-        if not np.array_equal(q_target, self.q):
-            self._pending = q_target.copy()
         self.target_t = t_servo if t_servo > 0 else self.period
+        if np.array_equal(q_target, self.q):
+            return
+        self._pending = q_target.copy()
+        self._steps = max(int(packets), 1)
 
     def setpoint(self, t: float) -> Setpoint | None:
         if self._pending is not None:
-            dt = max(t - self.t_last, self.target_t, 1e-6)
+            dt = self._steps * self.target_t
             qd = (self._pending - self.q) / dt
-            self.qdd = (qd - self.qd) / dt
+            self.qdd = (qd - self.qd) / max(t - self.t_last, dt)
             self.q, self.qd, self.t_last = self._pending, qd, t
             self._pending = None
             self._held = False
@@ -119,9 +125,6 @@ class Servo:
             self._held = True
             return self.q.copy(), self.qd.copy(), self.qdd.copy()
         return None
-
-    def commanded(self) -> Setpoint:
-        return self.q.copy(), self.qd.copy(), self.qdd.copy()
 
     def finished(self, t: float) -> bool:
         return False
@@ -164,9 +167,6 @@ class Speed:
         self.qdd = step / dt if dt > 0 else np.zeros(6)
         self.q = self.q + 0.5 * (self.qd + qd_new) * dt
         self.qd = qd_new
-        return self.q.copy(), self.qd.copy(), self.qdd.copy()
-
-    def commanded(self) -> Setpoint:
         return self.q.copy(), self.qd.copy(), self.qdd.copy()
 
     def finished(self, t: float) -> bool:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import threading
 import time
 
-SPIN_S = 1.5e-4
+SPIN_S = 1e-4
 MAX_BEHIND_S = 0.05
 
 

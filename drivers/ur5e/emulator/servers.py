@@ -124,6 +124,10 @@ class Servers:
     def _close_listeners(self) -> None:
         for s in self._listeners:
             try:
+                s.shutdown(socket.SHUT_RDWR)     # stops listening now and wakes the accept thread
+            except OSError:
+                pass
+            try:
                 s.close()
             except OSError:
                 pass
