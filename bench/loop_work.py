@@ -45,7 +45,7 @@ def main() -> int:
         session = Session(rig, out_dir=tmp, verb="bench", profile=True)
         try:
             dev = session.devices
-            quiet = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None, realtime=False)
+            quiet = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None)
             home = list(rig.arm.home_q_rad)
             gc.collect()
             for i, (p, nrm, sticky) in enumerate(C.throw_targets(n)):

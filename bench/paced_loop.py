@@ -2,7 +2,7 @@
 
 A rig with `sim.paced = true` (each `clock.wait_until` steps the physics, then sleeps/spins to the wall clock).
 The arm tracks a slow smooth trajectory (each joint 0.1 rad out and back, 1-cos profile, 4 s period) from home
-for 20 s (`--quick`: 3 s) in one `Loop.run(realtime=True)`. Two runs, each on freshly opened devices (the paced
+for 20 s (`--quick`: 3 s) in one `Loop.run` (paced clock). Two runs, each on freshly opened devices (the paced
 clock anchors its wall-clock grid at its first wait):
 
 * recording on: the session's own Loop (`Session(rig).loop`, joint states to the MCAP recorder);
@@ -149,7 +149,6 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
         session = Session(rig, out_dir=tmp, verb="bench")
         try:
-            assert session.loop.realtime, "paced rig should give a realtime loop"
             C.log(f"paced_loop: recording on, {duration} s at {1 / period:.0f} Hz")
             on = run(session.loop, session.devices.clock, sample, duration)
         finally:
@@ -158,7 +157,7 @@ def main() -> int:
 
     dev = open_devices(rig.model_dump())
     try:
-        loop = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None, realtime=True)
+        loop = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None)
         C.log(f"paced_loop: recording off, {duration} s")
         off = run(loop, dev.clock, sample, duration)
     finally:

@@ -78,7 +78,7 @@ def main() -> int:
             errs = [t.error_m for t in session.throws if t.error_m is not None]
 
             # recording off: same targets from home on the same devices
-            quiet = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None, realtime=False)
+            quiet = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None)
             dev.arm.move_to(home)
             gc.collect()
             for p, nrm, sticky in targets:

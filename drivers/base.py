@@ -96,6 +96,10 @@ class Clock(Protocol):
 
     def wait_until(self, t: float) -> None: ...
 
+    def lateness(self, t: float) -> float:
+        """How far behind the instant t the caller is now (s): 0 in lock-step simulation, where nothing runs
+        ahead; against the wall clock when paced; against the robot's own clock on hardware."""
+
 
 @runtime_checkable
 class Arm(Protocol):

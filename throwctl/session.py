@@ -145,7 +145,7 @@ class Session:
         }
         self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()})
         self.loop = Loop(self.devices.arm, self.devices.gripper, self.devices.clock,
-                         record=self.recorder.write, realtime=bool(rig.sim and rig.sim.paced))
+                         record=self.recorder.write)
         self.profile = profile
         self.throws: list[ThrowResult] = []
         self._closed = False

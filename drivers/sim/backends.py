@@ -24,6 +24,11 @@ class SimClock:
     def now(self) -> float:
         return self.world.time
 
+    def lateness(self, t: float) -> float:
+        if not self.paced or self._wall0 is None:
+            return 0.0
+        return time.perf_counter() - (self._wall0 + (t - self._sim0))
+
     def wait_until(self, t: float) -> None:
         self.world.step_until(t)
         if self.paced:

@@ -3,10 +3,12 @@ from __future__ import annotations
 
 import socket
 
+from drivers.base import ConnectionLost
+
 PORT = 29999
 
 
-class DashboardError(ConnectionError):
+class DashboardError(ConnectionLost):
     pass
 
 

@@ -47,6 +47,10 @@ class RobotClock:
     def now(self) -> float:
         return self.arm.receive.getTimestamp()
 
+    def lateness(self, t: float) -> float:
+        # the robot keeps its own time: behind by as much as its clock has passed t
+        return max(0.0, self.arm.receive.getTimestamp() - t)
+
     def wait_until(self, t: float) -> None:
         rcv, stale = self.arm.receive, self.arm.config.stale_after_s
         last, wall = rcv.getTimestamp(), time.perf_counter()

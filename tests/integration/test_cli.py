@@ -100,9 +100,14 @@ def test_interrupt_mid_throw_stops_and_keeps_the_recording(tmp_path, sig):
     proc = subprocess.Popen(EXE + ["throw", "--target", "1.7", "0", "0", "--rig", str(rig), "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
-        time.sleep(0.05)                           # the session has started once its file exists
-    time.sleep(1.0)                                # then about a second into a ~4 s wall-clock-paced throw
+
+    def moving() -> bool:                          # past the ~2.8 kB header: joint states are on disk
+        files = list(tmp_path.glob("*.mcap"))
+        return bool(files) and files[0].stat().st_size > 4000
+
+    while not moving() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.3)                                # well inside the ~4 s wall-clock-paced throw
     proc.send_signal(getattr(signal, sig))
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err

@@ -54,7 +54,8 @@ class EmulatorProcess:
         self.proc = subprocess.Popen([sys.executable, "-m", "drivers.ur5e.emulator", "--host", host,
                                       "--version", version, *args],
                                      cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        threading.Thread(target=self._drain, daemon=True).start()
+        self._drainer = threading.Thread(target=self._drain, daemon=True)
+        self._drainer.start()
         try:
             line = self._ready.get(timeout=30)
         except queue.Empty:
@@ -73,8 +74,7 @@ class EmulatorProcess:
         self._ready.put(None)
 
     def dashboard(self, *commands: str) -> list[str]:
-        with socket.create_connection((self.host, 29999), timeout=5) as s:
-            f = s.makefile("rwb")
+        with socket.create_connection((self.host, 29999), timeout=5) as s, s.makefile("rwb") as f:
             assert f.readline().decode().strip() == "Connected: Universal Robots Dashboard Server"
             out = []
             for cmd in commands:
@@ -94,6 +94,8 @@ class EmulatorProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=5)
+        self._drainer.join(timeout=2)
+        self.proc.stderr.close()
 
 
 @contextmanager
@@ -220,6 +222,36 @@ def test_delay_line_keeps_order_and_bounds_the_queue():
     assert len(d._queue) <= d.capacity and d.dropped > 0
     dues = [due for due, _ in d._queue]
     assert dues == sorted(dues)
+
+
+@pytest.mark.timeout(60)
+def test_command_loop_handshake_in_controller_time():
+    """The controller alone (no sockets, no pacing): moveJ's done flag comes exactly after profile + lag."""
+    from drivers.sim.factories import world_for
+    from drivers.ur5e.emulator.controller import Controller
+
+    world = world_for(RIG.model_dump(), {})
+    c = Controller(world, tcp_offset=(0, 0, RIG.arm.tool_length_m, 0, 0, 0), log=lambda m: None)
+    t = c.snapshot.t
+    c.load_program("def rtde_control():\n    global reg_offset_float = # float register offset\n24"
+                   "    global reg_offset_int = # int register offset\n24    global x = 1\nend\n")
+    t = c.tick(t).t
+    assert c.runtime_state == 2 and c.out_int[24] == 1 and c.out_int[0] == 0
+    target = np.array(HOME) + [0.5, 0, 0, 0, 0, 0]
+    values = {f"input_double_register_{24 + i}": v for i, v in enumerate(target)}
+    values.update({"input_int_register_24": 1, "input_int_register_25": 0,
+                   "input_double_register_30": 1.05, "input_double_register_31": 1.4})
+    c.write_inputs(values)
+    t_start = t
+    while c.out_int[24] != 2:
+        t = c.tick(t).t
+        assert t - t_start < 5.0
+    expected = trapezoid_duration(0.5, 1.05, 1.4) + LAG
+    assert t - t_start == pytest.approx(expected, abs=0.005)
+    assert np.abs(world.arm_state()[1] - target).max() < 3e-3
+    c.write_inputs({"input_int_register_24": 0})                     # the client clears: ready again
+    t = c.tick(t).t
+    assert c.out_int[24] == 1
 
 
 # ============================================================================================ main emulator
@@ -556,7 +588,9 @@ def test_protective_stop_fault_sets_the_bits_and_stops_the_arm():
             assert abs(r.getActualQ()[0] - q) < 2e-3
             assert e.dashboard("safetystatus") == ["Safetystatus: PROTECTIVE_STOP"]
             assert e.dashboard("unlock protective stop")[0].startswith("Cannot unlock protective stop")
-            assert wait_for(lambda: r.getTimestamp() > 2.5 + 5.0, 8.0)
+            t_stop = e.status()["protective_stop_t"]
+            assert t_stop == pytest.approx(2.5, abs=0.01)
+            assert wait_for(lambda: r.getTimestamp() > t_stop + 5.0 + 0.02, 8.0)
             assert e.dashboard("unlock protective stop") == ["Protective stop releasing"]
             assert wait_for(lambda: r.getSafetyMode() == 1, 1.0)
         with connected(e.host) as (r, c, _):                             # a fresh program continues

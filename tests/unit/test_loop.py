@@ -63,17 +63,21 @@ def hold_and_check_at_rest(dev, q_stop, settle_s=0.5):
     assert np.abs(q2 - q_stop).max() < 0.25
 
 
-class LateWall:
-    """A fake wall clock that tracks device time plus an injected lateness per cycle index."""
+class LateClock:
+    """The simulation clock, reporting an injected lateness per cycle index (as a loaded host would)."""
 
     def __init__(self, clock, period, late):
         self.clock, self.period, self.late = clock, period, late
         self.t0 = clock.now()
 
-    def __call__(self):
-        t = self.clock.now()
-        k = round((t - self.t0) / self.period)
-        return t + self.late(k)
+    def now(self):
+        return self.clock.now()
+
+    def wait_until(self, t):
+        self.clock.wait_until(t)
+
+    def lateness(self, t):
+        return self.late(round((t - self.t0) / self.period))
 
 
 class StaleClock:
@@ -87,6 +91,9 @@ class StaleClock:
 
     def wait_until(self, t):
         self.world.step_until(t - self.lag)
+
+    def lateness(self, t):
+        return 0.0
 
 
 # --------------------------------------------------------------------------------------------- cadence
@@ -230,10 +237,9 @@ def test_streak_of_missed_deadlines_raises_and_stops_the_arm(make_cell, monkeypa
     period = dev.arm.period_s
     pushed = spy_setpoints(monkeypatch, dev.truth)
     # from cycle 60 on (mid-motion), every wall reading is 3 periods later than the one before
-    wall = LateWall(dev.clock, period, lambda k: 3 * period * max(0, k - 59))
+    clock = LateClock(dev.clock, period, lambda k: 3 * period * max(0, k - 59))
     records, record = recorder()
-    loop = Loop(dev.arm, dev.gripper, dev.clock, record=record, realtime=True, max_missed_streak=max_streak,
-                wall=wall)
+    loop = Loop(dev.arm, dev.gripper, clock, record=record, max_missed_streak=max_streak)
     with pytest.raises(DeadlineMissed, match=f"missed {max_streak} control periods in a row"):
         loop.run(swing(dev.arm.state().q), 1.0)
     # cycles 0..59 on time, 60.. late: the streak completes at cycle 59 + max_streak, before its setpoint
@@ -249,20 +255,36 @@ def test_isolated_late_cycles_are_counted_but_do_not_stop(make_cell):
     late = {5: 3 * period, 20: 3 * period, 21: 2.5 * period, 40: 3 * period, 41: 3 * period, 42: 1.5 * period,
             43: 4 * period,             # four in a row: one short of the default streak of 5
             60: 0.5 * period, 61: 0.9 * period}    # late, but within a period: not a missed deadline
-    wall = LateWall(dev.clock, period, lambda k: late.get(k, 0.0))
-    loop = Loop(dev.arm, dev.gripper, dev.clock, realtime=True, wall=wall)
+    clock = LateClock(dev.clock, period, lambda k: late.get(k, 0.0))
+    loop = Loop(dev.arm, dev.gripper, clock)
     res = loop.run(swing(dev.arm.state().q), 0.2)
     assert res.cycles == 101 and not res.stopped_early
     assert res.missed_deadlines == 7
     assert res.max_late_s == pytest.approx(4 * period, abs=1e-9)
 
 
-def test_wall_clock_is_ignored_in_lock_step(make_cell):
+def test_a_slow_host_is_never_late_in_lock_step(make_cell):
+    import time as _time
     dev = make_cell()
-    period = dev.arm.period_s
-    wall = LateWall(dev.clock, period, lambda k: 3 * period * k)
-    res = Loop(dev.arm, dev.gripper, dev.clock, wall=wall).run(swing(dev.arm.state().q), 0.1)
-    assert res.cycles == 51 and res.missed_deadlines == 0
+    res = Loop(dev.arm, dev.gripper, dev.clock).run(swing(dev.arm.state().q), 0.1,
+                                                     on_cycle=lambda t: _time.sleep(0.003))
+    assert res.cycles == 51 and res.missed_deadlines == 0 and res.max_late_s == 0.0
+
+
+def test_paced_clock_reports_wall_lateness(make_cell):
+    import time as _time
+    from drivers.sim.backends import SimClock
+    dev = make_cell()
+    clock = SimClock(dev.truth, paced=True)
+    t0 = clock.now()
+
+    def stall(t):                       # the host stalls for 5 ms in five cycles from cycle 20 on
+        if 20 <= round((t - t0) / 0.002) < 25:
+            _time.sleep(0.005)
+
+    res = Loop(dev.arm, dev.gripper, clock, max_missed_streak=1000).run(swing(dev.arm.state().q), 0.1,
+                                                                         on_cycle=stall)
+    assert res.missed_deadlines >= 5 and res.max_late_s >= 0.005
 
 
 @pytest.mark.timeout(60)

@@ -41,24 +41,22 @@ def _noop(topic: str, t: float, msg: dict) -> None:
 
 class Loop:
     def __init__(self, arm: Arm, gripper: Gripper, clock: Clock, *, record: Record = _noop,
-                 realtime: bool = False, max_missed_streak: int = 5, wall=time.perf_counter):
+                 max_missed_streak: int = 5):
         self.arm, self.gripper, self.clock = arm, gripper, clock
         self.period = arm.period_s
         self.record = record
-        self.realtime = realtime          # deadlines are wall-clock deadlines (paced sim, hardware)
         self.max_missed_streak = max_missed_streak
-        self.wall = wall
 
     def run(self, sample: Sampler, duration: float, *, t_open: float | None = None,
             until: Callable[[JointState], bool] | None = None, on_cycle: Callable[[float], None] | None = None,
             profile: bool = False, tag: int = 0) -> LoopResult:
         """Execute `sample` over [0, duration]; open the gripper when measured time ≥ start + t_open."""
-        period, arm, record, wall = self.period, self.arm, self.record, self.wall
+        period, arm, record, clock = self.period, self.arm, self.record, self.clock
+        wall = time.perf_counter
         n = int(math.ceil(duration / period - 1e-9)) + 1
         work = np.zeros(n) if profile else None
-        t0 = self.clock.now()
+        t0 = clock.now()
         t_fire = None if t_open is None else t0 + t_open - 1e-9
-        wall0 = wall()
         missed = streak = 0
         max_late = 0.0
         opened: float | None = None
@@ -66,19 +64,19 @@ class Loop:
         try:
             for k in range(n):
                 tk = t0 + k * period
-                self.clock.wait_until(tk)
+                clock.wait_until(tk)
                 w0 = wall()
-                if self.realtime:
-                    late = w0 - (wall0 + k * period)
-                    max_late = max(max_late, late)
-                    if late > period:
-                        missed += 1
-                        streak += 1
-                        if streak >= self.max_missed_streak:
-                            raise DeadlineMissed(f"missed {streak} control periods in a row "
-                                                 f"(last {late * 1e3:.1f} ms late)")
-                    else:
-                        streak = 0
+                late = clock.lateness(tk)
+                if late > max_late:
+                    max_late = late
+                if late >= period - 1e-9:     # the next cycle's instant has come: this one was missed
+                    missed += 1
+                    streak += 1
+                    if streak >= self.max_missed_streak:
+                        raise DeadlineMissed(f"missed {streak} control periods in a row "
+                                             f"(last {late * 1e3:.1f} ms late)")
+                else:
+                    streak = 0
                 s = arm.state()
                 q, qd, qdd = sample(k * period)
                 arm.servo(q, qd, qdd)

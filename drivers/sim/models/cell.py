@@ -3,6 +3,14 @@
 The target is a mocap body (a disc on a backing plate) so it can be moved between throws: a bin on the floor
 or a board on a wall. The projectile collides only with the floor and the plate, never with the arm, so a
 release is decided by the weld alone.
+
+The plate's top face carries four ArUco markers (`drivers.camera.markers.DEFAULT_LAYOUT`, painted by a
+visual-only geom `target_markers` just above the plate and below the disc), and the target body carries the
+landing camera `landing_cam` (1280×720, fovy 45°). The camera rides with the target: wherever `set_target`
+puts a bin or a board, the camera sees it from the same place in the target frame, 1.0 m to the target's −y side
+and 1.2 m out along the normal (1.56 m away, ~5.6 px/cm), looking at the centre. For a floor bin that is
+beside and above the bin; for a wall board (target x = world up) it stands in front of the board, off to the
+side, away from the plane the arm throws in. Image up is the target's +x (world up on a board).
 """
 from __future__ import annotations
 
@@ -14,6 +22,10 @@ from drivers.sim.models import ur5e
 
 PLATE_HALF_SIZE_M = 0.6
 PLATE_HALF_THICKNESS_M = 0.01
+MARKERS_HALF_THICKNESS_M = 0.0002        # the marker skin: top 0.4 mm above the plate, under the disc (1 mm)
+LANDING_CAM_POS_M = (0.0, -1.0, 1.2)     # in the target frame
+LANDING_CAM_FOVY_DEG = 45.0
+LANDING_CAM_SIZE_PX = (1280, 720)
 
 
 @dataclass(frozen=True)
@@ -38,7 +50,20 @@ def quat_z_to(normal) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def landing_cam_xyaxes(pos=LANDING_CAM_POS_M) -> str:
+    """MuJoCo camera axes (x right, y up, looking along -z) from `pos` at the target centre, image up = +x."""
+    z = np.asarray(pos, float) / np.linalg.norm(pos)          # MuJoCo camera z points back, out of the scene
+    up = np.array([1.0, 0.0, 0.0])
+    y = up - (up @ z) * z
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    return " ".join(f"{v:.9g}" for v in (*x, *y))
+
+
 def cell_xml(g: CellGeometry) -> str:
+    from drivers.camera.markers import DEFAULT_LAYOUT, plate_texture_png
+    texture = plate_texture_png(DEFAULT_LAYOUT)
+    cam = " ".join(f"{v:.9g}" for v in LANDING_CAM_POS_M)
     bx, by, bz = g.base_position
     pedestal_h = max(bz - g.floor_z, 0.01) / 2
     fingers = ('<geom type="box" size="0.008 0.03 0.02" pos="0.045 0 {z}" contype="0" conaffinity="0" '
@@ -53,6 +78,8 @@ def cell_xml(g: CellGeometry) -> str:
   <asset>
     <texture name="grid" type="2d" builtin="checker" width="512" height="512" rgb1="0.82 0.82 0.8" rgb2="0.7 0.7 0.68"/>
     <material name="floor" texture="grid" texrepeat="8 8"/>
+    <texture name="target_markers" type="2d" file="{texture}"/>
+    <material name="target_markers" texture="target_markers"/>
   </asset>
   <worldbody>
     <light pos="1 0 4" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>
@@ -67,6 +94,11 @@ def cell_xml(g: CellGeometry) -> str:
             pos="0 0 {-PLATE_HALF_THICKNESS_M}" contype="1" conaffinity="1" rgba="0.95 0.95 0.92 1" solref="0.005 0.5"/>
       <geom name="target_disc" type="cylinder" size="0.15 0.0005" pos="0 0 0.0005" contype="0" conaffinity="0"
             rgba="0.85 0.15 0.15 1"/>
+      <geom name="target_markers" type="box"
+            size="{PLATE_HALF_SIZE_M} {PLATE_HALF_SIZE_M} {MARKERS_HALF_THICKNESS_M}" pos="0 0 {MARKERS_HALF_THICKNESS_M}"
+            contype="0" conaffinity="0" mass="0" material="target_markers"/>
+      <camera name="landing_cam" mode="fixed" pos="{cam}" xyaxes="{landing_cam_xyaxes()}"
+              fovy="{LANDING_CAM_FOVY_DEG}"/>
     </body>
     <body name="projectile" pos="{bx} {by} {bz + 1.0}">
       <freejoint name="projectile"/>

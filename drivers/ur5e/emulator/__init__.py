@@ -15,29 +15,44 @@ state, safety, the command loop), `motion` (movej/servoj/speedj/stopj profiles),
 `physics` (the 2 ms real-time thread), `servers` (TCP servers, input ownership), `dashboard` (the text
 commands), `faults` (`Faults`, the package delay line).
 
-What a driver author must know (all measured against ur_rtde 1.6.5):
+What a driver author must know (all measured against ur_rtde 1.6.5 and this emulator):
 * Robot time is `RTDEReceiveInterface.getTimestamp()`: controller uptime in s, advancing 2 ms per cycle with
-  the physics; it starts at 0 when the emulator starts. Time releases against it, not the host clock.
+  the physics (0 when the emulator starts). Time releases against it, never the host clock.
 * `moveJ(q, speed, acc)` returns True when the commanded trapezoid has ended *and* the arm's servo lag
   (rig `[sim] servo_lag_s`) has elapsed: the measured arm is then at the target. `moveJ(..., True)` returns at
   once; `getAsyncOperationProgress()` is ≥ 0 while the move runs and < 0 once it has finished.
-* `stopJ(a, asynchronous)` returns None (not a bool). Synchronous it returns once the arm has decelerated
-  (fastest joint at `a` rad/s²) plus the servo lag. It stops whatever moves (moveJ, servoJ, speedJ).
-  `servoStop(a)` / `speedStop(a)` do the same with `a` taken as a joint deceleration.
+* `stopJ(a, asynchronous)` returns None, not a bool. Synchronously it returns once the arm has decelerated
+  (fastest joint at `a` rad/s², all joints together) plus the servo lag. It stops whatever moves (moveJ,
+  servoJ, speedJ). `servoStop(a)` / `speedStop(a)` do the same and return True (`a` is a joint deceleration).
 * servoJ: only the latest target counts (registers are overwritten, as on the robot); the velocity
-  feed-forward is estimated from successive targets; lookahead and gain are ignored — the arm follows with
-  the rig's fixed servo lag. When the client stops streaming, the arm holds the last target.
+  feed-forward is the step between targets over `t` × the number of servoJ packages that carried it, so `t`
+  must be the period you stream at. Lookahead and gain are ignored: the arm follows the target with the
+  rig's fixed servo lag. When the client stops streaming, the arm holds the last target.
+* speedJ keeps moving after a single call until speedStop/stopJ; the acceleration applies to the leading joint.
 * `setWatchdog(f)`: the program stops (runtime_state STOPPED, arm decelerates) when no RTDE package updating
   `input_int_register_0` (24 in the upper range) arrived for 1/f s. Every control command and
   `kickWatchdog()` update it; nothing else does.
-* Protective stop: the program is PAUSED, safety bit 2 set, `isProtectiveStopped()` true; the dashboard
-  `unlock protective stop` is refused for 5 s after the stop (as PolyScope does); then upload a new program
-  (construct a fresh RTDEControlInterface) to continue.
-* `reconnect()` on RTDEControlInterface: do not use it; construct a fresh interface instead (see
-  tests/integration/test_emulator.py::test_reconnect_in_a_subprocess for what happens).
-* FLAG_UPPER_RANGE_REGISTERS with controller version ≥ 5.23: ur_rtde 1.6.5 sets up its recipes on the lower
+* Protective stop (fault, `triggerProtectiveStop`, or a commanded/measured joint beyond its range or π rad/s):
+  the arm halts, safety mode 3 / bit 2 (`isProtectiveStopped()`), the program is PAUSED (runtime_state 4)
+  and the pending call returns False. Dashboard `unlock protective stop` is refused for 5 s after the stop,
+  as PolyScope does; then construct a fresh RTDEControlInterface (it uploads a new program).
+* Take-over: `disconnect()` leaves the program running; a fresh `RTDEControlInterface` stops it (255 +
+  dashboard `stop`) and uploads its own, ~0.1 s. A second control interface while one is connected fails at
+  once with RuntimeError "One of the RTDE input registers are already in use!".
+* `reconnect()`: after `disconnect()` it works (25/25 here). On a *live* interface it races the client's own
+  receive thread (socket closed under it → "Operation canceled" → auto-reconnect while the old registers are
+  still owned → IN_USE → loop): of 8 tries here 6 segfaulted and 2 hung. Never call it on a live
+  interface; to recover from a lost link, drop the old interface and construct a fresh one.
+* When the robot vanishes (`--drop-at`), `isConnected()` of both the receive and control interfaces turns
+  false within ~5 ms (the emulator closes its sockets); the getters keep returning the last values.
+* FLAG_UPPER_RANGE_REGISTERS with controller ≥ 5.23: ur_rtde 1.6.5 sets up its recipes on the lower
   registers (input_int_register_0 …) but uploads a script whose register offset is 24, so the program never
-  sees a command (on a real robot too). Use the lower range there, or a version below 5.23.
+  sees a command (a real robot too): moveJ returns False after ~4 s and nothing moves. Use the lower range
+  there. Below 5.6 the control interface never uses the dashboard.
+* Emulated commands: moveJ, servoJ, speedJ, servoStop, speedStop, stopJ/stopL, setWatchdog/kickWatchdog,
+  setTcp, getTCPOffset, getForwardKinematics, isSteady, setPayload, triggerProtectiveStop, getStepTime,
+  stopScript. Any other command is acknowledged without effect (logged once): moveL, moveJ with a path,
+  force mode, jog, IK … return True but do nothing.
 * Speed slider values are reported in `target_speed_fraction` but do not scale motions; `speed_scaling` is 1.
 """
 from __future__ import annotations
@@ -54,6 +69,9 @@ from drivers.ur5e.emulator.servers import Servers
 __all__ = ["Emulator", "Faults", "parse_version", "run"]
 
 BUILD = 123456
+# ground truth of the simulated cell when the rig has no [sim] section (the rig schema's defaults)
+SIM_DEFAULTS = {"seed": 0, "release_delay_s": 0.030, "release_jitter_s": 0.002, "servo_lag_s": 0.034,
+                "timestep_s": 0.0005, "paced": False}
 
 
 def parse_version(text: str) -> tuple[int, int, int, int]:
@@ -78,6 +96,8 @@ class Emulator:
         self.version_text = version
         self.version = parse_version(version)
         self.faults = faults or Faults()
+        if rig.get("sim") is None:          # a hardware rig: emulate it with the default simulated truth
+            rig = {**rig, "sim": dict(SIM_DEFAULTS)}
         self.world = world_for(rig, {})
         tool = float(rig["arm"]["tool_length_m"])
         period = float(rig["arm"].get("period_s", 0.002))

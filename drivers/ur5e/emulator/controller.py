@@ -114,13 +114,27 @@ class Program:
     watchdog_hz: float = 0.0
 
 
+_TRUTH_KEYS = ("time", "holding", "release_at", "released_t", "landing", "q", "runtime_state", "safety_mode",
+               "protective_stop_t", "protective_stop_reason", "program_register_offset", "has_last_program",
+               "watchdog_hz", "motion", "digital_output_bits", "tcp_offset")
+
+
 @dataclass(frozen=True)
 class Snapshot:
     """What one control cycle published: the RTDE output values, and the cell's ground truth."""
 
     t: float
     values: dict
-    truth: dict
+    raw_truth: tuple
+
+    @property
+    def truth(self) -> dict:
+        d = dict(zip(_TRUTH_KEYS, self.raw_truth))
+        landing = d["landing"]
+        if landing is not None:
+            d["landing"] = {"point": [float(x) for x in landing.point], "t": float(landing.t),
+                            "surface": landing.surface}
+        return d
 
 
 def _f6(v) -> tuple:
@@ -159,6 +173,11 @@ class Controller:
         self.payload = 0.0
         self.payload_cog = (0.0, 0.0, 0.0)
         self.last_write: dict[str, float] = {}
+        # RTDE values that change only when written (constants, registers); copied into every snapshot
+        self._values: dict = dict(_CONSTANT_VALUES)
+        for names, regs in ((_OUT_INT, self.out_int), (_OUT_DOUBLE, self.out_double), (_IN_INT, self.in_int),
+                            (_IN_DOUBLE, self.in_double)):
+            self._values.update(zip(names, regs))
 
         self.program: Program | None = None
         self.last_program: str | None = None
@@ -223,9 +242,9 @@ class Controller:
         for name, v in values.items():
             self.last_write[name] = t
             if name.startswith("input_int_register_"):
-                self.in_int[int(name[19:])] = int(v)
+                self.in_int[int(name[19:])] = self._values[name] = int(v)
             elif name.startswith("input_double_register_"):
-                self.in_double[int(name[22:])] = float(v)
+                self.in_double[int(name[22:])] = self._values[name] = float(v)
             elif name.startswith("input_bit_register_"):
                 bit = 1 << int(name[19:])
                 self.in_bits = (self.in_bits | bit) if v else (self.in_bits & ~bit)
@@ -322,10 +341,12 @@ class Controller:
         return True
 
     def _out_int(self, i: int, v: int) -> None:
-        self.out_int[i + (self.program.offset_int if self.program else 0)] = int(v)
+        k = i + (self.program.offset_int if self.program else 0)
+        self.out_int[k] = self._values[_OUT_INT[k]] = int(v)
 
     def _out_double(self, i: int, v: float) -> None:
-        self.out_double[i + (self.program.offset_float if self.program else 0)] = float(v)
+        k = i + (self.program.offset_float if self.program else 0)
+        self.out_double[k] = self._values[_OUT_DOUBLE[k]] = float(v)
 
     def _program_pass(self, t: float) -> None:
         p = self.program
@@ -349,8 +370,12 @@ class Controller:
 
     def _motion_over(self, motion, t: float) -> bool:
         if motion is not self.motion:
-            return True                            # replaced or aborted
-        return motion.finished(t) and t >= motion.t_end + self.lag - 1e-9
+            return True                            # replaced, aborted, or at rest and released
+        return motion.finished(t) and t >= motion.t_end + self._settle(motion) - 1e-9
+
+    def _settle(self, motion) -> float:
+        """The arm follows the commanded motion one servo lag later (nothing to wait for if it never moved)."""
+        return self.lag if motion.duration > 0 else 0.0
 
     def _finish_async(self, t: float) -> None:
         p = self.program
@@ -485,6 +510,9 @@ class Controller:
             return
         self.cmd_q, self.cmd_qd, self.cmd_qdd = q, qd, qdd
         self.world.push_setpoint(q, qd, qdd)
+        m = self.motion
+        if m.finished(t) and t >= m.t_end + self._settle(m):
+            self.motion = None          # at rest on the final setpoint: nothing more to stream
 
     def _check_measured(self, t: float) -> None:
         if self.safety_mode != SAFETY_NORMAL:
@@ -525,34 +553,39 @@ class Controller:
             self._tcp_cache = (self.tcp_offset, kinematics.pose_to_matrix(self.tcp_offset))
         return self._tcp_cache[1]
 
-    def _tcp_speed(self, t: float, pose_m: np.ndarray) -> tuple:
-        prev, self._prev_tcp = self._prev_tcp, (t, pose_m)
+    def _tcp_speed(self, t: float, pose: tuple, m: np.ndarray) -> tuple:
+        """Finite difference of the TCP pose over the last cycle (linear, and angular from R Rprevᵀ)."""
+        prev, self._prev_tcp = self._prev_tcp, (t, pose, m)
         if prev is None or t <= prev[0]:
             return (0.0,) * 6
         dt = t - prev[0]
-        v = (pose_m[:3, 3] - prev[1][:3, 3]) / dt
-        w = kinematics.matrix_to_rotvec(pose_m[:3, :3] @ prev[1][:3, :3].T)
-        return (*v.tolist(), w[0] / dt, w[1] / dt, w[2] / dt)
+        p0 = prev[1]
+        w = kinematics.matrix_to_rotvec((m[:3, :3] @ prev[2][:3, :3].T).tolist())
+        return ((pose[0] - p0[0]) / dt, (pose[1] - p0[1]) / dt, (pose[2] - p0[2]) / dt,
+                w[0] / dt, w[1] / dt, w[2] / dt)
 
     def _snapshot(self, t: float) -> Snapshot:
         w = self.world
         _, q, qd = w.arm_state()
-        q_l, qd_l = q.tolist(), qd.tolist()
+        q_l = q.tolist()
         actual = kinematics.flange(q_l) @ self._tcp_matrix()
         cmd_q = tuple(self.cmd_q.tolist())
-        if self._target_pose_cache is None or self._target_pose_cache[0] != (cmd_q, self.tcp_offset):
+        key = (cmd_q, self.tcp_offset)
+        if self._target_pose_cache is None or self._target_pose_cache[0] != key:
             target = kinematics.flange(cmd_q) @ self._tcp_matrix()
-            self._target_pose_cache = ((cmd_q, self.tcp_offset), kinematics.matrix_to_pose(target))
-        r = actual[:3, :3]
+            self._target_pose_cache = (key, kinematics.matrix_to_pose(target))
+        rows = actual.tolist()
+        pose = (rows[0][3], rows[1][3], rows[2][3], *kinematics.matrix_to_rotvec(rows))
         playing = self.runtime_state == RUNTIME_PLAYING
         torque = getattr(getattr(w, "data", None), "qfrc_actuator", None)
-        v = dict(_CONSTANT_VALUES)
+        r2 = rows[2]
+        v = self._values.copy()
         v.update({
             "timestamp": t,
             "target_q": cmd_q, "target_qd": tuple(self.cmd_qd.tolist()), "target_qdd": tuple(self.cmd_qdd.tolist()),
-            "actual_q": tuple(q_l), "actual_qd": tuple(qd_l),
-            "actual_TCP_pose": kinematics.matrix_to_pose(actual),
-            "actual_TCP_speed": self._tcp_speed(t, actual),
+            "actual_q": tuple(q_l), "actual_qd": tuple(qd.tolist()),
+            "actual_TCP_pose": pose,
+            "actual_TCP_speed": self._tcp_speed(t, pose, actual),
             "target_TCP_pose": self._target_pose_cache[1],
             "actual_current_as_torque": (0.0,) * 6 if torque is None else tuple(torque[:6].tolist()),
             "actual_execution_time": self.work_s * 1e3,
@@ -561,7 +594,7 @@ class Controller:
             "robot_status_bits": STATUS_POWER_ON | (STATUS_PROGRAM_RUNNING if playing else 0),
             "runtime_state": self.runtime_state,
             # specific force at rest, in the tool frame (what the tool accelerometer reads)
-            "actual_tool_accelerometer": (9.81 * r[2, 0], 9.81 * r[2, 1], 9.81 * r[2, 2]),
+            "actual_tool_accelerometer": (9.81 * r2[0], 9.81 * r2[1], 9.81 * r2[2]),
             "target_speed_fraction": self.speed_slider,
             "actual_digital_output_bits": self.digital_out,
             "standard_analog_output0": self.analog_out[0], "standard_analog_output1": self.analog_out[1],
@@ -571,31 +604,14 @@ class Controller:
             "input_bit_registers0_to_31": self.in_bits & 0xFFFFFFFF,
             "input_bit_registers32_to_63": (self.in_bits >> 32) & 0xFFFFFFFF,
         })
-        v.update(zip(_OUT_INT, self.out_int))
-        v.update(zip(_OUT_DOUBLE, self.out_double))
-        v.update(zip(_IN_INT, self.in_int))
-        v.update(zip(_IN_DOUBLE, self.in_double))
         landing = getattr(w, "landing", None)
-        truth = {
-            "time": t,
-            "holding": bool(getattr(w, "holding", False)),
-            "release_at": getattr(w, "release_at", None),
-            "released_t": getattr(w, "released_t", None),
-            "landing": None if landing is None else {"point": [float(x) for x in landing.point],
-                                                     "t": float(landing.t), "surface": landing.surface},
-            "q": q_l,
-            "runtime_state": self.runtime_state,
-            "safety_mode": self.safety_mode,
-            "protective_stop_t": self.protective_stop_t,
-            "protective_stop_reason": self.protective_stop_reason,
-            "program_register_offset": None if self.program is None else self.program.offset_int,
-            "has_last_program": self.last_program is not None,
-            "watchdog_hz": None if self.program is None else self.program.watchdog_hz,
-            "motion": None if self.motion is None else self.motion.kind,
-            "digital_output_bits": self.digital_out,
-            "tcp_offset": list(self.tcp_offset),
-        }
-        return Snapshot(t=t, values=v, truth=truth)
+        truth = (t, bool(getattr(w, "holding", False)), getattr(w, "release_at", None),
+                 getattr(w, "released_t", None), landing, q_l, self.runtime_state, self.safety_mode,
+                 self.protective_stop_t, self.protective_stop_reason,
+                 None if self.program is None else self.program.offset_int, self.last_program is not None,
+                 None if self.program is None else self.program.watchdog_hz,
+                 None if self.motion is None else self.motion.kind, self.digital_out, list(self.tcp_offset))
+        return Snapshot(t=t, values=v, raw_truth=truth)
 
 
 _CONSTANT_VALUES = {

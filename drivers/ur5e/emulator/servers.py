@@ -246,6 +246,12 @@ class RtdeConnection:
         with self._send_lock:
             self.conn.sendall(data)
 
+    def send_data(self, package: bytes) -> None:
+        """A data package, only while streaming (checked under the lock that orders it against replies)."""
+        with self._send_lock:
+            if self.streaming:
+                self.conn.sendall(package)
+
     def run(self) -> None:
         reader = P.PacketReader()
         try:
@@ -297,14 +303,17 @@ class RtdeConnection:
                 self.inputs[recipe_id] = P.Recipe(recipe_id, tuple(names), tuple(types))
             self.send(P.reply_setup(kind, recipe_id, types))
         elif kind == P.CONTROL_PACKAGE_START:
-            self.streaming = self.output is not None
+            # the reply must reach the client before the first data package: it reads them in that order
+            with self._send_lock:
+                self.conn.sendall(P.reply_success(kind, self.output is not None))
+                self.streaming = self.output is not None
             if self.streaming and self._streamer is None:
                 self._streamer = threading.Thread(target=self._stream, name=f"rtde-stream-{self.id}", daemon=True)
                 self._streamer.start()
-            self.send(P.reply_success(kind, self.output is not None))
         elif kind == P.CONTROL_PACKAGE_PAUSE:
-            self.streaming = False
-            self.send(P.reply_success(kind))
+            with self._send_lock:               # no data package may follow the reply
+                self.streaming = False
+                self.conn.sendall(P.reply_success(kind))
         # anything else has no reply in the protocol: ignore it
 
     def _stream(self) -> None:
@@ -328,12 +337,12 @@ class RtdeConnection:
                         last_wall = now
                         package = P.data_package(self.output, snap.values)
                         if delay is None:
-                            self.send(package)
+                            self.send_data(package)
                         else:
                             delay.push(now, package)
                 if delay is not None:
                     for package in delay.pop_due(time.perf_counter()):
-                        self.send(package)
+                        self.send_data(package)
         except OSError:
             try:
                 self.conn.shutdown(socket.SHUT_RDWR)
