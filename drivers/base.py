@@ -129,6 +129,10 @@ class Arm(Protocol):
 class Gripper(Protocol):
     name: str
 
+    def connect(self) -> None: ...
+
+    def disconnect(self) -> None: ...
+
     def close(self) -> float:
         """Grasp; returns the command's device time."""
 

@@ -27,8 +27,7 @@ class Devices:
     backends: dict[str, str] = field(default_factory=dict)
 
     def close(self) -> None:
-        for closer in (getattr(self.gripper, "disconnect", None), getattr(self.truth, "close", None),
-                       self.arm.close):
+        for closer in (self.gripper.disconnect, getattr(self.truth, "close", None), self.arm.close):
             if closer is not None:
                 closer()
 
@@ -51,5 +50,6 @@ def open_devices(rig: dict) -> Devices:
     arm = _factory("arm", rig["arm"]["type"])(rig["arm"], rig, shared)
     gripper = _factory("gripper", rig["gripper"]["type"])(rig["gripper"], rig, shared)
     arm.connect()
+    gripper.connect()
     return Devices(arm=arm, gripper=gripper, clock=arm.clock, truth=shared.get("world") or shared.get("truth"),
                    backends={"arm": arm.name, "gripper": gripper.name})

@@ -124,6 +124,12 @@ class SimGripper:
         self.world = world
         self._t_command: float | None = None
 
+    def connect(self) -> None:
+        pass
+
+    def disconnect(self) -> None:
+        pass
+
     def close(self) -> float:
         self.world.attach_projectile()
         self._t_command = self.world.time

@@ -33,7 +33,7 @@ class RtdeConfig:
     lookahead_s: float = 0.1        # servoJ lookahead (0.03–0.2): smoothing against lag
     gain: float = 300.0             # servoJ proportional gain (100–2000)
     stop_deceleration: float = 4.0  # rad/s² for servoStop / stopJ
-    watchdog_hz: float = 20.0       # the program stops the arm if the loop goes silent for 1/f s
+    watchdog_hz: float = 10.0       # the program stops the arm if the loop goes silent for 1/f s
     stale_after_s: float = 0.1      # no fresh robot sample for this long = connection lost
     upper_range_registers: bool = False
 
@@ -173,14 +173,20 @@ class UrIoGripper:
         self._t_command: float | None = None
         self._holding = True
 
-    def _io(self):
-        if self.io is None:
-            rtde_io = _import("rtde_io")
+    def connect(self) -> None:
+        """Open the IO interface now: its constructor blocks (holding the GIL) far longer than a control
+        period, so it must never happen in the middle of a throw. The state is read from the output."""
+        rtde_io = _import("rtde_io")
+        try:
             self.io = rtde_io.RTDEIOInterface(self.host, False, self.upper)
-        return self.io
+        except RuntimeError as e:
+            raise ConnectionLost(f"cannot open the RTDE IO interface at {self.host}: {e}") from e
+        bits = self.arm.receive.getActualDigitalOutputBits()
+        level = bool(bits >> (16 + self.pin if self.bank == "tool" else self.pin) & 1)
+        self._holding = level != self.open_level
 
     def _set(self, level: bool) -> float:
-        io = self._io()
+        io = self.io
         ok = (io.setToolDigitalOut if self.bank == "tool" else io.setStandardDigitalOut)(self.pin, level)
         if not ok:
             raise ConnectionLost(f"could not set {self.bank} digital output {self.pin}")

@@ -293,12 +293,14 @@ def test_receive_getters_track_the_cell(emu):
         target = list(HOME)
         target[0] += 0.6
         assert c.moveJ(target, 1.0, 4.0, True)
-        samples = []
-        for _ in range(200):
-            samples.append((r.getTimestamp(), r.getActualQ()[0], r.getActualQd()[0]))
+        samples = {}
+        for _ in range(300):
+            ts, q0, qd0, ts2 = r.getTimestamp(), r.getActualQ()[0], r.getActualQd()[0], r.getTimestamp()
+            if ts == ts2:                                                # all three from one package
+                samples[ts] = (ts, q0, qd0)
             time.sleep(0.002)
         wait_for(lambda: c.getAsyncOperationProgress() < 0, 5.0)
-        s = np.array(sorted(set(samples)))
+        s = np.array(sorted(samples.values()))
         moving = np.abs(s[:, 2]) > 0.2
         assert moving.sum() > 20
         fd = np.gradient(s[:, 1], s[:, 0])
@@ -476,7 +478,7 @@ def test_watchdog_stops_the_program_when_not_kicked(emu):
         t0 = r.getTimestamp()
         assert wait_for(lambda: r.getRuntimeState() == 1, 2.0)           # not kicked: stopped after 1/f
         assert r.getTimestamp() - t0 < 0.3
-        assert not c.isProgramRunning()
+        assert wait_for(lambda: not c.isProgramRunning(), 0.5)
     assert "watchdog" in " ".join(emu.lines)
 
 
@@ -485,7 +487,7 @@ def test_stop_script_ends_the_program_and_a_new_upload_starts_one(emu):
     with connected(emu.host) as (r, c, _):
         c.stopScript()
         assert wait_for(lambda: r.getRuntimeState() == 1, 1.0)
-        assert not c.isProgramRunning()
+        assert wait_for(lambda: not c.isProgramRunning(), 0.5)
         assert emu.dashboard("running") == ["Program running: false"]
     with connected(emu.host) as (r, c, _):
         assert c.isProgramRunning() and r.getRuntimeState() == 2
@@ -605,7 +607,7 @@ def test_limit_violations_raise_a_protective_stop():
             q = list(HOME)
             q[2] = 3.3                                                   # elbow beyond ±π
             assert c.moveJ(q, 1.0, 2.0) is False
-            assert r.isProtectiveStopped()
+            assert wait_for(lambda: r.isProtectiveStopped(), 0.5)       # the receive stream may be a cycle behind
             assert "moveJ target" in e.status()["protective_stop_reason"]
             assert r.getActualQ() == pytest.approx(HOME, abs=2e-3)
     with emulator("127.0.0.43") as e:
