@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.camera.base import Camera
+from drivers.base import Camera
 from drivers.camera.markers import DEFAULT_LAYOUT, MarkerLayout
 from throwctl.perception.calibration import CalibrationError, CameraCalibration, calibrate
 

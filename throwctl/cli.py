@@ -20,12 +20,12 @@ from throwctl.session import Planner, Session, target_from
 err = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 120)
 
 # The demo's preset targets on the built-in cell: floor bins from 1.2 m to 2.2 m, ±30° round the base, and a
-# board on a wall 1.7 m away (normal towards the robot) that holds what hits it.
+# board on a wall 1.7 m away (normal towards the robot).
 DEMO_TARGETS = [
-    ((1.2, 0.0, 0.0), (0, 0, 1), False),
-    ((1.7, 0.5, 0.0), (0, 0, 1), False),
-    ((2.2, -0.6, 0.0), (0, 0, 1), False),
-    ((1.7, 0.0, 0.75), (-1, 0, 0), True),
+    ((1.2, 0.0, 0.0), (0, 0, 1)),
+    ((1.7, 0.5, 0.0), (0, 0, 1)),
+    ((2.2, -0.6, 0.0), (0, 0, 1)),
+    ((1.7, 0.0, 0.75), (-1, 0, 0)),
 ]
 
 EXAMPLES = {
@@ -126,8 +126,7 @@ def cmd_demo(a) -> int:
         return _fail("demo runs on the simulated cell only; drop --rig or use a rig with a .sim arm")
     start = time.perf_counter()
     with Session(rig, out_dir=a.out, verb="demo", seed=a.seed) as s:
-        for pos, normal, sticky in DEMO_TARGETS:
-            s.rig = s.rig.model_copy(update={"target": s.rig.target.model_copy(update={"sticky": sticky})})
+        for pos, normal in DEMO_TARGETS:
             s.throw(target_from(rig, pos, normal))
     stats = s.stats
     if not a.json:

@@ -92,7 +92,7 @@ class TargetConfig(_Section):
     position_m: Vec3 = (1.7, 0.0, 0.0)
     normal: Vec3 = (0.0, 0.0, 1.0)
     radius_m: float = Field(0.15, gt=0.0, le=2.0)
-    sticky: bool = Field(False, description="the target holds what hits it (a magnetic/velcro board)")
+    sticky: bool = Field(True, description="the target holds what lands on it (a bin, a magnetic board)")
 
     @field_validator("normal")
     @classmethod
@@ -117,6 +117,27 @@ class CalibrationConfig(_Section):
     tracking_lag_s: float = Field(0.034, ge=0.0, le=0.5, description="setpoint → measured motion")
 
 
+class CameraConfig(_Section):
+    """The landing camera; the target carries the ArUco layout of drivers.camera.markers."""
+
+    type: Literal["none", "kinect.sim", "kinect.k4a", "camera.uvc"] = "kinect.sim"
+    device: str = Field("0", description="camera.uvc: index, /dev/videoN, video file or URL; kinect.k4a: index")
+    width: int = Field(1280, ge=64, le=4096)
+    height: int = Field(720, ge=48, le=3072)
+    fps: float = Field(0.0, ge=0.0, le=240.0, description="0 = the device's default")
+    depth: bool = Field(True, description="capture depth too (kinect.*)")
+    fovy_deg: float = Field(45.0, gt=1.0, lt=179.0, description="camera.uvc without fx_px: nominal field of view")
+    fx_px: float = Field(0.0, ge=0.0, description="camera.uvc intrinsics, px (0 = nominal from fovy_deg)")
+    fy_px: float = Field(0.0, ge=0.0)
+    cx_px: float = Field(0.0, ge=0.0)
+    cy_px: float = Field(0.0, ge=0.0)
+    distortion: tuple[float, ...] = Field((0.0, 0.0, 0.0, 0.0, 0.0), description="OpenCV k1 k2 p1 p2 k3")
+    frames_after: int = Field(3, ge=2, le=10, description="frames captured after landing")
+    frame_gap_s: float = Field(0.05, gt=0.0, le=1.0)
+    settle_s: float = Field(0.1, ge=0.0, le=3.0, description="after touch-down (sim) / predicted landing")
+    jpeg_quality: int = Field(90, ge=10, le=100)
+
+
 class SimConfig(_Section):
     """Ground truth of the simulated cell. The planner never reads it."""
 
@@ -137,12 +158,25 @@ class Rig(_Section):
     target: TargetConfig = TargetConfig()
     projectile: ProjectileConfig = ProjectileConfig()
     calibration: CalibrationConfig = CalibrationConfig()
+    camera: CameraConfig = CameraConfig()
     sim: SimConfig | None = SimConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_default_camera_on_hardware(cls, data):
+        # the built-in camera is simulated: a hardware rig that names no camera has none
+        if isinstance(data, dict) and "camera" not in data:
+            arm = data.get("arm") or {}
+            if isinstance(arm, dict) and not str(arm.get("type", "ur5e.sim")).endswith(".sim"):
+                data = {**data, "camera": {"type": "none"}}
+        return data
 
     @model_validator(mode="after")
     def _sim_needs_sim_section(self) -> "Rig":
         if self.arm.type.endswith(".sim") and self.sim is None:
             raise ValueError("a simulated arm needs a [sim] section")
+        if self.camera.type == "kinect.sim" and not self.arm.type.endswith(".sim"):
+            raise ValueError("camera.type 'kinect.sim' needs a simulated arm (use camera.uvc, kinect.k4a or none)")
         pairs = {"ur5e.sim": "gripper.sim", "ur5e.rtde": "gripper.ur_io"}
         if pairs[self.arm.type] != self.gripper.type:
             raise ValueError(f"gripper.type {self.gripper.type!r} does not work with arm.type {self.arm.type!r} "

@@ -21,6 +21,9 @@ from throwctl.plan.flight import Projectile
 from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.throw import PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw
 from throwctl.plan.trajectory import MotionLimits
+from throwctl.perception.capture import observe_landing
+from throwctl.perception.messages import image_message
+from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
 from throwctl.record.writer import Recorder
 from throwctl.rig import Rig
 
@@ -41,14 +44,20 @@ class ThrowResult:
     actual_t: float | None
     plan: ThrowPlan
     loop: LoopResult
+    landing_truth: np.ndarray | None = None     # the simulation's (or emulator's) own touch-down point
+    landing_camera: np.ndarray | None = None    # where the landing camera saw it
+    camera: dict | None = None                  # the detection: found, reason, confidence, reward, …
 
     def to_dict(self) -> dict:
         r = self.plan.release
         return {
             "throw": self.index,
             "target": self.target.position.tolist(),
-            "landing": None if self.landing is None else self.landing.tolist(),
+            "landing": _list(self.landing),
             "landing_source": self.landing_source,
+            "landing_truth": _list(self.landing_truth),
+            "landing_camera": _list(self.landing_camera),
+            "camera": self.camera,
             "error_m": self.error_m,
             "hit": self.hit,
             "predicted_landing": self.plan.predicted_landing.tolist(),
@@ -59,6 +68,10 @@ class ThrowResult:
             "loop": {"cycles": self.loop.cycles, "missed_deadlines": self.loop.missed_deadlines,
                      "max_late_s": self.loop.max_late_s},
         }
+
+
+def _list(v: np.ndarray | None) -> list | None:
+    return None if v is None else v.tolist()
 
 
 def plane_error(landing: np.ndarray, target: Target) -> float:
@@ -102,6 +115,25 @@ class Planner:
     def plan(self, target: Target, q_now) -> ThrowPlan:
         return plan_throw(self.arm, target, np.asarray(q_now, float), self.settings, self.projectile,
                           self.workspace, self.velocity_limit)
+
+
+class _Holding:
+    """A clock for the camera: while it waits, the loop keeps the arm at rest at q, at control rate, recorded."""
+
+    def __init__(self, loop: Loop, clock, q: list, tag: int):
+        self.loop, self.clock, self.tag = loop, clock, tag
+        zero = [0.0] * len(q)
+        self.setpoint = (q, zero, zero)
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def run(self, duration: float, **kw) -> LoopResult:
+        return self.loop.run(lambda _t: self.setpoint, duration, tag=self.tag, **kw)
+
+    def wait_until(self, t: float) -> None:
+        if t > self.clock.now():
+            self.run(t - self.clock.now())
 
 
 def session_path(out_dir: Path, verb: str) -> Path:
@@ -169,6 +201,12 @@ class Session:
         if not dev.gripper.state().holding:
             t_close = dev.gripper.close()
             rec.write("/gripper/command", t_close, {"t": t_close, "throw": index, "command": "close"})
+        cam, cam_cfg = dev.camera, self.rig.camera
+        reference = None
+        if cam is not None:                            # the target as it is before the throw
+            reference = cam.capture()
+            rec.write(IMAGE_TOPIC, reference.t, image_message(reference, index, "reference",
+                                                              quality=cam_cfg.jpeg_quality))
 
         in_flight = {"released": False}
 
@@ -188,25 +226,34 @@ class Session:
                             profile=self.profile, tag=index)
         # Hold the final pose (still at control rate, still recorded) until the object has landed.
         q_end = list(traj.sample(traj.duration)[0])
-        zero = [0.0] * len(q_end)
+
+        settle = cam_cfg.settle_s if cam is not None else AFTER_LANDING_S
 
         def landed(_s) -> bool:
-            if truth is None:
-                return True
+            if truth is None:                          # no ground truth: wait out the predicted flight
+                return dev.clock.now() >= res.t_start + plan.t_release_measured + plan.flight_time_s + settle
             if truth.landing is not None:
-                return dev.clock.now() >= truth.landing.t + AFTER_LANDING_S
+                return dev.clock.now() >= truth.landing.t + settle
             return truth.released_t is not None and dev.clock.now() > truth.released_t + FLIGHT_TIMEOUT_S
 
+        hold = _Holding(self.loop, dev.clock, q_end, index)
         if not landed(None):
-            self.loop.run(lambda _t: (q_end, zero, zero), FLIGHT_TIMEOUT_S + 1.0, until=landed,
-                          on_cycle=observe, tag=index)
-        landing = None if truth is None or truth.landing is None else truth.landing.point
+            hold.run(FLIGHT_TIMEOUT_S + 1.0, until=landed, on_cycle=observe)
+        landing_truth = None if truth is None or truth.landing is None else truth.landing.point
+        detection = landing_camera = None
+        if cam is not None:
+            detection = self._detect_landing(cam, hold, reference, target, index, landing_truth)
+            landing_camera = detection.point_world if detection.found else None
+        landing = landing_camera if cam is not None else landing_truth
         err = None if landing is None else plane_error(landing, target)
         result = ThrowResult(
-            index=index, target=target, landing=landing, landing_source=truth.source if truth else "none",
+            index=index, target=target, landing=landing,
+            landing_source=cam.name if cam is not None else (truth.source if truth else "none"),
             error_m=err, hit=err is not None and err <= target.radius,
             planned_t=res.t_start + plan.t_release_measured, commanded_t=res.t_open_command,
-            actual_t=None if truth is None else truth.released_t, plan=plan, loop=res)
+            actual_t=None if truth is None else truth.released_t, plan=plan, loop=res,
+            landing_truth=landing_truth, landing_camera=landing_camera,
+            camera=None if detection is None else detection.to_dict())
         t_end = dev.clock.now()
         rec.write("/throw/result", t_end, {"t": t_end, "throw": index, "result": result.to_dict()})
         rec.write("/loop/stats", t_end, {"t": t_end, "throw": index, "cycles": res.cycles,
@@ -214,6 +261,23 @@ class Session:
         rec.flush()
         self.throws.append(result)
         return result
+
+    def _detect_landing(self, cam, hold: "_Holding", reference, target: Target, index: int, truth_point):
+        """Frames after the landing (the arm held and recorded meanwhile), the detection, all recorded."""
+        rec, cfg = self.recorder, self.rig.camera
+        detection, cal, frames = observe_landing(cam, hold, reference, target, self.rig.projectile.radius_m,
+                                                 n=cfg.frames_after, gap_s=cfg.frame_gap_s)
+        for f in frames:
+            rec.write(IMAGE_TOPIC, f.t, image_message(f, index, "after", quality=cfg.jpeg_quality))
+        if cal is not None:
+            rec.write(CALIBRATION_TOPIC, reference.t, {"t": reference.t, "throw": index,
+                                                       "calibration": cal.to_dict()})
+        t = self.devices.clock.now()
+        err = (None if truth_point is None or not detection.found
+               else float(np.linalg.norm(detection.point_world - truth_point)))
+        rec.write(DETECTION_TOPIC, t, {"t": t, "throw": index, "detection": detection.to_dict(),
+                                       "truth": _list(truth_point), "error_m": err})
+        return detection
 
     # ------------------------------------------------------------------ lifetime
     def close(self):

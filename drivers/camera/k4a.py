@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from drivers.base import BackendUnavailable, ConnectionLost, DeviceError
-from drivers.camera.base import CameraPose, Frame, Intrinsics
+from drivers.base import CameraPose, Frame, Intrinsics
 
 INSTALL = ("kinect.k4a needs the pyk4a package on top of Microsoft's Azure Kinect Sensor SDK: install libk4a1.4 "
            "and libk4a1.4-dev from packages.microsoft.com (Ubuntu 18.04/20.04 packages; the depth engine is "

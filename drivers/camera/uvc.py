@@ -1,9 +1,10 @@
 """`camera.uvc`: any colour camera OpenCV can open (a UVC webcam, a GigE/RTSP stream) or a video file. No depth.
 
 `source` is a device index (0, "0", "/dev/video2") or a file/URL. Live cameras keep a queue of old frames; a
-capture on demand drains it (`grab()` `drain` times, buffer size 1 where the backend allows) so the frame is
-fresh. Stamps: the backend's frame time (CAP_PROP_POS_MSEC: the position in a file, the V4L2 buffer time on
-Linux) when it gives one, otherwise the host's monotonic clock at capture (`meta["clock"]` says which).
+capture on demand first drains it (one `grab()` per buffer the backend keeps, 1 when it honours
+CAP_PROP_BUFFERSIZE = 1), so the frame is fresh. Stamps: the backend's frame time (CAP_PROP_POS_MSEC: the
+position in a file, the V4L2 buffer time on Linux) when it gives one, otherwise the host's monotonic clock at
+capture (`meta["clock"]` says which).
 
 Intrinsics are not in a UVC stream: give them (from a chessboard calibration, or the rig) or a nominal vertical
 field of view (then the height correction and the calibration's reprojection error are only as good as that).
@@ -17,7 +18,7 @@ import time
 import numpy as np
 
 from drivers.base import ConnectionLost, DeviceError
-from drivers.camera.base import CameraPose, Frame, Intrinsics
+from drivers.base import CameraPose, Frame, Intrinsics
 
 NOMINAL_FOVY_DEG = 45.0
 
@@ -43,12 +44,13 @@ class UVCCamera:
 
     def __init__(self, source=0, *, width: int | None = None, height: int | None = None, fps: float | None = None,
                  intrinsics: Intrinsics | None = None, fovy_deg: float = NOMINAL_FOVY_DEG,
-                 pose: CameraPose | None = None, fourcc: str | None = None, drain: int = 4):
+                 pose: CameraPose | None = None, fourcc: str | None = None, drain: int | None = None):
         self.source, self.live = _source(source)
         self._want = (width, height, fps, fourcc)
         self._given_intrinsics, self._fovy = intrinsics, fovy_deg
         self._pose = pose
-        self.drain = drain if self.live else 0
+        self._drain = drain          # None: as many as the backend buffers (read back after asking for 1)
+        self.drain = 0
         self._cap = None
         self._count = 0
         self.intrinsics: Intrinsics | None = intrinsics
@@ -63,6 +65,8 @@ class UVCCamera:
         width, height, fps, fourcc = self._want
         if self.live:
             cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+            buffers = int(cap.get(cv2.CAP_PROP_BUFFERSIZE) or 0)
+            self.drain = self._drain if self._drain is not None else (buffers if 0 < buffers <= 16 else 4)
             if fourcc:
                 cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*fourcc))
             if width:
@@ -129,13 +133,26 @@ class UVCCamera:
         self.close()
 
 
+def _intrinsics(section: dict) -> Intrinsics | None:
+    """Intrinsics from the rig section: an `intrinsics` table, or flat fx_px/fy_px/cx_px/cy_px/distortion keys
+    (fx_px = 0 or absent: none given, the nominal field of view is used)."""
+    if section.get("intrinsics"):
+        return Intrinsics.from_dict(section["intrinsics"])
+    fx = float(section.get("fx_px") or 0.0)
+    if fx <= 0:
+        return None
+    w, h = int(section.get("width") or 1280), int(section.get("height") or 720)
+    return Intrinsics(fx=fx, fy=float(section.get("fy_px") or fx), cx=float(section.get("cx_px") or (w - 1) / 2),
+                      cy=float(section.get("cy_px") or (h - 1) / 2), width=w, height=h,
+                      distortion=tuple(float(x) for x in section.get("distortion") or (0.0,) * 5))
+
+
 def open_camera(section: dict, rig: dict, shared: dict) -> UVCCamera:
     """Registry factory for `[camera] type = "camera.uvc"`."""
-    intr = section.get("intrinsics")
     pose = section.get("pose")
-    return UVCCamera(section.get("device", 0), width=section.get("width"), height=section.get("height"),
-                     fps=section.get("fps"), fourcc=section.get("fourcc"),
-                     intrinsics=Intrinsics.from_dict(intr) if intr else None,
-                     fovy_deg=float(section.get("fovy_deg", NOMINAL_FOVY_DEG)),
+    return UVCCamera(section.get("device", 0), width=section.get("width") or None,
+                     height=section.get("height") or None, fps=section.get("fps") or None,
+                     fourcc=section.get("fourcc") or None, intrinsics=_intrinsics(section),
+                     fovy_deg=float(section.get("fovy_deg") or NOMINAL_FOVY_DEG),
                      pose=None if not pose else CameraPose(np.array(pose["rotation"], float),
                                                            np.array(pose["translation"], float)))

@@ -12,6 +12,7 @@ camera renders headless whatever imported mujoco first. An explicit MUJOCO_GL (o
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 
 _GL_FROM_ENV = bool(os.environ.get("MUJOCO_GL"))
@@ -22,7 +23,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from drivers.base import BackendUnavailable, DeviceError  # noqa: E402
-from drivers.camera.base import CameraPose, Frame, Intrinsics  # noqa: E402
+from drivers.base import CameraPose, Frame, Intrinsics  # noqa: E402
 
 # MuJoCo camera axes (x right, y up, looking along -z) → OpenCV's (x right, y down, z forward)
 MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
@@ -168,7 +169,6 @@ class SimCamera:
         return mujoco_camera_pose(self.world.model, self.world.data, self.camera_id)
 
     def capture(self) -> Frame:
-        import time
         self.open()
         self._kinematics()
         d = self.world.data

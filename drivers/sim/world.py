@@ -16,7 +16,7 @@ import numpy as np
 
 from drivers.base import Landing
 from drivers.sim.models import ur5e
-from drivers.sim.models.cell import CellGeometry, cell_xml, quat_z_to
+from drivers.sim.models.cell import PLATE_HALF_SIZE_M, CellGeometry, cell_xml, quat_z_to
 
 
 @dataclass(frozen=True)
@@ -207,6 +207,16 @@ class SimWorld:
         if flying and d.ncon:
             self._check_touchdown(t_before, v_before)
 
+    def _on_floor_target(self) -> bool:
+        """A bin's plate lies flush with the floor, so the floor may be touched first: inside the plate it is
+        the target all the same."""
+        d = self.data
+        rt = d.xmat[self._target_body].reshape(3, 3)
+        if rt[2, 2] < 1 - 1e-6 or abs(d.xpos[self._target_body][2] - self.geometry.floor_z) > 1e-6:
+            return False
+        local = rt.T @ (d.xpos[self._ball_body] - d.xpos[self._target_body])
+        return bool(np.all(np.abs(local[:2]) <= PLATE_HALF_SIZE_M))
+
     def _check_touchdown(self, t: float, v: np.ndarray) -> None:
         """Contacts, xpos, t and v all describe the state before the last step."""
         d = self.data
@@ -217,10 +227,11 @@ class SimWorld:
         if not hit.any():
             return
         other = int(np.where(g1[hit] == self._ball_geom, g2[hit], g1[hit])[0])
-        on_target = other == self._plate_geom
+        target_normal = d.xmat[self._target_body].reshape(3, 3)[:, 2]
+        target_pt = d.xpos[self._target_body]
+        on_target = other == self._plate_geom or (other == self._floor_geom and self._on_floor_target())
         if on_target:
-            normal = d.xmat[self._target_body].reshape(3, 3)[:, 2]
-            plane_pt = d.xpos[self._target_body]
+            normal, plane_pt = target_normal, target_pt
         else:
             normal = np.array([0.0, 0.0, 1.0])
             plane_pt = np.array([0.0, 0.0, self.geometry.floor_z])

@@ -1,7 +1,7 @@
 """The UR5e controller emulator, driven by the genuine ur_rtde 1.6.5 client over loopback.
 
-Every emulator runs as a subprocess on its own 127.0.0.x address (the client's ports are fixed); the ur_rtde
-interfaces are constructed here, in the test process. Anything that might crash the client (reconnect(), a
+Every emulator runs as a subprocess on its own free address in 127.0.0.20–60 (the client's ports are fixed);
+the ur_rtde interfaces are constructed here, in the test process. Anything that might crash the client (reconnect(), a
 vanished robot) runs in a child process so a segfault cannot take pytest down. Timing is asserted against the
 controller's own clock where possible, with slack for a loaded 2-core machine.
 """
@@ -28,7 +28,7 @@ rtde_control = pytest.importorskip("rtde_control")
 rtde_receive = pytest.importorskip("rtde_receive")
 rtde_io = pytest.importorskip("rtde_io")
 
-from drivers.ur5e.emulator import Faults, parse_version, protocol as P  # noqa: E402
+from drivers.ur5e.emulator import parse_version, protocol as P  # noqa: E402
 from drivers.ur5e.emulator.faults import DelayLine  # noqa: E402
 from drivers.ur5e.emulator.motion import trapezoid_duration  # noqa: E402
 from drivers.ur5e.emulator.servers import extract_program  # noqa: E402
@@ -43,16 +43,37 @@ CI = rtde_control.RTDEControlInterface
 
 
 # ============================================================================================ helpers
-class EmulatorProcess:
-    """`python -m drivers.ur5e.emulator --host HOST …` as a child process; stderr is collected."""
+ADDRESSES = [f"127.0.0.{i}" for i in range(20, 61)]   # ur_rtde's ports are fixed: one emulator per address
 
-    def __init__(self, host: str, *args: str, version: str = "5.15"):
-        self.host = host
+
+def _address_free(host: str) -> bool:
+    for port in (29999, 30003, 30004):
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind((host, port))
+            except OSError:
+                return False
+    return True
+
+
+class EmulatorProcess:
+    """`python -m drivers.ur5e.emulator --host HOST …` as a child process on the first free address of
+    127.0.0.20–60 (so parallel runs of this file do not collide); stderr is collected."""
+
+    def __init__(self, *args: str, version: str = "5.15"):
         self.version = version
+        for host in ADDRESSES:
+            if _address_free(host) and self._start(host, args):
+                return
+        raise RuntimeError(f"no free address in {ADDRESSES[0]}–{ADDRESSES[-1]} for an emulator")
+
+    def _start(self, host: str, args) -> bool:
+        self.host = host
         self.lines: list[str] = []
         self._ready: queue.Queue = queue.Queue()
         self.proc = subprocess.Popen([sys.executable, "-m", "drivers.ur5e.emulator", "--host", host,
-                                      "--version", version, *args],
+                                      "--version", self.version, *args],
                                      cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         self._drainer = threading.Thread(target=self._drain, daemon=True)
         self._drainer.start()
@@ -62,8 +83,12 @@ class EmulatorProcess:
             self.stop()
             raise RuntimeError(f"emulator on {host} never became ready: {self.lines}") from None
         if line is None:
+            self.stop()
+            if any("Address already in use" in x for x in self.lines):
+                return False                         # taken between the check and the bind: next address
             raise RuntimeError(f"emulator on {host} exited: {self.lines}")
-        assert line == f"emulating UR5e {version} on {host} (ports 29999, 30003, 30004)"
+        assert line == f"emulating UR5e {self.version} on {host} (ports 29999, 30003, 30004)"
+        return True
 
     def _drain(self) -> None:
         for line in self.proc.stderr:
@@ -99,8 +124,8 @@ class EmulatorProcess:
 
 
 @contextmanager
-def emulator(host: str, *args: str, version: str = "5.15"):
-    emu = EmulatorProcess(host, *args, version=version)
+def emulator(*args: str, version: str = "5.15"):
+    emu = EmulatorProcess(*args, version=version)
     try:
         yield emu
     finally:
@@ -257,7 +282,7 @@ def test_command_loop_handshake_in_controller_time():
 # ============================================================================================ main emulator
 @pytest.fixture(scope="module")
 def emu():
-    with emulator("127.0.0.20") as e:
+    with emulator() as e:
         yield e
 
 
@@ -502,15 +527,21 @@ def test_dashboard_answers_the_client_commands(emu):
     assert replies[1].isdigit() and replies[2] == "true" and replies[3] == "Robotmode: RUNNING"
     assert replies[4] == "Safetystatus: NORMAL" and replies[5].startswith("Program running: ")
     assert replies[6] == "could not understand: 'no such command'"
+    target = json.dumps({"position": list(RIG.target.position_m), "normal": list(RIG.target.normal),
+                         "radius": RIG.target.radius_m, "sticky": RIG.target.sticky})
+    assert emu.dashboard("throwctl target " + target) == ["Target set"]
+    assert emu.dashboard("throwctl target {\"position\": [1]}")[0].startswith("Target refused")
+    s = emu.status()
+    assert len(s["projectile"]["position"]) == 3 and len(s["projectile"]["orientation_wxyz"]) == 4
+    assert s["holding"] and s["time"] > 0
 
 
 # ============================================================================================ versions
 @pytest.mark.timeout(40)
-@pytest.mark.parametrize("version,upper,host", [("5.4", False, "127.0.0.30"), ("5.4", True, "127.0.0.31"),
-                                                ("5.15", True, "127.0.0.32"), ("5.23", False, "127.0.0.33"),
-                                                ("5.23", True, "127.0.0.34")])
-def test_versions_and_register_ranges_connect(version, upper, host):
-    with emulator(host, version=version) as e, connected(host, io=True, upper=upper) as (r, c, io):
+@pytest.mark.parametrize("version,upper", [("5.4", False), ("5.4", True), ("5.15", True), ("5.23", False),
+                                           ("5.23", True)])
+def test_versions_and_register_ranges_connect(version, upper):
+    with emulator(version=version) as e, connected(e.host, io=True, upper=upper) as (r, c, io):
         assert c.isProgramRunning()
         assert r.getActualQ() == pytest.approx(HOME, abs=2e-3)
         assert e.status()["program_register_offset"] == (24 if upper else 0)
@@ -557,7 +588,7 @@ os._exit(0)   # no destructors: they would talk to a robot that is gone
 
 @pytest.mark.timeout(40)
 def test_drop_fault_the_client_notices():
-    with emulator("127.0.0.40", "--drop-at", "4.5") as e:
+    with emulator("--drop-at", "4.5") as e:
         rc, rows, err = run_child(DROP_CLIENT.format(host=e.host), timeout=20)
         assert rc == 0 and len(rows) == 2, (rows, err[-2000:])
         assert rows[0]["connected"] < 4.5
@@ -574,7 +605,7 @@ def test_drop_fault_the_client_notices():
 
 @pytest.mark.timeout(60)
 def test_protective_stop_fault_sets_the_bits_and_stops_the_arm():
-    with emulator("127.0.0.41", "--protective-stop-at", "2.5") as e:
+    with emulator("--protective-stop-at", "2.5") as e:
         with connected(e.host) as (r, c, _):
             target = list(HOME)
             target[0] += 2.0
@@ -602,7 +633,7 @@ def test_protective_stop_fault_sets_the_bits_and_stops_the_arm():
 
 @pytest.mark.timeout(40)
 def test_limit_violations_raise_a_protective_stop():
-    with emulator("127.0.0.42") as e:
+    with emulator() as e:
         with connected(e.host) as (r, c, _):
             q = list(HOME)
             q[2] = 3.3                                                   # elbow beyond ±π
@@ -610,7 +641,7 @@ def test_limit_violations_raise_a_protective_stop():
             assert wait_for(lambda: r.isProtectiveStopped(), 0.5)       # the receive stream may be a cycle behind
             assert "moveJ target" in e.status()["protective_stop_reason"]
             assert r.getActualQ() == pytest.approx(HOME, abs=2e-3)
-    with emulator("127.0.0.43") as e:
+    with emulator() as e:
         with connected(e.host) as (r, c, _):
             assert c.speedJ([0, 0, 0, 0, 0, 3.5], 20.0, 0.002)           # ramps through π rad/s
             assert wait_for(lambda: r.isProtectiveStopped(), 2.0)
@@ -639,7 +670,7 @@ def _output_round_trip_s(host: str, n: int = 8) -> list[float]:
 @pytest.mark.timeout(40)
 def test_latency_fault_delays_packages(emu):
     base = float(np.median(_output_round_trip_s(emu.host)))
-    with emulator("127.0.0.44", "--latency-ms", "50", "--jitter-ms", "5") as e:
+    with emulator("--latency-ms", "50", "--jitter-ms", "5") as e:
         delayed = _output_round_trip_s(e.host)
     print(f"\noutput round trip: {base * 1e3:.1f} ms without, median {np.median(delayed) * 1e3:.1f} ms "
           f"with 50 ± 5 ms latency")
@@ -674,9 +705,10 @@ os._exit(0)
 @pytest.mark.timeout(60)
 def test_reconnect_in_a_subprocess():
     """reconnect() after disconnect() works; reconnect() on a live interface races the client's own receive
-    thread (it sees its socket closed under it, auto-reconnects while the old registers are still owned,
-    gets IN_USE, loops) and hangs or segfaults. A driver should construct a fresh interface instead."""
-    with emulator("127.0.0.45") as e:
+    thread (its socket is replaced under it: it auto-reconnects while the old registers are still owned and
+    gets IN_USE, or eats the new connection's replies) and mostly hangs or segfaults, now and then works.
+    A driver should construct a fresh interface instead. The outcome is printed, not asserted."""
+    with emulator() as e:
         rc, rows, err = run_child(RECONNECT_CLIENT.format(host=e.host, mode="after_disconnect"), timeout=20)
         assert rc == 0 and rows and rows[0]["reconnect"] and rows[0]["moved"] and rows[0]["running"], err[-2000:]
         rc, rows, err = run_child(RECONNECT_CLIENT.format(host=e.host, mode="while_connected"), timeout=8)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from drivers.base import BackendUnavailable
-from drivers.camera.base import Frame, Intrinsics
+from drivers.base import Frame, Intrinsics
 from drivers.camera.markers import DEFAULT_LAYOUT
 from drivers.camera.uvc import EndOfStream, UVCCamera
 from drivers.registry import open_devices
@@ -119,8 +119,11 @@ def test_camera_follows_the_target_and_sees_a_wall_board(cell):
 
 
 # --------------------------------------------------------------------------------------------- calibration
-@pytest.mark.parametrize("position, normal", [((1.2, 0.0, 0.0), FLOOR), ((2.2 * math.cos(math.radians(30)),
-                                              2.2 * math.sin(math.radians(30)), 0.0), FLOOR), ((1.7, 0.0, 0.75), BOARD)])
+FAR_LEFT_BIN = (2.2 * math.cos(math.radians(30)), 2.2 * math.sin(math.radians(30)), 0.0)
+
+
+@pytest.mark.parametrize("position, normal", [((1.2, 0.0, 0.0), FLOOR), (FAR_LEFT_BIN, FLOOR),
+                                              ((1.7, 0.0, 0.75), BOARD)])
 def test_calibration_finds_the_markers_under_a_pixel(cell, position, normal):
     world, cam = cell
     tp = place(world, position, normal)

@@ -364,7 +364,7 @@ def test_unknown_backend_type_is_refused_with_the_allowed_types(kind, bad, allow
 
 def test_open_devices_builds_the_named_sim_backends_on_one_world(make_cell):
     dev = make_cell()
-    assert dev.backends == {"arm": "ur5e.sim", "gripper": "gripper.sim"}
+    assert dev.backends == {"arm": "ur5e.sim", "gripper": "gripper.sim", "camera": "kinect.sim"}
     assert isinstance(dev.truth, SimWorld)
     assert dev.arm.world is dev.truth and dev.gripper.world is dev.truth and dev.clock.world is dev.truth
     assert dev.arm.connected

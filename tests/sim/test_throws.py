@@ -63,7 +63,7 @@ def test_session_mcap_has_channels_and_500hz_state(accuracy_session):
         assert counts.get(topic, 0) > 0, topic
     n = len(accuracy_session.throws)
     assert counts["/throw/plan"] == n and counts["/throw/result"] == n and counts["/gripper/release"] == n
-    assert log.metadata["backends"] == {"arm": "ur5e.sim", "gripper": "gripper.sim"}
+    assert log.metadata["backends"] == {"arm": "ur5e.sim", "gripper": "gripper.sim", "camera": "kinect.sim"}
     assert "mujoco" in log.metadata["versions"] and "rig.toml" in log.attachments
     states = log.messages("/arm/joint_state/measured")
     span = states[-1]["t"] - states[0]["t"]

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.camera.base import Frame, Intrinsics
+from drivers.base import Frame, Intrinsics
 from drivers.camera.markers import DEFAULT_LAYOUT, plate_texture
 from throwctl.calibrate_camera import load_record, write_record
 from throwctl.perception.calibration import CalibrationError, calibrate, detect_markers
@@ -270,3 +270,32 @@ def test_plane_axes_are_the_cells_target_axes(normal):
     assert np.allclose(plane_axes(normal), r, atol=1e-12)
     n = np.asarray(normal, float)
     assert np.allclose(plane_axes(normal)[:, 2], n / np.linalg.norm(n))
+
+
+def test_image_messages_round_trip_as_foxglove_compressed_images(cal):
+    import json
+
+    from throwctl.perception import messages as M
+    frame = Frame(t=12.345678, color=scene(objects=[ball(0.0, 0.0)]), index=7)
+    msg = M.image_message(frame, throw=3, role="after")
+    json.dumps(msg)
+    assert msg["format"] == "jpeg" and msg["timestamp"] == {"sec": 12, "nsec": 345678000}
+    assert msg["t"] == frame.t and msg["throw"] == 3 and msg["index"] == 7
+    img = M.decode_image(msg)
+    assert img.shape == frame.color.shape and np.abs(img.astype(int) - frame.color).mean() < 3
+    from throwctl.record.topics import TOPICS
+    assert {M.IMAGE_TOPIC, M.CALIBRATION_TOPIC, M.DETECTION_TOPIC} <= set(TOPICS)
+    assert TOPICS[M.IMAGE_TOPIC][0] == "foxglove.CompressedImage"
+    assert set(TOPICS[M.IMAGE_TOPIC][1]["required"]) <= set(msg)
+    res = detect_landing(Frame(t=0.0, color=scene()), [frame, frame], cal, object_radius=BALL_R, target=TARGET)
+    json.dumps({"t": 0.2, "throw": 3, "detection": res.to_dict()})
+
+
+def test_an_object_that_left_is_not_a_landing(cal):
+    """The reference still shows the last throw's ball; it has been picked up since: its difference blob is a
+    removal, not a landing. A new ball elsewhere at the same time is still found."""
+    ref = scene(objects=[ball(-0.1, 0.1)])
+    res = detect(cal, ref, [scene()] * 2)
+    assert not res.found and "has gone" in res.reason
+    res = detect(cal, ref, [scene(objects=[ball(0.1, -0.05)])] * 2)
+    assert res.found and np.linalg.norm(res.point_plane - (0.1, -0.05)) < 2e-3 and res.candidates == 1

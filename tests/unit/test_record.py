@@ -82,10 +82,11 @@ def session(tmp_path):
 
 
 def test_catalogue_is_namespaced_json_schema():
-    assert len(TOPICS) == 9
+    assert len(TOPICS) == 12
     for topic, (name, schema) in TOPICS.items():
         assert topic.startswith("/")
-        assert name.startswith("throwctl.")
+        # our own schemas are namespaced; camera frames use Foxglove's well-known name so Foxglove shows them
+        assert name.startswith("throwctl.") or (topic, name) == ("/camera/landing/image", "foxglove.CompressedImage")
         assert schema["type"] == "object" and "t" in schema["required"]
         assert "$ref" not in json.dumps(schema)
     assert lookup("/loop/stats")[1]["additionalProperties"] is True

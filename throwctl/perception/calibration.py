@@ -17,7 +17,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from drivers.camera.base import CameraPose, Frame, Intrinsics
+from drivers.base import CameraPose, Frame, Intrinsics
 from drivers.camera.markers import DEFAULT_LAYOUT, MarkerLayout, aruco_dictionary
 
 MIN_MARKERS = 3            # fewer markers than this and the calibration refuses (say which ids it saw)

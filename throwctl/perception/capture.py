@@ -6,7 +6,7 @@ the arm holds its last setpoint meanwhile. Call these when the arm is at rest an
 """
 from __future__ import annotations
 
-from drivers.camera.base import Camera, Frame
+from drivers.base import Camera, Frame
 from throwctl.perception.calibration import CameraCalibration
 from throwctl.perception.landing import DetectorParams, LandingDetection, detect_landing_for_throw
 

@@ -2,7 +2,8 @@
 
 Pure: images and a `CameraCalibration` in, a `LandingDetection` out (no device, no clock).
 
-Per frame, inside the watched square of the target plane (the layout's `watch_half_size`), at half resolution:
+Per frame, inside the watched square of the target plane (the layout's `watch_half_size`), at 1/`scale` resolution
+(1/3 by default; the centroid is refined at full resolution):
 
 1. **Lighting-robust difference.** Per pixel and channel the log ratio  L_c = ln(cur_c + k) − ln(ref_c + k),
    minus the frame's global per-channel gain (the median of L_c over a sparse grid of the watched area), so a
@@ -14,7 +15,9 @@ Per frame, inside the watched square of the target plane (the layout's `watch_ha
 2. **Threshold → morphology** (open 3×3, close 3×3) → connected components (contours' areas and centroids).
 3. **Candidates**: blobs whose area is within [`min_area_ratio`, `max_area_ratio`] × the area the object would
    have at that spot (π r² in pixels, r = f·radius / distance to the camera). Each candidate's centroid is
-   refined at full resolution in a window round the blob (sub-pixel moments of the full-resolution mask).
+   refined at full resolution in a window round the blob (sub-pixel moments of the full-resolution mask), and
+   it must be an object that *appeared*: it stands out from the ring of plate round it more in this frame than
+   in the reference (a blob that stood out more in the reference is an object that has gone: not a landing).
 4. **Landed** = a candidate present at the same place (within `stable_px` or `stable_fraction` of its radius)
    with a similar area in the last `min_stable_frames` frames. Anything else is "still moving" or "nothing".
 5. **Mapping**: centroid → undistorted pixel → homography → target plane; then the height correction: the
@@ -31,12 +34,13 @@ DartBot's reward (see `dartbot_reward`) scores the landing the way that paper's 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from drivers.camera.base import Frame
+from drivers.base import Frame
 from throwctl.perception.calibration import CalibrationError, CameraCalibration, calibrate
 
 
@@ -76,7 +80,7 @@ def plane_axes(normal) -> np.ndarray:
 # --------------------------------------------------------------------------------------------- data
 @dataclass(frozen=True)
 class DetectorParams:
-    scale: int = 2                      # work at 1/scale resolution for the whole watched area
+    scale: int = 3                      # work at 1/scale resolution for the whole watched area
     k: float = 8.0                      # offset in ln(x + k): keeps dark pixels' noise out of the ratios
     chroma_threshold: float = 0.35      # spread of the per-channel log ratios that means "the colour changed"
     brighter_threshold: float = 0.45    # mean log ratio above this: brighter than any lamp change (×1.57)
@@ -169,10 +173,11 @@ class LandingDetector:
         cv2.fillConvexPoly(mask, np.round((poly - (x0, y0)) / s * 16).astype(np.int32), 255, cv2.LINE_8, 4)
         self.mask = mask
         self._ref_full = reference
-        self._ref_log = self._log(self._shrink(reference))
-        ys, xs = np.nonzero(mask[::4, ::4])
-        self._grid = (ys * 4, xs * 4)                              # sparse samples for the global gain
+        self._ref_logs = self._logs(self._shrink(reference))
+        ys, xs = np.nonzero(mask[::6, ::6])
+        self._grid = (ys * 6, xs * 6)                              # sparse samples for the global gain
         self.history: list[tuple[float | None, list[Blob]]] = []
+        self.removed: list[int] = []                               # per frame: blobs of objects that left
         self.timing_ms: list[float] = []
 
     # ------------------------------------------------------------------ pixels
@@ -183,41 +188,47 @@ class LandingDetector:
             return crop
         return cv2.resize(crop, self._small, interpolation=cv2.INTER_AREA)
 
-    def _log(self, image: np.ndarray) -> np.ndarray:
-        return cv2.LUT(image, self._lut)
+    def _logs(self, image: np.ndarray) -> list[np.ndarray]:
+        """ln(channel + k) of each colour channel, float32 (a lookup table: no per-pixel log)."""
+        return [cv2.LUT(c, self._lut) for c in cv2.split(image)]
 
-    def _changed(self, cur_log: np.ndarray, ref_log: np.ndarray, gain: np.ndarray | None = None):
-        """(changed mask uint8 0/255, chroma spread) for log images of the same window."""
-        d = cv2.subtract(cur_log, ref_log)
+    def _changed(self, cur: list[np.ndarray], ref: list[np.ndarray], gain=None):
+        """(changed mask uint8 0/255, chroma spread, gain) for per-channel log images of the same window."""
+        d = [cv2.subtract(c, r) for c, r in zip(cur, ref)]
         if gain is None:
             gy, gx = self._grid
-            gain = np.median(d[gy, gx], axis=0) if len(gy) else np.zeros(3, np.float32)
-        d = cv2.subtract(d, (float(gain[0]), float(gain[1]), float(gain[2]), 0.0))
-        b, g, r = cv2.split(d)
-        hi = cv2.max(cv2.max(b, g), r)
-        lo = cv2.min(cv2.min(b, g), r)
+            gain = [float(np.median(di[gy, gx])) if len(gy) else 0.0 for di in d]
+        d = [cv2.subtract(di, g) for di, g in zip(d, gain)]
+        hi = cv2.max(cv2.max(d[0], d[1]), d[2])
+        lo = cv2.min(cv2.min(d[0], d[1]), d[2])
         spread = cv2.subtract(hi, lo)
-        mean = (b + g + r) * np.float32(1.0 / 3.0)
+        total = cv2.add(cv2.add(d[0], d[1]), d[2])               # 3 × the mean log ratio
         p = self.p
-        changed = (spread > p.chroma_threshold) | (mean > p.brighter_threshold) | (mean < p.darker_threshold)
-        return changed.astype(np.uint8) * 255, spread, gain
+        changed = cv2.bitwise_or(cv2.compare(spread, p.chroma_threshold, cv2.CMP_GT),
+                                 cv2.bitwise_or(cv2.compare(total, 3 * p.brighter_threshold, cv2.CMP_GT),
+                                                cv2.compare(total, 3 * p.darker_threshold, cv2.CMP_LT)))
+        return changed, spread, gain
 
     # ------------------------------------------------------------------ per frame
     def observe(self, frame: Frame | np.ndarray) -> list[Blob]:
         """Find the candidate objects in one after-frame (kept for `decide`)."""
-        import time
         t0 = time.perf_counter()
         image = frame.color if isinstance(frame, Frame) else frame
         if image.shape[:2] != self.shape:
             raise ValueError(f"frame is {image.shape[1]}×{image.shape[0]}, reference {self.shape[1]}×{self.shape[0]}")
-        cur_log = self._log(self._shrink(image))
-        changed, spread, gain = self._changed(cur_log, self._ref_log)
+        changed, spread, gain = self._changed(self._logs(self._shrink(image)), self._ref_logs)
         changed = cv2.bitwise_and(changed, self.mask)
+        blobs: list[Blob] = []
+        removed = 0
+        self.removed.append(0)
+        if cv2.countNonZero(changed) == 0:
+            self.history.append((frame.t if isinstance(frame, Frame) else None, blobs))
+            self.timing_ms.append((time.perf_counter() - t0) * 1e3)
+            return blobs
         kernel = np.ones((3, 3), np.uint8)
         changed = cv2.morphologyEx(changed, cv2.MORPH_OPEN, kernel)
         changed = cv2.morphologyEx(changed, cv2.MORPH_CLOSE, kernel)
         n, labels, stats, cents = cv2.connectedComponentsWithStats(changed, connectivity=8)
-        blobs: list[Blob] = []
         s = self.p.scale
         x0, y0 = self.box[:2]
         fx = self.cal.intrinsics.fx
@@ -234,11 +245,15 @@ class LandingDetector:
             refined = self._refine(image, bx, by, bw, bh, gain)
             if refined is None:
                 continue
-            (u, v), area = refined
+            (u, v), area, appeared = refined
+            if not appeared:
+                removed += 1
+                continue
             contrast = float(spread[by:by + bh, bx:bx + bw][labels[by:by + bh, bx:bx + bw] == i].mean())
             xy = self.cal.pixel_to_plane([[u, v]], self.height)[0]
             blobs.append(Blob(pixel=(u, v), area_px=area, expected_area_px=expected, contrast=contrast,
                               plane_xy=(float(xy[0]), float(xy[1]))))
+        self.removed[-1] = removed
         self.history.append((frame.t if isinstance(frame, Frame) else None, blobs))
         self.timing_ms.append((time.perf_counter() - t0) * 1e3)
         return blobs
@@ -250,23 +265,34 @@ class LandingDetector:
         return math.pi * r_px * r_px
 
     def _refine(self, image, bx, by, bw, bh, gain):
-        """Full-resolution centroid and area of the blob in its window (None if it vanished)."""
+        """Full-resolution (centroid, area, appeared) of the blob in its window, or None if it vanished.
+
+        `appeared`: the blob stands out from the ring round it more in this frame than in the reference — a new
+        object. The opposite is an object that was there before and has gone (picked up, rolled away), whose
+        difference blob looks the same to the threshold."""
         s, m = self.p.scale, self.p.refine_margin_px
         x0, y0 = self.box[:2]
         h, w = self.shape
         u0, v0 = max(0, x0 + bx * s - m), max(0, y0 + by * s - m)
         u1, v1 = min(w, x0 + (bx + bw) * s + m), min(h, y0 + (by + bh) * s + m)
-        cur = self._log(np.ascontiguousarray(image[v0:v1, u0:u1]))
-        ref = self._log(np.ascontiguousarray(self._ref_full[v0:v1, u0:u1]))
-        changed, _, _ = self._changed(cur, ref, gain)
+        cur, ref = image[v0:v1, u0:u1], self._ref_full[v0:v1, u0:u1]
+        changed, _, _ = self._changed(self._logs(cur), self._logs(ref), gain)
         n, labels, stats, cents = cv2.connectedComponentsWithStats(changed, connectivity=8)
         if n <= 1:
             return None
         i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        mom = cv2.moments((labels == i).astype(np.uint8), binaryImage=True)
+        blob = (labels == i).astype(np.uint8)
+        mom = cv2.moments(blob, binaryImage=True)
         if mom["m00"] <= 0:
             return None
-        return (u0 + mom["m10"] / mom["m00"], v0 + mom["m01"] / mom["m00"]), float(mom["m00"])
+        ring = cv2.subtract(cv2.dilate(blob, np.ones((7, 7), np.uint8)), blob)
+        appeared = True
+        if cv2.countNonZero(ring):
+            def contrast(img):
+                inside, around = np.array(cv2.mean(img, blob)[:3]), np.array(cv2.mean(img, ring)[:3])
+                return np.linalg.norm(inside - around) / (np.linalg.norm(around) + 10.0)
+            appeared = contrast(cur) >= contrast(ref)
+        return (u0 + mom["m10"] / mom["m00"], v0 + mom["m01"] / mom["m00"]), float(mom["m00"]), appeared
 
     # ------------------------------------------------------------------ decision
     def decide(self, target: TargetPlane | None = None) -> LandingDetection:
@@ -281,9 +307,14 @@ class LandingDetector:
         last_t, last = recent[-1]
         if not last:
             moving = any(b for _, b in self.history)
-            reason = ("an object was seen but is gone from the last frame (still moving, or left the target)"
-                      if moving else "no new object on the target: nothing changed in the watched area "
-                                     "between the reference and the frames after landing")
+            if moving:
+                reason = "an object was seen but is gone from the last frame (still moving, or left the target)"
+            elif self.removed[-1]:
+                reason = ("no new object on the target: an object that was in the reference frame has gone "
+                          "(picked up or moved away), nothing new landed")
+            else:
+                reason = ("no new object on the target: nothing changed in the watched area between the "
+                          "reference and the frames after landing")
             return LandingDetection(False, reason, frames=frames, candidates=0, timing_ms=timing)
         stable: list[tuple[Blob, float]] = []
         for b in last:

@@ -115,6 +115,43 @@ TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
+# The landing camera: frames as Foxglove CompressedImage (JSON, base64), the calibration and the detection.
+IMAGE_TOPIC = "/camera/landing/image"
+CALIBRATION_TOPIC = "/camera/landing/calibration"
+DETECTION_TOPIC = "/camera/landing/detection"
+
+
+_CAMERA_TOPICS = {
+    IMAGE_TOPIC: ("foxglove.CompressedImage", {
+        "title": "foxglove.CompressedImage", "type": "object",
+        "properties": {
+            "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+            "frame_id": {"type": "string"},
+            "data": {"type": "string", "contentEncoding": "base64"},
+            "format": {"type": "string", "description": "jpeg"},
+            "t": _T, "throw": _THROW,
+            "role": {"type": "string", "enum": ["reference", "after", "calibration"]},
+            "index": {"type": "integer", "description": "the camera's capture counter"},
+        },
+        "required": ["timestamp", "frame_id", "data", "format", "t", "throw", "role"],
+    }),
+    CALIBRATION_TOPIC: ("throwctl.CameraCalibration", {
+        "title": "throwctl.CameraCalibration", "type": "object",
+        "properties": {"t": _T, "throw": _THROW, "calibration": {"type": "object"}},
+        "required": ["t", "throw", "calibration"],
+    }),
+    DETECTION_TOPIC: ("throwctl.LandingDetection", {
+        "title": "throwctl.LandingDetection", "type": "object",
+        "properties": {"t": _T, "throw": _THROW, "detection": {"type": "object"},
+                       "truth": {"type": ["array", "null"], "items": {"type": "number"},
+                                 "description": "sim ground truth touch-down, m (null on hardware)"},
+                       "error_m": {"type": ["number", "null"], "description": "|camera − truth|, m"}},
+        "required": ["t", "throw", "detection"],
+    }),
+}
+TOPICS.update(_CAMERA_TOPICS)
+
+
 def lookup(topic: str) -> tuple[str, dict[str, Any]]:
     """(schema name, JSON Schema) of a catalogued topic; KeyError naming the known topics otherwise."""
     try:

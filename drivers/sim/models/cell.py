@@ -94,9 +94,8 @@ def cell_xml(g: CellGeometry) -> str:
             pos="0 0 {-PLATE_HALF_THICKNESS_M}" contype="1" conaffinity="1" rgba="0.95 0.95 0.92 1" solref="0.005 0.5"/>
       <geom name="target_disc" type="cylinder" size="0.15 0.0005" pos="0 0 0.0005" contype="0" conaffinity="0"
             rgba="0.85 0.15 0.15 1"/>
-      <geom name="target_markers" type="box"
-            size="{PLATE_HALF_SIZE_M} {PLATE_HALF_SIZE_M} {MARKERS_HALF_THICKNESS_M}" pos="0 0 {MARKERS_HALF_THICKNESS_M}"
-            contype="0" conaffinity="0" mass="0" material="target_markers"/>
+      <geom name="target_markers" type="box" size="{PLATE_HALF_SIZE_M} {PLATE_HALF_SIZE_M} {MARKERS_HALF_THICKNESS_M}"
+            pos="0 0 {MARKERS_HALF_THICKNESS_M}" contype="0" conaffinity="0" mass="0" material="target_markers"/>
       <camera name="landing_cam" mode="fixed" pos="{cam}" xyaxes="{landing_cam_xyaxes()}"
               fovy="{LANDING_CAM_FOVY_DEG}"/>
     </body>

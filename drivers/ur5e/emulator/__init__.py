@@ -32,28 +32,34 @@ What a driver author must know (all measured against ur_rtde 1.6.5 and this emul
 * `setWatchdog(f)`: the program stops (runtime_state STOPPED, arm decelerates) when no RTDE package updating
   `input_int_register_0` (24 in the upper range) arrived for 1/f s. Every control command and
   `kickWatchdog()` update it; nothing else does.
-* Protective stop (fault, `triggerProtectiveStop`, or a commanded/measured joint beyond its range or π rad/s):
+* Protective stop (fault, `triggerProtectiveStop`, or a commanded/measured joint beyond its range or π rad/s —
+  measured speed with 3 % tolerance for servo overshoot. The client itself rejects a moveJ speed above
+  3.14 with ValueError "The value is not within [0;3.14]", so `moveJ(q, math.pi)` raises):
   the arm halts, safety mode 3 / bit 2 (`isProtectiveStopped()`), the program is PAUSED (runtime_state 4)
   and the pending call returns False. Dashboard `unlock protective stop` is refused for 5 s after the stop,
   as PolyScope does; then construct a fresh RTDEControlInterface (it uploads a new program).
 * Take-over: `disconnect()` leaves the program running; a fresh `RTDEControlInterface` stops it (255 +
   dashboard `stop`) and uploads its own, ~0.1 s. A second control interface while one is connected fails at
   once with RuntimeError "One of the RTDE input registers are already in use!".
-* `reconnect()`: after `disconnect()` it works (25/25 here). On a *live* interface it races the client's own
-  receive thread (socket closed under it → "Operation canceled" → auto-reconnect while the old registers are
-  still owned → IN_USE → loop): of 8 tries here 6 segfaulted and 2 hung. Never call it on a live
-  interface; to recover from a lost link, drop the old interface and construct a fresh one.
+* `reconnect()`: after `disconnect()` it works (25 of 25 tries here). On a *live* interface it races the
+  client's own receive thread (its socket is replaced under it → "Operation canceled" → the thread
+  auto-reconnects while the old registers are still owned → IN_USE, or it eats the new connection's replies
+  → "Failed to start RTDE data synchronization"): of ~26 tries here about half hung, a third segfaulted, the
+  rest raised or (a few) worked. Never call it on a live interface; to recover from a lost link, drop the old
+  interface and construct a fresh one.
 * When the robot vanishes (`--drop-at`), `isConnected()` of both the receive and control interfaces turns
   false within ~5 ms (the emulator closes its sockets); the getters keep returning the last values.
 * FLAG_UPPER_RANGE_REGISTERS with controller ≥ 5.23: ur_rtde 1.6.5 sets up its recipes on the lower
   registers (input_int_register_0 …) but uploads a script whose register offset is 24, so the program never
-  sees a command (a real robot too): moveJ returns False after ~4 s and nothing moves. Use the lower range
-  there. Below 5.6 the control interface never uses the dashboard.
+  sees a command (a real controller runs that same script): moveJ returns False after ~4 s and nothing
+  moves. Use the lower range there. Below 5.6 the control interface never uses the dashboard.
 * Emulated commands: moveJ, servoJ, speedJ, servoStop, speedStop, stopJ/stopL, setWatchdog/kickWatchdog,
   setTcp, getTCPOffset, getForwardKinematics, isSteady, setPayload, triggerProtectiveStop, getStepTime,
   stopScript. Any other command is acknowledged without effect (logged once): moveL, moveJ with a path,
   force mode, jog, IK … return True but do nothing.
 * Speed slider values are reported in `target_speed_fraction` but do not scale motions; `speed_scaling` is 1.
+* Cost here (2-core VM): ~12 % of a core idle, ~21 % with receive + IO + control connected, ~28 % while a
+  500 Hz servoJ stream runs (the MuJoCo step is ~80 µs of each 2 ms cycle).
 """
 from __future__ import annotations
 

@@ -27,7 +27,6 @@ simulated gripper (`gripper_output`, default "tool:0", open when high): an openi
 """
 from __future__ import annotations
 
-import math
 import re
 import sys
 import time
@@ -116,7 +115,7 @@ class Program:
 
 _TRUTH_KEYS = ("time", "holding", "release_at", "released_t", "landing", "q", "runtime_state", "safety_mode",
                "protective_stop_t", "protective_stop_reason", "program_register_offset", "has_last_program",
-               "watchdog_hz", "motion", "digital_output_bits", "tcp_offset")
+               "watchdog_hz", "motion", "digital_output_bits", "tcp_offset", "projectile")
 
 
 @dataclass(frozen=True)
@@ -134,6 +133,9 @@ class Snapshot:
         if landing is not None:
             d["landing"] = {"point": [float(x) for x in landing.point], "t": float(landing.t),
                             "surface": landing.surface}
+        if d["projectile"] is not None:
+            position, quat = d["projectile"]
+            d["projectile"] = {"position": [float(x) for x in position], "orientation_wxyz": [float(x) for x in quat]}
         return d
 
 
@@ -605,12 +607,14 @@ class Controller:
             "input_bit_registers32_to_63": (self.in_bits >> 32) & 0xFFFFFFFF,
         })
         landing = getattr(w, "landing", None)
+        projectile = w.projectile_pose() if hasattr(w, "projectile_pose") else None
         truth = (t, bool(getattr(w, "holding", False)), getattr(w, "release_at", None),
                  getattr(w, "released_t", None), landing, q_l, self.runtime_state, self.safety_mode,
                  self.protective_stop_t, self.protective_stop_reason,
                  None if self.program is None else self.program.offset_int, self.last_program is not None,
                  None if self.program is None else self.program.watchdog_hz,
-                 None if self.motion is None else self.motion.kind, self.digital_out, list(self.tcp_offset))
+                 None if self.motion is None else self.motion.kind, self.digital_out, list(self.tcp_offset),
+                 projectile)
         return Snapshot(t=t, values=v, raw_truth=truth)
 
 

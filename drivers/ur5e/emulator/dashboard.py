@@ -4,9 +4,14 @@
 Unknown commands answer `could not understand: '<cmd>'`, so the private commands below are harmless to a
 real client:
 
-* `throwctl status` → one JSON line: controller `time`, `holding`, `release_at`, `released_t`, `landing`, `q`,
-  runtime/safety state, the program's register offset, watchdog, digital outputs, TCP offset;
-* `throwctl protective-stop` → raise a protective stop now.
+* `throwctl status` → one JSON line: controller `time`, `holding`, `release_at`, `released_t`, `landing`,
+  `projectile` (position, orientation_wxyz), `q`, runtime/safety state, the program's register offset,
+  watchdog, digital outputs, TCP offset;
+* `throwctl protective-stop` → raise a protective stop now;
+* `throwctl target {"position": [x, y, z], "normal": [nx, ny, nz], "radius": r, "sticky": bool}` → move the
+  target (`Target set`, or `Target refused: <why>`).
+
+Every command that changes the controller is applied by the control cycle before its reply is sent.
 """
 from __future__ import annotations
 
@@ -65,11 +70,23 @@ def answer(cmd: str, snapshot, version: tuple[int, int, int, int]):
             return "Failed to execute: pause", None
         return "Pausing program", lambda c, t: c.pause(t)
     if cmd == "unlock protective stop":
-        if safety == C.SAFETY_PROTECTIVE_STOP and truth["time"] - (truth["protective_stop_t"] or 0.0) < C.UNLOCK_AFTER_S:
+        since = truth["time"] - (truth["protective_stop_t"] or 0.0)
+        if safety == C.SAFETY_PROTECTIVE_STOP and since < C.UNLOCK_AFTER_S:
             return UNLOCK_REFUSED, None
         return "Protective stop releasing", lambda c, t: c.unlock_protective_stop(t)
     if cmd == "throwctl status":
         return json.dumps(truth, separators=(",", ":")), None
     if cmd == "throwctl protective-stop":
         return "Protective stop triggered", lambda c, t: c.protective_stop(t, "dashboard request")
+    if cmd.startswith("throwctl target "):
+        try:
+            d = json.loads(cmd[len("throwctl target "):])
+            position = [float(x) for x in d["position"]]
+            normal = [float(x) for x in d["normal"]]
+            radius, sticky = float(d["radius"]), bool(d["sticky"])
+            if len(position) != 3 or len(normal) != 3 or sum(x * x for x in normal) < 1e-18 or radius <= 0:
+                raise ValueError("position and normal need 3 values, the normal must not be zero, radius > 0")
+        except (ValueError, KeyError, TypeError) as e:
+            return f"Target refused: {e}", None
+        return "Target set", lambda c, t: c.world.set_target(position, normal, radius, sticky)
     return f"could not understand: '{cmd}'", None

@@ -44,7 +44,8 @@ def matrix_to_rotvec(m) -> tuple[float, float, float]:
     if theta < math.pi / 2:
         k = theta / s2
         return vx * k, vy * k, vz * k
-    # large angles: the axis from the symmetric part, k kᵀ = (sym(R) - cos θ I) / (1 - cos θ), sign from the skew part
+    # large angles: the axis from the symmetric part, k kᵀ = (sym(R) - cos θ I) / (1 - cos θ),
+    # its sign from the skew part
     inv = 1.0 / (1.0 - c)
     d = ((m00 - c) * inv, (m11 - c) * inv, (m22 - c) * inv)
     s01, s02, s12 = (m01 + m10) * 0.5 * inv, (m02 + m20) * 0.5 * inv, (m12 + m21) * 0.5 * inv

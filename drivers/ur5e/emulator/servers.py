@@ -6,6 +6,10 @@ it (a bounded wait; when the physics stalls the latest package is re-sent so the
 never fires). Replies and the stream share the socket under a lock; a send that blocks for `SEND_TIMEOUT_S`
 closes the connection instead of stalling the emulator.
 
+Ordering matters: the START reply must reach the client before the first data package, and no data package
+may follow a PAUSE reply (the client reads its reply off the same stream; a package in between made the
+control interface fail with "Failed to start RTDE data synchronization, before timeout" now and then).
+
 Input variables are owned by the connection that set them up first: another live connection asking for one
 gets `IN_USE` (ur_rtde raises "input registers are already in use"); ownership ends when the owner closes.
 """
@@ -26,6 +30,7 @@ MAX_FREQUENCY_HZ = 500.0
 SEND_TIMEOUT_S = 1.0
 STALL_RESEND_S = 0.1          # no fresh cycle for this long: re-send the latest package
 MAX_SCRIPT_BYTES = 4 << 20
+DASHBOARD_APPLY_TIMEOUT_S = 0.5
 
 _PROGRAM_START = re.compile(r"^def\s+\w+\s*\(\s*\)\s*:", re.M)
 _PROGRAM_END = re.compile(r"^end[ \t\r]*$", re.M)
@@ -201,10 +206,23 @@ class Servers:
                 cmd = line.decode("utf-8", "replace").strip()
                 reply, action = dashboard.answer(cmd, self.loop.latest, self.version)
                 if action is not None:
-                    self.controller.post(action)
+                    self._apply_and_wait(action)
                 conn.sendall((reply + "\n").encode())
                 if cmd == "quit":
                     return
+
+    def _apply_and_wait(self, action, timeout: float = DASHBOARD_APPLY_TIMEOUT_S) -> None:
+        """Post a dashboard action and wait (bounded) until a control cycle has run it."""
+        done = threading.Event()
+
+        def run(c, t):
+            try:
+                action(c, t)
+            finally:
+                done.set()
+        self.controller.post(run)
+        if not done.wait(timeout):
+            self.log("dashboard: the control cycle did not run the command in time; replied anyway")
 
     # ------------------------------------------------------------------ script
     def _script(self, conn: socket.socket) -> None:
