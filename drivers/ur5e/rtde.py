@@ -137,7 +137,8 @@ class RtdeArm:
         if why:
             raise SetpointRejected(f"move refused before sending: {why}")
         self._end_servo()
-        if not self.control.moveJ(list(map(float, q)), float(speed * math.pi), 1.4, False):
+        # ur_rtde refuses speeds above 3.14 rad/s (a hair under π)
+        if not self.control.moveJ(list(map(float, q)), min(3.14, float(speed * math.pi)), 1.4, False):
             self._check_safety()
             raise ConnectionLost("moveJ did not complete")
 

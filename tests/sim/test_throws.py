@@ -47,6 +47,16 @@ def test_landing_error_within_bar_over_floor_and_board(accuracy_session):
     assert all(abs(r.landing[0] - 1.7) < 1e-3 for r in board), "board throws land on the board plane"
 
 
+def test_camera_sees_every_landing_where_it_really_was(accuracy_session):
+    """The built-in rig has the simulated Kinect: `landing` is what the camera saw, `landing_truth` the sim's."""
+    gaps = []
+    for r in accuracy_session.throws:
+        assert r.landing_source == "kinect.sim" and r.camera["found"], r.camera
+        assert np.array_equal(r.landing, r.landing_camera)
+        gaps.append(np.linalg.norm(r.landing_camera - r.landing_truth))
+    assert np.mean(gaps) <= 0.005 and max(gaps) <= 0.015, gaps
+
+
 def test_release_times_are_consistent(accuracy_session):
     for r in accuracy_session.throws:
         # the command goes out the calibrated delay before the planned release, on the control grid
@@ -59,9 +69,11 @@ def test_session_mcap_has_channels_and_500hz_state(accuracy_session):
     log = open_session(accuracy_session.path)
     counts = log.summary
     for topic in ("/arm/joint_state/measured", "/arm/joint_state/commanded", "/gripper/command",
-                  "/gripper/release", "/projectile/pose", "/throw/plan", "/throw/result", "/loop/stats"):
+                  "/gripper/release", "/projectile/pose", "/throw/plan", "/throw/result", "/loop/stats",
+                  "/camera/landing/image", "/camera/landing/calibration", "/camera/landing/detection"):
         assert counts.get(topic, 0) > 0, topic
     n = len(accuracy_session.throws)
+    assert counts["/camera/landing/detection"] == n and counts["/camera/landing/image"] >= 4 * n
     assert counts["/throw/plan"] == n and counts["/throw/result"] == n and counts["/gripper/release"] == n
     assert log.metadata["backends"] == {"arm": "ur5e.sim", "gripper": "gripper.sim", "camera": "kinect.sim"}
     assert "mujoco" in log.metadata["versions"] and "rig.toml" in log.attachments
