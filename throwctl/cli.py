@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -11,7 +12,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from drivers.base import DeviceError
+from drivers.base import ConnectionLost, DeviceError
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.writer import RecordingError
 from throwctl.rig import RigError, load_rig, parse_rig
@@ -147,7 +148,10 @@ def _with_backend(rig, backend: str | None, host: str | None):
     else:
         return rig
     update = {"type": arm} | ({"host": host} if host else {})
-    return parse_rig(rig.model_dump() | {"arm": rig.arm.model_dump() | update,
+    camera = rig.camera.model_dump()
+    if arm != "ur5e.sim" and camera["type"] == "kinect.sim":
+        camera["type"] = "none"          # the simulated camera lives in this process's MuJoCo, not the robot's
+    return parse_rig(rig.model_dump() | {"arm": rig.arm.model_dump() | update, "camera": camera,
                                          "gripper": rig.gripper.model_dump() | {"type": gripper}}, "command line")
 
 
@@ -248,6 +252,13 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"refused: {e}")
     except RigError as e:
         return _fail(f"bad rig: {e}")
+    except ConnectionLost as e:
+        _fail(f"{type(e).__name__}: {e}", 3)
+        # The session is closed and recorded. Leave now: ur_rtde's destructors, run at a normal exit, wait on
+        # the dead controller and can abort the process.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(3)
     except (DeviceError, RecordingError) as e:
         return _fail(f"{type(e).__name__}: {e}", 3)
     except KeyboardInterrupt:

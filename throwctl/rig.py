@@ -34,6 +34,8 @@ class ArmConfig(_Section):
     speed_fraction: float = Field(0.9, gt=0.0, le=1.0, description="share of the joint speed limits plans may use")
     max_acceleration_rad_s2: Vec6 = (12.0, 12.0, 14.0, 20.0, 20.0, 20.0)
     max_jerk_rad_s3: Vec6 = (300.0, 300.0, 300.0, 500.0, 500.0, 500.0)
+    missed_deadline_streak: int = Field(10, ge=1, le=100, description="stop the arm after this many control "
+                                        "periods in a row were missed (10 = 20 ms without a timely setpoint)")
     servo_lookahead_s: float = Field(0.1, ge=0.03, le=0.2, description="servoJ lookahead (ur5e.rtde)")
     servo_gain: float = Field(300.0, ge=100.0, le=2000.0, description="servoJ gain (ur5e.rtde)")
     upper_range_registers: bool = Field(False, description="use RTDE registers 24-47 (ur5e.rtde)")

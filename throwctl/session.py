@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.base import DeviceError
 from drivers.registry import Devices, open_devices
 from throwctl import __version__
 from throwctl.control.loop import Loop, LoopResult
@@ -177,7 +178,7 @@ class Session:
         }
         self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()})
         self.loop = Loop(self.devices.arm, self.devices.gripper, self.devices.clock,
-                         record=self.recorder.write)
+                         record=self.recorder.write, max_missed_streak=rig.arm.missed_deadline_streak)
         self.profile = profile
         self.throws: list[ThrowResult] = []
         self._closed = False
@@ -222,8 +223,17 @@ class Session:
                                               "orientation_wxyz": quat.tolist()})
 
         traj = plan.trajectory
-        res = self.loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe,
-                            profile=self.profile, tag=index)
+        try:
+            res = self.loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe,
+                                profile=self.profile, tag=index)
+        except BaseException as e:                     # the loop has stopped the arm; say why in the record
+            why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
+            try:
+                t_abort = dev.clock.now()              # ur_rtde keeps its last values on a dead link
+            except DeviceError:
+                t_abort = t_now
+            rec.write("/log", t_abort, {"level": "error", "text": f"throw {index} aborted, arm stopped: {why}"})
+            raise
         # Hold the final pose (still at control rate, still recorded) until the object has landed.
         q_end = list(traj.sample(traj.duration)[0])
 

@@ -43,9 +43,13 @@ class RobotClock:
 
     def __init__(self, arm: "RtdeArm"):
         self.arm = arm
+        self.fresh_wall: float | None = None     # host time the robot's timestamp last moved
 
     def now(self) -> float:
         return self.arm.receive.getTimestamp()
+
+    def since_fresh_ms(self) -> float:
+        return float("nan") if self.fresh_wall is None else 1e3 * (time.perf_counter() - self.fresh_wall)
 
     def lateness(self, t: float) -> float:
         # the robot keeps its own time: behind by as much as its clock has passed t
@@ -53,16 +57,23 @@ class RobotClock:
 
     def wait_until(self, t: float) -> None:
         rcv, stale = self.arm.receive, self.arm.config.stale_after_s
-        last, wall = rcv.getTimestamp(), time.perf_counter()
+        last = rcv.getTimestamp()
+        if self.fresh_wall is None:
+            self.fresh_wall = time.perf_counter()
         while last < t - 1e-6:
             time.sleep(1e-4)
             ts = rcv.getTimestamp()
             now = time.perf_counter()
             if ts != last:
-                last, wall = ts, now
-            elif now - wall > stale:
-                raise ConnectionLost(f"no fresh sample from the robot for {1e3 * (now - wall):.0f} ms "
+                last, self.fresh_wall = ts, now
+            elif now - self.fresh_wall > stale:
+                self.arm.lost = True
+                raise ConnectionLost(f"no fresh sample from the robot for {self.since_fresh_ms():.0f} ms "
                                      f"(last timestamp {last:.3f} s)")
+            elif not rcv.isConnected():
+                self.arm.lost = True
+                raise ConnectionLost(f"lost the RTDE connection to {self.arm.config.host}, "
+                                     f"{self.since_fresh_ms():.0f} ms after the last fresh sample")
 
 
 class RtdeArm:
@@ -76,6 +87,7 @@ class RtdeArm:
         self.clock = RobotClock(self)
         self.receive = self.control = None
         self._servoing = False
+        self.lost = False        # the link dropped: make no more calls that would wait for the controller
 
     # ------------------------------------------------------------------ lifetime
     def connect(self) -> None:
@@ -93,19 +105,28 @@ class RtdeArm:
         self._check_safety()
 
     def close(self) -> None:
-        for iface in (self.control, self.receive):
-            if iface is not None:
-                try:
-                    iface.disconnect()
-                except RuntimeError:
-                    pass
+        # On a dropped link ur_rtde's disconnect() waits on the dead controller (and its reconnect logic can
+        # block for seconds): leave the interfaces to the process's end instead.
+        if not self.lost:
+            for iface in (self.control, self.receive):
+                if iface is not None:
+                    try:
+                        iface.disconnect()
+                    except RuntimeError:
+                        pass
         self.control = self.receive = None
 
     # ------------------------------------------------------------------ state
+    def _lost(self, why: str) -> ConnectionLost:
+        self.lost = True
+        return ConnectionLost(why)
+
     def _check_safety(self) -> None:
         rcv = self.receive
         if not rcv.isConnected():
-            raise ConnectionLost(f"lost the RTDE connection to {self.config.host}")
+            self.lost = True
+            raise ConnectionLost(f"lost the RTDE connection to {self.config.host}, "
+                                 f"{self.clock.since_fresh_ms():.0f} ms after the last fresh sample")
         if rcv.isEmergencyStopped():
             raise EmergencyStop("the robot's emergency stop is engaged")
         if rcv.isProtectiveStopped():
@@ -130,7 +151,7 @@ class RtdeArm:
         c = self.config
         if not self.control.servoJ(list(map(float, q)), 0.0, 0.0, c.period_s, c.lookahead_s, c.gain):
             self._check_safety()
-            raise ConnectionLost("the controller did not accept servoJ")
+            raise self._lost("the controller did not accept servoJ")
 
     def move_to(self, q, speed: float = 0.5) -> None:
         why = self.limits.check(q)
@@ -148,8 +169,8 @@ class RtdeArm:
             self._servoing = False
 
     def stop(self) -> None:
-        if self.control is None:
-            return
+        if self.control is None or self.lost or not self.control.isConnected():
+            return           # nothing to tell: the controller's watchdog stops the arm on a dead link
         try:
             if self._servoing:
                 self._end_servo()
@@ -206,7 +227,8 @@ class UrIoGripper:
         return GripperState(holding=self._holding, t_command=self._t_command)
 
     def disconnect(self) -> None:
-        if self.io is not None:
+        # RTDEIOInterface.disconnect() sends PAUSE and blocks for the reply: never on a dead link
+        if self.io is not None and not self.arm.lost:
             try:
                 self.io.disconnect()
             except RuntimeError:

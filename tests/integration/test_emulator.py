@@ -10,13 +10,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import queue
 import socket
 import struct
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -34,6 +32,7 @@ from drivers.ur5e.emulator.motion import trapezoid_duration  # noqa: E402
 from drivers.ur5e.emulator.servers import extract_program  # noqa: E402
 from throwctl.plan.kinematics import SerialArm  # noqa: E402
 from throwctl.rig import load_rig  # noqa: E402
+from emulators import emulator  # noqa: E402  (tests/integration/emulators.py)
 
 REPO = Path(__file__).resolve().parents[2]
 RIG = load_rig()
@@ -43,95 +42,6 @@ CI = rtde_control.RTDEControlInterface
 
 
 # ============================================================================================ helpers
-ADDRESSES = [f"127.0.0.{i}" for i in range(20, 61)]   # ur_rtde's ports are fixed: one emulator per address
-
-
-def _address_free(host: str) -> bool:
-    for port in (29999, 30003, 30004):
-        with socket.socket() as s:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                s.bind((host, port))
-            except OSError:
-                return False
-    return True
-
-
-class EmulatorProcess:
-    """`python -m drivers.ur5e.emulator --host HOST …` as a child process on the first free address of
-    127.0.0.20–60 (so parallel runs of this file do not collide); stderr is collected."""
-
-    def __init__(self, *args: str, version: str = "5.15"):
-        self.version = version
-        for host in ADDRESSES:
-            if _address_free(host) and self._start(host, args):
-                return
-        raise RuntimeError(f"no free address in {ADDRESSES[0]}–{ADDRESSES[-1]} for an emulator")
-
-    def _start(self, host: str, args) -> bool:
-        self.host = host
-        self.lines: list[str] = []
-        self._ready: queue.Queue = queue.Queue()
-        self.proc = subprocess.Popen([sys.executable, "-m", "drivers.ur5e.emulator", "--host", host,
-                                      "--version", self.version, *args],
-                                     cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        self._drainer = threading.Thread(target=self._drain, daemon=True)
-        self._drainer.start()
-        try:
-            line = self._ready.get(timeout=30)
-        except queue.Empty:
-            self.stop()
-            raise RuntimeError(f"emulator on {host} never became ready: {self.lines}") from None
-        if line is None:
-            self.stop()
-            if any("Address already in use" in x for x in self.lines):
-                return False                         # taken between the check and the bind: next address
-            raise RuntimeError(f"emulator on {host} exited: {self.lines}")
-        assert line == f"emulating UR5e {self.version} on {host} (ports 29999, 30003, 30004)"
-        return True
-
-    def _drain(self) -> None:
-        for line in self.proc.stderr:
-            line = line.rstrip("\n")
-            self.lines.append(line)
-            if line.startswith("emulating UR5e"):
-                self._ready.put(line)
-        self._ready.put(None)
-
-    def dashboard(self, *commands: str) -> list[str]:
-        with socket.create_connection((self.host, 29999), timeout=5) as s, s.makefile("rwb") as f:
-            assert f.readline().decode().strip() == "Connected: Universal Robots Dashboard Server"
-            out = []
-            for cmd in commands:
-                f.write((cmd + "\n").encode())
-                f.flush()
-                out.append(f.readline().decode().rstrip("\n"))
-            return out
-
-    def status(self) -> dict:
-        return json.loads(self.dashboard("throwctl status")[0])
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
-        self._drainer.join(timeout=2)
-        self.proc.stderr.close()
-
-
-@contextmanager
-def emulator(*args: str, version: str = "5.15"):
-    emu = EmulatorProcess(*args, version=version)
-    try:
-        yield emu
-    finally:
-        emu.stop()
-
-
 @contextmanager
 def connected(host: str, *, control: bool = True, io: bool = False, upper: bool = False):
     """(receive, control or None, io or None), all disconnected afterwards."""

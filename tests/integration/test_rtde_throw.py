@@ -1,0 +1,147 @@
+"""Throws through the RTDE path: the genuine ur_rtde 1.6.5 client (throwctl's ur5e.rtde driver) against the
+emulator in a child process — accuracy, the CLI, and faults (robot gone, protective stop, latency, bad setpoints)."""
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from drivers.base import SetpointRejected
+from drivers.registry import open_devices
+from emulators import emulator  # tests/integration/emulators.py
+from throwctl.record.reader import open_session
+from throwctl.rig import load_rig, parse_rig
+from throwctl.session import Session, target_from
+
+EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executable, "-m", "throwctl"]
+TARGETS = [((1.3, -0.4, 0.0), (0, 0, 1)), ((1.7, 0.0, 0.0), (0, 0, 1)), ((2.0, 0.5, 0.0), (0, 0, 1)),
+           ((2.2, -0.3, 0.0), (0, 0, 1)), ((1.7, 0.1, 0.7), (-1, 0, 0))]
+
+
+def rtde_rig(host: str):
+    rig = load_rig().model_dump()
+    rig["arm"] |= {"type": "ur5e.rtde", "host": host}
+    rig["gripper"]["type"] = "gripper.ur_io"
+    rig["camera"] = {"type": "none"}
+    return parse_rig(rig, "test")
+
+
+def throw_cli(host: str, out, *extra):
+    return subprocess.Popen(EXE + ["throw", "--backend", "rtde", "--host", host, "--target", "1.8", "0.2", "0",
+                                   "--out", str(out), *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_until_moving(out, timeout: float = 60.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        files = list(out.glob("*.mcap"))
+        if files and files[0].stat().st_size > 6000:      # past the header: joint states are on disk
+            return files[0]
+        time.sleep(0.02)
+    raise AssertionError("the throw never started")
+
+
+@pytest.mark.timeout(240)
+def test_throws_through_rtde_meet_the_landing_bar(tmp_path):
+    with emulator() as emu:
+        rig = rtde_rig(emu.host)
+        with Session(rig, out_dir=tmp_path, verb="rtde") as s:
+            for pos, normal in TARGETS:
+                s.throw(target_from(rig, pos, normal))
+    errors = [r.error_m for r in s.throws]
+    assert all(r.landing_source == "emulator_truth" for r in s.throws)
+    assert np.mean(errors) <= 0.02 and max(errors) <= 0.04, errors
+    log = open_session(s.path)
+    assert log.metadata["backends"] == {"arm": "ur5e.rtde", "gripper": "gripper.ur_io"}
+    assert log.summary["/throw/result"] == len(TARGETS)
+    states = log.messages("/arm/joint_state/measured")
+    assert len(states) > 500 * 5 and all(b["t"] >= a["t"] for a, b in zip(states, states[1:]))
+
+
+@pytest.mark.timeout(180)
+def test_cli_throw_over_rtde_needs_yes_without_a_terminal(tmp_path):
+    with emulator() as emu:
+        p = throw_cli(emu.host, tmp_path, "--json")
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 2 and "pass --yes" in err and out == ""
+        assert not list(tmp_path.glob("*.mcap")), "nothing was recorded: nothing moved"
+        p = throw_cli(emu.host, tmp_path, "--json", "--yes")
+        out, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+        result = json.loads(out)
+        assert result["hit"] and result["landing_source"] == "emulator_truth"
+        assert open_session(result["session"]).summary["/throw/result"] == 1
+
+
+@pytest.mark.timeout(180)
+def test_robot_gone_mid_throw_is_noticed_and_the_samples_kept(tmp_path):
+    with emulator() as emu:
+        p = throw_cli(emu.host, tmp_path, "--yes")
+        session = wait_until_moving(tmp_path)
+        emu.proc.send_signal(signal.SIGKILL)                  # the controller vanishes mid-motion
+        out, err = p.communicate(timeout=60)
+    assert p.returncode == 3 and "ConnectionLost" in err, err
+    ms = float(re.search(r"(\d+) ms after the last fresh sample|for (\d+) ms", err).group(0).split()[0]
+               if "after the last" in err else re.search(r"for (\d+) ms", err).group(1))
+    assert ms <= 100, err
+    log = open_session(session)                               # closed properly despite the fault
+    states = log.messages("/arm/joint_state/measured")
+    commanded = log.messages("/arm/joint_state/commanded")
+    # every cycle up to the fault is there: one measured and one commanded sample per 2 ms, no gaps
+    assert len(states) == len(commanded) > 50
+    assert all(b["t"] - a["t"] == pytest.approx(0.002, abs=1e-6) for a, b in zip(commanded, commanded[1:]))
+    assert any("aborted, arm stopped: ConnectionLost" in m["text"] for m in log.messages("/log"))
+
+
+@pytest.mark.timeout(180)
+def test_protective_stop_mid_throw_aborts_cleanly_and_is_recorded(tmp_path):
+    with emulator() as emu:
+        p = throw_cli(emu.host, tmp_path, "--yes")
+        session = wait_until_moving(tmp_path)
+        assert emu.dashboard("throwctl protective-stop") == ["Protective stop triggered"]
+        out, err = p.communicate(timeout=60)
+        assert emu.status()["safety_mode"] == 3
+    assert p.returncode == 3 and "ProtectiveStop" in err, err
+    log = open_session(session)
+    assert any("aborted, arm stopped: ProtectiveStop" in m["text"] for m in log.messages("/log"))
+    assert log.summary.get("/throw/result", 0) == 0
+
+
+@pytest.mark.timeout(180)
+def test_latency_shows_up_as_missed_deadlines(tmp_path):
+    with emulator("--latency-ms", "20", "--jitter-ms", "1.9") as emu:
+        rig = rtde_rig(emu.host)
+        with Session(rig, out_dir=tmp_path, verb="latency") as s:
+            s.loop.max_missed_streak = 10_000                 # count them, do not stop, for this measurement
+            r = s.throw(target_from(rig, (1.7, 0.0, 0.0)))
+    assert r.loop.missed_deadlines > 0 and r.loop.max_late_s >= 0.002
+    stats = open_session(s.path).messages("/loop/stats")[0]
+    assert stats["missed_deadlines"] == r.loop.missed_deadlines
+
+
+@pytest.mark.timeout(120)
+def test_setpoint_outside_the_limits_is_refused_before_it_is_sent():
+    with emulator() as emu:
+        dev = open_devices(rtde_rig(emu.host).model_dump())
+        try:
+            s = dev.arm.state()
+            q = s.q.copy()
+            q[2] = 3.5                                        # elbow beyond ±π
+            with pytest.raises(SetpointRejected, match="joint 3 position"):
+                dev.arm.servo(q, np.zeros(6), np.zeros(6))
+            with pytest.raises(SetpointRejected, match="joint 1 speed"):
+                dev.arm.servo(s.q, np.array([4.0, 0, 0, 0, 0, 0]), np.zeros(6))
+            time.sleep(0.1)
+            status = emu.status()
+            assert status["safety_mode"] == 1 and status["motion"] is None, "nothing reached the controller"
+            assert np.allclose(status["q"], s.q, atol=1e-3)
+        finally:
+            dev.close()
