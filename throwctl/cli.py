@@ -36,6 +36,7 @@ EXAMPLES = {
     "rig": "throwctl rig show > my-cell.toml",
     "emulate": "throwctl emulate ur5e --host 127.0.0.2   # then: throwctl throw --backend rtde --host 127.0.0.2 …",
     "doctor": "throwctl doctor --host 192.168.1.10",
+    "calibrate": "throwctl calibrate camera --json",
 }
 
 
@@ -87,6 +88,11 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--protective-stop-at", type=float, metavar="T", help="fault: protective stop at time T")
     e.add_argument("--latency-ms", type=float, default=0.0, help="fault: delay each RTDE data package")
     e.add_argument("--jitter-ms", type=float, default=0.0, help="fault: ± jitter on that delay")
+    c = verb("calibrate", "calibrate the cell; camera: locate the landing camera against the target's markers")
+    c.add_argument("what", choices=["camera"])
+    common(c, out=False)
+    c.add_argument("--frames", type=int, default=3, help="frames to calibrate on (the best is kept)")
+    c.add_argument("--records", metavar="DIR", default="calibration/records", help="where the record is written")
     dr = verb("doctor", "check a UR controller is ready for throwctl and say what to fix")
     dr.add_argument("--host", required=True, help="UR controller address")
     common(dr, out=False)
@@ -223,6 +229,28 @@ def cmd_emulate(a) -> int:
     return 0
 
 
+def cmd_calibrate(a) -> int:
+    from drivers.registry import open_camera
+    from throwctl.calibrate_camera import CalibrationError, run_calibration
+    rig = load_rig(a.rig)
+    cam = open_camera(rig.model_dump())          # the camera only: the arm is not needed
+    if cam is None:
+        return _fail("the rig has no camera: add [camera] type = kinect.sim | kinect.k4a | camera.uvc")
+    try:
+        out = run_calibration(cam, frames=a.frames, records_dir=a.records, rig=rig.name)
+    except CalibrationError as e:
+        return _fail(f"camera calibration failed: {e}", 4)
+    finally:
+        cam.close()
+    if a.json:
+        _emit(out, True)
+    else:
+        err.print(f"{out['camera']}: markers {out['ids']} (missing {out['missing_ids']}), reprojection RMS "
+                  f"{out['reprojection_rms_px']:.2f} px (max {out['reprojection_max_px']:.2f}), "
+                  f"{out['distance_m']:.2f} m from the target; record {out['record']}")
+    return 0
+
+
 def cmd_doctor(a) -> int:
     from throwctl.doctor import diagnose
     rig = load_rig(a.rig)
@@ -245,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _terminate)
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
-               "doctor": cmd_doctor}[a.verb]
+               "doctor": cmd_doctor, "calibrate": cmd_calibrate}[a.verb]
     try:
         return handler(a)
     except PlanRefused as e:

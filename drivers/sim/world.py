@@ -176,7 +176,7 @@ class SimWorld:
         d.xfrc_applied[self._ball_body, :3] = -self._drag * np.linalg.norm(v) * v
 
     def _substep(self, dt: float) -> None:
-        m, d = self.model, self.data
+        d = self.data
         if self.release_at is not None and self.holding and d.time + dt >= self.release_at - 1e-12:
             first = self.release_at - d.time
             if first > 1e-9:

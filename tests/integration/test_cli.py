@@ -1,7 +1,6 @@
 """The CLI contract, through the installed console script: one JSON object with --json, one clear line on
 errors, non-zero exit codes, and a session file for every verb that simulates."""
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -85,7 +84,7 @@ def test_malformed_rig_names_the_key(tmp_path):
 
 
 def test_every_verb_has_help_with_an_example():
-    for verb in ("demo", "throw", "plan", "rig"):
+    for verb in ("demo", "throw", "plan", "rig", "emulate", "doctor", "calibrate"):
         p = run(verb, "--help")
         assert p.returncode == 0 and "example: throwctl" in p.stdout
 
@@ -117,3 +116,19 @@ def test_interrupt_mid_throw_stops_and_keeps_the_recording(tmp_path, sig):
     n = log.summary["/arm/joint_state/measured"]
     assert 50 < n < 1500, n                        # part of the throw, every sample up to the interrupt
     assert log.summary.get("/throw/result", 0) == 0
+
+
+def test_calibrate_camera_on_the_sim_writes_a_record(tmp_path):
+    p = run("calibrate", "camera", "--json", "--records", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert out["ids"] == [0, 1, 2, 3] and out["reprojection_rms_px"] < 1.0
+    record = json.loads(Path(out["record"]).read_text())
+    assert record["sha256"] == out["sha256"]
+
+
+def test_doctor_says_what_to_fix_when_nothing_answers():
+    p = run("doctor", "--host", "127.0.0.250", "--json")
+    assert p.returncode == 1
+    out = json.loads(p.stdout)
+    assert not out["ok"] and "check the robot is on" in out["checks"][0]["fix"]

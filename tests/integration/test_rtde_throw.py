@@ -145,3 +145,14 @@ def test_setpoint_outside_the_limits_is_refused_before_it_is_sent():
             assert np.allclose(status["q"], s.q, atol=1e-3)
         finally:
             dev.close()
+
+
+@pytest.mark.timeout(120)
+def test_doctor_passes_on_the_emulator_and_reads_the_gripper_output():
+    with emulator() as emu:
+        p = subprocess.run(EXE + ["doctor", "--host", emu.host, "--json"], capture_output=True, text=True,
+                           timeout=60)
+    assert p.returncode == 0, p.stderr
+    checks = {c["name"]: c for c in json.loads(p.stdout)["checks"]}
+    assert "5.15" in checks["controller version"]["detail"]
+    assert checks["gripper output tool:0"]["ok"]

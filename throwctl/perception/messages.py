@@ -12,7 +12,9 @@ import math
 import cv2
 
 from drivers.base import Frame
-from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC  # noqa: F401
+from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
+
+__all__ = ["CALIBRATION_TOPIC", "DETECTION_TOPIC", "IMAGE_TOPIC", "JPEG_QUALITY", "decode_image", "image_message"]
 
 JPEG_QUALITY = 90
 
