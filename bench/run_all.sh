@@ -2,8 +2,8 @@
 # Run every benchmark one after another (never in parallel: the machine has 2 cores) and collect their JSON
 # lines into bench/out/results.jsonl (overwritten; each run is also appended to bench/out/history.jsonl).
 #
-#   bench/run_all.sh            # full runs (~2 min)
-#   bench/run_all.sh --quick    # short smoke runs (~15 s)
+#   bench/run_all.sh            # full runs (~4 min)
+#   bench/run_all.sh --quick    # short smoke runs (~40 s)
 #   PYTHON=/path/to/python bench/run_all.sh
 set -u
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -14,7 +14,7 @@ mkdir -p "$out"
 tmp="$(mktemp "$out/.results.XXXXXX")"
 trap 'rm -f "$tmp"' EXIT
 failed=0
-for b in plan_throw loop_work paced_loop sim_throughput; do
+for b in plan_throw loop_work paced_loop sim_throughput landing_detect rtde_loop; do
     echo "== $b $*" >&2
     start=$(date +%s)
     if ! line="$(cd "$repo" && "$py" "$here/$b.py" "$@")"; then

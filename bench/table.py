@@ -46,6 +46,28 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                 ("", "same, recording off",
                  f"{off['real_time_factor']:.1f}×, {off['throws_per_s']:.2f}/s, {off['wall_per_throw_ms']['p50']:.0f} ms",
                  "")]
+    if b == "landing_detect":
+        pf, acc = d["per_frame_ms"], d["accuracy"]
+        return [("landing_detect", f"detection per 1280×720 frame p50 / p90 / p99 / max ({d['frames_timed']} frames)",
+                 f"{pf['p50']:.2f} / {pf['p90']:.2f} / {pf['p99']:.2f} / {pf['max']:.2f} ms",
+                 f"p99 ≤ {d['target_p99_ms']:g} ms: {ok(d['meets_target'])}"),
+                ("", f"camera vs truth ({d['landings']} landings); render p50 (not judged)",
+                 f"mean {acc['mean_mm']:.2f} mm, max {acc['max_mm']:.2f} mm, {acc['missed']} missed; "
+                 f"{d['render_ms']['p50']:.0f} ms", "")]
+    if b == "rtde_loop":
+        r, s, cpu = d["rtde"], d["sim_paced"], d["cpu_core_share"]
+        fmt = lambda x: (f"{x['error_ms']['p50']:.3f} / {x['error_ms']['p99']:.3f} / {x['error_ms']['max']:.2f} ms, "  # noqa: E731
+                         f"{x['missed_cycles']} missed on the wall grid, {x['loop_missed_deadlines']} by the "
+                         f"loop (max late {x['loop_max_late_ms']:.1f} ms)")
+        return [("rtde_loop", f"period error p50 / p99 / max, RTDE vs emulator ({d['duration_s']:.0f} s, "
+                              f"{d['rate_hz']} Hz, {r['cycles']} cycles, recording on)", fmt(r),
+                 f"p99 ≤ {d['target_p99_ms']} ms, missed ≤ {d['target_missed_share']:.1%}: "
+                 f"{ok(d['meets_target'])}"),
+                ("", "same trajectory on the paced in-process sim", fmt(s),
+                 f"p99 ratio RTDE/sim {d['p99_ratio_rtde_over_sim']}"),
+                ("", "CPU, share of one core (RTDE run): emulator / client / writer; sim run: client / writer",
+                 f"{cpu['emulator']:.2f} / {cpu['client']:.2f} / {cpu['writer']:.2f}; "
+                 f"{cpu['sim_client']:.2f} / {cpu['sim_writer']:.2f}", "")]
     return [(b, "?", "?", "?")]
 
 

@@ -45,7 +45,7 @@ class ThrowConfig(_Section):
     """How throws are shaped: where the release happens and which launch angles the planner may pick."""
 
     release_points_m: tuple[tuple[float, float], ...] = Field(
-        ((0.75, -0.3), (0.75, -0.15), (0.75, 0.0)), description="candidate (forward, up) from the base")
+        ((0.75, -0.15), (0.75, 0.0)), description="candidate (forward, up) from the base")
     seed_q_rad: Vec6 = Field((0.0, -2.75, -1.4, -0.5, 1.571, 0.0), description="release pose family (IK branch)")
     elevation_range_deg: tuple[float, float] = Field((10.0, 68.0), description="launch angles the planner may pick")
     elevation_step_deg: float = Field(2.0, gt=0.0, le=30.0)

@@ -18,7 +18,8 @@ def floor_targets():
     return out
 
 
-BOARD_TARGETS = [((1.7, y, z), (-1.0, 0.0, 0.0)) for y, z in ((0.0, 0.75), (0.1, 0.65), (-0.1, 0.85))]
+BOARD_TARGETS = [((1.7, y, z), (-1.0, 0.0, 0.0))
+                 for y, z in ((0.0, 0.75), (0.1, 0.65), (-0.1, 0.85), (0.2, 0.8), (-0.2, 0.7))]
 
 
 @pytest.fixture(scope="module")
@@ -26,24 +27,21 @@ def accuracy_session(tmp_path_factory):
     rig = load_rig()
     out = tmp_path_factory.mktemp("logs")
     with Session(rig, out_dir=out, verb="test") as s:
-        for pos, normal in floor_targets():
+        for pos, normal in floor_targets() + BOARD_TARGETS:
             s.throw(target_from(rig, pos, normal))
-        board = rig.model_copy(update={"target": rig.target.model_copy(update={"sticky": True})})
-        s.rig = board
-        for pos, normal in BOARD_TARGETS:
-            s.throw(target_from(board, pos, normal))
     return s
 
 
 @pytest.mark.timeout(300)
 def test_landing_error_within_bar_over_floor_and_board(accuracy_session):
-    """Built-in rig (true delay 30 ms, 2 ms jitter, calibrated = true mean): mean ≤ 2 cm, none worse than 4 cm."""
+    """Built-in rig (true delay 30 ms, 2 ms jitter, calibrated = true mean), landings as the camera saw them:
+    mean ≤ 2 cm, none worse than 4 cm, over 15 floor bins and 5 spots on the board."""
     errors = [r.error_m for r in accuracy_session.throws]
-    assert len(errors) == 18 and None not in errors
+    assert len(errors) == 20 and None not in errors
     assert np.mean(errors) <= 0.02, errors
     assert max(errors) <= 0.04, errors
     assert all(r.hit for r in accuracy_session.throws)
-    board = accuracy_session.throws[-3:]
+    board = accuracy_session.throws[-len(BOARD_TARGETS):]
     assert all(abs(r.landing[0] - 1.7) < 1e-3 for r in board), "board throws land on the board plane"
 
 

@@ -31,10 +31,22 @@ class EnvelopeReport:
         return asdict(self)
 
 
-def check(traj: JointTrajectory, arm: SerialArm, velocity_limit: np.ndarray, ws: Workspace,
-          dt: float = 0.01) -> EnvelopeReport:
-    """Joint positions (exact extrema), joint speeds and the workspace (sampled every dt) along `traj`."""
-    ts = np.append(np.arange(0.0, traj.duration, dt), traj.duration)
+# Sampling step per segment. Between samples a point can stray from the sampled path by about a·h²/8 (a its
+# acceleration): ≲ 0.6 mm for the swing and brake (≤ ~40 m/s², 10 ms) and for the slower approach (≤ ~5 m/s²,
+# 30 ms) — far inside the envelope's margins.
+SAMPLE_S = {"approach": 0.03}
+DEFAULT_SAMPLE_S = 0.01
+
+
+def sample_times(traj: JointTrajectory) -> np.ndarray:
+    ts = [np.arange(start, traj.end_of(name), SAMPLE_S.get(name, DEFAULT_SAMPLE_S))
+          for name, start in zip(traj.names, traj.starts)]
+    return np.concatenate([[0.0], *ts, [traj.duration]])
+
+
+def check(traj: JointTrajectory, arm: SerialArm, velocity_limit: np.ndarray, ws: Workspace) -> EnvelopeReport:
+    """Joint positions (exact extrema), joint speeds and the workspace (sampled) along `traj`."""
+    ts = sample_times(traj)
     q, qd = traj.sample_many(ts)
     pts = arm.frames_batch(q)                        # (n, 8, 3): DH frames 0..6 and the TCP
     moving = pts[:, 2:, :]
