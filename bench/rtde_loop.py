@@ -27,7 +27,17 @@ also arms the controller watchdog, a blocking round trip of several ms. Cycle 1 
 loop catches up over the next few cycles. Both stamps lie off the grid that the rest of the run keeps. The
 lower envelope is a sound bound: a cycle cannot end before the robot published its sample (RTDE) or before its
 wall deadline (paced sim). `first_stamp_offset_ms` and `cycle1_offset_ms` tell how far those two stamps lie
-from it. The figures are error p50/p99/max. Jitter is the stamp spacing minus 2 ms, which does not depend on
+from it.
+
+One exception: the emulator's physics thread re-anchors its schedule when it falls more than 50 ms behind
+(`drivers/ur5e/emulator/physics.py`). From then on the robot clock, and with it every later cycle, runs that
+much behind the wall grid for good, while the loop itself is not late at all. A real controller does not
+do this. So the grid is re-started at each lasting step of more than 25 ms, found from the suffix minimum of
+stamp_k − k × 2 ms. It must be followed by ≥ 100 cycles. `grid_reanchors` and `grid_reanchor_shifts_ms` list
+them. The stall still shows as one long stamp gap in the jitter max. It is not counted as a period error,
+and the loop's robot-clock lateness does not see it either. A stall that is caught up again is not a step.
+
+The figures are error p50/p99/max. Jitter is the stamp spacing minus 2 ms, which does not depend on
 any anchor. A cycle is **missed on the wall grid** when its error exceeds one period. The loop's own
 robot-clock figures are reported too: `loop_missed_deadlines` (the clock had passed the next instant when the
 cycle started) and `loop_max_late_ms`. `missed_share` is the larger of the two counts over the cycles.
@@ -67,6 +77,8 @@ TARGET_MISSED_SHARE = 0.001
 AMPLITUDE_RAD = 0.1
 CYCLE_S = 4.0
 EMULATOR_VERSION = "5.15"
+REANCHOR_S = 0.025      # a lasting step of the wall grid larger than this is a re-anchored robot clock
+MIN_STRETCH = 100       # ... if at least this many cycles follow it
 _TICK = os.sysconf("SC_CLK_TCK")
 
 
@@ -121,18 +133,34 @@ def longest_streak(flags) -> int:
     return longest
 
 
+def grid_offsets(stamps: np.ndarray, period: float) -> tuple[np.ndarray, list[float]]:
+    """Error of each stamp against its ideal grid instant, and the re-anchor shifts (s) found (see the doc).
+
+    offset_k = stamp_k − k·period; the grid start of a stretch is the lowest offset in it. A stretch ends where
+    the suffix minimum (the lowest offset from k to the end) steps up by more than REANCHOR_S. That needs a
+    lasting shift; a stall that is caught up leaves the suffix minimum alone."""
+    offset = stamps - np.arange(stamps.size) * period
+    floor = np.minimum.accumulate(offset[::-1])[::-1]          # non-decreasing
+    steps = [j + 1 for j in np.nonzero(np.diff(floor) > REANCHOR_S)[0] if stamps.size - (j + 1) >= MIN_STRETCH]
+    starts = [0, *steps]
+    g = np.empty_like(offset)
+    for a, b in zip(starts, [*steps, stamps.size]):
+        g[a:b] = floor[a]                                      # = the stretch's own minimum
+    return offset - g, [float(floor[j] - floor[j - 1]) for j in steps]
+
+
 def period_stats(stamps: np.ndarray, period: float) -> dict:
-    """Errors of the stamps against the grid through the earliest cycle, g + k·period (see the doc)."""
+    """Period error of the stamps against the grid through the earliest cycle(s), g + k·period (see the doc)."""
     if stamps.size < 2:
         return {}
-    offset = stamps - np.arange(stamps.size) * period
-    g = float(offset.min())
-    err = offset - g
+    err, shifts = grid_offsets(stamps, period)
     late = err > period
     return {
         "error_ms": C.pct(err, 1e3, 4),
         "first_stamp_offset_ms": round(float(err[0]) * 1e3, 4),
         "cycle1_offset_ms": round(float(err[1]) * 1e3, 4),
+        "grid_reanchors": len(shifts),
+        "grid_reanchor_shifts_ms": [round(x * 1e3, 2) for x in shifts],
         "jitter_ms": C.pct(np.abs(np.diff(stamps) - period), 1e3, 4),
         "missed_cycles": int(late.sum()),
         "longest_miss_streak": longest_streak(late),

@@ -58,7 +58,10 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
         r, s, cpu = d["rtde"], d["sim_paced"], d["cpu_core_share"]
         fmt = lambda x: (f"{x['error_ms']['p50']:.3f} / {x['error_ms']['p99']:.3f} / {x['error_ms']['max']:.2f} ms, "  # noqa: E731
                          f"{x['missed_cycles']} missed on the wall grid, {x['loop_missed_deadlines']} by the "
-                         f"loop (max late {x['loop_max_late_ms']:.1f} ms)")
+                         f"loop (max late {x['loop_max_late_ms']:.1f} ms)"
+                         + (f", robot clock re-anchored {x['grid_reanchors']}× "
+                            f"(+{', +'.join(f'{v:.0f}' for v in x['grid_reanchor_shifts_ms'])} ms)"
+                            if x.get("grid_reanchors") else ""))
         return [("rtde_loop", f"period error p50 / p99 / max, RTDE vs emulator ({d['duration_s']:.0f} s, "
                               f"{d['rate_hz']} Hz, {r['cycles']} cycles, recording on)", fmt(r),
                  f"p99 ≤ {d['target_p99_ms']} ms, missed ≤ {d['target_missed_share']:.1%}: "

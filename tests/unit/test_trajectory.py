@@ -36,3 +36,14 @@ def test_vectorised_sampling_equals_ruckig(hold):
     assert traj.start_of("swing") == pytest.approx(hold + a.duration)
     lo, hi = traj.position_range()
     assert np.all(lo <= q.min(axis=0) + 1e-9) and np.all(hi >= q.max(axis=0) - 1e-9)
+
+
+def test_segment_sampling_equals_sampling_by_time():
+    a = reach([0, 0, 0], [1.0, -0.5, 0.2], [0, 0, 0], [0, 0, 0], LIM.scaled(0.5, 0.25))
+    b = reach([1.0, -0.5, 0.2], [1.4, 0.0, 0.1], [2.0, 1.0, -0.5], [-2.0, 0.0, 0.0], LIM)
+    traj = JointTrajectory([("approach", a), ("swing", b)], hold_s=0.003)
+    ts, q, qd = traj.sample_segments({"approach": 0.03}, 0.01)
+    assert ts[0] == 0.0 and ts[-1] == traj.duration and np.all(np.diff(ts) > 0)
+    assert np.diff(ts[ts < traj.start_of("swing")][1:]).max() == pytest.approx(0.03)
+    ref_q, ref_qd = traj.sample_many(ts)
+    assert np.allclose(q, ref_q, atol=1e-9) and np.allclose(qd, ref_qd, atol=1e-9)

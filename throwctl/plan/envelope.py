@@ -38,16 +38,9 @@ SAMPLE_S = {"approach": 0.03}
 DEFAULT_SAMPLE_S = 0.01
 
 
-def sample_times(traj: JointTrajectory) -> np.ndarray:
-    ts = [np.arange(start, traj.end_of(name), SAMPLE_S.get(name, DEFAULT_SAMPLE_S))
-          for name, start in zip(traj.names, traj.starts)]
-    return np.concatenate([[0.0], *ts, [traj.duration]])
-
-
 def check(traj: JointTrajectory, arm: SerialArm, velocity_limit: np.ndarray, ws: Workspace) -> EnvelopeReport:
     """Joint positions (exact extrema), joint speeds and the workspace (sampled) along `traj`."""
-    ts = sample_times(traj)
-    q, qd = traj.sample_many(ts)
+    ts, q, qd = traj.sample_segments(SAMPLE_S, DEFAULT_SAMPLE_S)
     pts = arm.frames_batch(q)                        # (n, 8, 3): DH frames 0..6 and the TCP
     moving = pts[:, 2:, :]
     heights = moving[:, :, 2] - ws.floor_z

@@ -19,9 +19,9 @@ import numpy as np
 G = 9.81  # m/s^2, along -z (world frame, z up)
 
 # RK4 step. Gravity alone is integrated exactly by RK4 (the solution is a quadratic in t); only
-# the drag term leaves an error: at 50 ms it is < 1 um in landing for speeds <= 8 m/s,
+# the drag term leaves an error: at 100 ms it is < 10 um in landing for speeds <= 8 m/s,
 # drag_k <= 0.05 1/m and flights <= 1.5 s (tests/unit/test_flight.py checks <= 0.2 mm).
-STEP_S = 0.05
+STEP_S = 0.1
 
 
 @dataclass(frozen=True)

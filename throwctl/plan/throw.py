@@ -201,7 +201,7 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
     return out
 
 
-CANDIDATES_SOLVED = 3     # how many of the best-ranked releases get the full drag solve
+CANDIDATES_SOLVED = 2     # how many of the best-ranked releases get the full drag solve
 SPEED_MARGIN = 0.9        # releases below this share of the joint speed limit count as comfortable
 TIMING_PROBE_S = 0.002    # release-time error used to measure a release's sensitivity
 

@@ -130,6 +130,21 @@ class JointTrajectory:
                 q[sel], qd[sel] = poly(ts[sel] - bounds[i])
         return q, qd
 
+    def sample_segments(self, steps: dict[str, float], default: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t, q, qd) with each segment sampled every `steps.get(name, default)` seconds, plus the two ends."""
+        ts, qs, qds = [np.zeros(1)], [self._q_first[None]], [np.zeros((1, len(self._q_first)))]
+        for name, start, poly in zip(self.names, self.starts, self._polys):
+            local = np.arange(0.0, poly.traj.duration, steps.get(name, default))
+            q, qd = poly(local)
+            ts.append(start + local)
+            qs.append(q)
+            qds.append(qd)
+        last = self._polys[-1]
+        ts.append(np.array([self.duration]))
+        qs.append(last.p[None, :, -1])          # the final state, straight from the profiles
+        qds.append(last.v[None, :, -1])
+        return np.concatenate(ts), np.concatenate(qs), np.concatenate(qds)
+
     def position_range(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact per-joint extrema over the whole trajectory (Ruckig's analytic extrema)."""
         lo = np.array([[e.min for e in t.position_extrema] for t in self._trajs]).min(axis=0)
