@@ -45,7 +45,9 @@ def main() -> int:
     from throwctl.session import Session, target_from
 
     n = 4 if a.quick else 20
-    rig = Rig()
+    # The throw simulation itself: the landing camera's 720p renders (~0.13 s wall each, 4 per throw) are left
+    # out here; bench/landing_detect.py measures rendering and detection on their own.
+    rig = Rig.model_validate({"camera": {"type": "none"}})
     home = list(rig.arm.home_q_rad)
     targets = C.throw_targets(n)
     wall, sim, refused = [], [], []

@@ -19,6 +19,9 @@ from drivers.sim.models import ur5e
 from drivers.sim.models.cell import PLATE_HALF_SIZE_M, CellGeometry, cell_xml, quat_z_to
 
 
+FEED_FORWARD_PERIOD_S = 0.002
+
+
 @dataclass(frozen=True)
 class Truth:
     """What the simulated cell really does (hidden from the planner)."""
@@ -57,10 +60,13 @@ class SimWorld:
         area = np.pi * geometry.projectile_radius ** 2
         self._drag = 0.5 * air_density * drag_coefficient * area  # F = -drag*|v|*v
         self._kp, self._kv = ur5e.KP, ur5e.KV
-        self._damping = m.dof_damping[:6].copy()
+        self._kv_damping = self._kv + m.dof_damping[:6]
+        self._inv_kp = 1.0 / self._kp
         self._ref: deque = deque()           # (t, q, qd, qdd) setpoints awaiting the tracking lag
         self._hold = np.zeros(6)
         self._ff = np.zeros(m.nv)
+        self._ff_torque = np.zeros(6)
+        self._ff_next = -np.inf
         self._qacc_ref = np.zeros(m.nv)
         self.sticky = False
         self.release_at: float | None = None   # true instant the object will be free
@@ -93,6 +99,7 @@ class SimWorld:
         d.qvel[self._ball_qvel:self._ball_qvel + 6] = 0
         d.eq_active[self._grip] = 1
         d.eq_active[self._stick] = 0
+        d.xfrc_applied[self._ball_body] = 0
         self.release_at = self.released_t = None
         self.landing = None
         mujoco.mj_forward(m, d)
@@ -159,19 +166,21 @@ class SimWorld:
     def _apply_servo(self) -> None:
         m, d = self.model, self.data
         q_ref, qd_ref, qdd_ref = self._reference(d.time - self.truth.servo_lag_s)
-        self._qacc_ref[:6] = 0.0 if qdd_ref is None else qdd_ref
-        mujoco.mj_mulM(m, d, self._ff, self._qacc_ref)
-        ff = self._ff[:6] + d.qfrc_bias[:6]
-        if qd_ref is not None:
-            ff = ff + self._damping * qd_ref           # the joints' own viscous friction
-        vel = 0.0 if qd_ref is None else self._kv * qd_ref
-        d.ctrl[:6] = q_ref + (vel + ff) / self._kp
+        if d.time >= self._ff_next:
+            # inverse-dynamics feed-forward at the servo rate (500 Hz), like a drive's torque feed-forward
+            self._qacc_ref[:6] = 0.0 if qdd_ref is None else qdd_ref
+            mujoco.mj_mulM(m, d, self._ff, self._qacc_ref)
+            self._ff_torque = self._ff[:6] + d.qfrc_bias[:6]
+            self._ff_next = d.time + FEED_FORWARD_PERIOD_S - 1e-9
+        # ctrl = q_ref + (kv·qd_ref + damping·qd_ref + feed-forward) / kp: the PD acts on q_ref, the rest rides
+        # in the control input (damping: the joints' own viscous friction)
+        if qd_ref is None:
+            d.ctrl[:6] = q_ref + self._ff_torque * self._inv_kp
+        else:
+            d.ctrl[:6] = q_ref + (self._kv_damping * qd_ref + self._ff_torque) * self._inv_kp
 
     def _apply_drag(self) -> None:
         d = self.data
-        if self.holding or self.landing is not None:
-            d.xfrc_applied[self._ball_body, :3] = 0
-            return
         v = d.qvel[self._ball_qvel:self._ball_qvel + 3]
         d.xfrc_applied[self._ball_body, :3] = -self._drag * np.linalg.norm(v) * v
 
@@ -192,8 +201,9 @@ class SimWorld:
     def _raw_step(self, dt: float) -> None:
         m, d = self.model, self.data
         self._apply_servo()
-        self._apply_drag()
         flying = not self.holding and self.landing is None
+        if flying:
+            self._apply_drag()
         if flying:
             # mj_step finds contacts at the state *before* it integrates: keep that state's time and velocity
             t_before = float(d.time)
@@ -243,6 +253,7 @@ class SimWorld:
         back = (self.geometry.projectile_radius - dist) / vn if vn < -1e-9 else 0.0
         p_touch = p + v * back
         point = p_touch - ((p_touch - plane_pt) @ normal) * normal
+        d.xfrc_applied[self._ball_body] = 0              # on the ground: no more air drag
         self.landing = Landing(point=point, t=t + back, surface="target" if on_target else "floor",
                                velocity=v + self.model.opt.gravity * back)
         if on_target and self.sticky:
