@@ -43,18 +43,9 @@ PLACEMENTS = [
 ]
 
 
-def _launch(world, position, velocity):
-    import mujoco
-    m, d = world.model, world.data
-    a, b = m.joint("projectile").qposadr[0], m.joint("projectile").dofadr[0]
-    d.eq_active[m.equality("grip").id] = 0
-    d.eq_active[m.equality("stick").id] = 0
-    d.qpos[a:a + 3] = position
-    d.qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
-    d.qvel[b:b + 6] = 0.0
-    d.qvel[b:b + 3] = velocity
-    world.landing = None
-    mujoco.mj_forward(m, d)
+def _launch(world, position, velocity=(0.0, 0.0, 0.0)):
+    world.launch_projectile(position, velocity)
+    assert not world.holding
 
 
 def main() -> int:

@@ -104,6 +104,19 @@ class SimWorld:
         self.landing = None
         mujoco.mj_forward(m, d)
 
+    def launch_projectile(self, position, velocity=(0.0, 0.0, 0.0)) -> None:
+        """Set the object flying from `position` with `velocity`, no spin, out of the gripper (tests, benches)."""
+        m, d = self.model, self.data
+        a = self._ball_qpos
+        d.eq_active[self._grip] = 0
+        d.eq_active[self._stick] = 0
+        d.qpos[a:a + 3] = position
+        d.qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
+        d.qvel[self._ball_qvel:self._ball_qvel + 6] = 0.0
+        d.qvel[self._ball_qvel:self._ball_qvel + 3] = velocity
+        self.landing = None
+        mujoco.mj_forward(m, d)
+
     @property
     def holding(self) -> bool:
         return bool(self.data.eq_active[self._grip])

@@ -9,7 +9,6 @@ import sys
 import types
 
 import cv2
-import mujoco
 import numpy as np
 import pytest
 
@@ -46,16 +45,8 @@ def place(world, position, normal, sticky=False, radius=0.15):
 
 
 def launch(world, position, velocity=(0.0, 0.0, 0.0)):
-    m, d = world.model, world.data
-    a, b = m.joint("projectile").qposadr[0], m.joint("projectile").dofadr[0]
-    d.eq_active[m.equality("grip").id] = 0
-    d.eq_active[m.equality("stick").id] = 0
-    d.qpos[a:a + 3] = position
-    d.qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
-    d.qvel[b:b + 6] = 0.0
-    d.qvel[b:b + 3] = velocity
-    world.landing = None
-    mujoco.mj_forward(m, d)
+    world.launch_projectile(position, velocity)
+    assert not world.holding
 
 
 def land(world, target: TargetPlane, xy):

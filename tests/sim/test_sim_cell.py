@@ -2,7 +2,6 @@
 against the planner's flight model, sticky targets, landing points, and the backend registry."""
 import math
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -23,16 +22,8 @@ def projectile(rig):
                       air_density_kg_m3=rig.workspace.air_density_kg_m3)
 
 
-def launch(world, position, velocity):
-    """Detach the ball (weld off) and set it flying from `position` with `velocity`, no spin."""
-    m, d = world.model, world.data
-    a, b = m.joint("projectile").qposadr[0], m.joint("projectile").dofadr[0]
-    d.eq_active[m.equality("grip").id] = 0
-    d.qpos[a:a + 3] = position
-    d.qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
-    d.qvel[b:b + 6] = 0.0
-    d.qvel[b:b + 3] = velocity
-    mujoco.mj_forward(m, d)
+def launch(world, position, velocity=(0.0, 0.0, 0.0)):
+    world.launch_projectile(position, velocity)
     assert not world.holding
 
 
