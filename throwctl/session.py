@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import platform
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -223,17 +224,9 @@ class Session:
                                               "orientation_wxyz": quat.tolist()})
 
         traj = plan.trajectory
-        try:
+        with self._abort_logged(index):
             res = self.loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe,
                                 profile=self.profile, tag=index)
-        except BaseException as e:                     # the loop has stopped the arm; say why in the record
-            why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
-            try:
-                t_abort = dev.clock.now()              # ur_rtde keeps its last values on a dead link
-            except DeviceError:
-                t_abort = t_now
-            rec.write("/log", t_abort, {"level": "error", "text": f"throw {index} aborted, arm stopped: {why}"})
-            raise
         # Hold the final pose (still at control rate, still recorded) until the object has landed.
         q_end = list(traj.sample(traj.duration)[0])
 
@@ -248,7 +241,8 @@ class Session:
 
         hold = _Holding(self.loop, dev.clock, q_end, index)
         if not landed(None):
-            hold.run(FLIGHT_TIMEOUT_S + 1.0, until=landed, on_cycle=observe)
+            with self._abort_logged(index):
+                hold.run(FLIGHT_TIMEOUT_S + 1.0, until=landed, on_cycle=observe)
         landing_truth = None if truth is None or truth.landing is None else truth.landing.point
         detection = landing_camera = None
         if cam is not None:
@@ -271,6 +265,20 @@ class Session:
         rec.flush()
         self.throws.append(result)
         return result
+
+    @contextmanager
+    def _abort_logged(self, index: int):
+        """The loop stops the arm on any exception; this says why in the session's record."""
+        try:
+            yield
+        except BaseException as e:
+            why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
+            try:
+                t = self.devices.clock.now()           # ur_rtde keeps its last values on a dead link
+            except DeviceError:
+                t = 0.0
+            self.recorder.write("/log", t, {"level": "error", "text": f"throw {index} aborted, arm stopped: {why}"})
+            raise
 
     def _detect_landing(self, cam, hold: "_Holding", reference, target: Target, index: int, truth_point):
         """Frames after the landing (the arm held and recorded meanwhile), the detection, all recorded."""

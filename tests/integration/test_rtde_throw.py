@@ -54,6 +54,9 @@ def test_throws_through_rtde_meet_the_landing_bar(tmp_path):
     with emulator() as emu:
         rig = rtde_rig(emu.host)
         with Session(rig, out_dir=tmp_path, verb="rtde") as s:
+            # accuracy, not timing, is measured here: on a loaded 2-core runner (emulator, client and writer
+            # share it) a stall can outlast the 10-cycle streak; test_latency_… covers missed deadlines
+            s.loop.max_missed_streak = 50
             for pos, normal in TARGETS:
                 s.throw(target_from(rig, pos, normal))
     errors = [r.error_m for r in s.throws]
