@@ -211,3 +211,21 @@ def pct(values, scale: float = 1.0, digits: int = 4) -> dict:
             "p99": round(float(p99), digits), "max": round(float(a.max()), digits),
             "mean": round(float(a.mean()), digits), "min": round(float(a.min()), digits)}
 
+
+
+class CycleStamps:
+    """An `on_cycle` callback that stamps the host time each control cycle starts its work."""
+
+    def __init__(self, duration: float, period: float):
+        import math
+        import numpy as np
+        self.all = np.zeros(int(math.ceil(duration / period - 1e-9)) + 1)
+        self.n = 0
+
+    def __call__(self, _t: float) -> None:
+        self.all[self.n] = time.perf_counter()
+        self.n += 1
+
+    @property
+    def values(self):
+        return self.all[:self.n]

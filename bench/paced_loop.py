@@ -100,14 +100,7 @@ def run(loop, clock, sample, duration: float) -> dict:
     from throwctl.control.loop import DeadlineMissed
     limit = loop.max_missed_streak
     loop.max_missed_streak = 10 ** 9                 # measure through stalls; see session_would_stop
-    stamps = np.zeros(int(math.ceil(duration / loop.period - 1e-9)) + 1)
-    n = [0]
-    wall = time.perf_counter
-
-    def stamp(_t: float) -> None:
-        stamps[n[0]] = wall()
-        n[0] += 1
-
+    stamp = C.CycleStamps(duration, loop.period)
     gc.collect()
     error = None
     res = None
@@ -117,7 +110,7 @@ def run(loop, clock, sample, duration: float) -> dict:
         error = str(e)
     finally:
         loop.max_missed_streak = limit
-    s = stamps[:n[0]]
+    s = stamp.values
     anchor = getattr(clock, "_wall0", None)
     anchor_src = "clock"
     if anchor is None or not s.size or abs(anchor - s[0]) > 0.05:

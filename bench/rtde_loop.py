@@ -198,16 +198,9 @@ def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMete
     """One recorded `Loop.run` of `sample` for `duration` on `dev`; period error, loop lateness, CPU shares."""
     from throwctl.control.loop import DeadlineMissed, Loop
     period = dev.arm.period_s
-    stamps = np.zeros(int(math.ceil(duration / period - 1e-9)) + 1)
-    tap = LatenessTap(dev.clock, stamps.size)
+    stamp = C.CycleStamps(duration, period)
+    tap = LatenessTap(dev.clock, stamp.all.size)
     loop = Loop(dev.arm, dev.gripper, tap, record=recorder.write, max_missed_streak=10 ** 9)
-    n = [0]
-    wall = time.perf_counter
-
-    def stamp(_t: float) -> None:
-        stamps[n[0]] = wall()
-        n[0] += 1
-
     gc.collect()
     res, error = None, None
     meter.start()
@@ -218,8 +211,8 @@ def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMete
     finally:
         cpu = meter.stop()
         dev.arm.stop()
-    out = {"cycles": n[0], "period_s": period}
-    out.update(period_stats(stamps[:n[0]], period))
+    out = {"cycles": stamp.n, "period_s": period}
+    out.update(period_stats(stamp.values, period))
     loop_missed = None if res is None else res.missed_deadlines
     out.update({
         "loop_missed_deadlines": loop_missed,
@@ -231,7 +224,7 @@ def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMete
     })
     loop_streak = longest_streak(tap.late[:tap.n] >= period - 1e-9)   # the loop's own missed test
     missed = max(out.get("missed_cycles", 0), loop_missed or 0)
-    out["missed_share"] = round(missed / max(n[0], 1), 6)
+    out["missed_share"] = round(missed / max(stamp.n, 1), 6)
     out["loop_longest_miss_streak"] = loop_streak
     out["session_streak_limit"] = limit
     out["session_would_stop"] = loop_streak >= limit
