@@ -122,8 +122,9 @@ def _summary(results, path: Path) -> None:
     err.print(table)
     errs = [r.error_m for r in results if r.error_m is not None]
     if errs:
+        sources = ", ".join(sorted({r.landing_source for r in results}))
         err.print(f"mean error {100 * sum(errs) / len(errs):.1f} cm, worst {100 * max(errs):.1f} cm, "
-                  f"hits {sum(r.hit for r in results)}/{len(results)}")
+                  f"hits {sum(r.hit for r in results)}/{len(results)} (landings seen by {sources})")
     err.print(f"session: {path}")
 
 
