@@ -159,3 +159,23 @@ def test_doctor_passes_on_the_emulator_and_reads_the_gripper_output():
     checks = {c["name"]: c for c in json.loads(p.stdout)["checks"]}
     assert "5.15" in checks["controller version"]["detail"]
     assert checks["gripper output tool:0"]["ok"]
+
+
+@pytest.mark.timeout(60)
+def test_emulate_verb_listens_on_the_given_address_and_stops_on_ctrl_c():
+    host = "127.0.0.61"                                    # outside the range the emulator fixture scans
+    proc = subprocess.Popen(EXE + ["emulate", "ur5e", "--host", host, "--version", "5.4"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        assert line.strip() == f"emulating UR5e 5.4 on {host} (ports 29999, 30003, 30004)"
+        import socket
+        with socket.create_connection((host, 29999), timeout=5) as s:
+            assert s.recv(100).startswith(b"Connected: Universal Robots Dashboard Server")
+        with pytest.raises(OSError):                       # bound to that address only, not to all
+            socket.create_connection(("127.0.0.62", 29999), timeout=1).close()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
