@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from drivers.base import ConnectionLost, DeviceError
+from throwctl.control.loop import DeadlineMissed
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.writer import RecordingError
 from throwctl.rig import RigError, load_rig, parse_rig
@@ -288,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(3)
-    except (DeviceError, RecordingError) as e:
+    except (DeviceError, RecordingError, DeadlineMissed) as e:
         return _fail(f"{type(e).__name__}: {e}", 3)
     except KeyboardInterrupt:
         return _fail("interrupted: the arm was stopped and the session closed", 130)

@@ -120,14 +120,21 @@ def test_protective_stop_mid_throw_aborts_cleanly_and_is_recorded(tmp_path):
 
 @pytest.mark.timeout(180)
 def test_latency_shows_up_as_missed_deadlines(tmp_path):
+    """20 ± 1.9 ms of added latency (order kept, so samples bunch): the loop counts the cycles it was late for,
+    and either reports them with the result or, past its streak limit, stops the arm naming the count.
+    Run as its own process: a client whose link fails must not share pytest's process (ur_rtde can abort)."""
     with emulator("--latency-ms", "20", "--jitter-ms", "1.9") as emu:
-        rig = rtde_rig(emu.host)
-        with Session(rig, out_dir=tmp_path, verb="latency") as s:
-            s.loop.max_missed_streak = 10_000                 # count them, do not stop, for this measurement
-            r = s.throw(target_from(rig, (1.7, 0.0, 0.0)))
-    assert r.loop.missed_deadlines > 0 and r.loop.max_late_s >= 0.002
-    stats = open_session(s.path).messages("/loop/stats")[0]
-    assert stats["missed_deadlines"] == r.loop.missed_deadlines
+        p = throw_cli(emu.host, tmp_path, "--yes", "--json")
+        out, err = p.communicate(timeout=120)
+    (session,) = tmp_path.glob("*.mcap")
+    log = open_session(session)
+    if p.returncode == 0:
+        result = json.loads(out)
+        assert result["loop"]["missed_deadlines"] > 0 and result["loop"]["max_late_s"] >= 0.002, result["loop"]
+        assert log.messages("/loop/stats")[0]["missed_deadlines"] == result["loop"]["missed_deadlines"]
+    else:
+        assert p.returncode == 3 and re.search(r"DeadlineMissed: missed \d+ control periods in a row", err), err
+        assert any("aborted, arm stopped: DeadlineMissed" in m["text"] for m in log.messages("/log"))
 
 
 @pytest.mark.timeout(120)
