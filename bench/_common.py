@@ -229,3 +229,23 @@ class CycleStamps:
     @property
     def values(self):
         return self.all[:self.n]
+
+
+# The slow trajectory the loop benchmarks stream: each joint out and back from home (1 − cos), alternating signs.
+AMPLITUDE_RAD = 0.1
+CYCLE_S = 4.0
+
+
+def slow_sampler(home):
+    """(q, qd, qdd) at trajectory time t; starts and ends at rest at home."""
+    home = np.asarray(home, float)
+    w = 2 * math.pi / CYCLE_S
+    amp = AMPLITUDE_RAD * np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+
+    def sample(t: float):
+        c, s = math.cos(w * t), math.sin(w * t)
+        q = home + 0.5 * amp * (1 - c)
+        qd = 0.5 * amp * w * s
+        qdd = 0.5 * amp * w * w * c
+        return q.tolist(), qd.tolist(), qdd.tolist()
+    return sample

@@ -38,24 +38,6 @@ import _common as C  # noqa: E402
 import numpy as np  # noqa: E402
 
 TARGET_P99_MS = 0.25
-AMPLITUDE_RAD = 0.1
-CYCLE_S = 4.0
-
-
-def slow_sampler(home):
-    home = np.asarray(home, float)
-    w = 2 * math.pi / CYCLE_S
-    amp = AMPLITUDE_RAD * np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
-
-    def sample(t: float):
-        c, s = math.cos(w * t), math.sin(w * t)
-        q = home + 0.5 * amp * (1 - c)
-        qd = 0.5 * amp * w * s
-        qdd = 0.5 * amp * w * w * c
-        return q.tolist(), qd.tolist(), qdd.tolist()
-    return sample
-
-
 def streaks(err, period: float) -> int:
     longest = cur = 0
     for late in (err > period):
@@ -136,7 +118,7 @@ def main() -> int:
     duration = 3.0 if a.quick else 20.0
     base = Rig()
     rig = base.model_copy(update={"sim": base.sim.model_copy(update={"paced": True})})
-    sample = slow_sampler(rig.arm.home_q_rad)
+    sample = C.slow_sampler(rig.arm.home_q_rad)
     period = rig.arm.period_s
 
     with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
@@ -172,7 +154,7 @@ def main() -> int:
         recording_on=on, recording_off=off, platform_sleep_only=base_line,
         gil_switch_interval_s=sys.getswitchinterval(),
         target_p99_ms=TARGET_P99_MS, meets_target=e["p99"] <= TARGET_P99_MS and not on["session_would_stop"],
-        trajectory=f"each joint {AMPLITUDE_RAD} rad out and back from home, 1-cos, {CYCLE_S} s period"))
+        trajectory=f"each joint {C.AMPLITUDE_RAD} rad out and back from home, 1-cos, {C.CYCLE_S} s period"))
     return 0
 
 

@@ -57,7 +57,6 @@ Targets: rtde p99 ≤ 0.5 ms and missed share ≤ 0.1 %.
 from __future__ import annotations
 
 import gc
-import math
 import os
 import signal
 import sys
@@ -74,24 +73,10 @@ import numpy as np  # noqa: E402
 
 TARGET_P99_MS = 0.5
 TARGET_MISSED_SHARE = 0.001
-AMPLITUDE_RAD = 0.1
-CYCLE_S = 4.0
 EMULATOR_VERSION = "5.15"
 REANCHOR_S = 0.025      # a lasting step of the wall grid larger than this is a re-anchored robot clock
 MIN_STRETCH = 100       # ... if at least this many cycles follow it
 _TICK = os.sysconf("SC_CLK_TCK")
-
-
-def sine_sampler(home):
-    """Each joint home ± AMPLITUDE_RAD·sin(ωt), alternating signs: (q, qd, qdd) at trajectory time t."""
-    home = np.asarray(home, float)
-    w = 2 * math.pi / CYCLE_S
-    amp = AMPLITUDE_RAD * np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
-
-    def sample(t: float):
-        s, c = math.sin(w * t), math.cos(w * t)
-        return (home + amp * s).tolist(), (amp * w * c).tolist(), (-amp * w * w * s).tolist()
-    return sample
 
 
 def proc_cpu_s(pid: int) -> float | None:
@@ -243,12 +228,8 @@ def close_recorder(recorder) -> dict:
 
 
 def rtde_rig(host: str):
-    from throwctl.rig import load_rig, parse_rig
-    rig = load_rig().model_dump()
-    rig["arm"] |= {"type": "ur5e.rtde", "host": host}
-    rig["gripper"]["type"] = "gripper.ur_io"
-    rig["camera"] = {"type": "none"}
-    return parse_rig(rig, "bench")
+    from throwctl.rig import load_rig
+    return load_rig().with_backend("rtde", host)
 
 
 def run_rtde(tmp: str, duration: float) -> dict:
@@ -270,7 +251,7 @@ def run_rtde(tmp: str, duration: float) -> dict:
                 meter = CpuMeter({"emulator": emu.proc.pid, "client": os.getpid(),
                                   "writer": recorder._proc.pid})
                 C.log(f"rtde_loop: rtde, {duration} s at {1 / rig.arm.period_s:.0f} Hz, recording on")
-                out = timed_run(dev, recorder, sine_sampler(home), duration, rig.arm.missed_deadline_streak,
+                out = timed_run(dev, recorder, C.slow_sampler(home), duration, rig.arm.missed_deadline_streak,
                                 meter)
             finally:
                 rec = close_recorder(recorder)
@@ -295,7 +276,7 @@ def run_sim(tmp: str, duration: float) -> dict:
         try:
             meter = CpuMeter({"client": os.getpid(), "writer": recorder._proc.pid})
             C.log(f"rtde_loop: sim (paced), {duration} s, recording on")
-            out = timed_run(dev, recorder, sine_sampler(rig.arm.home_q_rad), duration,
+            out = timed_run(dev, recorder, C.slow_sampler(rig.arm.home_q_rad), duration,
                             rig.arm.missed_deadline_streak, meter)
         finally:
             rec = close_recorder(recorder)
@@ -347,7 +328,7 @@ def main() -> int:
         rtde=rtde, sim_paced=sim,
         ur_rtde=_ur_rtde_version(), gil_switch_interval_s=sys.getswitchinterval(),
         target_p99_ms=TARGET_P99_MS, target_missed_share=TARGET_MISSED_SHARE, meets_target=meets,
-        trajectory=f"each joint ±{AMPLITUDE_RAD} rad sine about home (alternating signs), {CYCLE_S} s period")
+        trajectory=f"each joint {C.AMPLITUDE_RAD} rad out and back from home, 1-cos, {C.CYCLE_S} s period")
     other = out["machine"].get("other_processes")
     if other:                   # the emulator and the writers are our children, not "other processes"
         t1 = os.times()

@@ -16,7 +16,7 @@ from drivers.base import ConnectionLost, DeviceError
 from throwctl.control.loop import DeadlineMissed
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.writer import RecordingError
-from throwctl.rig import RigError, load_rig, parse_rig
+from throwctl.rig import RigError, load_rig
 from throwctl.session import Planner, Session, target_from
 
 err = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 120)
@@ -147,22 +147,6 @@ def cmd_demo(a) -> int:
     return 0
 
 
-def _with_backend(rig, backend: str | None, host: str | None):
-    """The rig with the arm and gripper the command line asks for."""
-    if backend == "sim":
-        arm, gripper = "ur5e.sim", "gripper.sim"
-    elif backend == "rtde" or host:
-        arm, gripper = "ur5e.rtde", "gripper.ur_io"
-    else:
-        return rig
-    update = {"type": arm} | ({"host": host} if host else {})
-    camera = rig.camera.model_dump()
-    if arm != "ur5e.sim" and camera["type"] == "kinect.sim":
-        camera["type"] = "none"          # the simulated camera lives in this process's MuJoCo, not the robot's
-    return parse_rig(rig.model_dump() | {"arm": rig.arm.model_dump() | update, "camera": camera,
-                                         "gripper": rig.gripper.model_dump() | {"type": gripper}}, "command line")
-
-
 def _confirm_motion(rig, yes: bool, what: str) -> None:
     """Real hardware moves only when the operator said so: --yes, or 'y' at a terminal."""
     if rig.simulated or yes:
@@ -175,7 +159,7 @@ def _confirm_motion(rig, yes: bool, what: str) -> None:
 
 
 def cmd_throw(a) -> int:
-    rig = _with_backend(load_rig(a.rig), a.backend, a.host)
+    rig = load_rig(a.rig).with_backend(a.backend, a.host)
     target = target_from(rig, a.target, a.normal)
     if not rig.simulated:
         Planner(rig).plan(target, rig.arm.home_q_rad)  # refuse an impossible target before asking anyone

@@ -189,6 +189,25 @@ class Rig(_Section):
     def simulated(self) -> bool:
         return self.arm.type.endswith(".sim")
 
+    def with_backend(self, backend: str | None, host: str | None = None) -> "Rig":
+        """This rig driving the arm through `backend` ("sim" in-process, "rtde" a UR controller at `host`).
+
+        On a UR the simulated camera goes: it would render this process's MuJoCo, not the robot's cell."""
+        if backend == "sim":
+            arm, gripper = "ur5e.sim", "gripper.sim"
+        elif backend == "rtde" or host:
+            arm, gripper = "ur5e.rtde", "gripper.ur_io"
+        else:
+            return self
+        camera = self.camera.model_dump()
+        if arm != "ur5e.sim" and camera["type"] == "kinect.sim":
+            camera["type"] = "none"
+        data = self.model_dump()
+        data["arm"] |= {"type": arm} | ({"host": host} if host else {})
+        data["gripper"]["type"] = gripper
+        data["camera"] = camera
+        return parse_rig(data, "command line")
+
     def to_toml(self) -> str:
         """The rig as TOML, each key preceded by what it means (where the schema says)."""
         lines = [f"name = {_toml_value(self.name)}"]

@@ -17,7 +17,7 @@ from drivers.base import SetpointRejected
 from drivers.registry import open_devices
 from emulators import emulator  # tests/integration/emulators.py
 from throwctl.record.reader import SessionLogError, open_session
-from throwctl.rig import load_rig, parse_rig
+from throwctl.rig import load_rig
 from throwctl.session import Session, target_from
 
 EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executable, "-m", "throwctl"]
@@ -26,11 +26,7 @@ TARGETS = [((1.3, -0.4, 0.0), (0, 0, 1)), ((1.7, 0.0, 0.0), (0, 0, 1)), ((2.0, 0
 
 
 def rtde_rig(host: str):
-    rig = load_rig().model_dump()
-    rig["arm"] |= {"type": "ur5e.rtde", "host": host}
-    rig["gripper"]["type"] = "gripper.ur_io"
-    rig["camera"] = {"type": "none"}
-    return parse_rig(rig, "test")
+    return load_rig().with_backend("rtde", host)
 
 
 def throw_cli(host: str, out, *extra):

@@ -49,3 +49,10 @@ def test_mismatched_devices_and_outputs_are_named():
         parse_rig({"arm": {"type": "ur5e.rtde", "host": "10.0.0.5"}})
     with pytest.raises(RigError, match=r"gripper.output: must be one of tool:0, tool:1, standard:0"):
         parse_rig({"gripper": {"output": "tool:5"}})
+
+
+def test_with_backend_switches_arm_gripper_and_drops_the_sim_camera():
+    rig = Rig().with_backend("rtde", "10.0.0.7")
+    assert (rig.arm.type, rig.arm.host, rig.gripper.type, rig.camera.type) == \
+        ("ur5e.rtde", "10.0.0.7", "gripper.ur_io", "none")
+    assert rig.with_backend("sim").arm.type == "ur5e.sim" and Rig().with_backend(None) == Rig()
