@@ -160,6 +160,10 @@ class GroundTruth(Protocol):
     def set_target(self, position, normal, radius: float, sticky: bool) -> None:
         """Place the target (bin or board) where the next throw goes."""
 
+    def begin_throw(self, index: int) -> None:
+        """The next release is throw ``index`` of the session: a simulation draws that throw's randomness
+        (release jitter) from (seed, index), so replaying throw N reproduces it."""
+
     def projectile_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Position and orientation (w, x, y, z) of the object."""
 

@@ -200,6 +200,7 @@ class Session:
         rec.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": plan.to_dict()})
         if truth is not None:                          # a simulated cell: place the board or bin
             truth.set_target(target.position, target.normal, target.radius, self.rig.target.sticky)
+            truth.begin_throw(index)
         if not dev.gripper.state().holding:
             t_close = dev.gripper.close()
             rec.write("/gripper/command", t_close, {"t": t_close, "throw": index, "command": "close"})

@@ -41,7 +41,7 @@ class SimWorld:
         self.truth = truth
         self.model = mujoco.MjModel.from_xml_string(cell_xml(geometry))
         self.data = mujoco.MjData(self.model)
-        self.rng = np.random.default_rng(truth.seed)
+        self._throw_index = 0
         m = self.model
         self._dt = m.opt.timestep
         self._ball_body = m.body("projectile").id
@@ -150,9 +150,15 @@ class SimWorld:
         self._ref.clear()
         self._hold = np.asarray(q, float)
 
+    def begin_throw(self, index: int) -> None:
+        """The next release belongs to throw ``index`` of the session."""
+        self._throw_index = int(index)
+
     def schedule_release(self, t_command: float) -> float:
         """The gripper was told to open at t_command; the object is free after the true delay plus jitter."""
-        jitter = self.rng.normal(0.0, self.truth.release_jitter_s) if self.truth.release_jitter_s > 0 else 0.0
+        # Each throw's draw comes from (seed, throw index), so a replay of throw N sees the same release.
+        rng = np.random.default_rng((self.truth.seed, self._throw_index))
+        jitter = rng.normal(0.0, self.truth.release_jitter_s) if self.truth.release_jitter_s > 0 else 0.0
         self.release_at = t_command + max(0.0, self.truth.release_delay_s + jitter)
         return self.release_at
 

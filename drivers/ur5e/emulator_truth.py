@@ -77,6 +77,11 @@ class EmulatorTruth:
             raise DashboardError(f"the emulator did not place the target: {reply}")
         self.refresh()
 
+    def begin_throw(self, index: int) -> None:
+        reply = self._ask(f"throwctl throw {int(index)}")
+        if not reply.startswith("Throw"):
+            raise DashboardError(f"the emulator did not take the throw index: {reply}")
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(1.0)

@@ -70,12 +70,13 @@ def test_weld_releases_exactly_one_true_delay_after_open(make_cell, delay):
     assert np.linalg.norm(world.projectile_pose()[0] - world.tcp_position()) > 0.2, "released ball did not fall"
 
 
-def release_errors(world, n=200, delay=0.03):
-    out = []
-    for i in range(n):
+def release_errors(world, n=200, delay=0.03, order=None):
+    out = {}
+    for i in (range(n) if order is None else order):
         t_command = 0.05 + 0.0137 * i
-        out.append(world.schedule_release(t_command) - t_command - delay)
-    return np.array(out)
+        world.begin_throw(i)
+        out[i] = world.schedule_release(t_command) - t_command - delay
+    return np.array([out[i] for i in sorted(out)])
 
 
 def test_release_jitter_has_the_true_spread_and_repeats_per_seed(make_cell):
@@ -87,6 +88,13 @@ def test_release_jitter_has_the_true_spread_and_repeats_per_seed(make_cell):
     other = release_errors(make_cell(seed=8, release_jitter_s=sigma).truth)
     assert not np.allclose(other, errors)
     assert abs(np.std(other, ddof=1) - sigma) <= 0.2 * sigma
+
+
+def test_a_throws_release_draw_depends_on_seed_and_throw_index_only(make_cell):
+    # Replaying throw N of a session in a fresh cell must see the release that throw saw.
+    forward = release_errors(make_cell(seed=3).truth, n=10)
+    backward = release_errors(make_cell(seed=3).truth, n=10, order=range(9, -1, -1))
+    np.testing.assert_array_equal(forward, backward)
 
 
 def test_zero_jitter_releases_at_the_delay_every_time(make_cell):

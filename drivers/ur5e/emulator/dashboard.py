@@ -9,7 +9,8 @@ real client:
   watchdog, digital outputs, TCP offset;
 * `throwctl protective-stop` → raise a protective stop now;
 * `throwctl target {"position": [x, y, z], "normal": [nx, ny, nz], "radius": r, "sticky": bool}` → move the
-  target (`Target set`, or `Target refused: <why>`).
+  target (`Target set`, or `Target refused: <why>`);
+* `throwctl throw N` → the next release is throw N (the simulation draws its jitter from (seed, N)).
 
 Every command that changes the controller is applied by the control cycle before its reply is sent.
 """
@@ -89,4 +90,10 @@ def answer(cmd: str, snapshot, version: tuple[int, int, int, int]):
         except (ValueError, KeyError, TypeError) as e:
             return f"Target refused: {e}", None
         return "Target set", lambda c, t: c.world.set_target(position, normal, radius, sticky)
+    if cmd.startswith("throwctl throw "):
+        try:
+            index = int(cmd[len("throwctl throw "):])
+        except ValueError:
+            return "Throw refused: the throw index must be an integer", None
+        return f"Throw {index}", lambda c, t: c.world.begin_throw(index)
     return f"could not understand: '{cmd}'", None
