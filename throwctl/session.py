@@ -177,7 +177,9 @@ class Session:
             "backends": dict(self.devices.backends),
             "calibration": {k: repr(v) for k, v in rig.calibration.model_dump().items()},
         }
-        self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()})
+        self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()},
+                                 arm={"base_position": list(rig.arm.base_position_m),
+                                      "tool_length": rig.arm.tool_length_m})
         self.loop = Loop(self.devices.arm, self.devices.gripper, self.devices.clock,
                          record=self.recorder.write, max_missed_streak=rig.arm.missed_deadline_streak)
         self.profile = profile

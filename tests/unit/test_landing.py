@@ -278,8 +278,7 @@ def test_image_messages_round_trip_as_foxglove_compressed_images(cal):
     from throwctl.perception import messages as M
     frame = Frame(t=12.345678, color=scene(objects=[ball(0.0, 0.0)]), index=7)
     msg = M.image_message(frame, throw=3, role="after")
-    json.dumps(msg)
-    assert msg["format"] == "jpeg" and msg["timestamp"] == {"sec": 12, "nsec": 345678000}
+    assert msg["format"] == "jpeg" and msg["data"][:2] == b"\xff\xd8"      # a JPEG stream
     assert msg["t"] == frame.t and msg["throw"] == 3 and msg["index"] == 7
     img = M.decode_image(msg)
     assert img.shape == frame.color.shape and np.abs(img.astype(int) - frame.color).mean() < 3

@@ -81,12 +81,16 @@ def session(tmp_path):
 # ---------------------------------------------------------------- catalogue
 
 
+FOXGLOVE = {"/log": "foxglove.Log", "/camera/landing/image": "foxglove.CompressedImage",
+            "/tf": "foxglove.FrameTransforms"}
+
+
 def test_catalogue_is_namespaced_json_schema():
-    assert len(TOPICS) == 12
+    assert len(TOPICS) == 14
     for topic, (name, schema) in TOPICS.items():
         assert topic.startswith("/")
-        # our own schemas are namespaced; camera frames use Foxglove's well-known name so Foxglove shows them
-        assert name.startswith("throwctl.") or (topic, name) == ("/camera/landing/image", "foxglove.CompressedImage")
+        # our own schemas are namespaced; standard data uses Foxglove's well-known names so Foxglove shows it
+        assert name.startswith("throwctl.") or FOXGLOVE[topic] == name
         assert schema["type"] == "object" and "t" in schema["required"]
         assert "$ref" not in json.dumps(schema)
     assert lookup("/loop/stats")[1]["additionalProperties"] is True
@@ -119,9 +123,12 @@ def test_counts_summary_and_schemas_with_mcap_reader(session):
         last_time = -1
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             counts[channel.topic] += 1
+            assert schema.name == TOPICS[channel.topic][0]
+            if channel.topic in FOXGLOVE:
+                assert (channel.message_encoding, schema.encoding) == ("protobuf", "protobuf")
+                continue
             assert channel.message_encoding == "json"
             assert schema.encoding == "jsonschema"
-            assert schema.name == TOPICS[channel.topic][0]
             assert json.loads(schema.data) == TOPICS[channel.topic][1]
             body = json.loads(message.data)
             assert message.log_time == message.publish_time == round(body["t"] * 1e9)
@@ -131,9 +138,9 @@ def test_counts_summary_and_schemas_with_mcap_reader(session):
 
         assert {m.name: m.metadata for m in reader.iter_metadata()} == {
             "throwctl.recording": {
-                "format_version": "1",
+                "format_version": "2",
                 "time_base": "device clock; log_time = publish_time = round(t * 1e9) ns",
-                "message_encoding": "json",
+                "message_encoding": "json; protobuf (foxglove.*) for /log, /tf and camera images",
             },
             **METADATA,
         }
@@ -401,3 +408,53 @@ def test_session_survives_the_recording_process_being_killed(tmp_path):
         except SessionLogError:
             time.sleep(0.1)
     assert log.summary == {"/arm/joint_state/measured": 1000}
+
+
+# ---------------------------------------------------------------- Foxglove protobuf channels
+
+
+def test_standard_data_is_foxglove_protobuf_and_reads_back_as_written(tmp_path):
+    """/log, camera frames and the derived /tf are Foxglove's protobuf messages (what Foxglove and Rerun decode
+    natively); the reader gives back the dicts that were written, frames joined with their throwctl fields."""
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.Log_pb2 import Log
+
+    from throwctl.plan.kinematics import SerialArm
+    path = tmp_path / "fox.mcap"
+    base, tool = [0.1, -0.2, 0.5], 0.15
+    jpeg = b"\xff\xd8 jpeg bytes \xff\xd9"
+    with Recorder(path, METADATA, arm={"base_position": base, "tool_length": tool}) as rec:
+        rec.write("/log", 0.25, {"level": "warning", "text": "no release-delay record"})
+        for i in range(500):                       # 1 s at 500 Hz → /tf at 50 Hz
+            rec.write("/arm/joint_state/measured", i * PERIOD, joint(i))
+        rec.write("/camera/landing/image", 0.5, {"frame_id": "landing_cam", "data": jpeg, "format": "jpeg",
+                                                 "throw": 2, "role": "after", "index": 41})
+    log = open_session(path)
+    assert log.messages("/log") == [{"t": 0.25, "level": "warning", "text": "no release-delay record"}]
+    (image,) = log.messages("/camera/landing/image")
+    assert image == {"t": 0.5, "frame_id": "landing_cam", "data": jpeg, "format": "jpeg", "throw": 2,
+                     "role": "after", "index": 41}
+    tf = log.messages("/tf")
+    assert len(tf) == 50 and tf[1]["t"] == pytest.approx(0.02)
+    # chaining the relative transforms gives the arm's forward kinematics at that sample
+    arm = SerialArm.ur5e(base_position=base, tool_length=tool)
+    q = joint(10)["q"]
+    pose = np.eye(4)
+    for f in tf[1]["transforms"]:
+        x, y, z, w = f["rotation_xyzw"]
+        r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        step = np.eye(4)
+        step[:3, :3], step[:3, 3] = r, f["translation"]
+        pose = pose @ step
+    assert [f["child"] for f in tf[1]["transforms"]][-1] == "tcp"
+    np.testing.assert_allclose(pose, arm.fk(q), atol=1e-9)
+    # and the bytes are the real Foxglove messages
+    with open(path, "rb") as f:
+        decoded = {c.topic: (s.name, m.data) for s, c, m in make_reader(f).iter_messages()
+                   if c.topic in ("/log", "/camera/landing/image", "/tf")}
+    assert Log.FromString(decoded["/log"][1]).level == Log.Level.WARNING
+    assert CompressedImage.FromString(decoded["/camera/landing/image"][1]).data == jpeg
+    assert len(FrameTransforms.FromString(decoded["/tf"][1]).transforms) == 8

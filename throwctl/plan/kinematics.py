@@ -290,6 +290,17 @@ class SerialArm:
         t = self._fk12(_floats(q))
         return np.array(t + (0.0, 0.0, 0.0, 1.0)).reshape(4, 4)
 
+    def poses(self, q) -> np.ndarray:
+        """(8, 4, 4): world <- DH frames 0..6 and world <- TCP (the links as a viewer draws them)."""
+        frame = self._base12
+        out = [frame]
+        for qi, joint in zip(_floats(q), self._joints):
+            frame = _dh_step(frame, qi, joint)
+            out.append(frame)
+        out.append(_mul12(frame, self._tool12))
+        bottom = np.tile([0.0, 0.0, 0.0, 1.0], (len(out), 1, 1))
+        return np.concatenate([np.array(out).reshape(-1, 3, 4), bottom], axis=1)
+
     def frames(self, q) -> np.ndarray:
         """(8, 3): origins of DH frames 0..6 and the TCP, in world."""
         _, ps, tcp = self._chain(_floats(q))

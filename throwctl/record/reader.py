@@ -6,7 +6,6 @@ is a separate step.
 """
 from __future__ import annotations
 
-import json
 import os
 import struct
 from dataclasses import dataclass, field
@@ -17,7 +16,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import MAGIC_SIZE
 
-from .topics import TOPICS
+from . import codecs
+from .topics import IMAGE_META_TOPIC, IMAGE_TOPIC, TOPICS
 
 _MAGIC = b"\x89MCAP0\r\n"
 
@@ -54,13 +54,21 @@ class SessionLog:
         return list(cached)
 
     def _read(self, topic: str) -> list[dict[str, Any]]:
+        out = self._decoded(topic)
+        if topic == IMAGE_TOPIC and IMAGE_META_TOPIC in self.schema_names:
+            meta = {round(m["t"] * 1e9): m for m in self._decoded(IMAGE_META_TOPIC)}  # its frame's log time
+            out = [{**meta.get(round(m["t"] * 1e9), {}), **m} for m in out]
+        return out
+
+    def _decoded(self, topic: str) -> list[dict[str, Any]]:
         out: list[dict[str, Any]] = []
         try:
             with open(self.path, "rb") as stream:
-                for _schema, _channel, message in make_reader(stream).iter_messages(
+                for schema, channel, message in make_reader(stream).iter_messages(
                     topics=[topic], log_time_order=True
                 ):
-                    out.append(json.loads(message.data))
+                    out.append(codecs.decode(schema.name if schema else "", channel.message_encoding,
+                                             message.data, message.log_time / 1e9))
         except (OSError, McapError, ValueError, struct.error) as error:
             raise SessionLogError(f"{self.path}: cannot read {topic}: {error}") from error
         return out

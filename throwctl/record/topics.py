@@ -1,8 +1,10 @@
-"""The catalogue of recorded channels: topic → (schema name, JSON Schema).
+"""The catalogue of recorded channels: topic → (schema name, JSON Schema of the dict ``write()`` takes).
 
-Every message is JSON (MCAP message encoding ``"json"``), described by a JSON Schema (schema encoding
-``"jsonschema"``) whose name is namespaced ``throwctl.<Name>``. Every message carries ``t``: seconds on the
-*device clock* (float); the MCAP log/publish times are the same instant in integer nanoseconds.
+throwctl's own channels are stored as JSON (MCAP message encoding ``"json"``) under these JSON Schemas (schema
+encoding ``"jsonschema"``), named ``throwctl.<Name>``. `/log`, the camera frames and `/tf` are stored in
+Foxglove's protobuf schemas instead (throwctl.record.codecs); their entries here describe the dict callers
+write and the reader returns. Every message carries ``t``: seconds on the *device clock* (float); the MCAP
+log/publish times are the same instant in integer nanoseconds.
 
 This module is data only: ``TOPICS`` and ``lookup()``. The schemas are plain dicts with no ``$ref`` (Foxglove
 does not resolve references). Nothing validates messages against them at write time; they document the
@@ -12,7 +14,6 @@ from __future__ import annotations
 
 from typing import Any
 
-MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
 
 _T = {"type": "number", "description": "device clock, seconds"}
@@ -104,9 +105,9 @@ TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
             "max_late_s": {"type": "number"},
         }, extra=True),
     ),
-    "/log": (
-        "throwctl.Log",
-        _object("throwctl.Log", {
+    "/log": (                      # stored as protobuf foxglove.Log
+        "foxglove.Log",
+        _object("foxglove.Log", {
             "t": _T,
             "level": {"type": "string", "description": "debug, info, warning, error, ..."},
             "text": {"type": "string"},
@@ -115,8 +116,9 @@ TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-# The landing camera: frames as Foxglove CompressedImage (JSON, base64), the calibration and the detection.
+# The landing camera: frames (Foxglove CompressedImage), their throwctl fields, the calibration, the detection.
 IMAGE_TOPIC = "/camera/landing/image"
+IMAGE_META_TOPIC = "/camera/landing/image_meta"
 CALIBRATION_TOPIC = "/camera/landing/calibration"
 DETECTION_TOPIC = "/camera/landing/detection"
 
@@ -124,17 +126,23 @@ DETECTION_TOPIC = "/camera/landing/detection"
 _CAMERA_TOPICS = {
     IMAGE_TOPIC: ("foxglove.CompressedImage", {
         "title": "foxglove.CompressedImage", "type": "object",
+        "description": "stored as protobuf foxglove.CompressedImage; throw, role and index go to image_meta",
         "properties": {
-            "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
             "frame_id": {"type": "string"},
-            "data": {"type": "string", "contentEncoding": "base64"},
+            "data": {"description": "the encoded image (bytes)"},
             "format": {"type": "string", "description": "jpeg"},
             "t": _T, "throw": _THROW,
             "role": {"type": "string", "enum": ["reference", "after", "calibration"]},
             "index": {"type": "integer", "description": "the camera's capture counter"},
         },
-        "required": ["timestamp", "frame_id", "data", "format", "t", "throw", "role"],
+        "required": ["frame_id", "data", "format", "t", "throw", "role"],
     }),
+    IMAGE_META_TOPIC: ("throwctl.ImageMeta", _object("throwctl.ImageMeta", {
+        "t": {**_T, "description": "the frame's capture time (= its image's log time)"},
+        "throw": _THROW,
+        "role": {"type": "string", "enum": ["reference", "after", "calibration"]},
+        "index": {"type": "integer", "description": "the camera's capture counter"},
+    })),
     CALIBRATION_TOPIC: ("throwctl.CameraCalibration", {
         "title": "throwctl.CameraCalibration", "type": "object",
         "properties": {"t": _T, "throw": _THROW, "calibration": {"type": "object"}},
@@ -150,6 +158,17 @@ _CAMERA_TOPICS = {
     }),
 }
 TOPICS.update(_CAMERA_TOPICS)
+
+# The robot's links, derived by the writer from the measured joint state (stored as foxglove.FrameTransforms).
+TF_TOPIC = "/tf"
+TOPICS[TF_TOPIC] = ("foxglove.FrameTransforms", _object("foxglove.FrameTransforms", {
+    "t": _T,
+    "transforms": {"type": "array", "items": _object("throwctl.FrameTransform", {
+        "parent": {"type": "string"}, "child": {"type": "string"},
+        "translation": _vector(3, "child origin in the parent frame, m"),
+        "rotation_xyzw": _vector(4, "parent ← child rotation, unit quaternion x, y, z, w"),
+    })},
+}))
 
 
 def lookup(topic: str) -> tuple[str, dict[str, Any]]:

@@ -34,11 +34,11 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from throwctl.record import frames
-from throwctl.record.topics import MESSAGE_ENCODING, TOPICS, lookup
+from throwctl.record.topics import TOPICS, lookup
 
 log = logging.getLogger(__name__)
 
-FORMAT_VERSION = "1"
+FORMAT_VERSION = "2"   # 2: /log, images and /tf in Foxglove protobuf
 _MAX_T_S = 18_446_744_073.0       # largest t whose nanoseconds fit MCAP's uint64 times
 BATCH_INTERVAL_S = 0.01
 
@@ -86,18 +86,21 @@ class Recorder:
     :param queue_size: messages waiting in this process before write() starts dropping.
     :param flush_interval_s: the writer ends the open chunk at least this often while data comes in.
     :param overwrite: an existing file is an error unless this is set.
+    :param arm: ``{"base_position": [x, y, z], "tool_length": m}`` of the UR5e: the writer then derives `/tf`
+        (the links) from the measured joint state.
     :param _faults: test hooks for the writer process (``stall_at``/``stall_s``, ``fail_at``), named as such.
     """
 
     def __init__(self, path: str | os.PathLike[str], metadata: Mapping[str, Mapping[str, str]],
                  attachments: Mapping[str, bytes] = {}, queue_size: int = 100_000, flush_interval_s: float = 0.5,
                  *, chunk_size: int = 1024 * 1024, close_timeout_s: float = 10.0, overwrite: bool = False,
-                 _faults: Mapping[str, Any] | None = None) -> None:
+                 arm: Mapping[str, Any] | None = None, _faults: Mapping[str, Any] | None = None) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be ≥ 1, got {queue_size}")
         if not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
-        meta = {"throwctl.recording": {"format_version": FORMAT_VERSION, "message_encoding": MESSAGE_ENCODING,
+        meta = {"throwctl.recording": {"format_version": FORMAT_VERSION, "message_encoding": "json; protobuf "
+                                       "(foxglove.*) for /log, /tf and camera images",
                                        "time_base": "device clock; log_time = publish_time = round(t * 1e9) ns"},
                 **_check_metadata(metadata)}
         atts = _check_attachments(attachments)
@@ -121,7 +124,7 @@ class Recorder:
         self._out = self._proc.stdin.fileno()
         self._replies = frames.FrameReader(self._proc.stdout.fileno())
         frames.send(self._out, ("open", str(self.path), meta, atts, chunk_size, float(flush_interval_s),
-                                dict(_faults or {})))
+                                dict(_faults or {}), None if arm is None else dict(arm)))
         self._thread = threading.Thread(target=self._feed, name="throwctl-recorder", daemon=True)
         self._thread.start()
         atexit.register(self._close_at_exit)   # a forgotten close() still writes the summary

@@ -1,14 +1,16 @@
-"""The recorder's writer process: JSON encoding and MCAP writing, away from the control process's GIL.
+"""The recorder's writer process: encoding and MCAP writing, away from the control process's GIL.
 
 Started by `Recorder` as `python -m throwctl.record.writer_process` in its own session (so a terminal Ctrl-C
 reaches only the controller). It reads frames from stdin — `("open", …)` first, then `("batch", [...])`,
 `("flush", id)`, `("close",)` — and answers on stdout with `("flushed", id)` and finally `("stats", …)`.
 If stdin ends without a close (the controller was killed), it still writes the summary and footer, so a session
 survives the death of the process that recorded it.
+
+Given the arm's model at open, it also derives `/tf` (the links, foxglove.FrameTransforms) from the measured
+joint state at 50 Hz: the forward kinematics costs the control process nothing here.
 """
 from __future__ import annotations
 
-import json
 import os
 import signal
 import sys
@@ -18,24 +20,14 @@ from typing import Any
 
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from throwctl.record import frames
-from throwctl.record.topics import MESSAGE_ENCODING, SCHEMA_ENCODING, lookup
+from throwctl.record import codecs, frames
+from throwctl.record.topics import TF_TOPIC
+
+MEASURED_TOPIC = "/arm/joint_state/measured"
 
 _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json", ".yaml": "application/yaml",
                 ".txt": "text/plain", ".csv": "text/csv", ".xml": "application/xml", ".png": "image/png",
                 ".jpg": "image/jpeg"}
-
-
-def _json_default(obj: Any) -> Any:
-    # numpy arrays and scalars have tolist(); without this a stray numpy value would be rejected
-    tolist = getattr(obj, "tolist", None)
-    if callable(tolist):
-        return tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
-
-
-def encode(payload: dict[str, Any]) -> bytes:
-    return json.dumps(payload, separators=(",", ":"), default=_json_default).encode()
 
 
 def library() -> str:
@@ -53,7 +45,8 @@ def media_type(name: str) -> str:
 class SessionFile:
     """One MCAP file: channels registered on first use, zstd chunks ended on flush()."""
 
-    def __init__(self, path: str, metadata: dict, attachments: dict, chunk_size: int, faults: dict):
+    def __init__(self, path: str, metadata: dict, attachments: dict, chunk_size: int, faults: dict,
+                 arm: dict | None = None):
         self.file = open(path, "wb")
         self.mcap = Writer(self.file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.mcap.start(profile="", library=library())
@@ -70,18 +63,32 @@ class SessionFile:
         self.rejected: dict[str, int] = {}
         self.faults = faults
         self.count = 0
+        self.arm = None
+        if arm:
+            from throwctl.plan.kinematics import SerialArm
+            self.arm = SerialArm.ur5e(base_position=arm["base_position"], tool_length=arm["tool_length"])
+        self.tf_sequence = 0
+        self.next_tf_t = -1.0
 
     def add(self, topic: str, t: float, message: dict, seq: int) -> None:
         self._fault()
+        for part, body in codecs.split(topic, message):
+            self._add(part, t, body, seq)
+        if topic == MEASURED_TOPIC and self.arm is not None and t >= self.next_tf_t:
+            self.next_tf_t = t + codecs.TF_PERIOD_S
+            self._add(TF_TOPIC, t, codecs.tf_message(self.arm.poses(message["q"])), self.tf_sequence)
+            self.tf_sequence += 1
+
+    def _add(self, topic: str, t: float, message: dict, seq: int) -> None:
         channel = self.channels.get(topic)
         if channel is None:
             channel = self._register(topic)
         try:
-            data = encode({**message, "t": t})
-        except (TypeError, ValueError, OverflowError, RecursionError) as error:
+            data = codecs.encode(topic, t, message)
+        except (TypeError, ValueError, KeyError, OverflowError, RecursionError) as error:
             self.rejected[topic] = self.rejected.get(topic, 0) + 1
             if self.rejected[topic] == 1:
-                print(f"recorder: {topic} message not written (not encodable as JSON): {error}", file=sys.stderr)
+                print(f"recorder: {topic} message not written (cannot be encoded): {error!r}", file=sys.stderr)
             return
         ns = round(t * 1e9)
         self.mcap.add_message(channel, log_time=ns, data=data, publish_time=ns, sequence=seq & 0xFFFFFFFF)
@@ -97,11 +104,11 @@ class SessionFile:
         self.count += 1
 
     def _register(self, topic: str) -> int:
-        schema_name, schema = lookup(topic)
+        schema_name, encoding, data = codecs.schema(topic)
         if schema_name not in self.schemas:
-            self.schemas[schema_name] = self.mcap.register_schema(
-                name=schema_name, encoding=SCHEMA_ENCODING, data=json.dumps(schema).encode())
-        self.channels[topic] = self.mcap.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING,
+            self.schemas[schema_name] = self.mcap.register_schema(name=schema_name, encoding=encoding, data=data)
+        self.channels[topic] = self.mcap.register_channel(topic=topic,
+                                                          message_encoding=codecs.message_encoding(topic),
                                                           schema_id=self.schemas[schema_name])
         return self.channels[topic]
 
@@ -119,8 +126,8 @@ def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # the controller decides when the recording ends
     reader = frames.FrameReader(sys.stdin.fileno())
     out = sys.stdout.fileno()
-    _, path, metadata, attachments, chunk_size, flush_interval, faults = reader.poll(None)
-    session = SessionFile(path, metadata, attachments, chunk_size, faults)
+    _, path, metadata, attachments, chunk_size, flush_interval, faults, arm = reader.poll(None)
+    session = SessionFile(path, metadata, attachments, chunk_size, faults, arm)
     error: str | None = None
     discarded: dict[str, int] = {}
     dirty, last_flush = False, time.monotonic()

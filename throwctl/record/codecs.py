@@ -1,0 +1,195 @@
+"""How each channel is stored, both ways: the dicts callers write ↔ the bytes in the file.
+
+Standard data uses Foxglove's well-known protobuf schemas, the only encoding both Foxglove and Rerun decode
+natively: `/log` as `foxglove.Log`, camera frames as `foxglove.CompressedImage`, the robot's links as
+`foxglove.FrameTransforms` on `/tf`. Everything else is JSON under a named `throwctl.*` JSON Schema.
+
+Callers never see protobuf: `write()` takes the same dicts for every topic and the reader gives them back.
+A camera frame dict carries throwctl's own fields too (throw, role, index); CompressedImage has no room for
+them, so they go to a JSON side channel (`IMAGE_META_TOPIC`) at the same log time and the reader joins them.
+"""
+from __future__ import annotations
+
+import json
+import math
+from typing import Any, Callable
+
+import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from google.protobuf import descriptor_pb2
+
+from throwctl.record.topics import IMAGE_META_TOPIC, IMAGE_TOPIC, SCHEMA_ENCODING, TF_TOPIC, TOPICS
+
+PROTOBUF = {"/log": Log, IMAGE_TOPIC: CompressedImage, TF_TOPIC: FrameTransforms}
+LOG_NAME = "throwctl"
+
+# The UR's link frames as /tf names them: world → base (DH frame 0) → … → wrist_3 (DH frame 6) → tcp.
+LINK_FRAMES = ("base", "shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "wrist_3", "tcp")
+TF_PERIOD_S = 0.02   # /tf is derived from the measured joint state at 50 Hz: enough to watch, cheap to store
+
+_LEVELS = {name.lower(): value for name, value in Log.Level.items()}
+_LEVEL_NAMES = {value: name.lower() for name, value in Log.Level.items()}
+
+
+# ------------------------------------------------------------------ schemas
+def message_encoding(topic: str) -> str:
+    return "protobuf" if topic in PROTOBUF else "json"
+
+
+def schema(topic: str) -> tuple[str, str, bytes]:
+    """(schema name, schema encoding, schema data) for the file's Schema record of ``topic``."""
+    proto = PROTOBUF.get(topic)
+    if proto is not None:
+        return proto.DESCRIPTOR.full_name, "protobuf", _descriptor_set(proto)
+    name, body = TOPICS[topic]
+    return name, SCHEMA_ENCODING, json.dumps(body).encode()
+
+
+def _descriptor_set(proto) -> bytes:
+    """The message's .proto file and everything it imports, dependencies first (what readers expect)."""
+    out = descriptor_pb2.FileDescriptorSet()
+    seen: set[str] = set()
+
+    def add(file) -> None:
+        if file.name in seen:
+            return
+        seen.add(file.name)
+        for dep in file.dependencies:
+            add(dep)
+        file.CopyToProto(out.file.add())
+
+    add(proto.DESCRIPTOR.file)
+    return out.SerializeToString()
+
+
+# ------------------------------------------------------------------ writing
+def split(topic: str, message: dict) -> list[tuple[str, dict]]:
+    """The records one write() becomes: a camera frame also gives its side-channel metadata."""
+    if topic != IMAGE_TOPIC:
+        return [(topic, message)]
+    meta = {k: message[k] for k in ("throw", "role", "index") if k in message}
+    return [(IMAGE_TOPIC, message), (IMAGE_META_TOPIC, meta)]
+
+
+def encode(topic: str, t: float, message: dict) -> bytes:
+    """Bytes of one message; TypeError/ValueError when the dict does not fit the topic."""
+    encoder = _ENCODERS.get(topic)
+    if encoder is not None:
+        return encoder(t, message).SerializeToString()
+    return json.dumps({**message, "t": t}, separators=(",", ":"), default=_json_default).encode()
+
+
+def _json_default(obj: Any) -> Any:
+    tolist = getattr(obj, "tolist", None)      # numpy arrays and scalars
+    if callable(tolist):
+        return tolist()
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
+def _stamp(msg, t: float) -> None:
+    sec = math.floor(t)
+    msg.timestamp.seconds = int(sec)
+    msg.timestamp.nanos = min(int(round((t - sec) * 1e9)), 999_999_999)
+
+
+def _log(t: float, m: dict) -> Log:
+    level = str(m.get("level", "info")).lower()
+    out = Log(level=_LEVELS.get(level, Log.Level.UNKNOWN), message=str(m["text"]), name=LOG_NAME)
+    _stamp(out, t)
+    return out
+
+
+def _image(t: float, m: dict) -> CompressedImage:
+    data = m["data"]
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise TypeError(f"{IMAGE_TOPIC}: data must be the encoded image bytes, got {type(data).__name__}")
+    out = CompressedImage(frame_id=str(m.get("frame_id", "")), data=bytes(data), format=str(m["format"]))
+    _stamp(out, t)
+    return out
+
+
+def _transforms(t: float, m: dict) -> FrameTransforms:
+    out = FrameTransforms()
+    for tf in m["transforms"]:
+        f = out.transforms.add(parent_frame_id=tf["parent"], child_frame_id=tf["child"])
+        _stamp(f, t)
+        x, y, z = tf["translation"]
+        f.translation.x, f.translation.y, f.translation.z = float(x), float(y), float(z)
+        qx, qy, qz, qw = tf["rotation_xyzw"]
+        f.rotation.x, f.rotation.y, f.rotation.z, f.rotation.w = float(qx), float(qy), float(qz), float(qw)
+    return out
+
+
+_ENCODERS: dict[str, Callable[[float, dict], Any]] = {"/log": _log, IMAGE_TOPIC: _image, TF_TOPIC: _transforms}
+
+
+def tf_message(poses: np.ndarray) -> dict:
+    """A /tf dict from world ← frame poses (n, 4, 4) of LINK_FRAMES: each link relative to the one before."""
+    transforms = []
+    parent_pose, parent = np.eye(4), "world"
+    for child, pose in zip(LINK_FRAMES, poses):
+        rel = np.linalg.solve(parent_pose, pose)
+        transforms.append({"parent": parent, "child": child, "translation": rel[:3, 3].tolist(),
+                           "rotation_xyzw": quaternion_xyzw(rel[:3, :3])})
+        parent_pose, parent = pose, child
+    return {"transforms": transforms}
+
+
+def quaternion_xyzw(r: np.ndarray) -> list[float]:
+    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method: stable for every rotation)."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s)
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * math.sqrt(max(1.0 + r[i, i] - r[j, j] - r[k, k], 1e-300))
+        v = [0.0, 0.0, 0.0]
+        v[i] = 0.25 * s
+        v[j] = (r[j, i] + r[i, j]) / s
+        v[k] = (r[k, i] + r[i, k]) / s
+        q = (*v, (r[k, j] - r[j, k]) / s)
+    n = math.sqrt(sum(c * c for c in q))
+    return [c / n for c in q]
+
+
+# ------------------------------------------------------------------ reading
+def decode(schema_name: str, encoding: str, data: bytes, t: float) -> dict:
+    """The dict a caller wrote (``t`` from the log time); ValueError for bytes that do not decode."""
+    if encoding == "json":
+        return json.loads(data)
+    if encoding != "protobuf":
+        raise ValueError(f"unsupported message encoding {encoding!r}")
+    decoder = _DECODERS.get(schema_name)
+    if decoder is None:
+        raise ValueError(f"no decoder for protobuf schema {schema_name!r}")
+    proto_type, to_dict = decoder
+    msg = proto_type()
+    try:
+        msg.ParseFromString(data)
+    except Exception as error:                      # protobuf's DecodeError has no stable import path
+        raise ValueError(f"{schema_name}: {error}") from error
+    return {"t": t, **to_dict(msg)}
+
+
+def _log_dict(m: Log) -> dict:
+    return {"level": _LEVEL_NAMES.get(m.level, "unknown"), "text": m.message}
+
+
+def _image_dict(m: CompressedImage) -> dict:
+    return {"frame_id": m.frame_id, "format": m.format, "data": m.data}
+
+
+def _transforms_dict(m: FrameTransforms) -> dict:
+    return {"transforms": [{"parent": f.parent_frame_id, "child": f.child_frame_id,
+                            "translation": [f.translation.x, f.translation.y, f.translation.z],
+                            "rotation_xyzw": [f.rotation.x, f.rotation.y, f.rotation.z, f.rotation.w]}
+                           for f in m.transforms]}
+
+
+_DECODERS = {Log.DESCRIPTOR.full_name: (Log, _log_dict),
+             CompressedImage.DESCRIPTOR.full_name: (CompressedImage, _image_dict),
+             FrameTransforms.DESCRIPTOR.full_name: (FrameTransforms, _transforms_dict)}
