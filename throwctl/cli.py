@@ -9,13 +9,16 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
 from drivers.base import ConnectionLost, DeviceError
 from throwctl.control.loop import DeadlineMissed
 from throwctl.plan.throw import PlanRefused
+from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
+from throwctl.replay import ReplayError
 from throwctl.rig import RigError, load_rig
 from throwctl.session import Planner, Session, target_from
 
@@ -38,6 +41,7 @@ EXAMPLES = {
     "emulate": "throwctl emulate ur5e --host 127.0.0.2   # then: throwctl throw --backend rtde --host 127.0.0.2 …",
     "doctor": "throwctl doctor --host 192.168.1.10",
     "calibrate": "throwctl calibrate camera --json",
+    "replay": "throwctl replay logs/20261212-101500-demo.mcap --throw 2 --json",
 }
 
 
@@ -94,6 +98,20 @@ def _parser() -> argparse.ArgumentParser:
     common(c, out=False)
     c.add_argument("--frames", type=int, default=3, help="frames to calibrate on (the best is kept)")
     c.add_argument("--records", metavar="DIR", default="calibration/records", help="where the record is written")
+    rp = verb("replay", "re-execute a logged throw's commanded setpoints (no re-planning), or with --perception "
+              "re-run the landing detector on its logged frames")
+    rp.add_argument("session", metavar="SESSION.mcap")
+    rp.add_argument("--throw", type=int, metavar="N", help="which throw (default: the last complete one)")
+    rp.add_argument("--backend", choices=["sim", "rtde"], help="where to replay (default: the rig's)")
+    rp.add_argument("--host", help="UR controller address for --backend rtde")
+    rp.add_argument("--rate", type=float, default=1.0, help="time scale: 0.5 replays at half speed (≤ 2)")
+    rp.add_argument("--force", action="store_true", help="replay even if the calibration differs from the "
+                    "recording's")
+    rp.add_argument("--perception", action="store_true", help="re-run perception on the logged frames; no motion")
+    rp.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
+    rp.add_argument("--rig", metavar="FILE", help="rig file (default: the rig recorded in the session)")
+    rp.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    rp.add_argument("--out", metavar="DIR", default="logs", help="where the replay's session MCAP goes (logs/)")
     dr = verb("doctor", "check a UR controller is ready for throwctl and say what to fix")
     dr.add_argument("--host", required=True, help="UR controller address")
     common(dr, out=False)
@@ -237,6 +255,50 @@ def cmd_calibrate(a) -> int:
     return 0
 
 
+def cmd_replay(a) -> int:
+    from throwctl.record.reader import open_session
+    from throwctl.replay import logged_throw, recorded_rig, replay_perception
+    log = open_session(a.session)
+    rig = load_rig(a.rig) if a.rig else recorded_rig(log)
+    if a.perception:
+        out = replay_perception(log, a.throw if a.throw is not None else logged_throw(log).index, rig)
+        if a.json:
+            _emit(out, True)
+        else:
+            diff = "—" if out["difference_m"] is None else f"{out['difference_m'] * 1e3:.2f} mm"
+            err.print(f"throw {out['throw']}: re-detected {out['landing']} vs logged {out['logged_landing']} "
+                      f"({diff}): {'agree' if out['agree'] else 'DIFFER'}")
+        return 0 if out["agree"] else 1
+    logged = logged_throw(log, a.throw)
+    rig = rig.with_backend(a.backend, a.host)
+    _check_calibration(log, rig, a.force)
+    _confirm_motion(rig, a.yes, f"replaying throw {logged.index} of {Path(a.session).name}")
+    with Session(rig, out_dir=a.out, verb="replay") as s:
+        r = s.replay(logged, rate=a.rate)
+    d = r.to_dict()
+    was = logged.landing
+    diff = None if r.landing is None or was is None else float(np.linalg.norm(r.landing - was))
+    out = d | {"logged_landing": None if was is None else was.tolist(), "difference_m": diff,
+               "session": str(s.path)}
+    if a.json:
+        _emit(out, True)
+    else:
+        _summary([r], s.path)
+        err.print(f"logged landing {out['logged_landing']}; difference "
+                  f"{'—' if diff is None else f'{diff * 1e3:.1f} mm'}")
+    return 0
+
+
+def _check_calibration(log, rig, force: bool) -> None:
+    """A replay assumes the cell is calibrated as it was when recorded."""
+    from calibration.in_force import in_force
+    recorded = log.metadata.get("calibration", {}).get("hash")
+    now = in_force(rig).hash
+    if recorded != now and not force:
+        raise PlanRefused(f"the rig's calibration ({now[:12]}) differs from the recording's "
+                          f"({(recorded or 'none')[:12]}); pass --force to replay anyway")
+
+
 def cmd_doctor(a) -> int:
     from throwctl.doctor import diagnose
     rig = load_rig(a.rig)
@@ -259,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _terminate)
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
-               "doctor": cmd_doctor, "calibrate": cmd_calibrate}[a.verb]
+               "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay}[a.verb]
     try:
         return handler(a)
     except PlanRefused as e:
@@ -273,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(3)
+    except (SessionLogError, ReplayError) as e:
+        return _fail(str(e))
     except (DeviceError, RecordingError, DeadlineMissed) as e:
         return _fail(f"{type(e).__name__}: {e}", 3)
     except KeyboardInterrupt:

@@ -11,6 +11,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,9 @@ from throwctl.plan.envelope import Workspace
 from throwctl.plan.flight import Projectile
 from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.throw import PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw
+
+if TYPE_CHECKING:
+    from throwctl.replay import LoggedThrow
 from throwctl.plan.trajectory import MotionLimits
 from throwctl.perception.capture import observe_landing
 from throwctl.perception.messages import image_message
@@ -44,15 +48,16 @@ class ThrowResult:
     planned_t: float
     commanded_t: float | None
     actual_t: float | None
-    plan: ThrowPlan
+    plan: dict                                  # ThrowPlan.to_dict() of the plan executed (or replayed)
     loop: LoopResult
     landing_truth: np.ndarray | None = None     # the simulation's (or emulator's) own touch-down point
     landing_camera: np.ndarray | None = None    # where the landing camera saw it
     camera: dict | None = None                  # the detection: found, reason, confidence, reward, …
+    replay: dict | None = None                  # for a replay: the session and throw it re-executed, the rate
 
     def to_dict(self) -> dict:
-        r = self.plan.release
-        return {
+        r = self.plan["release"]
+        out = {
             "throw": self.index,
             "target": self.target.position.tolist(),
             "landing": _list(self.landing),
@@ -62,14 +67,15 @@ class ThrowResult:
             "camera": self.camera,
             "error_m": self.error_m,
             "hit": self.hit,
-            "predicted_landing": self.plan.predicted_landing.tolist(),
+            "predicted_landing": self.plan["predicted_landing"],
             "release": {"planned_t": self.planned_t, "commanded_t": self.commanded_t, "actual_t": self.actual_t,
-                        "q": r.q.tolist(), "qd": r.qd.tolist(), "velocity": r.velocity.tolist(),
-                        "speed": r.speed, "elevation_deg": math.degrees(r.elevation_rad),
-                        "accel_match": r.accel_match},
+                        **{k: r[k] for k in ("q", "qd", "velocity", "speed", "elevation_deg", "accel_match")}},
             "loop": {"cycles": self.loop.cycles, "missed_deadlines": self.loop.missed_deadlines,
                      "max_late_s": self.loop.max_late_s},
         }
+        if self.replay is not None:
+            out["replay"] = self.replay
+        return out
 
 
 def _list(v: np.ndarray | None) -> list | None:
@@ -111,8 +117,11 @@ class Planner:
                                    min_clearance=w.min_clearance_m, fence_radius=w.fence_radius_m,
                                    base_keepout_radius=w.base_keepout_radius_m)
         p = rig.projectile
-        self.projectile = Projectile(mass_kg=p.mass_kg, radius_m=p.radius_m, drag_coefficient=p.drag_coefficient,
-                                     air_density_kg_m3=w.air_density_kg_m3)
+        if p.shape == "box":      # drag on surface / 4, touch-down at its mean spin distance (Projectile.box)
+            self.projectile = Projectile.box(p.mass_kg, p.size_m, p.drag_coefficient, w.air_density_kg_m3)
+        else:
+            self.projectile = Projectile(mass_kg=p.mass_kg, radius_m=p.radius_m,
+                                         drag_coefficient=p.drag_coefficient, air_density_kg_m3=w.air_density_kg_m3)
 
     def plan(self, target: Target, q_now) -> ThrowPlan:
         return plan_throw(self.arm, target, np.asarray(q_now, float), self.settings, self.projectile,
@@ -191,18 +200,47 @@ class Session:
         return self.planner.plan(target, self.devices.arm.state().q)
 
     def throw(self, target: Target) -> ThrowResult:
-        dev, truth, rec = self.devices, self.devices.truth, self.recorder
-        index = len(self.throws)
-        t_now = dev.clock.now()
+        index, t_now = len(self.throws), self.devices.clock.now()
         try:
             plan = self.plan(target)                   # refuses before anything moves
         except PlanRefused as e:
-            rec.write("/log", t_now, {"t": t_now, "level": "error", "text": f"throw {index} refused: {e}"})
+            self.recorder.write("/log", t_now, {"t": t_now, "level": "error", "text": f"throw {index} refused: {e}"})
             raise
-        rec.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": plan.to_dict()})
+        plan_dict = plan.to_dict()
+        self.recorder.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": plan_dict})
+        traj = plan.trajectory
+        return self._execute(index, target, traj.sample, traj.duration, plan.t_release_command,
+                             plan.t_release_measured, plan_dict)
+
+    def replay(self, logged: "LoggedThrow", rate: float = 1.0) -> ThrowResult:
+        """Re-execute a logged throw's commanded setpoints (no re-planning) at `rate`, after easing in from the
+        arm's state to the logged start state. Everything is checked against the envelope before it moves."""
+        from throwctl.replay import ease_in, replayed
+        index, t_now = len(self.throws), self.devices.clock.now()
+        p = self.planner
+        try:
+            motion = replayed(logged, rate, p.arm, p.velocity_limit, p.settings.motion, p.workspace)
+            approach = ease_in(self.devices.arm.state().q, logged.q[0], p.settings.motion, p.arm,
+                               p.velocity_limit, p.workspace)
+        except PlanRefused as e:
+            self.recorder.write("/log", t_now, {"t": t_now, "level": "error", "text": f"replay refused: {e}"})
+            raise
+        info = {"session": str(logged.source), "throw": logged.index, "rate": rate}
+        self.recorder.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": logged.plan,
+                                                   "replay": info})
+        if approach is not None:
+            with self._abort_logged(index):
+                self.loop.run(approach.sample, approach.duration, tag=index)
+        return self._execute(index, logged.target, motion.sample, motion.duration, motion.t_open,
+                             motion.t_release_measured, logged.plan, replay=info)
+
+    def _execute(self, index: int, target: Target, sample, duration: float, t_open: float | None,
+                 t_release_measured: float, plan: dict, replay: dict | None = None) -> ThrowResult:
+        """Stream the setpoints, fire the release, hold until landed, see where it landed, record it all."""
+        dev, truth, rec = self.devices, self.devices.truth, self.recorder
         if truth is not None:                          # a simulated cell: place the board or bin
             truth.set_target(target.position, target.normal, target.radius, self.rig.target.sticky)
-            truth.begin_throw(index)
+            truth.begin_throw(replay["throw"] if replay else index)
         if not dev.gripper.state().holding:
             t_close = dev.gripper.close()
             rec.write("/gripper/command", t_close, {"t": t_close, "throw": index, "command": "close"})
@@ -226,18 +264,16 @@ class Session:
             rec.write("/projectile/pose", t, {"t": t, "throw": index, "position": pos.tolist(),
                                               "orientation_wxyz": quat.tolist()})
 
-        traj = plan.trajectory
         with self._abort_logged(index):
-            res = self.loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe,
-                                profile=self.profile, tag=index)
+            res = self.loop.run(sample, duration, t_open=t_open, on_cycle=observe, profile=self.profile, tag=index)
         # Hold the final pose (still at control rate, still recorded) until the object has landed.
-        q_end = list(traj.sample(traj.duration)[0])
+        q_end = list(sample(duration)[0])
 
         settle = cam_cfg.settle_s if cam is not None else AFTER_LANDING_S
 
         def landed(_s) -> bool:
             if truth is None:                          # no ground truth: wait out the predicted flight
-                return dev.clock.now() >= res.t_start + plan.t_release_measured + plan.flight_time_s + settle
+                return dev.clock.now() >= res.t_start + t_release_measured + plan["flight_time_s"] + settle
             if truth.landing is not None:
                 return dev.clock.now() >= truth.landing.t + settle
             return truth.released_t is not None and dev.clock.now() > truth.released_t + FLIGHT_TIMEOUT_S
@@ -257,10 +293,10 @@ class Session:
             index=index, target=target, landing=landing,
             landing_source=cam.name if cam is not None else (truth.source if truth else "none"),
             error_m=err, hit=err is not None and err <= target.radius,
-            planned_t=res.t_start + plan.t_release_measured, commanded_t=res.t_open_command,
+            planned_t=res.t_start + t_release_measured, commanded_t=res.t_open_command,
             actual_t=None if truth is None else truth.released_t, plan=plan, loop=res,
             landing_truth=landing_truth, landing_camera=landing_camera,
-            camera=None if detection is None else detection.to_dict())
+            camera=None if detection is None else detection.to_dict(), replay=replay)
         t_end = dev.clock.now()
         rec.write("/throw/result", t_end, {"t": t_end, "throw": index, "result": result.to_dict()})
         rec.write("/loop/stats", t_end, {"t": t_end, "throw": index, "cycles": res.cycles,

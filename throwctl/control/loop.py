@@ -84,7 +84,8 @@ class Loop:
                     opened = self.gripper.open()
                     record("/gripper/command", opened, {"t": opened, "throw": tag, "command": "open"})
                 record("/arm/joint_state/measured", s.t, {"t": s.t, "q": s.q.tolist(), "qd": s.qd.tolist()})
-                record("/arm/joint_state/commanded", tk, {"t": tk, "q": list(q), "qd": list(qd), "qdd": list(qdd)})
+                record("/arm/joint_state/commanded", tk, {"t": tk, "throw": tag, "q": list(q), "qd": list(qd),
+                                                          "qdd": list(qdd)})
                 if on_cycle is not None:
                     on_cycle(tk)
                 if work is not None:

@@ -41,6 +41,14 @@ DEFAULT_SAMPLE_S = 0.01
 def check(traj: JointTrajectory, arm: SerialArm, velocity_limit: np.ndarray, ws: Workspace) -> EnvelopeReport:
     """Joint positions (exact extrema), joint speeds and the workspace (sampled) along `traj`."""
     ts, q, qd = traj.sample_segments(SAMPLE_S, DEFAULT_SAMPLE_S)
+    return check_samples(ts, q, qd, arm, velocity_limit, ws, position_range=traj.position_range())
+
+
+def check_samples(ts: np.ndarray, q: np.ndarray, qd: np.ndarray, arm: SerialArm, velocity_limit: np.ndarray,
+                  ws: Workspace, *, position_range: tuple[np.ndarray, np.ndarray] | None = None,
+                  qdd: np.ndarray | None = None, acceleration_limit: np.ndarray | None = None) -> EnvelopeReport:
+    """The same checks on sampled setpoints (n, 6), e.g. a logged throw about to be replayed; the joint range
+    is the samples' own unless `position_range` gives the exact extrema; accelerations when both are given."""
     pts = arm.frames_batch(q)                        # (n, 8, 3): DH frames 0..6 and the TCP
     moving = pts[:, 2:, :]
     heights = moving[:, :, 2] - ws.floor_z
@@ -50,7 +58,7 @@ def check(traj: JointTrajectory, arm: SerialArm, velocity_limit: np.ndarray, ws:
     radial = radial_all[:, 2:]
     base_dist = np.where(near_base, radial, np.inf).min()
     speed_ratio = float((np.abs(qd) / velocity_limit).max())
-    lo, hi = traj.position_range()
+    lo, hi = position_range if position_range is not None else (q.min(axis=0), q.max(axis=0))
 
     def report(reason: str = "") -> EnvelopeReport:
         return EnvelopeReport(not reason, reason, float(heights.min()), float(radial_all.max()),
@@ -61,6 +69,12 @@ def check(traj: JointTrajectory, arm: SerialArm, velocity_limit: np.ndarray, ws:
                       f"[{arm.lower[i]:.2f}, {arm.upper[i]:.2f}]")
     if speed_ratio > 1.0 + 1e-6:
         return report(f"a joint would move at {speed_ratio:.0%} of its speed limit")
+    if qdd is not None and acceleration_limit is not None:
+        ratio = np.abs(qdd) / acceleration_limit
+        if ratio.max() > 1.0 + 1e-6:
+            i = int(np.argmax(ratio.max(axis=0)))
+            return report(f"joint {i + 1} would accelerate at {ratio.max():.0%} of its limit "
+                          f"({acceleration_limit[i]:.1f} rad/s²)")
     if heights.min() < ws.min_clearance:
         k = int(np.argmin(heights.min(axis=1)))
         return report(f"the arm would come within {heights.min():.2f} m of the floor at t={ts[k]:.2f} s "

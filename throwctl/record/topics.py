@@ -49,6 +49,7 @@ TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
         "throwctl.JointSetpoint",
         _object("throwctl.JointSetpoint", {
             "t": _T,
+            "throw": {**_THROW, "description": "the throw (or replay) this setpoint belongs to"},
             "q": {**_NUMBERS, "description": "joint positions, rad"},
             "qd": {**_NUMBERS, "description": "joint velocities, rad/s"},
             "qdd": {**_NUMBERS, "description": "joint accelerations, rad/s²"},

@@ -1,0 +1,206 @@
+"""Replaying a logged throw: re-execute its commanded setpoints, or re-run perception on its logged frames.
+
+A replay never re-plans: it streams the setpoints the loop sent (recorded at control rate on
+`/arm/joint_state/commanded`, tagged with their throw) and opens the gripper at the release command time the
+loop was given. Before anything moves, the setpoints (time-scaled by `--rate`) go through the same envelope
+check as a plan — joint limits, speed and acceleration limits, floor, fence, base keep-out — and the ease-in
+from the arm's present state to the logged start state is a Ruckig move at half the rig's limits, checked too.
+
+In simulation the sim draws throw N's release jitter from (seed, N), so replaying throw N with the logged
+seed reproduces its landing.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from throwctl.plan import envelope
+from throwctl.plan.kinematics import SerialArm
+from throwctl.plan.throw import PlanRefused, Target
+from throwctl.plan.trajectory import JointTrajectory, MotionLimits, TrajectoryError, reach
+from throwctl.record.reader import SessionLog
+from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
+from throwctl.rig import Rig, RigError, parse_rig
+
+EASE_IN_LIMITS = 0.5        # fraction of the rig's speed and acceleration limits for the ease-in move
+AT_START_RAD = 1e-4         # closer than this to the logged start: no ease-in needed
+SETTLE_S = 0.5              # rest at the start pose before the replay, as the original throw did after its last
+
+
+class ReplayError(ValueError):
+    """The recording cannot be replayed as asked (no such throw, incomplete setpoints, …); one line."""
+
+
+@dataclass(frozen=True)
+class LoggedThrow:
+    """Everything needed to re-execute one recorded throw."""
+
+    source: Path
+    index: int
+    period_s: float
+    q: np.ndarray           # (n, 6) commanded setpoints, one per control period from the throw's first cycle
+    qd: np.ndarray
+    qdd: np.ndarray
+    plan: dict              # the logged ThrowPlan.to_dict()
+    target: Target
+    result: dict            # the logged ThrowResult.to_dict()
+
+    @property
+    def landing(self) -> np.ndarray | None:
+        p = self.result.get("landing")
+        return None if p is None else np.asarray(p, float)
+
+
+def recorded_rig(log: SessionLog) -> Rig:
+    """The rig the session was recorded with (its `rig.toml` attachment)."""
+    text = log.attachments.get("rig.toml")
+    if text is None:
+        raise ReplayError(f"{log.path}: the recording holds no rig.toml; pass --rig")
+    try:
+        return parse_rig(tomllib.loads(text.decode()), f"{log.path.name}:rig.toml")
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise RigError(f"{log.path.name}:rig.toml: not valid TOML: {e}") from None
+
+
+def complete_throws(log: SessionLog) -> list[int]:
+    return sorted({m["throw"] for m in log.messages("/throw/result")})
+
+
+def logged_throw(log: SessionLog, index: int | None = None) -> LoggedThrow:
+    """Throw `index` of the session (default: its last complete throw)."""
+    done = complete_throws(log)
+    if index is None:
+        if not done:
+            raise ReplayError(f"{log.path}: no complete throw to replay (no /throw/result in the file)")
+        index = done[-1]
+    if index not in done:
+        raise ReplayError(f"{log.path}: throw {index} did not complete in this recording (complete throws: "
+                          f"{', '.join(map(str, done)) or 'none'})")
+    plan_msg = next(m for m in log.messages("/throw/plan") if m["throw"] == index)
+    result = next(m["result"] for m in log.messages("/throw/result") if m["throw"] == index)
+    plan = plan_msg["plan"]
+    cmds = [m for m in log.messages("/arm/joint_state/commanded") if m.get("throw") == index]
+    if len(cmds) < 2:
+        raise ReplayError(f"{log.path}: throw {index} has no commanded setpoints (recorded before format 2?)")
+    t = np.array([m["t"] for m in cmds])
+    period = float(np.median(np.diff(t)))
+    n = int(round(plan["duration_s"] / period)) + 1
+    # the throw's own trajectory: its first n cycles (the hold until landing follows with the same tag)
+    if len(cmds) < n or not np.allclose(np.diff(t[:n]), period, atol=1e-6):
+        raise ReplayError(f"{log.path}: throw {index}'s setpoints are incomplete or irregular "
+                          f"({len(cmds)} of {n} control periods recorded)")
+    tgt = plan["target"]
+    target = Target(position=np.array(tgt["position"]), normal=np.array(tgt["normal"]), radius=tgt["radius"])
+    return LoggedThrow(source=log.path, index=index, period_s=period,
+                       q=np.array([m["q"] for m in cmds[:n]]), qd=np.array([m["qd"] for m in cmds[:n]]),
+                       qdd=np.array([m["qdd"] for m in cmds[:n]]), plan=plan, target=target, result=result)
+
+
+@dataclass(frozen=True)
+class ReplayMotion:
+    """The logged setpoints as the loop will stream them at `rate` (time scaled by 1/rate)."""
+
+    logged: LoggedThrow
+    rate: float
+
+    @property
+    def duration(self) -> float:
+        return (len(self.logged.q) - 1) * self.logged.period_s / self.rate
+
+    @property
+    def t_open(self) -> float:
+        return self.logged.plan["t_release_command"] / self.rate
+
+    @property
+    def t_release_measured(self) -> float:
+        return self.logged.plan["t_release_measured"] / self.rate
+
+    def sample(self, t: float) -> tuple[list, list, list]:
+        lg, r = self.logged, self.rate
+        u = min(max(t * r / lg.period_s, 0.0), len(lg.q) - 1.0)
+        k = int(round(u))
+        if abs(u - k) < 1e-6:           # on a logged cycle (always at rate 1): the setpoint exactly as sent
+            return (lg.q[k].tolist(), (lg.qd[k] * r).tolist(), (lg.qdd[k] * r * r).tolist())
+        k = int(u)
+        a = u - k
+        mix = lambda x: (1.0 - a) * x[k] + a * x[k + 1]          # noqa: E731
+        return mix(lg.q).tolist(), (mix(lg.qd) * r).tolist(), (mix(lg.qdd) * r * r).tolist()
+
+
+def replayed(logged: LoggedThrow, rate: float, arm: SerialArm, velocity_limit: np.ndarray, motion: MotionLimits,
+             workspace: envelope.Workspace) -> ReplayMotion:
+    """The replay's motion, refused (PlanRefused, before anything moves) unless it is inside the envelope."""
+    if not 0.0 < rate <= 2.0:
+        raise PlanRefused(f"--rate must be in (0, 2], got {rate}")
+    r = ReplayMotion(logged, rate)
+    ts = np.arange(len(logged.q)) * logged.period_s / rate
+    report = envelope.check_samples(ts, logged.q, logged.qd * rate, arm, velocity_limit, workspace,
+                                    qdd=logged.qdd * rate * rate, acceleration_limit=motion.acceleration)
+    if not report.ok:
+        raise PlanRefused(f"replaying throw {logged.index} at rate {rate:g}: {report.reason}")
+    return r
+
+
+def ease_in(q_now, q_start, motion: MotionLimits, arm: SerialArm, velocity_limit: np.ndarray,
+            workspace: envelope.Workspace) -> JointTrajectory | None:
+    """A checked move at rest from q_now to the logged start state, then a short settle; None when already there."""
+    q_now, q_start = np.asarray(q_now, float), np.asarray(q_start, float)
+    if np.abs(q_now - q_start).max() < AT_START_RAD:
+        return None
+    zero = np.zeros(6)
+    try:
+        move = reach(q_now, q_start, zero, zero, motion.scaled(EASE_IN_LIMITS, EASE_IN_LIMITS))
+    except TrajectoryError as e:
+        raise PlanRefused(f"cannot ease in to the logged start state: {e}") from None
+    traj = JointTrajectory([("ease_in", move)], hold_s=0.0)
+    report = envelope.check(traj, arm, velocity_limit, workspace)
+    if not report.ok:
+        raise PlanRefused(f"the ease-in to the logged start state is unsafe: {report.reason}")
+    return _SettledTrajectory(traj, SETTLE_S)
+
+
+class _SettledTrajectory:
+    """A trajectory followed by `settle_s` at rest at its end (the arm's servo lag dies out)."""
+
+    def __init__(self, traj: JointTrajectory, settle_s: float):
+        self.traj, self.duration = traj, traj.duration + settle_s
+
+    def sample(self, t: float):
+        return self.traj.sample(min(t, self.traj.duration))
+
+
+# --------------------------------------------------------------------------------------------- perception
+def replay_perception(log: SessionLog, index: int, rig: Rig) -> dict:
+    """Re-run the landing detector on throw `index`'s logged frames with its logged calibration; compare."""
+    from throwctl.perception.calibration import CameraCalibration
+    from throwctl.perception.landing import detect_landing
+    from throwctl.perception.messages import decode_image
+
+    frames = [m for m in log.messages(IMAGE_TOPIC) if m.get("throw") == index]
+    reference = [m for m in frames if m.get("role") == "reference"]
+    after = [m for m in frames if m.get("role") == "after"]
+    cal = [m for m in log.messages(CALIBRATION_TOPIC) if m["throw"] == index]
+    logged = [m for m in log.messages(DETECTION_TOPIC) if m["throw"] == index]
+    if not reference or not after or not cal or not logged:
+        raise ReplayError(f"{log.path}: throw {index} has no logged camera frames, calibration and detection "
+                          f"to re-run (reference {len(reference)}, after {len(after)}, calibration {len(cal)})")
+    from drivers.base import Frame
+    plan = next(m["plan"] for m in log.messages("/throw/plan") if m["throw"] == index)
+    target = plan["target"]
+    det = detect_landing(decode_image(reference[0]), [Frame(t=m["t"], color=decode_image(m), index=m.get("index", 0))
+                                                      for m in after],
+                         CameraCalibration.from_dict(cal[0]["calibration"]),
+                         object_radius=rig.projectile.radius_m,
+                         target=Target(np.array(target["position"]), np.array(target["normal"]), target["radius"]))
+    was = logged[0]["detection"]
+    now_point = det.point_world if det.found else None
+    was_point = None if not was.get("found") else np.asarray(was["point_world"], float)
+    diff = (None if now_point is None or was_point is None
+            else float(np.linalg.norm(now_point - was_point)))
+    return {"throw": index, "frames": len(after) + 1, "landing": None if now_point is None else now_point.tolist(),
+            "logged_landing": None if was_point is None else was_point.tolist(), "difference_m": diff,
+            "agree": (now_point is None) == (was_point is None) and (diff is None or diff < 1e-3),
+            "detection": det.to_dict()}
