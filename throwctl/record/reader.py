@@ -56,19 +56,21 @@ class SessionLog:
     def _read(self, topic: str) -> list[dict[str, Any]]:
         out = self._decoded(topic)
         if topic == IMAGE_TOPIC and IMAGE_META_TOPIC in self.schema_names:
-            meta = {round(m["t"] * 1e9): m for m in self._decoded(IMAGE_META_TOPIC)}  # its frame's log time
-            out = [{**meta.get(round(m["t"] * 1e9), {}), **m} for m in out]
-        return out
+            # a frame and its metadata share the write's sequence number (two frames can share a time)
+            meta = dict(self._decoded(IMAGE_META_TOPIC))
+            return [{**meta.get(seq, {}), **m} for seq, m in out]
+        return [m for _, m in out]
 
-    def _decoded(self, topic: str) -> list[dict[str, Any]]:
-        out: list[dict[str, Any]] = []
+    def _decoded(self, topic: str) -> list[tuple[int, dict[str, Any]]]:
+        out: list[tuple[int, dict[str, Any]]] = []
         try:
             with open(self.path, "rb") as stream:
                 for schema, channel, message in make_reader(stream).iter_messages(
                     topics=[topic], log_time_order=True
                 ):
-                    out.append(codecs.decode(schema.name if schema else "", channel.message_encoding,
-                                             message.data, message.log_time / 1e9))
+                    out.append((message.sequence, codecs.decode(schema.name if schema else "",
+                                                                channel.message_encoding, message.data,
+                                                                message.log_time / 1e9)))
         except (OSError, McapError, ValueError, struct.error) as error:
             raise SessionLogError(f"{self.path}: cannot read {topic}: {error}") from error
         return out

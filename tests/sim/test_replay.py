@@ -1,0 +1,141 @@
+"""Replaying logged throws on the simulated cell: the logged seed reproduces the landing, unsafe replays are
+refused before anything moves, incomplete throws are named, and perception re-runs on the logged frames."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from throwctl.plan.throw import PlanRefused
+from throwctl.record.reader import open_session
+from throwctl.replay import ReplayError, complete_throws, logged_throw, recorded_rig, replay_perception
+from throwctl.rig import load_rig
+from throwctl.session import Session, target_from
+
+EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executable, "-m", "throwctl"]
+TARGETS = [((1.3, 0.3, 0.0), (0, 0, 1)), ((2.1, -0.5, 0.0), (0, 0, 1)), ((1.7, 0.1, 0.7), (-1, 0, 0))]
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A three-throw session with 2 ms release jitter (seed 11): each throw's release differs."""
+    out = tmp_path_factory.mktemp("recorded")
+    rig = load_rig()
+    with Session(rig, out_dir=out, verb="record", seed=11) as s:
+        for pos, normal in TARGETS:
+            s.throw(target_from(rig, pos, normal))
+    return s.path
+
+
+def test_replay_with_the_logged_seed_reproduces_every_landing_within_1_mm(recorded, tmp_path):
+    log = open_session(recorded)
+    rig = recorded_rig(log)
+    assert rig.sim.seed == 11
+    for n in complete_throws(log):            # throws 1 and 2 start from a pose the replay must ease in to
+        logged = logged_throw(log, n)
+        with Session(rig, out_dir=tmp_path, verb="replay") as s:
+            r = s.replay(logged)
+        assert r.landing is not None and logged.landing is not None
+        assert np.linalg.norm(r.landing - logged.landing) <= 1e-3, n
+        assert r.actual_t - r.commanded_t == pytest.approx(
+            logged.result["release"]["actual_t"] - logged.result["release"]["commanded_t"], abs=1e-9)
+        replay_log = open_session(s.path)
+        (plan,) = replay_log.messages("/throw/plan")
+        assert plan["replay"] == {"session": str(recorded), "throw": n, "rate": 1.0}
+        # the replayed setpoints are the logged ones, sample for sample
+        sent = np.array([m["qd"] for m in replay_log.messages("/arm/joint_state/commanded")])
+        k = len(logged.qd)
+        assert any(np.array_equal(sent[i:i + k], logged.qd) for i in range(len(sent) - k + 1))
+
+
+def test_a_replay_too_fast_for_the_arm_is_refused_before_anything_moves(recorded, tmp_path):
+    log = open_session(recorded)
+    logged = logged_throw(log, 1)
+    with Session(recorded_rig(log), out_dir=tmp_path, verb="replay") as s:
+        q0 = s.devices.arm.state().q.copy()
+        with pytest.raises(PlanRefused, match="rate 2: a joint would move at 1[0-9]{2}% of its speed limit"):
+            s.replay(logged, rate=2.0)
+        assert np.array_equal(s.devices.arm.state().q, q0)
+    log2 = open_session(s.path)
+    assert log2.summary.get("/arm/joint_state/commanded", 0) == 0
+    assert "replay refused" in log2.messages("/log")[0]["text"]
+
+
+def test_a_slow_replay_is_checked_and_runs(recorded, tmp_path):
+    log = open_session(recorded)
+    logged = logged_throw(log, 0)
+    with Session(recorded_rig(log), out_dir=tmp_path, verb="replay") as s:
+        r = s.replay(logged, rate=0.5)
+    assert r.loop.cycles >= 2 * len(logged.q) - 2            # twice as long
+    assert r.landing is not None                              # lands somewhere else, but it is reported
+    assert np.linalg.norm(r.landing - logged.landing) > 0.05
+
+
+def test_no_such_throw_names_the_complete_ones(recorded):
+    log = open_session(recorded)
+    with pytest.raises(ReplayError, match=r"throw 7 did not complete in this recording \(complete throws: 0, 1, 2\)"):
+        logged_throw(log, 7)
+
+
+def test_perception_replay_on_logged_frames_agrees_with_the_logged_detection(recorded):
+    log = open_session(recorded)
+    for n in complete_throws(log):
+        out = replay_perception(log, n, recorded_rig(log))
+        assert out["agree"] and out["difference_m"] < 1e-3, out
+
+
+KILLED_MID_THROW = textwrap.dedent("""
+    import os, signal, sys
+    from throwctl.rig import load_rig
+    from throwctl.session import Session, target_from
+    rig = load_rig()
+    s = Session(rig, out_dir=sys.argv[1], verb="killed", seed=5)
+    s.throw(target_from(rig, (1.6, 0.2, 0.0), (0, 0, 1)))
+    servo, calls = s.devices.arm.servo, [0]
+    def dying(*a):
+        calls[0] += 1
+        if calls[0] == 300:                      # mid-swing of the second throw
+            os.kill(os.getpid(), signal.SIGKILL)
+        return servo(*a)
+    s.devices.arm.servo = dying
+    s.throw(target_from(rig, (2.0, -0.3, 0.0), (0, 0, 1)))
+""")
+
+
+@pytest.mark.timeout(180)
+def test_a_session_killed_mid_throw_replays_its_complete_throw(tmp_path):
+    p = subprocess.run([sys.executable, "-c", KILLED_MID_THROW, str(tmp_path)], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == -9, p.stderr
+    (path,) = tmp_path.glob("*-killed.mcap")
+    log = open_session(path)                      # the writer process finished the file after the kill
+    assert complete_throws(log) == [0]
+    assert log.summary["/throw/plan"] == 2
+    with pytest.raises(ReplayError, match="throw 1 did not complete"):
+        logged_throw(log, 1)
+    r = run("replay", str(path), "--json", "--out", str(tmp_path / "replays"))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["replay"]["throw"] == 0 and out["difference_m"] <= 1e-3
+    for key in ("landing", "logged_landing", "difference_m", "session"):
+        assert key in out
+
+
+def run(*args):
+    env = dict(os.environ)
+    return subprocess.run(EXE + list(args), capture_output=True, text=True, timeout=150, env=env)
+
+
+def test_cli_replay_errors_are_one_line(tmp_path, recorded):
+    r = run("replay", str(tmp_path / "nope.mcap"))
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "no such file" in r.stderr
+    r = run("replay", str(recorded), "--throw", "9")
+    assert r.returncode == 2 and "throw 9 did not complete" in r.stderr and "Traceback" not in r.stderr
+    r = run("replay", str(recorded), "--throw", "1", "--rate", "2", "--out", str(tmp_path))
+    assert r.returncode == 2 and "refused: replaying throw 1 at rate 2" in r.stderr
