@@ -407,14 +407,10 @@ def test_explicit_output_replaces_an_old_one_atomically(killed, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["elsewhere.mcap"], "no temporary file left"
 
 
-# ---------------------------------------------------------------- open_session bugs found by the fuzz
-# The reader (reader.py, not ours to edit) lets exceptions other than SessionLogError escape on some damaged
-# files, from open_session() itself and from SessionLog.messages(). Each reproducer is a strict xfail: it
-# starts failing (XPASS) once reader.py is fixed — then drop the marker. repair() handles every one of these
-# inputs (test_repair_handles_the_inputs_that_break_the_reader).
-
-READER_ESCAPES = (zstandard.ZstdError, KeyError, MemoryError, OverflowError)
-
+# ---------------------------------------------------------------- damaged files the fuzz found
+# Inputs on which the mcap package raises something other than its own errors (zstd, overflowing lengths,
+# dangling ids): open_session() and SessionLog.messages() must still give SessionLogError only. repair()
+# handles every one of these inputs too (test_repair_handles_the_inputs_that_break_the_reader).
 
 def _summary_start_into_last_chunk(data: bytes, recs) -> bytearray:
     d = bytearray(data)
@@ -474,14 +470,11 @@ def _open_and_read_all(path) -> None:
     ("chunk index names an unknown channel", KeyError),                  # from messages()
     ("summary channel names an unknown schema", KeyError),               # from messages()
 ])
-def test_reader_raises_only_session_log_error(complete, tmp_path, case, escapes, request):
+def test_reader_raises_only_session_log_error(complete, tmp_path, case, escapes):
     path, data, _, recs, _ = complete
-    request.applymarker(pytest.mark.xfail(
-        strict=True, raises=escapes,
-        reason=f"reader.py bug reported to the lead: {escapes.__name__} escapes open_session/messages ({case})"))
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(_reader_bug_inputs(data, recs)[case])
-    with pytest.raises(SessionLogError):
+    with pytest.raises(SessionLogError, match=escapes.__name__):   # what the mcap package raised, named
         _open_and_read_all(bad)
 
 
@@ -571,8 +564,6 @@ def test_fuzz_repair_gives_a_valid_file_or_session_log_error(complete, fuzz_dir,
     assert len(raw_messages_indexed(report.output)) == report.messages   # the mcap reader, CRCs checked
 
 
-@pytest.mark.xfail(raises=READER_ESCAPES, reason="reader.py bugs reported to the lead (see "
-                   "test_reader_raises_only_session_log_error); non-strict: XPASS once they are fixed")
 @settings(max_examples=1000, deadline=None, derandomize=True, database=None, report_multiple_bugs=False,
           phases=[Phase.generate])   # no shrinking: the reproducers above are the minimal cases
 @given(operations=_mangles)
@@ -591,3 +582,16 @@ def test_fuzz_open_session_raises_only_session_log_error(complete, fuzz_dir, ope
             assert isinstance(log.messages(topic), list)
         except SessionLogError as error:
             assert_one_line(error, src)
+
+
+def test_open_session_repairs_on_request_and_says_what_it_recovered(killed, tmp_path):
+    path, expected = killed
+    src = tmp_path / "killed.mcap"
+    src.write_bytes(path.read_bytes())
+    with pytest.raises(SessionLogError, match="no summary"):
+        open_session(src)
+    log = open_session(src, repair=True)
+    assert log.repaired is not None and log.repaired.messages == sum(counts(expected).values())
+    assert log.path == tmp_path / "killed.repaired.mcap" and log.summary == counts(expected)
+    assert open_session(src, repair=True).repaired.messages == log.repaired.messages   # again: same answer
+    assert open_session(log.path, repair=True).repaired is None                        # complete: as is

@@ -1,8 +1,10 @@
 """Read a session written by the Recorder back into Python objects.
 
-``open_session(path)`` needs a complete file (footer and summary). A file whose writer was killed has
-none; it is refused with SessionLogError ("file has no summary (writer killed?)") — repairing such files
-is a separate step.
+``open_session(path)`` needs a complete file (footer and summary). A file whose writer was killed has none:
+it is refused with SessionLogError ("file has no summary (writer killed?)"), unless ``repair=True``, which
+writes the recoverable part next to it (throwctl.record.repair; the original is never touched) and opens
+that — ``SessionLog.repaired`` then says how many messages were recovered. Any damaged input gives
+SessionLogError with one line naming the file, never another exception.
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import MAGIC_SIZE
@@ -20,6 +23,9 @@ from . import codecs
 from .topics import IMAGE_META_TOPIC, IMAGE_TOPIC, TOPICS
 
 _MAGIC = b"\x89MCAP0\r\n"
+# What the mcap package lets through on a damaged file: bad lengths, undecodable chunks, dangling ids.
+_DAMAGE = (McapError, struct.error, ValueError, KeyError, IndexError, OverflowError, MemoryError, EOFError,
+           zstandard.ZstdError, RuntimeError)
 
 
 class SessionLogError(Exception):
@@ -35,6 +41,7 @@ class SessionLog:
     attachments: dict[str, bytes]
     summary: dict[str, int]  # topic → message count, from the summary's statistics record
     schema_names: dict[str, str]  # topic → schema name, e.g. "throwctl.JointState"
+    repaired: Any = None          # the RepairReport when this is the repaired copy of a killed recording
     _cache: dict[str, list[dict[str, Any]]] = field(default_factory=dict, repr=False, compare=False)
 
     def topics(self) -> list[str]:
@@ -71,13 +78,26 @@ class SessionLog:
                     out.append((message.sequence, codecs.decode(schema.name if schema else "",
                                                                 channel.message_encoding, message.data,
                                                                 message.log_time / 1e9)))
-        except (OSError, McapError, ValueError, struct.error) as error:
-            raise SessionLogError(f"{self.path}: cannot read {topic}: {error}") from error
+        except (OSError, *_DAMAGE) as error:
+            raise SessionLogError(f"{self.path}: cannot read {topic}: {type(error).__name__}: "
+                                  f"{_one_line(error)}") from error
         return out
 
 
-def open_session(path: str | os.PathLike[str]) -> SessionLog:
-    """Open a Recorder-written MCAP file; SessionLogError if it is missing, not MCAP, or has no summary."""
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())[:300]
+
+
+def open_session(path: str | os.PathLike[str], repair: bool = False) -> SessionLog:
+    """Open a Recorder-written MCAP file; SessionLogError if it is missing, not MCAP, or damaged. With
+    `repair`, a file without its summary (a killed writer) is repaired into `<stem>.repaired.mcap` first."""
+    if repair:
+        from throwctl.record.repair import needs_repair, repair as repair_file
+        if needs_repair(path):
+            report = repair_file(path)
+            log = open_session(report.output)
+            return SessionLog(path=log.path, metadata=log.metadata, attachments=log.attachments,
+                              summary=log.summary, schema_names=log.schema_names, repaired=report)
     p = Path(path)
     try:
         with open(p, "rb") as stream:
@@ -103,8 +123,8 @@ def open_session(path: str | os.PathLike[str]) -> SessionLog:
         raise SessionLogError(f"{p}: no such file") from None
     except IsADirectoryError:
         raise SessionLogError(f"{p}: is a directory, not an MCAP file") from None
-    except (McapError, struct.error, ValueError) as error:
-        raise SessionLogError(f"{p}: damaged MCAP file: {type(error).__name__}: {error}") from error
+    except _DAMAGE as error:
+        raise SessionLogError(f"{p}: damaged MCAP file: {type(error).__name__}: {_one_line(error)}") from error
     except OSError as error:
         raise SessionLogError(f"{p}: cannot read: {error.strerror or error}") from error
 
