@@ -106,10 +106,20 @@ class TargetConfig(_Section):
 
 
 class ProjectileConfig(_Section):
-    shape: Literal["ball"] = "ball"
+    shape: Literal["ball", "box"] = Field("ball", description='"ball" (radius_m) or "box" (a flat block, size_m)')
     mass_kg: float = Field(0.057, gt=0.0, le=2.0)
-    radius_m: float = Field(0.033, gt=0.0, le=0.2)
-    drag_coefficient: float = Field(0.5, ge=0.0, le=2.0)
+    radius_m: float = Field(0.033, gt=0.0, le=0.2, description="ball: its radius")
+    size_m: Vec3 = Field((0.07, 0.045, 0.012), description="box: its edges in any order; gripped across the longest, "
+                         "held flat (the shortest along the tool)")
+    drag_coefficient: float = Field(0.5, ge=0.0, le=2.0, description="on the ball's cross-section, or on a box's "
+                                    "mean projected area (surface / 4)")
+
+    @field_validator("size_m")
+    @classmethod
+    def _edges(cls, v: Vec3) -> Vec3:
+        if not all(0.0 < e <= 0.3 for e in v):
+            raise ValueError("each edge must be > 0 and ≤ 0.3 m")
+        return v
 
 
 class CalibrationConfig(_Section):

@@ -117,7 +117,7 @@ class Planner:
                                    min_clearance=w.min_clearance_m, fence_radius=w.fence_radius_m,
                                    base_keepout_radius=w.base_keepout_radius_m)
         p = rig.projectile
-        if p.shape == "box":      # drag on surface / 4, touch-down at its mean spin distance (Projectile.box)
+        if p.shape == "box":      # drag on surface / 4, touch-down mid-way in its contact distances (Projectile.box)
             self.projectile = Projectile.box(p.mass_kg, p.size_m, p.drag_coefficient, w.air_density_kg_m3)
         else:
             self.projectile = Projectile(mass_kg=p.mass_kg, radius_m=p.radius_m,
@@ -322,7 +322,7 @@ class Session:
     def _detect_landing(self, cam, hold: "_Holding", reference, target: Target, index: int, truth_point):
         """Frames after the landing (the arm held and recorded meanwhile), the detection, all recorded."""
         rec, cfg = self.recorder, self.rig.camera
-        detection, cal, frames = observe_landing(cam, hold, reference, target, self.rig.projectile.radius_m,
+        detection, cal, frames = observe_landing(cam, hold, reference, target, self.rig.projectile,
                                                  n=cfg.frames_after, gap_s=cfg.frame_gap_s)
         for f in frames:
             rec.write(IMAGE_TOPIC, f.t, image_message(f, index, "after", quality=cfg.jpeg_quality))

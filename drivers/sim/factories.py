@@ -11,7 +11,8 @@ def world_for(rig: dict, shared: dict) -> SimWorld:
         arm, sim, proj, ws, tgt = rig["arm"], rig["sim"], rig["projectile"], rig["workspace"], rig["target"]
         geometry = CellGeometry(base_position=tuple(arm["base_position_m"]), tool_length=arm["tool_length_m"],
                                 floor_z=ws["floor_z_m"], projectile_radius=proj["radius_m"],
-                                projectile_mass=proj["mass_kg"], timestep=sim["timestep_s"])
+                                projectile_mass=proj["mass_kg"], timestep=sim["timestep_s"],
+                                projectile_shape=proj["shape"], projectile_size=tuple(proj["size_m"]))
         truth = Truth(seed=sim["seed"], release_delay_s=sim["release_delay_s"],
                       release_jitter_s=sim["release_jitter_s"], servo_lag_s=sim["servo_lag_s"])
         world = SimWorld(geometry, truth, drag_coefficient=proj["drag_coefficient"],

@@ -4,7 +4,8 @@ One `SimWorld` backs every simulated device of a rig (arm, gripper, later the ca
 physics state and one clock. Time advances only through `step_until`, which makes the cell lock-step with the
 control loop and deterministic for a seed. Per physics step it applies the delayed servo reference (the arm's
 tracking lag), the gripper's release at its true instant (the step is split so the release is exact), quadratic
-air drag on the free projectile, and it records the first touch-down.
+air drag on the free projectile (on its reference area: `CellGeometry.drag_area`), and it records the first
+touch-down (a box touches when any part of it does).
 """
 from __future__ import annotations
 
@@ -57,7 +58,7 @@ class SimWorld:
         self._stick = m.equality("stick").id
         self._tool_body = m.body("tool").id
         self._tcp_site = m.site("tcp").id
-        area = np.pi * geometry.projectile_radius ** 2
+        area = geometry.drag_area            # a ball's cross-section; a box's mean projected area (surface / 4)
         self._drag = 0.5 * air_density * drag_coefficient * area  # F = -drag*|v|*v
         self._kp, self._kv = ur5e.KP, ur5e.KV
         self._kv_damping = self._kv + m.dof_damping[:6]
@@ -266,30 +267,55 @@ class SimWorld:
             plane_pt = np.array([0.0, 0.0, self.geometry.floor_z])
         p = d.xpos[self._ball_body].copy()
         # The contact appears a fraction of a step after touch-down: go back along v to where the surface
-        # was exactly one radius away, then project the centre onto the plane.
+        # was exactly one contact distance away (a ball's radius; a box's support distance along the normal at
+        # its orientation then: any part of it touches), then project the centre onto the plane.
         dist = (p - plane_pt) @ normal
         vn = v @ normal
-        back = (self.geometry.projectile_radius - dist) / vn if vn < -1e-9 else 0.0
+        reach = self.geometry.contact_distance(d.xmat[self._ball_body].reshape(3, 3).T @ normal)
+        back = (reach - dist) / vn if vn < -1e-9 else 0.0
         p_touch = p + v * back
         point = p_touch - ((p_touch - plane_pt) @ normal) * normal
         d.xfrc_applied[self._ball_body] = 0              # on the ground: no more air drag
         self.landing = Landing(point=point, t=t + back, surface="target" if on_target else "floor",
                                velocity=v + self.model.opt.gravity * back)
         if on_target and self.sticky:
-            self._stick_to_target(p_touch)
+            self._stick_to_target(p_touch, point, normal)
 
-    def _stick_to_target(self, p_touch: np.ndarray) -> None:
-        """Hold the object where it touched down, like a magnetic dartboard: weld it there."""
+    def _stick_to_target(self, p_touch: np.ndarray, point: np.ndarray, normal: np.ndarray) -> None:
+        """Hold the object where it touched down, like a magnetic dartboard: weld it there.
+
+        A ball stays as it touched. A flat box lands tumbling (an edge or a corner first); on a catching surface
+        it slaps down flat on a large face, so it is welded lying flat, turned the least from its attitude at
+        contact, its centre half its thickness above the landing point (its centre's projection at contact):
+        the landing is where it touched, and what the camera sees at rest is that point at that height."""
         m, d = self.model, self.data
+        quat = d.xquat[self._ball_body].copy()
+        if self.geometry.projectile_shape == "box":
+            quat = _lying_flat(quat, normal)
+            p_touch = point + self.geometry.box_half_size[2] * normal
         rt = d.xmat[self._target_body].reshape(3, 3)
         rel_pos = rt.T @ (p_touch - d.xpos[self._target_body])
         d.qpos[self._ball_qpos:self._ball_qpos + 3] = p_touch
+        d.qpos[self._ball_qpos + 3:self._ball_qpos + 7] = quat
         qt_inv = np.zeros(4)
         mujoco.mju_negQuat(qt_inv, d.xquat[self._target_body])
         rel_quat = np.zeros(4)
-        mujoco.mju_mulQuat(rel_quat, qt_inv, d.xquat[self._ball_body])
+        mujoco.mju_mulQuat(rel_quat, qt_inv, quat)
         m.eq_data[self._stick, 3:6] = rel_pos
         m.eq_data[self._stick, 6:10] = rel_quat
         d.qvel[self._ball_qvel:self._ball_qvel + 6] = 0
         d.eq_active[self._stick] = 1
 
+
+def _lying_flat(quat: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """The attitude nearest `quat` whose body z (a box's shortest edge) lies along ±`normal`: the shortest
+    rotation taking body z onto whichever of ±normal it is nearer."""
+    r = np.zeros(9)
+    mujoco.mju_quat2Mat(r, quat)
+    z = r.reshape(3, 3)[:, 2]
+    goal = normal if z @ normal >= 0 else -normal
+    align = np.array([1.0 + float(z @ goal), *np.cross(z, goal)])      # cos >= 0: never the half-turn case
+    align /= np.linalg.norm(align)
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, align, quat)
+    return out / np.linalg.norm(out)

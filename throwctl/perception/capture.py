@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from drivers.base import Camera, Frame
 from throwctl.perception.calibration import CameraCalibration
-from throwctl.perception.landing import DetectorParams, LandingDetection, detect_landing_for_throw
+from throwctl.perception.landing import DetectorParams, LandingDetection, ObjectShape, detect_landing_for_throw
 
 FRAMES_AFTER = 3           # after-landing frames (the detector needs the object still in the last two)
 FRAME_GAP_S = 0.05         # between them, device time
@@ -25,13 +25,17 @@ def capture_after(camera: Camera, clock, n: int = FRAMES_AFTER, gap_s: float = F
     return frames
 
 
-def observe_landing(camera: Camera, clock, reference: Frame, target, object_radius: float, *,
+def observe_landing(camera: Camera, clock, reference: Frame, target, object_radius: float | ObjectShape, *,
                     calibration: CameraCalibration | None = None, n: int = FRAMES_AFTER,
                     gap_s: float = FRAME_GAP_S, max_extra: int = MAX_EXTRA_FRAMES,
                     object_height: float | None = None, params: DetectorParams = DetectorParams()
                     ) -> tuple[LandingDetection, CameraCalibration | None, list[Frame]]:
     """Capture `n` frames, detect; while the object is still moving capture up to `max_extra` more (one at a time,
-    `gap_s` apart) and detect again on all of them. Returns (detection, calibration used, frames captured)."""
+    `gap_s` apart) and detect again on all of them. Returns (detection, calibration used, frames captured).
+
+    `object_radius`: a ball's radius, or the object's shape (an `ObjectShape`, or the rig's [projectile] section:
+    a box's resting height and image size come from its edges)."""
+    object_radius = ObjectShape.of(object_radius)
     frames = capture_after(camera, clock, n, gap_s)
     det, cal = detect_landing_for_throw(camera, reference, frames, calibration, target, object_radius,
                                         object_height=object_height, params=params)

@@ -14,14 +14,19 @@ Per frame, inside the watched square of the target plane (the layout's `watch_ha
    plate's own colour that is only moderately darker is not seen either (documented limit).
 2. **Threshold → morphology** (open 3×3, close 3×3) → connected components (contours' areas and centroids).
 3. **Candidates**: blobs whose area is within [`min_area_ratio`, `max_area_ratio`] × the area the object would
-   have at that spot (π r² in pixels, r = f·radius / distance to the camera). Each candidate's centroid is
-   refined at full resolution in a window round the blob (sub-pixel moments of the full-resolution mask), and
-   it must be an object that *appeared*: it stands out from the ring of plate round it more in this frame than
-   in the reference (a blob that stood out more in the reference is an object that has gone: not a landing).
+   have at that spot (`ObjectShape.projected_area` seen from the camera, × (f / distance)²: π r² for a ball; for
+   a box lying flat its top face foreshortened plus its sides, averaged over its turn about the normal). Each
+   candidate's centroid is refined at full resolution in a window round the blob (sub-pixel moments of the
+   full-resolution mask), and it must be an object that *appeared*: it stands out from the ring of plate round
+   it more in this frame than in the reference (a blob that stood out more in the reference is an object that
+   has gone: not a landing).
 4. **Landed** = a candidate present at the same place (within `stable_px` or `stable_fraction` of its radius)
    with a similar area in the last `min_stable_frames` frames. Anything else is "still moving" or "nothing".
 5. **Mapping**: centroid → undistorted pixel → homography → target plane; then the height correction: the
-   centroid is the image of the object's centre, which is `height` (a ball's radius) above the plane, so the
+   centroid is the image of the object's centre (the silhouette of a ball, or of a box — a centrally symmetric
+   body — is centred on its centre's image, up to perspective), which is `height` above the plane (a ball's
+   radius; half the thickness of a box lying flat on its largest face, as the cell's catching targets hold it:
+   a box resting on a narrow face would be read `Δh · cot(view elevation)` off — documented limit), so the
    point on the viewing ray at that height is taken (camera centre from `solvePnP`) and dropped onto the plane
    along the normal. World point = target centre + plane axes · (x, y) (the cell's `quat_z_to` axes).
 
@@ -78,6 +83,56 @@ def plane_axes(normal) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------- data
+@dataclass(frozen=True)
+class ObjectShape:
+    """The thrown object as the detector needs it: how high its centre rests above the plane (the height
+    correction) and how large it looks from the camera (the blob size limits)."""
+
+    kind: str = "ball"                                  # "ball", or "box" lying flat on its largest face
+    radius: float = 0.033                               # ball, m
+    edges: tuple[float, float, float] = (0.07, 0.045, 0.012)   # box, m, longest first
+
+    @classmethod
+    def ball(cls, radius: float) -> "ObjectShape":
+        return cls("ball", radius=float(radius))
+
+    @classmethod
+    def box(cls, edges) -> "ObjectShape":
+        a, b, c = sorted((float(e) for e in edges), reverse=True)
+        return cls("box", edges=(a, b, c))
+
+    @classmethod
+    def of(cls, obj) -> "ObjectShape":
+        """A ball's radius (a number), an ObjectShape, or anything shaped like the rig's [projectile] section
+        (`shape`, `radius_m`, `size_m`)."""
+        if isinstance(obj, ObjectShape):
+            return obj
+        if isinstance(obj, (int, float, np.floating, np.integer)):
+            return cls.ball(float(obj))
+        kind = getattr(obj, "shape", None)
+        if kind == "ball":
+            return cls.ball(obj.radius_m)
+        if kind == "box":
+            return cls.box(obj.size_m)
+        raise ValueError(f"unknown object {obj!r}: give a ball's radius, an ObjectShape or a [projectile] section")
+
+    @property
+    def height(self) -> float:
+        """The centre's height above the plane at rest."""
+        return self.radius if self.kind == "ball" else self.edges[2] / 2
+
+    def projected_area(self, cos_view: float) -> float:
+        """Area of the object's silhouette (m², orthographic) seen from `cos_view` = cos(angle between the view
+        direction and the plane normal). A flat box: its top face × cos plus its sides × sin, a side of edge e
+        and thickness t showing e·t·|sin · cos(yaw)|, whose mean over the yaw is 2/π."""
+        if self.kind == "ball":
+            return math.pi * self.radius ** 2
+        a, b, c = self.edges
+        cos_view = min(max(abs(cos_view), 0.0), 1.0)
+        sin_view = math.sqrt(1.0 - cos_view * cos_view)
+        return a * b * cos_view + (2.0 / math.pi) * sin_view * c * (a + b)
+
+
 @dataclass(frozen=True)
 class DetectorParams:
     scale: int = 3                      # work at 1/scale resolution for the whole watched area
@@ -149,13 +204,16 @@ class TargetPlane:
 class LandingDetector:
     """Holds one reference frame's preprocessing; `observe(frame)` per after-frame; `decide()` at the end."""
 
-    def __init__(self, reference: np.ndarray, calibration: CameraCalibration, *, object_radius: float,
-                 object_height: float | None = None, params: DetectorParams = DetectorParams()):
+    def __init__(self, reference: np.ndarray, calibration: CameraCalibration, *,
+                 object_radius: "float | ObjectShape", object_height: float | None = None,
+                 params: DetectorParams = DetectorParams()):
+        """`object_radius`: a ball's radius, or the object's shape (`ObjectShape.of`); `object_height` overrides
+        the shape's resting height."""
         if reference.ndim != 3 or reference.shape[2] != 3 or reference.dtype != np.uint8:
             raise ValueError("reference must be a BGR uint8 image (H, W, 3)")
         self.cal, self.p = calibration, params
-        self.radius = float(object_radius)
-        self.height = float(object_radius if object_height is None else object_height)
+        self.object = ObjectShape.of(object_radius)
+        self.height = float(self.object.height if object_height is None else object_height)
         self.shape = reference.shape[:2]
         h, w = self.shape
         s = params.scale
@@ -260,9 +318,9 @@ class LandingDetector:
 
     def _expected_area(self, u: float, v: float, fx: float) -> float:
         xy = self.cal.pixel_to_plane([[u, v]], self.height)[0]
-        dist = float(np.linalg.norm(self.cal.camera_centre - np.array([xy[0], xy[1], self.height])))
-        r_px = fx * self.radius / max(dist, 1e-6)
-        return math.pi * r_px * r_px
+        view = self.cal.camera_centre - np.array([xy[0], xy[1], self.height])
+        dist = max(float(np.linalg.norm(view)), 1e-6)
+        return self.object.projected_area(float(view[2]) / dist) * (fx / dist) ** 2
 
     def _refine(self, image, bx, by, bw, bh, gain):
         """Full-resolution (centroid, area, appeared) of the blob in its window, or None if it vanished.
@@ -364,7 +422,8 @@ class LandingDetector:
 
 
 def detect_landing(reference: Frame | np.ndarray, after: list, calibration: CameraCalibration, *,
-                   object_radius: float, object_height: float | None = None, target: TargetPlane | None = None,
+                   object_radius: "float | ObjectShape", object_height: float | None = None,
+                   target: TargetPlane | None = None,
                    params: DetectorParams = DetectorParams()) -> LandingDetection:
     """One reference frame (before release) and the frames after landing → the landing."""
     ref = reference.color if isinstance(reference, Frame) else reference
@@ -375,7 +434,7 @@ def detect_landing(reference: Frame | np.ndarray, after: list, calibration: Came
 
 
 def detect_landing_for_throw(camera, reference_frame: Frame, after_frames: list[Frame],
-                             calibration: CameraCalibration | None, target, object_radius: float, *,
+                             calibration: CameraCalibration | None, target, object_radius: "float | ObjectShape", *,
                              object_height: float | None = None, layout=None,
                              params: DetectorParams = DetectorParams()) -> tuple[LandingDetection,
                                                                                  CameraCalibration | None]:

@@ -1,4 +1,5 @@
-"""Ballistic flight of a sphere with quadratic air drag, and the release-velocity solver.
+"""Ballistic flight of a ball (or a flat box, as a point mass) with quadratic air drag, and the release-velocity
+solver.
 
 Drag law (the same one the MuJoCo model integrates): a = -g e_z - drag_k * |v| * v.
 
@@ -26,16 +27,43 @@ STEP_S = 0.1
 
 @dataclass(frozen=True)
 class Projectile:
+    """The thrown object as the flight model sees it: a point mass with quadratic drag that touches down when
+    its centre is `radius_m` from the plane (a ball's radius; for a box see `box`)."""
+
     mass_kg: float
     radius_m: float
     drag_coefficient: float
     air_density_kg_m3: float = 1.2
+    drag_area_m2: float | None = None   # reference area of drag_coefficient; None: the ball's pi r^2
+
+    @classmethod
+    def box(cls, mass_kg: float, size_m: Sequence[float], drag_coefficient: float,
+            air_density_kg_m3: float = 1.2) -> "Projectile":
+        """A flat block gripped across its longest edge and held flat, as the simulated cell holds it.
+
+        Drag area: the mean projected area over all orientations, surface / 4 (Cauchy's formula, exact for a
+        convex body), since the block turns in flight. Touch-down distance (the centre's distance from the plane
+        at first contact): the swing spins the block mostly about its longest edge (the grip axis), but the
+        rest of the tool's angular velocity tumbles it too, and the plan does not predict its attitude at
+        contact. That distance lies between half the thickness (flat) and half the diagonal (on a corner); the
+        plan takes the middle of that range, which halves the worst case: +-(diagonal/2 - thickness/2)/2 in
+        height (24 +- 18 mm for a 70 x 45 x 12 mm block), moving the landing by that times the cotangent of the
+        arrival angle (~0.4 on a floor bin, 1-1.7 on the wall board).
+        """
+        long_, mid, thin = sorted((float(e) for e in size_m), reverse=True)
+        surface = 2.0 * (long_ * mid + long_ * thin + mid * thin)
+        touch = (thin + math.sqrt(long_ * long_ + mid * mid + thin * thin)) / 4.0
+        return cls(mass_kg=mass_kg, radius_m=touch, drag_coefficient=drag_coefficient,
+                   air_density_kg_m3=air_density_kg_m3, drag_area_m2=surface / 4.0)
+
+    @property
+    def area_m2(self) -> float:
+        return math.pi * self.radius_m**2 if self.drag_area_m2 is None else self.drag_area_m2
 
     @property
     def drag_k(self) -> float:
         """1/m, such that a_drag = -drag_k * |v| * v."""
-        area = math.pi * self.radius_m**2
-        return 0.5 * self.air_density_kg_m3 * self.drag_coefficient * area / self.mass_kg
+        return 0.5 * self.air_density_kg_m3 * self.drag_coefficient * self.area_m2 / self.mass_kg
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,8 @@
 """The simulated throwing cell as MJCF: floor, pedestal, UR5e with gripper, projectile, and the target.
 
+The projectile is a ball or a flat box (`CellGeometry.projectile_shape`); the box sits in the gripper with its
+longest edge across the fingers and its shortest along the tool (see `CellGeometry.box_half_size`).
+
 The target is a mocap body (a disc on a backing plate) so it can be moved between throws: a bin on the floor
 or a board on a wall. The projectile collides only with the floor and the plate, never with the arm, so a
 release is decided by the weld alone.
@@ -36,6 +39,42 @@ class CellGeometry:
     projectile_radius: float
     projectile_mass: float
     timestep: float
+    projectile_shape: str = "ball"                     # "ball" (projectile_radius) or "box" (projectile_size)
+    projectile_size: tuple[float, float, float] = (0.07, 0.045, 0.012)   # box edges, any order
+
+    @property
+    def box_half_size(self) -> tuple[float, float, float]:
+        """The box's half edges in its body (= tool) frame: longest across the fingers (x), shortest along the
+        tool (z). A parallel gripper pinches a flat block by its ends and holds it flat; the arm's swing turns
+        the tool mostly about its x axis, so the block spins mostly about its longest edge, its axis of least
+        inertia, a stable spin (about the middle axis it would tumble); the rest of the tool's angular velocity
+        (base and wrists, ~15 %) tilts it as well."""
+        a, b, c = sorted((float(e) for e in self.projectile_size), reverse=True)
+        return a / 2, b / 2, c / 2
+
+    @property
+    def drag_area(self) -> float:
+        """Reference area of the drag coefficient: a ball's cross-section; for a box the mean projected area over
+        all orientations, surface / 4 (Cauchy: exact for any convex body), since it turns in flight."""
+        if self.projectile_shape == "box":
+            a, b, c = self.box_half_size
+            return 2.0 * (a * b + a * c + b * c)          # (8ab + 8ac + 8bc) / 4 in half edges
+        return float(np.pi * self.projectile_radius ** 2)
+
+    def contact_distance(self, normal_in_body) -> float:
+        """How far the object's centre is from a plane it touches, the plane's normal given in the body frame
+        (the box's support distance; a ball's radius)."""
+        if self.projectile_shape == "box":
+            return float(np.abs(np.asarray(normal_in_body, float)) @ np.array(self.box_half_size))
+        return self.projectile_radius
+
+    def projectile_geom_xml(self) -> str:
+        if self.projectile_shape == "box":
+            size, kind = " ".join(f"{h:.9g}" for h in self.box_half_size), "box"
+        else:
+            size, kind = f"{self.projectile_radius}", "sphere"
+        return (f'<geom name="projectile" type="{kind}" size="{size}" mass="{self.projectile_mass}" contype="2" '
+                f'conaffinity="1" condim="3" friction="0.8 0.01 0.001" rgba="0.8 0.9 0.1 1"/>')
 
 
 def quat_z_to(normal) -> np.ndarray:
@@ -69,7 +108,6 @@ def cell_xml(g: CellGeometry) -> str:
     fingers = ('<geom type="box" size="0.008 0.03 0.02" pos="0.045 0 {z}" contype="0" conaffinity="0" '
                'rgba="0.15 0.15 0.15 1"/><geom type="box" size="0.008 0.03 0.02" pos="-0.045 0 {z}" '
                'contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1"/>').format(z=g.tool_length)
-    r = g.projectile_radius
     return f"""
 <mujoco model="throwctl-cell">
   <compiler angle="radian" autolimits="true"/>
@@ -101,8 +139,7 @@ def cell_xml(g: CellGeometry) -> str:
     </body>
     <body name="projectile" pos="{bx} {by} {bz + 1.0}">
       <freejoint name="projectile"/>
-      <geom name="projectile" type="sphere" size="{r}" mass="{g.projectile_mass}" contype="2" conaffinity="1"
-            condim="3" friction="0.8 0.01 0.001" rgba="0.8 0.9 0.1 1"/>
+      {g.projectile_geom_xml()}
     </body>
   </worldbody>
   <equality>
