@@ -2,18 +2,18 @@
 
 `calibrate(frame, intrinsics, layout)` is the pure step (throwctl.perception.calibration). `run_calibration`
 captures from an opened camera, calibrates (several frames: the best is kept and the spread reported), and
-writes a calibration record: a small JSON under `calibration/records/` whose name and `sha256` field carry the
-hash of its content, so a session can say exactly which calibration it used and a changed file is detected.
+writes a calibration record (calibration/records.py: the one record format of every calibration kind) under
+`calibration/records/`, whose name and `sha256` field carry the hash of its content, so a session can say exactly
+which calibration it used and a changed file is detected.
 """
 from __future__ import annotations
 
-import hashlib
-import json
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
+from calibration import records
+from calibration.records import RECORDS_DIR
 from drivers.base import Camera
 from drivers.camera.markers import DEFAULT_LAYOUT, MarkerLayout
 from throwctl.perception.calibration import CalibrationError, CameraCalibration, calibrate
@@ -21,39 +21,31 @@ from throwctl.perception.calibration import CalibrationError, CameraCalibration,
 __all__ = ["CalibrationError", "CameraCalibration", "calibrate", "run_calibration", "write_record", "load_record",
            "RECORDS_DIR"]
 
-RECORDS_DIR = Path("calibration/records")
-RECORD_KIND = "camera_calibration"
-
-
-def _canonical(obj) -> bytes:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+RECORD_KIND = "camera"
+METHOD = "ArUco markers of the target (drivers.camera.markers), solvePnP; the best of the frames captured"
 
 
 def write_record(calibration: CameraCalibration, *, camera: str, rig: str | None = None,
-                 records_dir: Path | str = RECORDS_DIR, extra: dict | None = None) -> tuple[Path, str]:
-    """Write the record; returns (path, sha256 of the content without its own hash)."""
-    body = {"kind": RECORD_KIND, "version": 1, "created": datetime.now().isoformat(timespec="seconds"),
-            "camera": camera, "rig": rig, "calibration": calibration.to_dict(), **(extra or {})}
-    digest = hashlib.sha256(_canonical(body)).hexdigest()
-    d = Path(records_dir)
-    d.mkdir(parents=True, exist_ok=True)
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = d / f"camera-{stamp}-{digest[:12]}.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({**body, "sha256": digest}, indent=1, sort_keys=True) + "\n")
-    tmp.replace(path)
-    return path, digest
+                 records_dir: Path | str = RECORDS_DIR, extra: dict | None = None, gripper=None,
+                 uncertainty: dict | None = None) -> tuple[Path, str]:
+    """Write a camera record (calibration/records.py format); returns (path, sha256 of its content).
+    `extra` goes into the record's `method` (how it was obtained)."""
+    values = {"camera": camera, "calibration": calibration.to_dict()}
+    unc = {"reprojection_rms_px": calibration.reprojection_rms_px,
+           "reprojection_max_px": calibration.reprojection_max_px, **(uncertainty or {})}
+    r = records.write(records.make(RECORD_KIND, rig=rig, gripper=gripper, values=values, uncertainty=unc,
+                                   method={"procedure": "throwctl calibrate camera", "how": METHOD,
+                                           **(extra or {})}), records_dir)
+    return r.path, r.sha256
 
 
 def load_record(path: Path | str) -> CameraCalibration:
     """The calibration in a record; refuses a record whose content no longer matches its hash."""
-    data = json.loads(Path(path).read_text())
-    if data.get("kind") != RECORD_KIND:
-        raise CalibrationError(f"{path}: not a camera calibration record")
-    digest = data.pop("sha256", None)
-    if digest != hashlib.sha256(_canonical(data)).hexdigest():
-        raise CalibrationError(f"{path}: content does not match its sha256 (edited or damaged)")
-    return CameraCalibration.from_dict(data["calibration"])
+    try:
+        r = records.load(path, RECORD_KIND)
+    except records.RecordError as e:
+        raise CalibrationError(str(e)) from None
+    return CameraCalibration.from_dict(r.values["calibration"])
 
 
 def run_calibration(camera: Camera, *, layout: MarkerLayout = DEFAULT_LAYOUT, frames: int = 3,
@@ -86,6 +78,8 @@ def run_calibration(camera: Camera, *, layout: MarkerLayout = DEFAULT_LAYOUT, fr
         "calibration": best.to_dict(), "record": None, "sha256": None,
     }
     if records_dir is not None:
-        path, digest = write_record(best, camera=camera.name, rig=rig, records_dir=records_dir)
+        path, digest = write_record(best, camera=camera.name, rig=rig, records_dir=records_dir,
+                                    extra={"frames": frames, "frames_calibrated": len(cals), "ids": list(best.ids)},
+                                    uncertainty={"centre_spread_m": out["centre_spread_m"]})
         out["record"], out["sha256"] = str(path), digest
     return out

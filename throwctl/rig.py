@@ -125,8 +125,13 @@ class ProjectileConfig(_Section):
 class CalibrationConfig(_Section):
     """What the planner believes about the cell (measured by `throwctl calibrate …`)."""
 
-    release_delay_s: float = Field(0.030, ge=0.0, le=1.0, description="gripper open command → object free")
+    release_delay_s: float = Field(0.030, ge=0.0, le=1.0, description="gripper open command → object free "
+                                   "(used when records_dir has no release_delay record for this rig)")
     tracking_lag_s: float = Field(0.034, ge=0.0, le=0.5, description="setpoint → measured motion")
+    records_dir: str = Field("calibration/records", min_length=1,
+                             description="calibration records (throwctl calibrate …); relative to the working "
+                                         "directory")
+    use_records: bool = Field(True, description="false: plan with the values above, ignore the records")
 
 
 class CameraConfig(_Section):

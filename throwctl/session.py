@@ -5,6 +5,7 @@ closes the recording whatever happened before it.
 """
 from __future__ import annotations
 
+import json
 import math
 import platform
 from contextlib import contextmanager
@@ -15,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from calibration.in_force import in_force
 from drivers.base import DeviceError
 from drivers.registry import Devices, open_devices
 from throwctl import __version__
@@ -99,9 +101,12 @@ def target_from(rig: Rig, position=None, normal=None) -> Target:
 class Planner:
     """The rig's planning model: kinematics, limits, workspace, projectile and calibration. Pure."""
 
-    def __init__(self, rig: Rig):
+    def __init__(self, rig: Rig, calibration: dict | None = None):
+        """`calibration`: the values in force (calibration.in_force(rig).values); None: the rig file's."""
         a = rig.arm
         from drivers.ur5e import spec  # the UR5e's published limits and DH table
+        cal = {"release_delay_s": rig.calibration.release_delay_s, "tracking_lag_s": rig.calibration.tracking_lag_s,
+               **(calibration or {})}
         self.arm = SerialArm.ur5e(base_position=a.base_position_m, tool_length=a.tool_length_m)
         self.velocity_limit = spec.VELOCITY_LIMIT_RAD_S.copy()
         t = rig.throw
@@ -111,7 +116,7 @@ class Planner:
             motion=MotionLimits(self.velocity_limit * a.speed_fraction, np.array(a.max_acceleration_rad_s2),
                                 np.array(a.max_jerk_rad_s3)),
             approach_speed=t.approach_speed, windup_margin=t.windup_margin, period_s=a.period_s,
-            tracking_lag_s=rig.calibration.tracking_lag_s, release_delay_s=rig.calibration.release_delay_s)
+            tracking_lag_s=cal["tracking_lag_s"], release_delay_s=cal["release_delay_s"])
         w = rig.workspace
         self.workspace = Workspace(base_position=np.array(a.base_position_m), floor_z=w.floor_z_m,
                                    min_clearance=w.min_clearance_m, fence_radius=w.fence_radius_m,
@@ -175,7 +180,9 @@ class Session:
         if seed is not None and rig.sim is not None:
             rig = rig.model_copy(update={"sim": rig.sim.model_copy(update={"seed": seed})})
         self.rig = rig
-        self.planner = Planner(rig)
+        self.calibration = in_force(rig)              # latest matching records, else the rig file's values
+        self.warnings: list[str] = list(self.calibration.warnings)   # for the CLI to print at start
+        self.planner = Planner(rig, self.calibration.values)
         self.devices: Devices = open_devices(rig.model_dump())
         self.path = session_path(Path(out_dir), verb)
         meta = {
@@ -184,13 +191,17 @@ class Session:
                         "seed": str(rig.sim.seed) if rig.sim else ""},
             "versions": _versions(),
             "backends": dict(self.devices.backends),
-            "calibration": {k: repr(v) for k, v in rig.calibration.model_dump().items()},
+            "calibration": {k: v if isinstance(v, str) else json.dumps(v)
+                            for k, v in self.calibration.metadata().items()},
         }
         self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()},
                                  arm={"base_position": list(rig.arm.base_position_m),
                                       "tool_length": rig.arm.tool_length_m})
         self.loop = Loop(self.devices.arm, self.devices.gripper, self.devices.clock,
                          record=self.recorder.write, max_missed_streak=rig.arm.missed_deadline_streak)
+        t0 = self.devices.clock.now()
+        for text in self.warnings:                     # a missing or mismatched record is said at start
+            self.recorder.write("/log", t0, {"t": t0, "level": "warning", "text": text})
         self.profile = profile
         self.throws: list[ThrowResult] = []
         self._closed = False

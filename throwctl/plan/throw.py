@@ -46,6 +46,7 @@ class ThrowSettings:
     period_s: float               # control period: the release command is put on the cycle grid
     tracking_lag_s: float         # calibrated: setpoint → measured motion
     release_delay_s: float        # calibrated: open command → object free
+    prefer: str = "robust"        # "robust": least sensitive to release-time error; "sensitive": see SENSITIVE_DECEL
 
 
 @dataclass(frozen=True)
@@ -204,6 +205,16 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
 CANDIDATES_SOLVED = 2     # how many of the best-ranked releases get the full drag solve
 SPEED_MARGIN = 0.9        # releases below this share of the joint speed limit count as comfortable
 TIMING_PROBE_S = 0.002    # release-time error used to measure a release's sensitivity
+# prefer="sensitive" (calibration throws, which must *show* the release delay in the landing). A robust release
+# is a stationary point of landing(release time): the swing accelerates up to it and the brake decelerates
+# after it, so the landing is furthest (floor) or lowest (board) when the object leaves on time and moves the
+# same way whether it leaves early or late: < 2 mm/ms near it on the built-in rig, and early/late ambiguous.
+# A sensitive release instead decelerates every joint in proportion to its speed (the TCP slows along its
+# path) at this share of the joint acceleration limit: the speed peak moves ~ (this · a_max / jerk) before the
+# release, so from there on through the brake a later release always lands shorter (floor) with a slope of
+# several mm per ms at the planned instant. Among the candidate releases the most sensitive one is taken; its
+# position and velocity land on the target as a robust one's do when the delay is right.
+SENSITIVE_DECEL = 0.9
 
 
 @dataclass(frozen=True)
@@ -218,12 +229,21 @@ class _Option:
 
 
 def _release_state(arm: SerialArm, c: _Candidate, rv: ReleaseVelocity, vmax, amax, target: Target,
-                   projectile: Projectile) -> _Option:
+                   projectile: Projectile, prefer: str = "robust") -> _Option:
     """Joint velocity for the release velocity, and the joint acceleration that gives the TCP the projectile's
-    own acceleration (−g) as far as the limits allow; then how far the landing moves when the object leaves
-    `TIMING_PROBE_S` late from that TCP motion."""
+    own acceleration (−g) as far as the limits allow (prefer="sensitive": a proportional deceleration instead,
+    see SENSITIVE_DECEL); then how far the landing moves when the object leaves `TIMING_PROBE_S` late from that
+    TCP motion."""
     qd = c.map @ rv.velocity
     gravity = np.array([0.0, 0.0, -G])
+    if prefer == "sensitive":
+        qdd = -SENSITIVE_DECEL / max(float(np.max(np.abs(qd) / amax)), 1e-9) * qd
+        a_tcp = c.J @ qdd + arm.jdot_qd(c.q, qd)[:3]
+        dt = TIMING_PROBE_S
+        late = fly(c.p + rv.velocity * dt + 0.5 * a_tcp * dt * dt, rv.velocity + a_tcp * dt, projectile,
+                   target.plane)
+        sensitivity = math.inf if late is None else float(np.linalg.norm(late.landing - rv.flight.landing)) / dt
+        return _Option(c, rv, qd, qdd, float(np.max(np.abs(qd) / vmax)), 0.0, sensitivity)
     need = gravity - arm.jdot_qd(c.q, qd)[:3]
     qdd_full = weighted_min_norm_map(c.J, amax) @ need
     share = min(1.0, 0.9 / max(float(np.max(np.abs(qdd_full) / amax)), 1e-9))
@@ -246,13 +266,15 @@ def plan_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: Thro
     for c in ranked:
         rv = solve_velocity(c.p, target.position, target.plane, projectile, c.elevation)
         if rv is not None:
-            options.append(_release_state(arm, c, rv, vmax, amax, target, projectile))
+            options.append(_release_state(arm, c, rv, vmax, amax, target, projectile, settings.prefer))
     if not options:
         raise PlanRefused(f"no throw lands on {np.round(target.position, 2).tolist()} (out of reach)")
     # Among releases with speed margin, take the one least sensitive to release-time error (the seed's
-    # release-robust configuration); without margin, the one that needs the least joint speed.
+    # release-robust configuration; prefer="sensitive": the most sensitive one); without margin, the one that
+    # needs the least joint speed.
     relaxed = [o for o in options if o.ratio <= SPEED_MARGIN]
-    best = min(relaxed, key=lambda o: o.sensitivity) if relaxed else min(options, key=lambda o: o.ratio)
+    sign = -1.0 if settings.prefer == "sensitive" else 1.0
+    best = min(relaxed, key=lambda o: sign * o.sensitivity) if relaxed else min(options, key=lambda o: o.ratio)
     if best.ratio > 0.98:
         raise PlanRefused(f"the target needs {best.rv.speed:.2f} m/s at release, {best.ratio:.0%} of what the "
                           f"joints may give there (out of reach)")
