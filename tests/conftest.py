@@ -21,3 +21,10 @@ def make_cell():
     yield make
     for devices in opened:
         devices.close()
+
+
+@pytest.fixture(autouse=True)
+def _own_working_directory(tmp_path_factory, monkeypatch):
+    """Each test runs in an empty directory: sessions read calibration records from ./calibration/records, so
+    a record written by one test (or on the developer's machine) must not change another test's throws."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))

@@ -24,10 +24,12 @@ from throwctl.record.reader import open_session
 from throwctl.record.topics import DETECTION_TOPIC
 from throwctl.rig import Rig, parse_rig
 
-__all__ = ["ReleaseDelayError", "TooFewThrows", "calibration_targets", "estimate_from_sessions",
-           "calibrate_from_sessions", "run_live"]
+__all__ = ["ReleaseDelayError", "TooFewThrows", "calibration_targets", "calibration_throws",
+           "calibrate_from_sessions", "calibrate_in_session", "estimate_from_sessions", "run_live"]
 
 MEASURED_TOPIC = "/arm/joint_state/measured"
+NO_CAMERA = ("the release delay is calibrated from the landings the camera sees: the rig has no camera "
+             "(add [camera] type = kinect.sim | kinect.k4a | camera.uvc)")
 WINDOW_S = (-0.02, 0.20)   # measured states kept around each open command (covers the search range)
 METHOD = ("per throw, the release instant (open command + delay, 0-150 ms) whose drag flight from the measured "
           "TCP state (interpolated joint states, planner kinematics) lands nearest the camera's landing; "
@@ -83,14 +85,15 @@ def _planner(rig: Rig):
     return Planner(rig)
 
 
-def estimate_from_sessions(paths, rig: Rig | None = None, **kw) -> Estimate:
+def estimate_from_sessions(paths, rig: Rig | None = None, throws=None, **kw) -> Estimate:
     """The release delay from recorded sessions (arm model and projectile of `rig`, else each session's own
-    rig.toml). Keyword arguments go to calibration.release_delay.aggregate. Raises TooFewThrows."""
+    rig.toml), from every throw or only those numbered in `throws`. Keyword arguments go to
+    calibration.release_delay.aggregate. Raises TooFewThrows."""
     fits = []
     for path in paths:
         obs, session_rig = observations_from_session(path)
         planner = _planner(rig if rig is not None else session_rig)
-        fits += [fit_throw(o, planner.arm, planner.projectile) for o in obs]
+        fits += [fit_throw(o, planner.arm, planner.projectile) for o in obs if throws is None or o.throw in throws]
     if not fits:
         raise TooFewThrows(f"no throws with an open command in {', '.join(str(p) for p in paths)}")
     return aggregate(fits, **kw)
@@ -104,7 +107,7 @@ def _report(est: Estimate) -> dict:
 
 
 def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = None, *,
-                            previous: dict | None = None) -> dict:
+                            previous: dict | None = None, throws=None) -> dict:
     """Estimate from recorded sessions and write a release_delay record for `rig` (the old ones are kept).
     Returns the JSON-ready report: delay_s, std_s, stderr_s, ci95_s, n, n_rejected, rejected, throws (per-throw
     delay, residual, sensitivity), record (the file written), sha256, previous (what was in force)."""
@@ -113,7 +116,7 @@ def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = No
     d = Path(records_dir if records_dir is not None else rig.calibration.records_dir)
     if previous is None:
         previous = _in_force_summary(in_force(rig, d))
-    est = estimate_from_sessions(paths, rig)
+    est = estimate_from_sessions(paths, rig, throws)
     used = set(est.used)
     record = records.make(
         "release_delay", rig=rig.name, gripper=rig.gripper,
@@ -199,24 +202,65 @@ def run_live(rig: Rig, throws: int = 10, out_dir: Path | str = "logs", records_d
     if throws < MIN_THROWS:
         raise ReleaseDelayError(f"{throws} throws: need at least {MIN_THROWS}")
     if rig.camera.type == "none":
-        raise ReleaseDelayError("the release delay is calibrated from the landings the camera sees: the rig has "
-                                "no camera (add [camera] type = kinect.sim | kinect.k4a | camera.uvc)")
+        raise ReleaseDelayError(NO_CAMERA)
     d = Path(records_dir if records_dir is not None else rig.calibration.records_dir)
     rig = rig.model_copy(update={"calibration": rig.calibration.model_copy(update={"records_dir": str(d)})})
-    aims = targets if targets is not None else calibration_targets(rig, throws)
     with Session(rig, out_dir=out_dir, verb="calibrate-release-delay", seed=seed) as s:
         previous = _in_force_summary(s.calibration)
         warnings = list(s.warnings)
         if on_warning is not None:
             for text in warnings:
                 on_warning(text)
-        base = dataclasses.replace(s.planner.settings, prefer="sensitive")
-        s.planner.settings = base
-        tap = _StateTap(s.loop.record)
-        s.loop.record = tap
-        fitted: list[float] = []
-        planned: list[dict] = []
-        i = 0
+        planned = calibration_throws(s, throws, progress, targets=targets, adapt=adapt)
+    try:
+        out = calibrate_from_sessions([s.path], rig, d, previous=previous)
+    except TooFewThrows as e:
+        raise TooFewThrows(f"{e} (session {s.path})") from None
+    out.update({"session": str(s.path), "warnings": warnings, "planning": planned})
+    return out
+
+
+def calibrate_in_session(s, throws: int = 10, progress: Callable[[int, int], None] | None = None) -> dict:
+    """The console's `calibrate release-delay N`: the calibration throws in the open session `s`, the estimate
+    from those throws as recorded so far (the file's complete chunks, read through a repaired copy), the record
+    written, and the session's planner switched to the new delay."""
+    import tempfile
+
+    from calibration.in_force import in_force
+    from throwctl.record.repair import repair
+    if throws < MIN_THROWS:
+        raise ReleaseDelayError(f"{throws} throws: need at least {MIN_THROWS}")
+    if s.devices.camera is None:
+        raise ReleaseDelayError(NO_CAMERA)
+    previous = _in_force_summary(s.calibration)
+    planned = calibration_throws(s, throws, progress)
+    s.recorder.flush(wait=True)
+    with tempfile.TemporaryDirectory(prefix="throwctl-calibrate-") as tmp:
+        copy = repair(s.path, Path(tmp) / s.path.name)
+        out = calibrate_from_sessions([copy.output], s.rig, previous=previous,
+                                      throws={p["throw"] for p in planned})
+    out.update({"session": str(s.path), "sessions": [str(s.path)], "planning": planned})
+    s.calibration = in_force(s.rig)
+    s.planner.settings = dataclasses.replace(s.planner.settings, **s.calibration.values)
+    t = s.devices.clock.now()
+    s.recorder.write("/log", t, {"t": t, "level": "info", "text": f"release delay now {out['delay_ms']:.2f} ms "
+                                 f"(record {out['record']}, calibration hash {s.calibration.hash[:12]})"})
+    return out
+
+
+def calibration_throws(s, throws: int, progress: Callable[[int, int], None] | None = None, *,
+                       targets: list[Target] | None = None, adapt: bool = True) -> list[dict]:
+    """`throws` calibration throws in the open session `s` (see run_live); the session's planner settings and
+    recording are as they were afterwards. Returns, per throw, its number and the delay it was planned with."""
+    aims = targets if targets is not None else calibration_targets(s.rig, throws)
+    normal, record = s.planner.settings, s.loop.record
+    base = dataclasses.replace(normal, prefer="sensitive")
+    tap = _StateTap(record)
+    s.loop.record = tap
+    fitted: list[float] = []
+    planned: list[dict] = []
+    i = 0
+    try:
         for k in range(throws):
             delay = float(np.median(fitted)) if adapt and fitted else base.release_delay_s
             s.planner.settings = dataclasses.replace(base, release_delay_s=delay)
@@ -241,12 +285,9 @@ def run_live(rig: Rig, throws: int = 10, out_dir: Path | str = "logs", records_d
                 fitted.append(fit.delay_s)
             if progress is not None:
                 progress(k + 1, throws)
-    try:
-        out = calibrate_from_sessions([s.path], rig, d, previous=previous)
-    except TooFewThrows as e:
-        raise TooFewThrows(f"{e} (session {s.path})") from None
-    out.update({"session": str(s.path), "warnings": warnings, "planning": planned})
-    return out
+    finally:
+        s.planner.settings, s.loop.record = normal, record
+    return planned
 
 
 def _live_fit(s, tap: _StateTap, r):

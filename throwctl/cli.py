@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,8 @@ EXAMPLES = {
     "emulate": "throwctl emulate ur5e --host 127.0.0.2   # then: throwctl throw --backend rtde --host 127.0.0.2 …",
     "doctor": "throwctl doctor --host 192.168.1.10",
     "calibrate": "throwctl calibrate camera --json",
+    "session": "throwctl session   # then: status, plan 1.7 0 0, throw 1.7 0 0, last, help, quit",
+    "view": "throwctl view logs/20261212-101500-demo.mcap --save demo.rrd   # or --serve for a browser",
     "replay": "throwctl replay logs/20261212-101500-demo.mcap --throw 2 --json",
 }
 
@@ -93,11 +96,28 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--protective-stop-at", type=float, metavar="T", help="fault: protective stop at time T")
     e.add_argument("--latency-ms", type=float, default=0.0, help="fault: delay each RTDE data package")
     e.add_argument("--jitter-ms", type=float, default=0.0, help="fault: ± jitter on that delay")
-    c = verb("calibrate", "calibrate the cell; camera: locate the landing camera against the target's markers")
-    c.add_argument("what", choices=["camera"])
-    common(c, out=False)
-    c.add_argument("--frames", type=int, default=3, help="frames to calibrate on (the best is kept)")
-    c.add_argument("--records", metavar="DIR", default="calibration/records", help="where the record is written")
+    c = verb("calibrate", "calibrate the cell: camera (locate the landing camera against the target's markers) or "
+             "release-delay (estimate the gripper's delay from throws the camera scores)")
+    c.add_argument("what", choices=["camera", "release-delay"])
+    common(c)
+    c.add_argument("--frames", type=int, default=3, help="camera: frames to calibrate on (the best is kept)")
+    c.add_argument("--throws", type=int, default=10, help="release-delay: calibration throws to make")
+    c.add_argument("--from", dest="sessions", nargs="+", metavar="SESSION", help="release-delay: estimate from "
+                   "these recorded sessions instead of throwing")
+    c.add_argument("--records", metavar="DIR", help="where records are read and written (default: the rig's "
+                   "[calibration] records_dir, calibration/records)")
+    c.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
+    se = verb("session", "the operator's interactive console: status, home, plan, throw, target, calibrate, "
+              "last, view, help, quit (history, Tab completion; Ctrl-C stops motion)")
+    common(se, json_flag=False)
+    se.add_argument("--yes", action="store_true", help="do not ask before a console that moves real hardware")
+    v = verb("view", "show a recorded session in Rerun (3D cell, joints, gripper, camera, per-throw timeline); "
+             "the viewer listens on 127.0.0.1 only")
+    v.add_argument("session", metavar="SESSION.mcap")
+    v.add_argument("--save", metavar="OUT.rrd", help="write the Rerun recording (with its layout) and exit")
+    v.add_argument("--serve", action="store_true", help="serve the web viewer on 127.0.0.1 until Ctrl-C")
+    v.add_argument("--port", type=int, help="the viewer's gRPC port (default: a free one)")
+    v.add_argument("--web-port", type=int, help="--serve: the web viewer's port (default: a free one)")
     rp = verb("replay", "re-execute a logged throw's commanded setpoints (no re-planning), or with --perception "
               "re-run the landing detector on its logged frames")
     rp.add_argument("session", metavar="SESSION.mcap")
@@ -152,7 +172,7 @@ def cmd_demo(a) -> int:
     if not rig.simulated:
         return _fail("demo runs on the simulated cell only; drop --rig or use a rig with a .sim arm")
     start = time.perf_counter()
-    with Session(rig, out_dir=a.out, verb="demo", seed=a.seed) as s:
+    with _session(rig, a.json, out_dir=a.out, verb="demo", seed=a.seed) as s:
         for pos, normal in DEMO_TARGETS:
             s.throw(target_from(rig, pos, normal))
     stats = s.stats
@@ -160,9 +180,19 @@ def cmd_demo(a) -> int:
         _summary(s.throws, s.path)
         err.print(f"{stats.total} messages recorded, {stats.dropped_total} dropped, "
                   f"{time.perf_counter() - start:.1f} s")
-    _emit({"throws": [r.to_dict() for r in s.throws], "session": str(s.path),
+    _emit({"throws": [r.to_dict() for r in s.throws], "session": str(s.path), "warnings": s.warnings,
            "messages": stats.total, "dropped": stats.dropped_total}, a.json)
     return 0
+
+
+def _session(rig, as_json: bool, **kw) -> Session:
+    """A session. The calibration warnings it starts with (no record, a mismatched one) are in its log, on
+    stderr for a person, and under "warnings" in the --json object."""
+    s = Session(rig, **kw)
+    if not as_json:
+        for text in s.warnings:
+            err.print(f"[yellow]warning:[/yellow] {text}", soft_wrap=True)
+    return s
 
 
 def _confirm_motion(rig, yes: bool, what: str) -> None:
@@ -182,9 +212,9 @@ def cmd_throw(a) -> int:
     if not rig.simulated:
         Planner(rig).plan(target, rig.arm.home_q_rad)  # refuse an impossible target before asking anyone
         _confirm_motion(rig, a.yes, f"throw at {list(a.target)}")
-    with Session(rig, out_dir=a.out, verb="throw", seed=a.seed) as s:
+    with _session(rig, a.json, out_dir=a.out, verb="throw", seed=a.seed) as s:
         r = s.throw(target)
-    out = r.to_dict() | {"session": str(s.path)}
+    out = r.to_dict() | {"session": str(s.path), "warnings": s.warnings}
     if a.json:
         _emit(out, True)
     else:
@@ -234,14 +264,18 @@ def cmd_emulate(a) -> int:
 
 
 def cmd_calibrate(a) -> int:
+    rig = load_rig(a.rig)
+    if a.records:
+        rig = rig.model_copy(update={"calibration": rig.calibration.model_copy(update={"records_dir": a.records})})
+    if a.what == "release-delay":
+        return _calibrate_release_delay(a, rig)
     from drivers.registry import open_camera
     from throwctl.calibrate_camera import CalibrationError, run_calibration
-    rig = load_rig(a.rig)
     cam = open_camera(rig.model_dump())          # the camera only: the arm is not needed
     if cam is None:
         return _fail("the rig has no camera: add [camera] type = kinect.sim | kinect.k4a | camera.uvc")
     try:
-        out = run_calibration(cam, frames=a.frames, records_dir=a.records, rig=rig.name)
+        out = run_calibration(cam, frames=a.frames, records_dir=rig.calibration.records_dir, rig=rig.name)
     except CalibrationError as e:
         return _fail(f"camera calibration failed: {e}", 4)
     finally:
@@ -255,10 +289,49 @@ def cmd_calibrate(a) -> int:
     return 0
 
 
+def cmd_session(a) -> int:
+    from throwctl.console import run_console
+    rig = load_rig(a.rig)
+    _confirm_motion(rig, a.yes, "this console")
+    path = run_console(rig, out_dir=a.out, progress=_progress)
+    err.print(f"session: {path}")
+    return 0
+
+
+@contextmanager
+def _progress(description: str, total: int):
+    """A progress bar for multi-throw work (on stderr, like all human output); yields update(done, total)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=err) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda done, n: bar.update(task, completed=done, total=n)
+
+
+def cmd_view(a) -> int:
+    from throwctl.record.reader import open_session
+    from throwctl.view import ViewError, view
+    log = open_session(a.session, repair=True)
+    if log.repaired is not None:
+        err.print(f"{a.session}: {log.repaired.summary()} → {log.path}", soft_wrap=True)
+    try:
+        r = view(log.path, save=a.save, serve=a.serve, port=a.port, web_port=a.web_port)
+    except ViewError as e:
+        return _fail(str(e))
+    except KeyboardInterrupt:
+        return 0                                   # Ctrl-C is how a served viewer is stopped
+    if r.output is not None:
+        err.print(f"{r.output}: {r.messages} messages, {r.throws} throws, robot from {r.robot}, "
+                  f"{r.seconds:.1f} s")
+    return 0
+
+
 def cmd_replay(a) -> int:
     from throwctl.record.reader import open_session
     from throwctl.replay import logged_throw, recorded_rig, replay_perception
-    log = open_session(a.session)
+    log = open_session(a.session, repair=True)
+    if log.repaired is not None:
+        err.print(f"{a.session}: {log.repaired.summary()} → {log.path}", soft_wrap=True)
     rig = load_rig(a.rig) if a.rig else recorded_rig(log)
     if a.perception:
         out = replay_perception(log, a.throw if a.throw is not None else logged_throw(log).index, rig)
@@ -273,13 +346,13 @@ def cmd_replay(a) -> int:
     rig = rig.with_backend(a.backend, a.host)
     _check_calibration(log, rig, a.force)
     _confirm_motion(rig, a.yes, f"replaying throw {logged.index} of {Path(a.session).name}")
-    with Session(rig, out_dir=a.out, verb="replay") as s:
+    with _session(rig, a.json, out_dir=a.out, verb="replay") as s:
         r = s.replay(logged, rate=a.rate)
     d = r.to_dict()
     was = logged.landing
     diff = None if r.landing is None or was is None else float(np.linalg.norm(r.landing - was))
     out = d | {"logged_landing": None if was is None else was.tolist(), "difference_m": diff,
-               "session": str(s.path)}
+               "session": str(s.path), "warnings": s.warnings}
     if a.json:
         _emit(out, True)
     else:
@@ -297,6 +370,33 @@ def _check_calibration(log, rig, force: bool) -> None:
     if recorded != now and not force:
         raise PlanRefused(f"the rig's calibration ({now[:12]}) differs from the recording's "
                           f"({(recorded or 'none')[:12]}); pass --force to replay anyway")
+
+
+def _calibrate_release_delay(a, rig) -> int:
+    from throwctl.calibrate_release import ReleaseDelayError, calibrate_from_sessions, run_live
+    try:
+        if a.sessions:
+            out = calibrate_from_sessions(a.sessions, rig)
+        else:
+            _confirm_motion(rig, a.yes, f"{a.throws} calibration throws")
+            with _progress("calibration throws", a.throws) as update:
+                out = run_live(rig, a.throws, a.out, progress=update, on_warning=lambda t: err.print(t))
+    except ReleaseDelayError as e:
+        return _fail(f"release-delay calibration failed: {e}", 4)
+    if a.json:
+        _emit(out, True)
+    else:
+        lo, hi = out["ci95_ms"]
+        err.print(f"release delay {out['delay_ms']:.2f} ms ± {out['std_ms']:.2f} ms (std of {out['n']} throws; "
+                  f"95 % interval {lo:.2f}–{hi:.2f} ms; {out['n_rejected']} rejected)")
+        for f in out["throws"]:
+            d = "—" if f["delay_s"] is None else f"{f['delay_s'] * 1e3:.2f} ms"
+            err.print(f"  throw {f['throw']}: {d}, residual {1e3 * (f['residual_m'] or 0):.1f} mm"
+                      f"{'' if f['used'] else '  (rejected: ' + (f['rejected'] or 'outlier') + ')'}")
+        prev = out["previous"]
+        err.print(f"record {out['record']} (was {prev['release_delay_s'] * 1e3:.1f} ms from "
+                  f"{prev['record'] or 'the rig file'}; old records are kept)")
+    return 0
 
 
 def cmd_doctor(a) -> int:
@@ -321,7 +421,8 @@ def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _terminate)
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
-               "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay}[a.verb]
+               "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
+               "session": cmd_session, "view": cmd_view}[a.verb]
     try:
         return handler(a)
     except PlanRefused as e:

@@ -4,7 +4,7 @@ A replay never re-plans: it streams the setpoints the loop sent (recorded at con
 `/arm/joint_state/commanded`, tagged with their throw) and opens the gripper at the release command time the
 loop was given. Before anything moves, the setpoints (time-scaled by `--rate`) go through the same envelope
 check as a plan — joint limits, speed and acceleration limits, floor, fence, base keep-out — and the ease-in
-from the arm's present state to the logged start state is a Ruckig move at half the rig's limits, checked too.
+from the arm's present state to the logged start state is a checked move (throwctl.plan.moves).
 
 In simulation the sim draws throw N's release jitter from (seed, N), so replaying throw N with the logged
 seed reproduces its landing.
@@ -20,14 +20,10 @@ import numpy as np
 from throwctl.plan import envelope
 from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.throw import PlanRefused, Target
-from throwctl.plan.trajectory import JointTrajectory, MotionLimits, TrajectoryError, reach
+from throwctl.plan.trajectory import MotionLimits
 from throwctl.record.reader import SessionLog
 from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
 from throwctl.rig import Rig, RigError, parse_rig
-
-EASE_IN_LIMITS = 0.5        # fraction of the rig's speed and acceleration limits for the ease-in move
-AT_START_RAD = 1e-4         # closer than this to the logged start: no ease-in needed
-SETTLE_S = 0.5              # rest at the start pose before the replay, as the original throw did after its last
 
 
 class ReplayError(ValueError):
@@ -144,39 +140,11 @@ def replayed(logged: LoggedThrow, rate: float, arm: SerialArm, velocity_limit: n
     return r
 
 
-def ease_in(q_now, q_start, motion: MotionLimits, arm: SerialArm, velocity_limit: np.ndarray,
-            workspace: envelope.Workspace) -> JointTrajectory | None:
-    """A checked move at rest from q_now to the logged start state, then a short settle; None when already there."""
-    q_now, q_start = np.asarray(q_now, float), np.asarray(q_start, float)
-    if np.abs(q_now - q_start).max() < AT_START_RAD:
-        return None
-    zero = np.zeros(6)
-    try:
-        move = reach(q_now, q_start, zero, zero, motion.scaled(EASE_IN_LIMITS, EASE_IN_LIMITS))
-    except TrajectoryError as e:
-        raise PlanRefused(f"cannot ease in to the logged start state: {e}") from None
-    traj = JointTrajectory([("ease_in", move)], hold_s=0.0)
-    report = envelope.check(traj, arm, velocity_limit, workspace)
-    if not report.ok:
-        raise PlanRefused(f"the ease-in to the logged start state is unsafe: {report.reason}")
-    return _SettledTrajectory(traj, SETTLE_S)
-
-
-class _SettledTrajectory:
-    """A trajectory followed by `settle_s` at rest at its end (the arm's servo lag dies out)."""
-
-    def __init__(self, traj: JointTrajectory, settle_s: float):
-        self.traj, self.duration = traj, traj.duration + settle_s
-
-    def sample(self, t: float):
-        return self.traj.sample(min(t, self.traj.duration))
-
-
 # --------------------------------------------------------------------------------------------- perception
 def replay_perception(log: SessionLog, index: int, rig: Rig) -> dict:
     """Re-run the landing detector on throw `index`'s logged frames with its logged calibration; compare."""
     from throwctl.perception.calibration import CameraCalibration
-    from throwctl.perception.landing import detect_landing
+    from throwctl.perception.landing import ObjectShape, detect_landing
     from throwctl.perception.messages import decode_image
 
     frames = [m for m in log.messages(IMAGE_TOPIC) if m.get("throw") == index]
@@ -193,7 +161,7 @@ def replay_perception(log: SessionLog, index: int, rig: Rig) -> dict:
     det = detect_landing(decode_image(reference[0]), [Frame(t=m["t"], color=decode_image(m), index=m.get("index", 0))
                                                       for m in after],
                          CameraCalibration.from_dict(cal[0]["calibration"]),
-                         object_radius=rig.projectile.radius_m,
+                         object_radius=ObjectShape.of(rig.projectile),
                          target=Target(np.array(target["position"]), np.array(target["normal"]), target["radius"]))
     was = logged[0]["detection"]
     now_point = det.point_world if det.found else None

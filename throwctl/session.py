@@ -24,13 +24,14 @@ from throwctl.control.loop import Loop, LoopResult
 from throwctl.plan.envelope import Workspace
 from throwctl.plan.flight import Projectile
 from throwctl.plan.kinematics import SerialArm
+from throwctl.plan.moves import rest_to_rest
 from throwctl.plan.throw import PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw
 
 if TYPE_CHECKING:
     from throwctl.replay import LoggedThrow
 from throwctl.plan.trajectory import MotionLimits
 from throwctl.perception.capture import observe_landing
-from throwctl.perception.messages import image_message
+from throwctl.perception.messages import AsRecorded
 from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
 from throwctl.record.writer import Recorder
 from throwctl.rig import Rig
@@ -220,30 +221,42 @@ class Session:
         plan_dict = plan.to_dict()
         self.recorder.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": plan_dict})
         traj = plan.trajectory
-        return self._execute(index, target, traj.sample, traj.duration, plan.t_release_command,
-                             plan.t_release_measured, plan_dict)
+        with self._abort_logged(index):
+            return self._execute(index, target, traj.sample, traj.duration, plan.t_release_command,
+                                 plan.t_release_measured, plan_dict)
 
     def replay(self, logged: "LoggedThrow", rate: float = 1.0) -> ThrowResult:
         """Re-execute a logged throw's commanded setpoints (no re-planning) at `rate`, after easing in from the
         arm's state to the logged start state. Everything is checked against the envelope before it moves."""
-        from throwctl.replay import ease_in, replayed
+        from throwctl.replay import replayed
         index, t_now = len(self.throws), self.devices.clock.now()
         p = self.planner
         try:
             motion = replayed(logged, rate, p.arm, p.velocity_limit, p.settings.motion, p.workspace)
-            approach = ease_in(self.devices.arm.state().q, logged.q[0], p.settings.motion, p.arm,
-                               p.velocity_limit, p.workspace)
+            approach = self._move(logged.q[0], "the ease-in to the logged start state")
         except PlanRefused as e:
             self.recorder.write("/log", t_now, {"t": t_now, "level": "error", "text": f"replay refused: {e}"})
             raise
         info = {"session": str(logged.source), "throw": logged.index, "rate": rate}
         self.recorder.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": logged.plan,
                                                    "replay": info})
-        if approach is not None:
-            with self._abort_logged(index):
+        with self._abort_logged(index):
+            if approach is not None:
                 self.loop.run(approach.sample, approach.duration, tag=index)
-        return self._execute(index, logged.target, motion.sample, motion.duration, motion.t_open,
-                             motion.t_release_measured, logged.plan, replay=info)
+            return self._execute(index, logged.target, motion.sample, motion.duration, motion.t_open,
+                                 motion.t_release_measured, logged.plan, replay=info)
+
+    def move_to(self, q, what: str = "the move") -> None:
+        """A checked rest-to-rest move (e.g. home) through the loop: recorded, and stopped by Ctrl-C."""
+        move = self._move(q, what)
+        if move is not None:
+            with self._abort_logged(len(self.throws), what):
+                self.loop.run(move.sample, move.duration, tag=len(self.throws))
+
+    def _move(self, q, what: str):
+        p = self.planner
+        return rest_to_rest(self.devices.arm.state().q, q, p.settings.motion, p.arm, p.velocity_limit,
+                            p.workspace, what)
 
     def _execute(self, index: int, target: Target, sample, duration: float, t_open: float | None,
                  t_release_measured: float, plan: dict, replay: dict | None = None) -> ThrowResult:
@@ -255,12 +268,13 @@ class Session:
         if not dev.gripper.state().holding:
             t_close = dev.gripper.close()
             rec.write("/gripper/command", t_close, {"t": t_close, "throw": index, "command": "close"})
-        cam, cam_cfg = dev.camera, self.rig.camera
+        cam_cfg = self.rig.camera
+        # the detector sees the recorded (JPEG) pixels, so perception replays on the recording agree with it
+        cam = None if dev.camera is None else AsRecorded(dev.camera, cam_cfg.jpeg_quality)
         reference = None
         if cam is not None:                            # the target as it is before the throw
             reference = cam.capture()
-            rec.write(IMAGE_TOPIC, reference.t, image_message(reference, index, "reference",
-                                                              quality=cam_cfg.jpeg_quality))
+            rec.write(IMAGE_TOPIC, reference.t, cam.message(reference, index, "reference"))
 
         in_flight = {"released": False}
 
@@ -275,8 +289,7 @@ class Session:
             rec.write("/projectile/pose", t, {"t": t, "throw": index, "position": pos.tolist(),
                                               "orientation_wxyz": quat.tolist()})
 
-        with self._abort_logged(index):
-            res = self.loop.run(sample, duration, t_open=t_open, on_cycle=observe, profile=self.profile, tag=index)
+        res = self.loop.run(sample, duration, t_open=t_open, on_cycle=observe, profile=self.profile, tag=index)
         # Hold the final pose (still at control rate, still recorded) until the object has landed.
         q_end = list(sample(duration)[0])
 
@@ -291,8 +304,7 @@ class Session:
 
         hold = _Holding(self.loop, dev.clock, q_end, index)
         if not landed(None):
-            with self._abort_logged(index):
-                hold.run(FLIGHT_TIMEOUT_S + 1.0, until=landed, on_cycle=observe)
+            hold.run(FLIGHT_TIMEOUT_S + 1.0, until=landed, on_cycle=observe)
         landing_truth = None if truth is None or truth.landing is None else truth.landing.point
         detection = landing_camera = None
         if cam is not None:
@@ -317,17 +329,22 @@ class Session:
         return result
 
     @contextmanager
-    def _abort_logged(self, index: int):
-        """The loop stops the arm on any exception; this says why in the session's record."""
+    def _abort_logged(self, index: int, what: str | None = None):
+        """Whatever ends a throw early (Ctrl-C, a fault) stops the arm and is said in the session's record. The
+        loop stops the arm itself when it is running; this covers the rest of the throw (capture, holding)."""
         try:
             yield
         except BaseException as e:
             why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
             try:
+                self.devices.arm.stop()                # idempotent; a driver with a dead link does nothing
+            except DeviceError:
+                pass
+            try:
                 t = self.devices.clock.now()           # ur_rtde keeps its last values on a dead link
             except DeviceError:
                 t = 0.0
-            self.recorder.write("/log", t, {"level": "error", "text": f"throw {index} aborted, arm stopped: {why}"})
+            self.recorder.write("/log", t, {"level": "error", "text": f"{what or f'throw {index}'} aborted, arm stopped: {why}"})
             raise
 
     def _detect_landing(self, cam, hold: "_Holding", reference, target: Target, index: int, truth_point):
@@ -336,7 +353,7 @@ class Session:
         detection, cal, frames = observe_landing(cam, hold, reference, target, self.rig.projectile,
                                                  n=cfg.frames_after, gap_s=cfg.frame_gap_s)
         for f in frames:
-            rec.write(IMAGE_TOPIC, f.t, image_message(f, index, "after", quality=cfg.jpeg_quality))
+            rec.write(IMAGE_TOPIC, f.t, cam.message(f, index, "after"))
         if cal is not None:
             rec.write(CALIBRATION_TOPIC, reference.t, {"t": reference.t, "throw": index,
                                                        "calibration": cal.to_dict()})

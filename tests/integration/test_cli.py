@@ -14,6 +14,11 @@ from throwctl.rig import load_rig
 EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executable, "-m", "throwctl"]
 
 
+def errors(stderr: str) -> list[str]:
+    """The error lines (a person also sees start-up warnings on stderr, each on its own line)."""
+    return [line for line in stderr.strip().splitlines() if not line.startswith("warning: ")]
+
+
 def run(*args, cwd=None):
     return subprocess.run(EXE + list(args), capture_output=True, text=True, timeout=120, cwd=cwd)
 
@@ -55,7 +60,7 @@ def test_refused_targets_exit_nonzero_with_one_line(tmp_path, target, why):
     (session,) = tmp_path.glob("*.mcap")
     log = open_session(session)
     assert log.summary.get("/arm/joint_state/commanded", 0) == 0
-    assert why in log.messages("/log")[0]["text"]
+    assert why in log.messages("/log")[-1]["text"]
 
 
 def test_plan_json_has_no_motion(tmp_path):
@@ -84,7 +89,7 @@ def test_malformed_rig_names_the_key(tmp_path):
 
 
 def test_every_verb_has_help_with_an_example():
-    for verb in ("demo", "throw", "plan", "rig", "emulate", "doctor", "calibrate"):
+    for verb in ("demo", "throw", "plan", "rig", "emulate", "doctor", "calibrate", "session", "view", "replay"):
         p = run(verb, "--help")
         assert p.returncode == 0 and "example: throwctl" in p.stdout
 
@@ -100,17 +105,17 @@ def test_interrupt_mid_throw_stops_and_keeps_the_recording(tmp_path, sig):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
 
-    def moving() -> bool:                          # past the ~2.8 kB header: joint states are on disk
-        files = list(tmp_path.glob("*.mcap"))
-        return bool(files) and files[0].stat().st_size > 4000
-
-    while not moving() and time.monotonic() < deadline:
+    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
         time.sleep(0.02)
+    (path,) = tmp_path.glob("*.mcap")
+    header = path.stat().st_size                   # metadata, rig, schemas: written before anything moves
+    while path.stat().st_size < header + 20_000 and time.monotonic() < deadline:
+        time.sleep(0.02)                           # joint states on disk (flushed every 0.5 s): moving
     time.sleep(0.3)                                # well inside the ~4 s wall-clock-paced throw
     proc.send_signal(getattr(signal, sig))
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert "interrupted" in err and len(err.strip().splitlines()) == 1
+    assert "interrupted" in err and len(errors(err)) == 1
     (session,) = tmp_path.glob("*.mcap")
     log = open_session(session)                    # closed properly: it has its summary
     n = log.summary["/arm/joint_state/measured"]
@@ -132,3 +137,60 @@ def test_doctor_says_what_to_fix_when_nothing_answers():
     assert p.returncode == 1
     out = json.loads(p.stdout)
     assert not out["ok"] and "check the robot is on" in out["checks"][0]["fix"]
+
+
+@pytest.mark.timeout(240)
+def test_calibrate_release_delay_live_then_from_the_session(tmp_path):
+    records = tmp_path / "records"
+    p = run("calibrate", "release-delay", "--throws", "4", "--json", "--records", str(records), "--out",
+            str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    live = json.loads(p.stdout)
+    assert live["n"] >= 3 and abs(live["delay_s"] - 0.030) < 0.003     # the built-in cell's true delay
+    assert Path(live["record"]).parent == records and live["previous"]["record"] is None
+    p = run("calibrate", "release-delay", "--from", live["session"], "--json", "--records", str(records))
+    assert p.returncode == 0, p.stderr
+    again = json.loads(p.stdout)
+    assert again["delay_s"] == pytest.approx(live["delay_s"], abs=1e-12) and again["n"] == live["n"]
+    assert again["previous"]["record"] == live["record"]                # the first record is kept and named
+    assert len(list(records.glob("*.json"))) == 2
+    # later sessions plan with the newest record
+    from calibration.in_force import in_force
+    rig = load_rig()
+    rig = rig.model_copy(update={"calibration": rig.calibration.model_copy(update={"records_dir": str(records)})})
+    cal = in_force(rig)
+    assert cal.values["release_delay_s"] == again["delay_s"] and not cal.warnings
+
+
+def test_calibrate_release_delay_refuses_sessions_without_landings(tmp_path):
+    p = run("throw", "--target", "1.7", "0", "0", "--json", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    session = json.loads(p.stdout)["session"]
+    p = run("calibrate", "release-delay", "--from", session, "--records", str(tmp_path / "r"))
+    assert p.returncode == 4 and p.stderr.count("\n") == 1, p.stderr
+    assert "release-delay calibration failed:" in p.stderr and "need at least 3" in p.stderr
+
+
+@pytest.mark.timeout(180)
+def test_view_saves_a_session_and_repairs_one_whose_writer_died(tmp_path):
+    import rerun as rr
+    p = run("throw", "--target", "1.8", "0.3", "0", "--json", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    session = Path(json.loads(p.stdout)["session"])
+    p = run("view", str(session), "--save", str(tmp_path / "full.rrd"))
+    assert p.returncode == 0, p.stderr
+    paths = {str(e) for e in rr.chunk.RrdReader(tmp_path / "full.rrd").store().schema().entity_paths()}
+    assert {"/world/throws/0/target", "/world/camera/image", "/log"} <= paths
+    # a recording cut where its writer died (no summary, no footer): repaired next to it, then shown
+    data = session.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    p = run("view", str(cut), "--save", str(tmp_path / "cut.rrd"))
+    assert p.returncode == 0, p.stderr
+    assert "recovered" in p.stderr and "cut.repaired.mcap" in p.stderr
+    assert (tmp_path / "cut.rrd").stat().st_size > 10_000 and cut.read_bytes() == data[: len(data) * 2 // 3]
+    # nothing recoverable: one clear line, no .rrd
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    p = run("view", str(tmp_path / "junk.mcap"), "--save", str(tmp_path / "junk.rrd"))
+    assert p.returncode == 2 and len(errors(p.stderr)) == 1 and "not an MCAP file" in p.stderr
+    assert not (tmp_path / "junk.rrd").exists()

@@ -64,7 +64,7 @@ def test_a_replay_too_fast_for_the_arm_is_refused_before_anything_moves(recorded
         assert np.array_equal(s.devices.arm.state().q, q0)
     log2 = open_session(s.path)
     assert log2.summary.get("/arm/joint_state/commanded", 0) == 0
-    assert "replay refused" in log2.messages("/log")[0]["text"]
+    assert any("replay refused" in m["text"] for m in log2.messages("/log"))
 
 
 def test_a_slow_replay_is_checked_and_runs(recorded, tmp_path):

@@ -11,6 +11,7 @@ joint state at 50 Hz: the forward kinematics costs the control process nothing h
 """
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
@@ -68,14 +69,15 @@ class SessionFile:
             from throwctl.plan.kinematics import SerialArm
             self.arm = SerialArm.ur5e(base_position=arm["base_position"], tool_length=arm["tool_length"])
         self.tf_sequence = 0
-        self.next_tf_t = -1.0
+        self.tf_slot = -1
 
     def add(self, topic: str, t: float, message: dict, seq: int) -> None:
         self._fault()
         for part, body in codecs.split(topic, message):
             self._add(part, t, body, seq)
-        if topic == MEASURED_TOPIC and self.arm is not None and t >= self.next_tf_t:
-            self.next_tf_t = t + codecs.TF_PERIOD_S
+        # one /tf per 20 ms slot of device time (a slot count, so the rate does not drift)
+        if topic == MEASURED_TOPIC and self.arm is not None and (slot := math.floor(t / codecs.TF_PERIOD_S)) > self.tf_slot:
+            self.tf_slot = slot
             self._add(TF_TOPIC, t, codecs.tf_message(self.arm.poses(message["q"])), self.tf_sequence)
             self.tf_sequence += 1
 

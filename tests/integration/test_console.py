@@ -1,0 +1,157 @@
+"""`throwctl session` driven through a pseudo-terminal, as an operator at a terminal (or over SSH) would:
+a scripted status → plan → throw → last → quit, and Ctrl-C during a throw stopping the arm."""
+from __future__ import annotations
+
+import os
+import pty
+import re
+import select
+import shutil
+import signal
+import sys
+import time
+
+import pytest
+
+from throwctl.record.reader import open_session
+
+EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executable, "-m", "throwctl"]
+PROMPT = "throwctl> "
+
+
+class Terminal:
+    """A child process on its own pseudo-terminal (its controlling tty: ^C there is SIGINT to it)."""
+
+    def __init__(self, args: list[str], env: dict):
+        self.pid, self.fd = pty.fork()
+        if self.pid == 0:                                   # the child
+            os.execvpe(args[0], args, env)
+        self.buffer = ""
+
+    def send(self, text: str) -> None:
+        os.write(self.fd, text.encode())
+
+    def expect(self, pattern: str, timeout: float = 60.0) -> str:
+        """Read until `pattern` (a regex) appears; return everything up to and including it."""
+        deadline = time.monotonic() + timeout
+        rx = re.compile(pattern)
+        while True:
+            m = rx.search(self.buffer)
+            if m:
+                out, self.buffer = self.buffer[:m.end()], self.buffer[m.end():]
+                return out
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(f"timed out waiting for {pattern!r}; got:\n{self.buffer[-2000:]}")
+            ready, _, _ = select.select([self.fd], [], [], min(left, 0.5))
+            if ready:
+                try:
+                    chunk = os.read(self.fd, 65536).decode(errors="replace")
+                except OSError:                             # the child closed the terminal
+                    chunk = ""
+                if not chunk:
+                    raise AssertionError(f"the console exited waiting for {pattern!r}; got:\n{self.buffer}")
+                self.buffer += chunk.replace("\r\n", "\n")
+
+    def wait(self, timeout: float = 30.0) -> int:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                return os.waitstatus_to_exitcode(status)
+            try:                                            # keep draining so the child never blocks on output
+                if select.select([self.fd], [], [], 0.1)[0]:
+                    self.buffer += os.read(self.fd, 65536).decode(errors="replace").replace("\r\n", "\n")
+            except OSError:
+                pass
+        os.kill(self.pid, signal.SIGKILL)
+        raise AssertionError("the console did not exit")
+
+
+@pytest.fixture
+def env(tmp_path):
+    e = dict(os.environ, HOME=str(tmp_path), XDG_STATE_HOME=str(tmp_path / "state"), TERM="dumb",
+             COLUMNS="120")
+    return e
+
+
+@pytest.mark.timeout(180)
+def test_scripted_status_plan_throw_last_quit(tmp_path, env):
+    term = Terminal(EXE + ["session", "--out", str(tmp_path)], env)
+    term.expect("Type help")
+    term.expect(PROMPT)
+    term.send("status\n")
+    assert re.search(r"gripper (holding|open); target \(1\.700, 0\.000, 0\.000\)", term.expect(PROMPT))
+    term.send("plan 1.7 0 0\n")
+    assert "plan ok: release" in term.expect(PROMPT)
+    term.send("throw 1.7 0.2 0\n")
+    out = term.expect(PROMPT, timeout=90)
+    m = re.search(r"throw 0: landed \(([-\d.]+), ([-\d.]+), ([-\d.]+)\), ([\d.]+) cm from the target \(hit", out)
+    assert m and float(m.group(4)) < 4.0, out
+    term.send("last\n")
+    out = term.expect(PROMPT)
+    assert "throw 0: landed" in out and "camera vs truth" in out
+    term.send("calibrate release-delay 3\n")
+    out = term.expect(PROMPT, timeout=120)
+    m = re.search(r"release delay ([\d.]+) ± ([\d.]+) ms \(n = 3", out)
+    assert m and abs(float(m.group(1)) - 30.0) < 3.0, out              # the built-in cell's true 30 ms
+    assert "calibration throws" in out                                  # the progress bar
+    term.send("status\n")
+    assert f"release delay {m.group(1)}" in term.expect(PROMPT)         # in force from now on
+    term.send("view\n")
+    m = re.search(r"saved (\S+\.rrd) \((\d+) messages, 4 throws\)", term.expect(PROMPT, timeout=60))
+    assert m and int(m.group(2)) > 1000
+    import rerun as rr
+    assert "/world/throws/0/target" in {str(p) for p in rr.chunk.RrdReader(m.group(1)).store().schema().entity_paths()}
+    term.send("frobnicate\n")
+    assert "unknown command 'frobnicate'" in term.expect(PROMPT)
+    term.send("quit\n")
+    assert term.wait() == 0
+    (path,) = tmp_path.glob("*-session.mcap")
+    log = open_session(path)
+    assert log.summary["/throw/result"] == 4 and log.summary["/throw/plan"] == 4
+    lines = [m["text"] for m in log.messages("/log")]
+    for command in ("status", "plan 1.7 0 0", "throw 1.7 0.2 0", "last", "calibrate release-delay 3", "view",
+                    "frobnicate", "quit"):
+        assert f"console> {command}" in lines, lines
+    assert any(line.startswith("console: throw 0: landed") for line in lines)
+    # history survives the console
+    assert "throw 1.7 0.2 0" in (tmp_path / "state" / "throwctl" / "history").read_text()
+
+
+PACED_RIG = """
+[sim]
+paced = true
+"""
+
+
+@pytest.mark.timeout(180)
+def test_ctrl_c_during_a_throw_stops_the_arm_and_the_prompt_comes_back(tmp_path, env):
+    rig = tmp_path / "paced.toml"
+    rig.write_text(PACED_RIG)                 # wall-clock paced: the throw takes real seconds, time to ^C it
+    term = Terminal(EXE + ["session", "--rig", str(rig), "--out", str(tmp_path)], env)
+    term.expect(PROMPT)
+    term.send("throw 2.0 0 0\n")
+    term.expect(r"throw 0 at \(2\.000, 0\.000, 0\.000\) …")
+    (path,) = tmp_path.glob("*-session.mcap")
+    size = path.stat().st_size
+    deadline = time.monotonic() + 30
+    while path.stat().st_size < size + 20_000:  # setpoints on disk (flushed every 0.5 s): the arm is moving
+        assert time.monotonic() < deadline, "the throw never started"
+        time.sleep(0.02)
+    term.send("\x03")
+    out = term.expect(PROMPT, timeout=30)
+    assert "interrupted: the arm was stopped" in out, out
+    term.send("status\n")
+    assert "throws 0" in term.expect(PROMPT)
+    term.send("quit\n")
+    assert term.wait() == 0
+    log = open_session(path)
+    assert log.summary.get("/throw/result", 0) == 0
+    texts = [m["text"] for m in log.messages("/log")]
+    assert any("throw 0 aborted, arm stopped: interrupted" in t for t in texts), texts
+    assert "console: interrupted, arm stopped" in texts
+    # the loop stopped streaming the throw: far fewer setpoints than the plan had cycles
+    (plan,) = log.messages("/throw/plan")
+    sent = log.summary["/arm/joint_state/commanded"]
+    assert sent < plan["plan"]["duration_s"] / 0.002

@@ -1,0 +1,243 @@
+"""`throwctl session`: the operator's console on a plain terminal (works over SSH).
+
+One Session (one MCAP file) for the whole console. Every command line and its outcome is logged to the
+session's `/log`; throws, plans and results are recorded as in any session. Ctrl-C during motion stops the arm
+(the loop does that on KeyboardInterrupt) and comes back to the prompt; Ctrl-C at the prompt only clears the
+line. History is kept across consoles (readline) and commands and their words complete with Tab.
+"""
+from __future__ import annotations
+
+import cmd
+import os
+import shlex
+import traceback
+from contextlib import nullcontext
+from pathlib import Path
+
+import numpy as np
+
+from calibration.release_delay import ReleaseDelayError
+from drivers.base import DeviceError
+from throwctl.control.loop import DeadlineMissed
+from throwctl.plan.throw import PlanRefused
+from throwctl.record.reader import SessionLogError
+from throwctl.rig import Rig
+from throwctl.session import Session, target_from
+
+HISTORY = Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) / "throwctl" / "history"
+INTRO = "throwctl session on {rig} ({backend}); recording to {path}\nType help for the commands, quit to leave."
+
+
+class Console(cmd.Cmd):
+    prompt = "throwctl> "
+
+    def __init__(self, session: Session, *, stdin=None, stdout=None, progress=None):
+        super().__init__(stdin=stdin, stdout=stdout)
+        self.s = session
+        rig = session.rig
+        self.target = target_from(rig)
+        self.progress = progress           # (description, total) -> context manager yielding update(done, n)
+        self.intro = INTRO.format(rig=rig.name, backend=session.devices.backends.get("arm", "?"),
+                                  path=session.path)
+
+    # ------------------------------------------------------------------ plumbing
+    def say(self, text: str) -> None:
+        self.stdout.write(text + "\n")
+        self.stdout.flush()
+
+    def _log(self, text: str, level: str = "info") -> None:
+        t = self.s.devices.clock.now()
+        self.s.recorder.write("/log", t, {"t": t, "level": level, "text": text})
+
+    def onecmd(self, line: str) -> bool:
+        line = line.strip()
+        if not line:
+            return False
+        self._log(f"console> {line}")
+        try:
+            return super().onecmd(line)
+        except KeyboardInterrupt:
+            self.say("interrupted: the arm was stopped")
+            self._log("console: interrupted, arm stopped", "warning")
+        except (PlanRefused, ValueError) as e:
+            self.say(f"refused: {e}")
+            self._log(f"console: refused: {e}", "error")
+        except (DeviceError, DeadlineMissed, ReleaseDelayError, SessionLogError) as e:
+            self.say(f"{type(e).__name__}: {e}")
+            self._log(f"console: {type(e).__name__}: {e}", "error")
+        except Exception as e:                          # noqa: BLE001 - a bug must not end the operator's session
+            self.say(f"internal error ({type(e).__name__}: {e}); the traceback is in the session log")
+            self._log(f"console: internal error: {traceback.format_exc()}", "error")
+        return False
+
+    def emptyline(self) -> bool:            # Enter on an empty line does nothing (cmd repeats the last one)
+        return False
+
+    def default(self, line: str) -> None:
+        self.say(f"unknown command {line.split()[0]!r}; type help")
+
+    def cmdloop(self, intro=None) -> None:
+        """The loop, with Ctrl-C at the prompt clearing the line instead of leaving."""
+        self.say(self.intro)
+        while True:
+            try:
+                super().cmdloop(intro="")
+                return
+            except KeyboardInterrupt:
+                self.stdout.write("^C\n")
+
+    # ------------------------------------------------------------------ commands
+    def do_status(self, _arg: str) -> None:
+        """status — arm, gripper, target, calibration, recording"""
+        dev, s = self.s.devices, self.s
+        st = dev.arm.state()
+        cal = s.calibration
+        self.say(f"arm {dev.backends.get('arm')} q = [{', '.join(f'{x:.3f}' for x in st.q)}] rad, "
+                 f"t = {st.t:.3f} s")
+        self.say(f"gripper {'holding' if dev.gripper.state().holding else 'open'}; "
+                 f"target {_vec(self.target.position)} normal {_vec(self.target.normal)} r {self.target.radius:.2f} m")
+        self.say(f"release delay {cal.values['release_delay_s'] * 1e3:.2f} ms "
+                 f"({'record ' + cal.hash[:12] if cal.records else 'rig file'}); throws {len(s.throws)}; "
+                 f"recording {s.path} ({s.recorder.stats().total} messages)")
+
+    def do_home(self, _arg: str) -> None:
+        """home — move the arm to the rig's home pose (checked, at half speed)"""
+        self.s.move_to(self.s.rig.arm.home_q_rad, "the move home")
+        self.say("at home")
+
+    def do_target(self, arg: str) -> None:
+        """target X Y Z [NX NY NZ] [r R] — set the target for `throw` (and show it)"""
+        words = shlex.split(arg)
+        if words:
+            radius = self.target.radius
+            if "r" in words:
+                i = words.index("r")
+                radius = float(words[i + 1])
+                words = words[:i] + words[i + 2:]
+            nums = [float(w) for w in words]
+            if len(nums) not in (3, 6):
+                raise ValueError("target needs X Y Z, optionally a normal NX NY NZ and r R")
+            t = target_from(self.s.rig, nums[:3], nums[3:] if len(nums) == 6 else None)
+            self.target = type(t)(position=t.position, normal=t.normal, radius=radius)
+        self.say(f"target {_vec(self.target.position)} normal {_vec(self.target.normal)} "
+                 f"r {self.target.radius:.2f} m")
+
+    def _target_arg(self, arg: str):
+        nums = [float(w) for w in shlex.split(arg)]
+        if not nums:
+            return self.target
+        if len(nums) != 3:
+            raise ValueError("give X Y Z (m), or nothing for the current target")
+        return type(self.target)(position=np.array(nums), normal=self.target.normal, radius=self.target.radius)
+
+    def do_plan(self, arg: str) -> None:
+        """plan [X Y Z] — plan and check a throw without moving"""
+        plan = self.s.plan(self._target_arg(arg)).to_dict()
+        r = plan["release"]
+        self.say(f"plan ok: release {r['speed']:.2f} m/s at {r['elevation_deg']:.0f}° from "
+                 f"{_vec(r['position'])}, predicted landing {_vec(plan['predicted_landing'])}, "
+                 f"trajectory {plan['duration_s']:.2f} s")
+        self._log(f"console: plan ok, predicted landing {_vec(plan['predicted_landing'])}")
+
+    def do_throw(self, arg: str) -> None:
+        """throw [X Y Z] — plan, check and throw (Ctrl-C stops the arm)"""
+        target = self._target_arg(arg)
+        self.say(f"throw {len(self.s.throws)} at {_vec(target.position)} …")
+        r = self.s.throw(target)
+        self.say(_result_line(r))
+        self._log(f"console: {_result_line(r)}")
+
+    def do_last(self, _arg: str) -> None:
+        """last — the last throw's result"""
+        if not self.s.throws:
+            self.say("no throw yet")
+            return
+        r = self.s.throws[-1]
+        d = r.to_dict()
+        self.say(_result_line(r))
+        rel = d["release"]
+        self.say(f"  release commanded {_t(rel['commanded_t'])}, actual {_t(rel['actual_t'])}; "
+                 f"{rel['speed']:.2f} m/s at {rel['elevation_deg']:.0f}°; loop {d['loop']['cycles']} cycles, "
+                 f"{d['loop']['missed_deadlines']} missed")
+        if r.landing_truth is not None and r.landing_camera is not None:
+            self.say(f"  camera vs truth {np.linalg.norm(r.landing_camera - r.landing_truth) * 1e3:.1f} mm")
+
+    def do_calibrate(self, arg: str) -> None:
+        """calibrate release-delay N — N throws, estimate the release delay, write a record, use it"""
+        words = shlex.split(arg)
+        if len(words) != 2 or words[0] != "release-delay":
+            raise ValueError("usage: calibrate release-delay N")
+        from throwctl.calibrate_release import calibrate_in_session
+        n = int(words[1])
+        with (self.progress("calibration throws", n) if self.progress else nullcontext()) as update:
+            out = calibrate_in_session(self.s, n, progress=update)
+        lo, hi = out["ci95_ms"]
+        self.say(f"release delay {out['delay_ms']:.2f} ± {out['std_ms']:.2f} ms (n = {out['n']}, 95 % interval "
+                 f"{lo:.2f}–{hi:.2f} ms, {out['n_rejected']} rejected); record {out['record']}")
+
+    def do_view(self, _arg: str) -> None:
+        """view — save what is recorded so far as a Rerun file next to the session (open it with `rerun FILE`)"""
+        import tempfile
+
+        from throwctl.record.repair import repair
+        from throwctl.view import convert
+        self.s.recorder.flush(wait=True)              # everything so far is in complete chunks
+        out = self.s.path.with_suffix(".rrd")
+        with tempfile.TemporaryDirectory(prefix="throwctl-view-") as tmp:
+            # the live file has no summary yet: read its complete chunks through a repaired copy
+            copy = repair(self.s.path, Path(tmp) / self.s.path.name)
+            report = convert(copy.output, out)
+        self.say(f"saved {out} ({report.messages} messages, {report.throws} throws); open it with: rerun {out}")
+
+    def do_quit(self, _arg: str) -> bool:
+        """quit — stop, close the recording and leave (also Ctrl-D)"""
+        return True
+
+    do_EOF = do_quit
+
+    def complete_calibrate(self, text, *_):
+        return [w for w in ("release-delay",) if w.startswith(text)]
+
+    def preloop(self) -> None:
+        try:
+            import readline
+        except ImportError:                   # not on every platform; the console works without it
+            return
+        try:
+            readline.read_history_file(HISTORY)
+        except OSError:
+            pass
+        readline.set_history_length(1000)
+
+    def postloop(self) -> None:
+        try:
+            import readline
+            HISTORY.parent.mkdir(parents=True, exist_ok=True)
+            readline.write_history_file(HISTORY)
+        except (ImportError, OSError):
+            pass
+
+
+def _vec(v) -> str:
+    return "(" + ", ".join(f"{x:.3f}" for x in v) + ")"
+
+
+def _t(v) -> str:
+    return "—" if v is None else f"{v:.3f} s"
+
+
+def _result_line(r) -> str:
+    if r.landing is None:
+        return f"throw {r.index}: no landing seen ({(r.camera or {}).get('reason') or 'no sensor'})"
+    return (f"throw {r.index}: landed {_vec(r.landing)}, {r.error_m * 100:.1f} cm from the target "
+            f"({'hit' if r.hit else 'miss'}, seen by {r.landing_source})")
+
+
+def run_console(rig: Rig, out_dir: str = "logs", progress=None) -> Path:
+    with Session(rig, out_dir=out_dir, verb="session") as s:
+        console = Console(s, progress=progress)
+        for text in s.warnings:
+            console.say(f"warning: {text}")
+        console.cmdloop()
+    return s.path
+
