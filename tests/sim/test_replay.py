@@ -139,3 +139,17 @@ def test_cli_replay_errors_are_one_line(tmp_path, recorded):
     assert r.returncode == 2 and "throw 9 did not complete" in r.stderr and "Traceback" not in r.stderr
     r = run("replay", str(recorded), "--throw", "1", "--rate", "2", "--out", str(tmp_path))
     assert r.returncode == 2 and "refused: replaying throw 1 at rate 2" in r.stderr
+
+
+def test_replay_refuses_a_changed_calibration_unless_forced(recorded, tmp_path):
+    from calibration import records
+    rig = recorded_rig(open_session(recorded))
+    # the recording was made with no release-delay record in force; now the cell has one
+    records.write(records.make("release_delay", rig=rig.name, gripper=rig.gripper,
+                               values={"release_delay_s": 0.041}), "calibration/records")
+    r = run("replay", str(recorded), "--throw", "0", "--json", "--out", str(tmp_path))
+    assert r.returncode == 2 and "calibration" in r.stderr and "pass --force" in r.stderr, r.stderr
+    assert not list(tmp_path.glob("*.mcap"))                 # refused before a session (or motion) started
+    r = run("replay", str(recorded), "--throw", "0", "--json", "--force", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["difference_m"] <= 1e-3      # the setpoints are the logged ones either way

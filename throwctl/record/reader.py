@@ -91,7 +91,7 @@ def _one_line(error: BaseException) -> str:
 def open_session(path: str | os.PathLike[str], repair: bool = False) -> SessionLog:
     """Open a Recorder-written MCAP file; SessionLogError if it is missing, not MCAP, or damaged. With
     `repair`, a file without its summary (a killed writer) is repaired into `<stem>.repaired.mcap` first."""
-    if repair:
+    if repair and Path(path).is_file():
         from throwctl.record.repair import needs_repair, repair as repair_file
         if needs_repair(path):
             report = repair_file(path)
