@@ -246,7 +246,7 @@ def cmd_rig(a) -> int:
 
 
 def _terminate(signum, frame):
-    # SIGTERM unwinds like Ctrl-C: the loop stops the arm, the session closes its recording.
+    # SIGTERM/SIGHUP unwind like Ctrl-C: the loop stops the arm, the session closes its recording.
     raise KeyboardInterrupt
 
 
@@ -420,6 +420,7 @@ def cmd_doctor(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGHUP, _terminate)       # a closed SSH terminal: stop the arm, close the recording
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
                "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
                "session": cmd_session, "view": cmd_view}[a.verb]

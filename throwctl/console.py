@@ -92,7 +92,7 @@ class Console(cmd.Cmd):
         dev, s = self.s.devices, self.s
         st = dev.arm.state()
         cal = s.calibration
-        self.say(f"arm {dev.backends.get('arm')} q = [{', '.join(f'{x:.3f}' for x in st.q)}] rad, "
+        self.say(f"arm {dev.backends.get('arm')} q = [{', '.join(map(_num, st.q))}] rad, "
                  f"t = {st.t:.3f} s")
         self.say(f"gripper {'holding' if dev.gripper.state().holding else 'open'}; "
                  f"target {_vec(self.target.position)} normal {_vec(self.target.normal)} r {self.target.radius:.2f} m")
@@ -218,8 +218,13 @@ class Console(cmd.Cmd):
             pass
 
 
+def _num(x: float) -> str:
+    text = f"{x:.3f}"
+    return "0.000" if text == "-0.000" else text
+
+
 def _vec(v) -> str:
-    return "(" + ", ".join(f"{x:.3f}" for x in v) + ")"
+    return "(" + ", ".join(map(_num, v)) + ")"
 
 
 def _t(v) -> str:

@@ -91,6 +91,12 @@ def test_scripted_status_plan_throw_last_quit(tmp_path, env):
     term.send("last\n")
     out = term.expect(PROMPT)
     assert "throw 0: landed" in out and "camera vs truth" in out
+    term.send("home\n")
+    assert "at home" in term.expect(PROMPT, timeout=60)
+    term.send("status\n")
+    assert "q = [0.000, -1.900, 1.900, -1.571, -1.571, 0.000]" in term.expect(PROMPT)
+    term.send("target 1.7 0.1 0.75 -1 0 0\n")
+    assert "target (1.700, 0.100, 0.750) normal (-1.000, 0.000, 0.000)" in term.expect(PROMPT)
     term.send("calibrate release-delay 3\n")
     out = term.expect(PROMPT, timeout=120)
     m = re.search(r"release delay ([\d.]+) ± ([\d.]+) ms \(n = 3", out)
@@ -111,7 +117,8 @@ def test_scripted_status_plan_throw_last_quit(tmp_path, env):
     log = open_session(path)
     assert log.summary["/throw/result"] == 4 and log.summary["/throw/plan"] == 4
     lines = [m["text"] for m in log.messages("/log")]
-    for command in ("status", "plan 1.7 0 0", "throw 1.7 0.2 0", "last", "calibrate release-delay 3", "view",
+    for command in ("status", "plan 1.7 0 0", "throw 1.7 0.2 0", "last", "home", "target 1.7 0.1 0.75 -1 0 0",
+                    "calibrate release-delay 3", "view",
                     "frobnicate", "quit"):
         assert f"console> {command}" in lines, lines
     assert any(line.startswith("console: throw 0: landed") for line in lines)
