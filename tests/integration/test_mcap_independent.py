@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from mcap.writer import CompressionType, Writer
 
+from throwctl.record import codecs
 from throwctl.record.reader import open_session
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -120,9 +121,8 @@ def test_mcap_core_protobuf_values_match_our_reader(verifier, sessions):
     for which, topic in (("refused", "/log"), ("throw", "/camera/landing/image"), ("throw", "/tf")):
         code, out = verifier(sessions[which], topic)
         assert code == 0, out
-        if out["channels"][topic]["encoding"] != "protobuf":
-            continue
-        checked.append(topic)
+        if out["channels"][topic]["encoding"] == "protobuf":
+            checked.append(topic)
         theirs, ours = out["dump"][topic], open_session(sessions[which]).messages(topic)
         assert len(theirs) == len(ours) > 0
         for a, b in zip(theirs, ours):
@@ -136,29 +136,10 @@ def test_mcap_core_protobuf_values_match_our_reader(verifier, sessions):
                     [(x["parent"], x["child"]) for x in b["transforms"]]
                 for x, y in zip(a["transforms"], b["transforms"]):
                     assert [x["translation"][k] for k in "xyz"] == pytest.approx(y["translation"], abs=1e-12)
-    if not checked:
-        pytest.skip("no protobuf channel in these sessions yet (the protobuf path is tested on a written file)")
+    assert checked == ["/log", "/camera/landing/image", "/tf"]      # the recorder writes all three as protobuf
 
 
-# --- the protobuf path, on a small file written here with Foxglove's protobuf schemas ---
-
-def _file_descriptor_set(message_class) -> bytes:
-    """A serialized FileDescriptorSet: the message's .proto file and every file it imports, imports first."""
-    from google.protobuf.descriptor_pb2 import FileDescriptorSet
-
-    fds, seen = FileDescriptorSet(), set()
-
-    def add(fd):
-        if fd.name in seen:
-            return
-        seen.add(fd.name)
-        for dep in fd.dependencies:
-            add(dep)
-        fd.CopyToProto(fds.file.add())
-
-    add(message_class.DESCRIPTOR.file)
-    return fds.SerializeToString()
-
+# --- the protobuf path, on a small file written here with Foxglove's protobuf messages ---
 
 def _write_protobuf_session(path: Path, *, corrupt_log: bool = False) -> None:
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -178,9 +159,8 @@ def _write_protobuf_session(path: Path, *, corrupt_log: bool = False) -> None:
         writer = Writer(stream, compression=CompressionType.ZSTD)
         writer.start(profile="", library="throwctl-test")
         for topic, message in (("/log", log), ("/camera/landing/image", image), ("/tf", tf)):
-            cls = type(message)
-            schema = writer.register_schema(name=cls.DESCRIPTOR.full_name, encoding="protobuf",
-                                            data=_file_descriptor_set(cls))
+            name, encoding, descriptors = codecs.schema(topic)     # what the recorder registers
+            schema = writer.register_schema(name=name, encoding=encoding, data=descriptors)
             channel = writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema)
             data = message.SerializeToString()
             if corrupt_log and topic == "/log":
