@@ -1,0 +1,211 @@
+"""Reading a session file into the mapping's input in one pass (`read_session` says why not `SessionLog.messages()`)."""
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Any
+
+import numpy as np
+
+from throwctl.record.reader import SessionLog, SessionLogError
+from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META_TOPIC, IMAGE_TOPIC, TF_TOPIC
+
+MEASURED, COMMANDED = "/arm/joint_state/measured", "/arm/joint_state/commanded"
+# topics the mapping reads; anything else in a file is counted in ViewReport.skipped
+USED = {MEASURED, COMMANDED, IMAGE_TOPIC, IMAGE_META_TOPIC, CALIBRATION_TOPIC, DETECTION_TOPIC, TF_TOPIC,
+        "/gripper/command", "/gripper/release", "/projectile/pose", "/throw/plan", "/throw/result", "/loop/stats",
+        "/log"}
+_JOINT_FIELDS = {MEASURED: ("q", "qd"), COMMANDED: ("q", "qd", "qdd")}
+
+
+def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict[str, dict[str, Any]]]:
+    """The whole session in one pass: (messages, columns).
+
+    `messages`: topic → decoded dicts in log-time order, as `SessionLog.messages()` gives them, for the
+    low-rate channels. `columns`: the high-rate channels as arrays, the same values without a dict per message:
+
+    * joint states: ``t`` (n,), ``q``/``qd``[/``qdd``] (n, joints), ``throw`` (n,) with −1 where it has none;
+    * ``/tf``: ``t`` (messages,), and per transform ``row`` (its message), ``parent``, ``child``,
+      ``translation`` (N, 3), ``rotation`` (N, 4, xyzw);
+    * images: ``t``, ``blob`` (Arrow list<uint8>, one JPEG per row), ``format``, ``frame_id``, and the
+      ``image_meta`` fields ``throw``, ``role``, ``index``.
+
+    Why not `messages()` per topic: it re-reads the file per topic, and even one pass of the Python MCAP reader
+    with a dict per message takes ~2 s for a 60 s session. Here Rerun's reader (`rr.chunk.McapReader`) reads
+    the records and decodes the Foxglove protobuf channels into Arrow (by the schemas in the file); JSON
+    joint states go through Arrow's JSON parser. It gives no MCAP sequence numbers, so a frame meets its
+    metadata by log time (and order among frames of the same time: one write() stores both records in turn).
+    tests/integration/test_view.py checks all of it against `SessionLog.messages()`."""
+    import rerun as rr
+
+    path = str(log.path)
+    try:
+        reader = rr.chunk.McapReader(path, timeline_type="duration_ns", decoders=["raw", "protobuf"])
+        channels: dict[str, tuple[str, str]] = {}
+        for c in reader.info().channels:
+            channels.setdefault(c.topic, (c.schema.name if c.schema is not None else "", c.message_encoding))
+        parts: dict[str, list] = defaultdict(list)
+        for chunk in reader.stream():
+            parts[chunk.entity_path].append(chunk.to_record_batch())
+    except Exception as error:                      # the bindings raise plain exceptions (IOError, ValueError)
+        raise SessionLogError(f"{path}: cannot read: {error}") from error
+    by_entity = {"/" + t.lstrip("/"): t for t in channels}
+    messages: dict[str, list[dict[str, Any]]] = {}
+    columns: dict[str, dict[str, Any]] = {}
+    stamps: dict[str, np.ndarray] = {}
+    counts: dict[str, int] = {}
+    for entity, batches in parts.items():
+        topic = entity if entity in channels else by_entity.get(entity)
+        batches = [b for b in batches if "message_log_time" in b.schema.names]
+        if topic is None or not batches:
+            continue
+        schema_name, encoding = channels[topic]
+        try:
+            out = _decode_topic(topic, schema_name, encoding, batches)
+        except (ValueError, TypeError, KeyError, IndexError) as error:   # pyarrow's errors are ValueErrors too
+            raise SessionLogError(f"{path}: cannot decode {topic}: {error}") from error
+        if out is None:
+            continue
+        kind, data, ns, n = out
+        (messages if kind == "messages" else columns)[topic] = data
+        stamps[topic], counts[topic] = ns, n
+    for topic, n in log.summary.items():
+        if counts.get(topic, 0) != n and (topic in USED or topic in counts):
+            raise SessionLogError(f"{path}: {topic}: read {counts.get(topic, 0)} of the {n} messages the "
+                                  "summary counts")
+    meta = messages.pop(IMAGE_META_TOPIC, None)
+    images = columns.get(IMAGE_TOPIC)
+    if images is not None:
+        joined = dict(zip(_rank_keys(stamps[IMAGE_META_TOPIC]), meta)) if meta else {}
+        rows = [joined.get(k, {}) for k in _rank_keys(stamps[IMAGE_TOPIC])]
+        for key in ("throw", "role", "index"):
+            if key not in images or any(key in r for r in rows):
+                images[key] = [r.get(key) for r in rows]
+    return messages, columns
+
+
+def _decode_topic(topic: str, schema_name: str, encoding: str, batches: list):
+    """("messages" | "columns", data, log times ns (sorted), count) for one topic's record batches."""
+    import json
+
+    import pyarrow as pa
+
+    ns = np.concatenate([b.column("message_log_time").cast(pa.int64()).to_numpy() for b in batches])
+    order = np.argsort(ns, kind="stable")
+    ns = ns[order]
+    names = batches[0].schema.names
+    if "McapMessage:data" in names:
+        datas: list = []
+        for b in batches:
+            col = b.column("McapMessage:data").flatten()          # one list<uint8> per message
+            offs = col.offsets.to_numpy()
+            view = memoryview(col.values.to_numpy(zero_copy_only=False))
+            datas += [view[offs[i]:offs[i + 1]] for i in range(len(offs) - 1)]
+        datas = [datas[i] for i in order]
+        if encoding != "json":
+            return None                                           # a protobuf schema Rerun could not decode
+        if topic in _JOINT_FIELDS:
+            return "columns", _joint_columns(datas, _JOINT_FIELDS[topic]), ns, len(datas)
+        msgs = json.loads(b"[" + b",".join(datas) + b"]")
+        if topic == IMAGE_TOPIC:                                        # format 1 files: JSON frames, base64 data
+            return "columns", _image_columns(msgs), ns, len(msgs)
+        return "messages", msgs, ns, len(msgs)
+    field = f"{schema_name}:message"
+    if field not in names:
+        return None
+    structs = pa.concat_arrays([b.column(field).flatten() for b in batches])
+    if np.any(order != np.arange(len(order))):                   # (sorted already, as the recorder writes)
+        structs = structs.take(pa.array(order))
+    t = ns / 1e9
+    if schema_name == "foxglove.CompressedImage" and topic == IMAGE_TOPIC:
+        blob = _blob_array(structs.field("data"))
+        return "columns", {"t": t, "blob": blob, "format": structs.field("format").to_pylist(),
+                           "frame_id": structs.field("frame_id").to_pylist()}, ns, len(structs)
+    if schema_name == "foxglove.FrameTransforms" and topic == TF_TOPIC:
+        tfs = structs.field("transforms")
+        flat = tfs.flatten()
+        lengths = np.diff(tfs.offsets.to_numpy())
+        tr, rot = flat.field("translation"), flat.field("rotation")
+        return "columns", tf_columns(t, lengths, flat.field("parent_frame_id").to_pylist(),
+                                     flat.field("child_frame_id").to_pylist(),
+                                     np.stack([tr.field(a).to_numpy() for a in "xyz"], 1),
+                                     np.stack([rot.field(a).to_numpy() for a in "xyzw"], 1)), ns, len(tfs)
+    if schema_name == "foxglove.Log" and topic == "/log":
+        levels = structs.field("level").field("name").to_pylist()
+        return "messages", [{"t": float(ti), "level": (lv or "unknown").lower(), "text": text}
+                            for ti, lv, text in zip(t, levels, structs.field("message").to_pylist())], ns, len(t)
+    return None
+
+
+def _image_columns(msgs: list[dict]) -> dict[str, Any]:
+    import base64
+
+    import pyarrow as pa
+
+    data = [m["data"] if isinstance(m["data"], (bytes, bytearray)) else base64.b64decode(m["data"]) for m in msgs]
+    out = {"t": np.asarray([m["t"] for m in msgs], float), "blob": _blob_array(pa.array(data, pa.binary())),
+           "format": [m.get("format", "jpeg") for m in msgs], "frame_id": [m.get("frame_id", "") for m in msgs]}
+    for key in ("throw", "role", "index"):
+        if any(key in m for m in msgs):
+            out[key] = [m.get(key) for m in msgs]
+    return out
+
+
+def _joint_columns(datas: list, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """JSON joint states → arrays through Arrow's JSON reader (a fifth of json.loads and the dicts)."""
+    import io
+
+    import pyarrow as pa
+    import pyarrow.json as pj
+
+    schema = pa.schema([("t", pa.float64()), ("throw", pa.int64())] + [(k, pa.list_(pa.float64())) for k in keys])
+    table = pj.read_json(io.BytesIO(b"\n".join(datas)), read_options=pj.ReadOptions(block_size=1 << 24),
+                         parse_options=pj.ParseOptions(explicit_schema=schema, unexpected_field_behavior="ignore"))
+    n = table.num_rows
+    out: dict[str, np.ndarray] = {"t": table.column("t").to_numpy().astype(float),
+                                  "throw": table.column("throw").fill_null(-1).to_numpy().astype(np.int64)}
+    for k in keys:
+        col = table.column(k).combine_chunks()
+        if col.null_count == n:
+            continue
+        lengths = np.diff(col.offsets.to_numpy())
+        if col.null_count or n == 0 or np.any(lengths != lengths[0]):
+            raise ValueError(f"'{k}' is missing or has differing lengths across messages")
+        out[k] = col.flatten().to_numpy().reshape(n, int(lengths[0]))
+    if np.isnan(out["t"]).any():
+        raise ValueError("a message has no 't'")
+    return out
+
+
+def _blob_array(binary):
+    """Arrow binary → Rerun's Blob type (list<uint8>) over the same buffers, no copy."""
+    import pyarrow as pa
+    from rerun.encodings import BlobBatch
+
+    binary = binary.cast(pa.binary()) if binary.type != pa.binary() else binary
+    if binary.offset or binary.null_count:
+        binary = pa.concat_arrays([binary])                      # a fresh, unsliced array
+    _, offsets, values = binary.buffers()
+    n = len(binary)
+    return pa.ListArray.from_arrays(pa.Array.from_buffers(pa.int32(), n + 1, [None, offsets]),
+                                    pa.Array.from_buffers(pa.uint8(), int(np.frombuffer(offsets, np.int32)[n]),
+                                                          [None, values]),
+                                    type=BlobBatch._ARROW_DATATYPE)
+
+
+def _rank_keys(ns: np.ndarray) -> list[tuple[int, int]]:
+    """(log time, how many earlier messages share it) for sorted times."""
+    keys, last, rank = [], None, 0
+    for t in ns.tolist():
+        rank = rank + 1 if t == last else 0
+        keys.append((t, rank))
+        last = t
+    return keys
+
+
+def tf_columns(t: np.ndarray, per_message: np.ndarray | list[int], parent: list, child: list, translation: np.ndarray,
+               rotation: np.ndarray) -> dict[str, Any]:
+    """The /tf columns: message times, and per transform its message (`row`), frames, translation, rotation
+    (xyzw). One layout for the file's /tf and the one robot.py derives from the joints."""
+    return {"t": t, "row": np.repeat(np.arange(len(per_message)), per_message),
+            "parent": np.asarray(parent, dtype=object), "child": np.asarray(child, dtype=object),
+            "translation": translation, "rotation": rotation}
