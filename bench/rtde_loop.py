@@ -22,9 +22,10 @@ Period error. Every cycle, `on_cycle` stamps `time.perf_counter()`. That is the 
 the cycle's work, so the stamp is "start of cycle + work". The error is that stamp minus the ideal grid
 g + k × 2 ms. The grid start g is the lower envelope min_k(stamp_k − k × 2 ms): the grid through the earliest
 cycle, so every error is ≥ 0. A first-stamp anchor does not work on RTDE. The loop starts at the clock's
-current instant, so cycle 0 has an arbitrary phase against the robot's 2 ms samples. Cycle 0's first `servoJ`
-also arms the controller watchdog, a blocking round trip of several ms. Cycle 1 therefore starts late, and the
-loop catches up over the next few cycles. Both stamps lie off the grid that the rest of the run keeps. The
+current instant, so cycle 0 has an arbitrary phase against the robot's 2 ms samples, and its work is the
+longest (first calls; before `RtdeArm.prepare_servo` armed the controller watchdog ahead of the loop, cycle 0
+also held that blocking round trip of several ms). Cycle 1 can therefore start late, and the loop catches up
+over the next cycle or two. Both stamps may lie off the grid that the rest of the run keeps. The
 lower envelope is a sound bound: a cycle cannot end before the robot published its sample (RTDE) or before its
 wall deadline (paced sim). `first_stamp_offset_ms` and `cycle1_offset_ms` tell how far those two stamps lie
 from it.
@@ -41,7 +42,7 @@ The figures are error p50/p99/max. Jitter is the stamp spacing minus 2 ms, which
 any anchor. A cycle is **missed on the wall grid** when its error exceeds one period. The loop's own
 robot-clock figures are reported too: `loop_missed_deadlines` (the clock had passed the next instant when the
 cycle started) and `loop_max_late_ms`. `missed_share` is the larger of the two counts over the cycles.
-`first_cycle_work_ms` is cycle 0's work (on RTDE, the watchdog set-up).
+`first_cycle_work_ms` is cycle 0's work.
 
 CPU share, over the rtde run only (from the loop's start to its return): the utime + stime from
 /proc/<pid>/stat of the emulator process, of this client process (all its threads: loop, ur_rtde receive,
@@ -50,9 +51,16 @@ core fully busy). The same is reported for the client and writer in the sim run.
 `machine.other_processes` counts the emulator and the writer as "other" (they are separate processes).
 `other_cpu_share_excl_children` takes out this bench's reaped children as well.
 
+Scheduling, as a real cell runs its loop (`--no-realtime`: normal scheduling everywhere, for comparison).
+The client's loop runs with `Loop(realtime=Realtime(...))` (`throwctl/control/realtime.py`): its thread under
+SCHED_FIFO 50, ur_rtde's receive threads at 51, both on the second CPU, garbage collection frozen for the
+run. The emulator runs with `--realtime 60 --cpu 0`: every emulator thread under SCHED_FIFO 60 on the first
+CPU. Where SCHED_FIFO is not permitted, both fall back to normal scheduling, and `realtime` in the line says
+so. The sim run uses the same client settings. On one CPU nothing is pinned.
+
 Targets: rtde p99 ≤ 0.5 ms and missed share ≤ 0.1 %.
 
-    /work/venv/bin/python bench/rtde_loop.py [--quick]
+    /work/venv/bin/python bench/rtde_loop.py [--quick] [--no-realtime]
 """
 from __future__ import annotations
 
@@ -71,6 +79,8 @@ import _common as C  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+RT_PRIORITY = 50        # SCHED_FIFO priority of the client's control thread (its ur_rtde threads: + 1)
+EMULATOR_RT_PRIORITY = 60   # every emulator thread: the robot outranks its client, as separate hardware would
 TARGET_P99_MS = 0.5
 TARGET_MISSED_SHARE = 0.001
 EMULATOR_VERSION = "5.15"
@@ -179,13 +189,13 @@ class LatenessTap:
         return getattr(self.clock, name)
 
 
-def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMeter) -> dict:
+def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMeter, realtime=None) -> dict:
     """One recorded `Loop.run` of `sample` for `duration` on `dev`; period error, loop lateness, CPU shares."""
     from throwctl.control.loop import DeadlineMissed, Loop
     period = dev.arm.period_s
     stamp = C.CycleStamps(duration, period)
     tap = LatenessTap(dev.clock, stamp.all.size)
-    loop = Loop(dev.arm, dev.gripper, tap, record=recorder.write, max_missed_streak=10 ** 9)
+    loop = Loop(dev.arm, dev.gripper, tap, record=recorder.write, max_missed_streak=10 ** 9, realtime=realtime)
     gc.collect()
     res, error = None, None
     meter.start()
@@ -205,6 +215,7 @@ def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMete
         "work_us": None if res is None else C.pct(res.work_s, 1e6, 1),
         "first_cycle_work_ms": None if res is None else round(float(res.work_s[0]) * 1e3, 3),
         "deadline_missed_error": error,
+        "realtime": None if res is None else res.realtime,
         "cpu": cpu,
     })
     loop_streak = longest_streak(tap.late[:tap.n] >= period - 1e-9)   # the loop's own missed test
@@ -232,10 +243,24 @@ def rtde_rig(host: str):
     return load_rig().with_backend("rtde", host)
 
 
-def run_rtde(tmp: str, duration: float) -> dict:
+def realtime_setup(enabled: bool):
+    """(client `Realtime` or None, emulator CLI args): SCHED_FIFO for both, each on its own CPU when there are
+    two or more (the emulator on the first, the client's control thread and ur_rtde threads on the second)."""
+    if not enabled:
+        return None, []
+    from throwctl.control.realtime import Realtime
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    two = len(cpus) >= 2
+    client = Realtime(priority=RT_PRIORITY, cpu=cpus[1] if two else None)
+    emu = ["--realtime", str(EMULATOR_RT_PRIORITY)] + (["--cpu", str(cpus[0])] if two else [])
+    return client, emu
+
+
+def run_rtde(tmp: str, duration: float, realtime: bool) -> dict:
     from drivers.registry import open_devices
     from emulators import EmulatorProcess          # tests/integration/emulators.py
-    emu = EmulatorProcess(version=EMULATOR_VERSION)
+    client_rt, emu_args = realtime_setup(realtime)
+    emu = EmulatorProcess(*emu_args, version=EMULATOR_VERSION)
     try:
         C.log(f"rtde_loop: emulator {EMULATOR_VERSION} on {emu.host} (pid {emu.proc.pid})")
         rig = rtde_rig(emu.host)
@@ -252,7 +277,7 @@ def run_rtde(tmp: str, duration: float) -> dict:
                                   "writer": recorder._proc.pid})
                 C.log(f"rtde_loop: rtde, {duration} s at {1 / rig.arm.period_s:.0f} Hz, recording on")
                 out = timed_run(dev, recorder, C.slow_sampler(home), duration, rig.arm.missed_deadline_streak,
-                                meter)
+                                meter, client_rt)
             finally:
                 rec = close_recorder(recorder)
         finally:
@@ -260,12 +285,14 @@ def run_rtde(tmp: str, duration: float) -> dict:
     finally:
         emu.stop()
     out["recorder"] = rec
-    out["emulator"] = {"host": emu.host, "version": EMULATOR_VERSION,
+    out["emulator"] = {"host": emu.host, "version": EMULATOR_VERSION, "args": emu_args,
+                       "scheduling": next((x.split("scheduling: ", 1)[1] for x in emu.lines
+                                           if "scheduling: " in x), "normal scheduling"),
                        "errors": [x for x in emu.lines if "Traceback" in x or "Error" in x][:5]}
     return out
 
 
-def run_sim(tmp: str, duration: float) -> dict:
+def run_sim(tmp: str, duration: float, realtime: bool) -> dict:
     from drivers.registry import open_devices
     from throwctl.rig import Rig
     base = Rig()
@@ -277,7 +304,7 @@ def run_sim(tmp: str, duration: float) -> dict:
             meter = CpuMeter({"client": os.getpid(), "writer": recorder._proc.pid})
             C.log(f"rtde_loop: sim (paced), {duration} s, recording on")
             out = timed_run(dev, recorder, C.slow_sampler(rig.arm.home_q_rad), duration,
-                            rig.arm.missed_deadline_streak, meter)
+                            rig.arm.missed_deadline_streak, meter, realtime_setup(realtime)[0])
         finally:
             rec = close_recorder(recorder)
     finally:
@@ -295,15 +322,18 @@ def _ur_rtde_version():
 
 
 def main() -> int:
-    a = C.parser(__doc__.splitlines()[0]).parse_args()
+    p = C.parser(__doc__.splitlines()[0])
+    p.add_argument("--no-realtime", action="store_true",
+                   help="normal scheduling for the client and the emulator (the pre-realtime comparison)")
+    a = p.parse_args()
     C.claim_stdout()
     # SIGTERM (e.g. a killed run_all.sh) unwinds like Ctrl-C, so the finally blocks kill the emulator
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     t0 = os.times()
     duration = 3.0 if a.quick else 30.0
     with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
-        rtde = run_rtde(tmp, duration)
-        sim = run_sim(tmp, duration)
+        rtde = run_rtde(tmp, duration, not a.no_realtime)
+        sim = run_sim(tmp, duration, not a.no_realtime)
 
     def p99(x):
         return (x.get("error_ms") or {}).get("p99")
@@ -325,6 +355,8 @@ def main() -> int:
                         "writer": rtde["cpu"].get("writer_core_share"),
                         "sim_client": sim["cpu"].get("client_core_share"),
                         "sim_writer": sim["cpu"].get("writer_core_share")},
+        realtime={"client": rtde.get("realtime"), "emulator": rtde["emulator"]["scheduling"],
+                  "sim_client": sim.get("realtime")},
         rtde=rtde, sim_paced=sim,
         ur_rtde=_ur_rtde_version(), gil_switch_interval_s=sys.getswitchinterval(),
         target_p99_ms=TARGET_P99_MS, target_missed_share=TARGET_MISSED_SHARE, meets_target=meets,

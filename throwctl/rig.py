@@ -39,6 +39,10 @@ class ArmConfig(_Section):
     servo_lookahead_s: float = Field(0.1, ge=0.03, le=0.2, description="servoJ lookahead (ur5e.rtde)")
     servo_gain: float = Field(300.0, ge=100.0, le=2000.0, description="servoJ gain (ur5e.rtde)")
     upper_range_registers: bool = Field(False, description="use RTDE registers 24-47 (ur5e.rtde)")
+    realtime: bool = Field(False, description="run each control loop under SCHED_FIFO when the host permits it "
+                           "(throwctl.control.realtime); for a real robot, not a lock-step sim")
+    realtime_priority: int = Field(50, ge=2, le=97, description="SCHED_FIFO priority of the control loop")
+    realtime_cpu: int = Field(-1, ge=-1, description="pin the control loop to this CPU while it runs (-1: any)")
 
 
 class ThrowConfig(_Section):

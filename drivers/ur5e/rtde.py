@@ -9,6 +9,8 @@ a new session constructs fresh interfaces instead.
 from __future__ import annotations
 
 import math
+import os
+import threading
 import time
 from dataclasses import dataclass
 
@@ -39,7 +41,22 @@ class RtdeConfig:
 
 
 class RobotClock:
-    """The controller's `timestamp`. Waiting polls until the robot has published the sample for `t`."""
+    """The controller's `timestamp`. Waiting polls until the robot has published the sample for `t`.
+
+    How it polls. ur_rtde offers no way to block until a sample arrives, so `wait_until` polls
+    `getTimestamp()`. Samples arrive every period, so the next one is due one period after the last fresh
+    one was seen. Far from that instant the wait sleeps `POLL_S` between polls; from `SPIN_S` before it
+    until `SPIN_S` after it, it polls without sleeping, so the cycle starts within microseconds of the
+    sample's arrival instead of up to one sleep later (a `time.sleep(1e-4)` takes 130–190 µs on the 2-core
+    VM). A sample later than that window is waited for by sleeping again, so a stalled controller costs no
+    CPU. The spin costs about `SPIN_S` of CPU per cycle (~0.1 core at 500 Hz). Under real-time scheduling
+    (`throwctl.control.realtime`) ur_rtde's receive threads run above this one, so the spin never holds
+    off the thread that delivers the sample; a controller emulator on the same machine belongs on another
+    CPU or above the loop's priority for the same reason.
+    """
+
+    POLL_S = 1e-4
+    SPIN_S = 2e-4
 
     def __init__(self, arm: "RtdeArm"):
         self.arm = arm
@@ -57,11 +74,16 @@ class RobotClock:
 
     def wait_until(self, t: float) -> None:
         rcv, stale = self.arm.receive, self.arm.config.stale_after_s
+        period, spin, poll = self.arm.period_s, self.SPIN_S, self.POLL_S
         last = rcv.getTimestamp()
+        now = time.perf_counter()
         if self.fresh_wall is None:
-            self.fresh_wall = time.perf_counter()
+            self.fresh_wall = now
         while last < t - 1e-6:
-            time.sleep(1e-4)
+            # the sample for t is due this many periods after the last fresh one was seen
+            due = self.fresh_wall + period * max(1, round((t - last) / period))
+            if not due - spin <= now <= due + spin:
+                time.sleep(poll)
             ts = rcv.getTimestamp()
             now = time.perf_counter()
             if ts != last:
@@ -76,6 +98,15 @@ class RobotClock:
                                      f"{self.since_fresh_ms():.0f} ms after the last fresh sample")
 
 
+def _native_threads() -> set[int]:
+    """Native ids of this process's threads that are not Python threads (Linux; empty elsewhere)."""
+    try:
+        tids = {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+    return tids - {t.native_id for t in threading.enumerate()}
+
+
 class RtdeArm:
     name = "ur5e.rtde"
     dof = spec.DOF
@@ -88,11 +119,15 @@ class RtdeArm:
         self.receive = self.control = None
         self._servoing = False
         self.lost = False        # the link dropped: make no more calls that would wait for the controller
+        # ur_rtde's own receive threads (created by the interfaces' constructors): the control loop waits on
+        # them, so under real-time scheduling they must run above it (throwctl.control.realtime)
+        self.helper_threads: tuple[int, ...] = ()
 
     # ------------------------------------------------------------------ lifetime
     def connect(self) -> None:
         rtde_receive, rtde_control = _import("rtde_receive"), _import("rtde_control")
         c = self.config
+        before = _native_threads()
         try:
             self.receive = rtde_receive.RTDEReceiveInterface(c.host, 1.0 / c.period_s, [], False,
                                                              c.upper_range_registers)
@@ -102,6 +137,7 @@ class RtdeArm:
             self.control = rtde_control.RTDEControlInterface(c.host, 1.0 / c.period_s, flags)
         except RuntimeError as e:
             raise ConnectionLost(f"cannot connect to the UR controller at {c.host}: {e}") from e
+        self.helper_threads = tuple(sorted(_native_threads() - before))
         self._check_safety()
 
     def close(self) -> None:
@@ -115,6 +151,7 @@ class RtdeArm:
                     except RuntimeError:
                         pass
         self.control = self.receive = None
+        self.helper_threads = ()      # their ids may be reused by other threads from now on
 
     # ------------------------------------------------------------------ state
     def _lost(self, why: str) -> ConnectionLost:
@@ -139,15 +176,23 @@ class RtdeArm:
         return JointState(rcv.getTimestamp(), np.array(rcv.getActualQ()), np.array(rcv.getActualQd()))
 
     # ------------------------------------------------------------------ motion
+    def prepare_servo(self) -> None:
+        """Arm the controller's watchdog before a servo stream (the loop calls this before its first cycle).
+
+        `setWatchdog` waits for the controller's answer (4–9 ms against the emulator): here it delays the
+        loop's start instead of making its first cycles late. The watchdog watches input_int_register_0,
+        which every servoJ package writes, so the stream itself keeps it fed (no kickWatchdog per cycle:
+        that was a second RTDE package, and a second loopback send, every 2 ms)."""
+        if not self._servoing:
+            self.control.setWatchdog(self.config.watchdog_hz)
+            self._servoing = True
+
     def servo(self, q, qd, qdd) -> None:
         why = self.limits.check(q, qd)
         if why:
             raise SetpointRejected(f"setpoint refused before sending: {why}")
         if not self._servoing:
-            self.control.setWatchdog(self.config.watchdog_hz)
-            self._servoing = True
-        else:
-            self.control.kickWatchdog()
+            self.prepare_servo()
         c = self.config
         if not self.control.servoJ(list(map(float, q)), 0.0, 0.0, c.period_s, c.lookahead_s, c.gain):
             self._check_safety()

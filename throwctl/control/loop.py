@@ -4,6 +4,11 @@ measured robot clock, and the arm stopped on Ctrl-C, on any exception and on a s
 Each cycle: wait for the cycle's instant (in lock-step simulation this advances the physics) → read the
 measured state → sample the trajectory → send the setpoint → fire the gripper once the measured time has
 passed the release command time → hand the samples to the recorder (a non-blocking queue).
+
+Before the first cycle the loop calls the arm's optional `prepare_servo()` (ur5e.rtde arms the controller's
+watchdog there: a blocking round trip of several ms that would otherwise make the first cycles late). With
+`realtime` set, each run executes under `throwctl.control.realtime` (SCHED_FIFO when permitted, the arm's
+`helper_threads` above the loop, optional CPU, no GC pauses); `LoopResult.realtime` says what was applied.
 """
 from __future__ import annotations
 
@@ -15,6 +20,7 @@ from typing import Callable
 import numpy as np
 
 from drivers.base import Arm, Clock, Gripper, JointState
+from throwctl.control.realtime import Realtime, RealtimeSection
 
 Sampler = Callable[[float], tuple]   # trajectory time -> (q, qd, qdd)
 Record = Callable[[str, float, dict], None]
@@ -33,6 +39,7 @@ class LoopResult:
     t_open_command: float | None   # device time the gripper was told to open
     stopped_early: bool            # `until` ended the run before the trajectory did
     work_s: np.ndarray | None      # per-cycle loop work (wall seconds), when profiling
+    realtime: str = "off"          # what real-time scheduling the run had (RealtimeSection.note)
 
 
 def _noop(topic: str, t: float, msg: dict) -> None:
@@ -41,16 +48,30 @@ def _noop(topic: str, t: float, msg: dict) -> None:
 
 class Loop:
     def __init__(self, arm: Arm, gripper: Gripper, clock: Clock, *, record: Record = _noop,
-                 max_missed_streak: int = 5):
+                 max_missed_streak: int = 5, realtime: Realtime | None = None):
         self.arm, self.gripper, self.clock = arm, gripper, clock
         self.period = arm.period_s
         self.record = record
         self.max_missed_streak = max_missed_streak
+        self.realtime = realtime       # None: normal scheduling (lock-step sims are CPU-bound: never FIFO)
 
     def run(self, sample: Sampler, duration: float, *, t_open: float | None = None,
             until: Callable[[JointState], bool] | None = None, on_cycle: Callable[[float], None] | None = None,
             profile: bool = False, tag: int = 0) -> LoopResult:
         """Execute `sample` over [0, duration]; open the gripper when measured time ≥ start + t_open."""
+        prepare = getattr(self.arm, "prepare_servo", None)
+        if prepare is not None:
+            try:
+                prepare()
+            except BaseException:
+                self.arm.stop()
+                raise
+        with RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
+            res = self._run(sample, duration, t_open, until, on_cycle, profile, tag)
+        res.realtime = rt.note
+        return res
+
+    def _run(self, sample, duration, t_open, until, on_cycle, profile, tag) -> LoopResult:
         period, arm, record, clock = self.period, self.arm, self.record, self.clock
         wall = time.perf_counter
         n = int(math.ceil(duration / period - 1e-9)) + 1

@@ -2,6 +2,7 @@
 
     python -m drivers.ur5e.emulator --host 127.0.0.2 --version 5.15 [--rig FILE] [--drop-at T]
            [--protective-stop-at T] [--latency-ms X --jitter-ms Y] [--gripper-output tool:0]
+           [--realtime PRIORITY] [--cpu N]
 
 serves the dashboard (29999), script (30003) and RTDE (30004) ports on that address, backed by the same
 MuJoCo cell as `ur5e.sim` (same model, gripper, projectile and target, built from the rig by
@@ -9,6 +10,9 @@ MuJoCo cell as `ur5e.sim` (same model, gripper, projectile and target, built fro
 to stderr once all three listen, and runs until SIGINT/SIGTERM. Run it in its own process: ur_rtde's
 constructors hold the GIL while they block on sockets, so an emulator thread in the client's interpreter
 deadlocks them. One emulator per address (the ports are fixed); every 127.0.0.x is loopback on Linux.
+`--realtime PRIORITY` runs every emulator thread under SCHED_FIFO (when permitted; otherwise it says so on
+stderr and runs normally) and `--cpu N` keeps the emulator on one CPU, as a controller's real-time cycle
+would run; both are off by default because the tests run several emulators at once on two cores.
 
 Modules: `protocol` (RTDE framing, UR's type table, recipes), `controller` (registers, outputs, program
 state, safety, the command loop), `motion` (movej/servoj/speedj/stopj profiles), `kinematics` (DH TCP pose),
@@ -16,6 +20,9 @@ state, safety, the command loop), `motion` (movej/servoj/speedj/stopj profiles),
 commands), `faults` (`Faults`, the package delay line).
 
 What a driver author must know (all measured against ur_rtde 1.6.5 and this emulator):
+* Output timing: each cycle's RTDE package leaves 0.5 ms after the cycle's instant (`physics.PUBLISH_S`),
+  sent from the physics thread, on a fixed 2 ms cadence whatever the cycle's work; a command that arrives
+  within the following ~1.5 ms reaches the next cycle.
 * Robot time is `RTDEReceiveInterface.getTimestamp()`: controller uptime in s, advancing 2 ms per cycle with
   the physics (0 when the emulator starts). Time releases against it, never the host clock.
 * `moveJ(q, speed, acc)` returns True when the commanded trapezoid has ended *and* the arm's servo lag
@@ -133,15 +140,44 @@ class Emulator:
         self.loop.stop()
 
 
+def realtime_scheduling(priority: int | None, cpu: int | None = None) -> str:
+    """Put this process under SCHED_FIFO `priority` and/or on one CPU, as a controller's real-time cycle runs.
+
+    Call it from the main thread before any other thread starts: every thread created afterwards (physics,
+    RTDE streamers and readers, dashboard) inherits the policy. All of them, not only the physics thread:
+    they take turns on one GIL, and a normal-priority thread preempted by another process while it holds it
+    would stall the physics thread behind that process. Falls back to normal scheduling where not permitted;
+    returns a note saying what was applied."""
+    import os
+    parts = []
+    if priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+            parts.append(f"SCHED_FIFO {int(priority)}")
+        except (AttributeError, OSError) as e:
+            parts.append(f"SCHED_FIFO not applied ({getattr(e, 'strerror', None) or e}); normal scheduling")
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {int(cpu)})
+            parts.append(f"cpu {int(cpu)}")
+        except (AttributeError, OSError) as e:
+            parts.append(f"cpu {cpu} refused ({getattr(e, 'strerror', None) or e})")
+    return ", ".join(parts) or "normal scheduling"
+
+
 def run(host: str = "127.0.0.1", version: str = "5.15", rig: dict | None = None, faults: Faults | None = None,
-        ready=None, *, gripper_output: str = "tool:0", gripper_open_high: bool = True) -> None:
+        ready=None, *, gripper_output: str = "tool:0", gripper_open_high: bool = True,
+        realtime_priority: int | None = None, cpu: int | None = None) -> None:
     """Run the emulator in the foreground until SIGINT/SIGTERM (call from the main thread).
 
     `rig` is the rig as plain data (`throwctl.rig.load_rig(path).model_dump()`); `ready()` is called once all
-    servers listen (after the ready line is printed to stderr)."""
+    servers listen (after the ready line is printed to stderr). `realtime_priority` / `cpu`: see
+    `realtime_scheduling` (off by default: several emulators run in parallel under the tests)."""
     if rig is None:
         raise ValueError("run() needs the rig as a dict (throwctl.rig.load_rig(path).model_dump())")
     sys.setswitchinterval(5e-4)        # keep the GIL hand-over short: the physics thread must not wait 5 ms
+    if realtime_priority is not None or cpu is not None:
+        print(f"emulator: scheduling: {realtime_scheduling(realtime_priority, cpu)}", file=sys.stderr, flush=True)
     emu = Emulator(host, version, rig, faults, gripper_output, gripper_open_high)
     done = threading.Event()
 

@@ -20,6 +20,9 @@ def main(argv=None) -> int:
     ap.add_argument("--protective-stop-at", type=float, metavar="T", help="protective stop at controller time T (s)")
     ap.add_argument("--latency-ms", type=float, default=0.0, help="delay of each outgoing RTDE data package")
     ap.add_argument("--jitter-ms", type=float, default=0.0, help="± uniform jitter added to that delay")
+    ap.add_argument("--realtime", type=int, metavar="PRIORITY",
+                    help="run every emulator thread under SCHED_FIFO PRIORITY (1-98) when permitted")
+    ap.add_argument("--cpu", type=int, metavar="N", help="run the emulator on CPU N only")
     a = ap.parse_args(argv)
     try:
         parse_version(a.version)
@@ -37,7 +40,7 @@ def main(argv=None) -> int:
         return 2
     try:
         run(a.host, a.version, rig, faults, gripper_output=a.gripper_output,
-            gripper_open_high=not a.gripper_open_low)
+            gripper_open_high=not a.gripper_open_low, realtime_priority=a.realtime, cpu=a.cpu)
     except OSError as e:
         print(f"emulator: cannot listen on {a.host}: {e}", file=sys.stderr)
         return 1

@@ -4,8 +4,21 @@ Pacing is sleep-then-spin against an absolute schedule (no drift): sleep until `
 then spin. If the machine stalls the thread by more than `MAX_BEHIND_S`, the schedule is re-anchored (the
 controller clock then runs behind the wall clock by the stall; it never races to catch up).
 
+Output timing. A cycle starts at its instant k × 2 ms, runs the controller (inputs that arrived before that
+instant, the program pass, the physics step) and publishes its snapshot `PUBLISH_S` after the instant, not
+whenever its work happens to end. The work varies (0.25–0.5 ms, more under load); a real controller's RTDE
+output leaves on a fixed cadence, and the client paces its loop on these samples, so output jitter here
+would show up one-to-one as the client's period error. A cycle whose work overruns `PUBLISH_S` publishes
+as soon as it is done. Commands the client sends in reply to a snapshot still reach the next cycle: they
+have the rest of the period (about 1.5 ms) to arrive. Measured on the 2-core VM (emulator and client under
+SCHED_FIFO on their own CPUs, 10 s): publish instant off the grid p99 0.30 → 0.05 ms, and the client's
+period error p50 0.27 → 0.15 ms, p99 0.69 → 0.42 ms.
+
 Each cycle publishes a `Snapshot`; readers take `latest` (an atomic reference read) and may wait on their own
 `threading.Event`, set after each publish. Nobody waits on the physics: a subscriber's wait has a timeout.
+Senders (`add_sender(fn)`) are called on this thread right after each publish with the snapshot: the RTDE
+connections send their data package from here, so it leaves at the publish instant instead of one thread
+wake-up (and GIL hand-over) later. A sender must never block; it returns at once when it cannot send.
 """
 from __future__ import annotations
 
@@ -14,6 +27,7 @@ import time
 
 SPIN_S = 1e-4
 MAX_BEHIND_S = 0.05
+PUBLISH_S = 5e-4          # a cycle's snapshot goes out this long after the cycle's instant (see the doc)
 
 
 def sleep_until(deadline: float) -> None:
@@ -25,9 +39,10 @@ def sleep_until(deadline: float) -> None:
 
 
 class RealtimeLoop:
-    def __init__(self, controller, period_s: float = 0.002, on_cycle=None):
+    def __init__(self, controller, period_s: float = 0.002, on_cycle=None, publish_s: float = PUBLISH_S):
         self.controller = controller
         self.period = period_s
+        self.publish_s = min(publish_s, 0.5 * period_s)
         self.on_cycle = on_cycle            # on_cycle(snapshot), after each publish (fault timers)
         self.latest = controller.snapshot
         self.cycles = 0
@@ -35,6 +50,7 @@ class RealtimeLoop:
         self.max_late_s = 0.0
         self.error: BaseException | None = None
         self._subscribers: set[threading.Event] = set()
+        self._senders: tuple = ()
         self._sub_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="physics", daemon=True)
@@ -49,6 +65,15 @@ class RealtimeLoop:
     def unsubscribe(self, ev: threading.Event) -> None:
         with self._sub_lock:
             self._subscribers.discard(ev)
+
+    def add_sender(self, fn) -> None:
+        """Call fn(snapshot) on the physics thread after each publish (in the order added); fn must not block."""
+        with self._sub_lock:
+            self._senders = (*self._senders, fn)
+
+    def remove_sender(self, fn) -> None:
+        with self._sub_lock:
+            self._senders = tuple(f for f in self._senders if f is not fn)
 
     # ------------------------------------------------------------------ thread
     def start(self) -> None:
@@ -66,10 +91,14 @@ class RealtimeLoop:
         t = self.latest.t
         try:
             while not self._stop.is_set():
+                start = anchor + k * self.period
                 snap = c.tick(t)
                 t = snap.t
+                sleep_until(start + self.publish_s)      # returns at once when the work overran
                 self.latest = snap
                 self.cycles += 1
+                for send in self._senders:               # (a tuple: replaced, never mutated)
+                    send(snap)
                 with self._sub_lock:
                     subs = list(self._subscribers)
                 for ev in subs:

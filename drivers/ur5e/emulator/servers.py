@@ -1,10 +1,16 @@
 """The three TCP servers a UR controller offers ur_rtde: dashboard 29999, script 30003, RTDE 30004.
 
-Each listens on the given host only (SO_REUSEADDR) and runs every connection in its own thread. RTDE
-connections stream from their own thread, woken by the physics loop after each cycle but never waiting on
-it (a bounded wait; when the physics stalls the latest package is re-sent so the client's 2.5 s read timeout
-never fires). Replies and the stream share the socket under a lock; a send that blocks for `SEND_TIMEOUT_S`
-closes the connection instead of stalling the emulator.
+Each listens on the given host only (SO_REUSEADDR) and runs every connection in its own thread. RTDE data
+packages leave from the physics thread itself, right when each cycle publishes its snapshot
+(`RtdeConnection._push`, a `RealtimeLoop` sender): one thread hand-over less per package, which measured
+0.1 ms typical and 0.25 ms p99 on the 2-core VM, and that delay was the client's period error. That send
+never blocks: it skips a turn when a reply holds the socket, and a package the socket buffer takes only in
+part leaves its unsent tail to the connection's streamer thread, which every writer flushes first (under the
+lock), so the byte stream stays whole. The streamer thread also never waits on the physics (a bounded wait):
+it sends what the physics thread could not, and re-sends the latest package when the physics stalls, so the
+client's 2.5 s read timeout never fires. With the latency/jitter faults the streamer sends everything (through
+the delay line), as before. Replies and the stream share the socket under a lock; a send that blocks for
+`SEND_TIMEOUT_S` closes the connection instead of stalling the emulator.
 
 Ordering matters: the START reply must reach the client before the first data package, and no data package
 may follow a PAUSE reply (the client reads its reply off the same stream; a package in between made the
@@ -16,6 +22,7 @@ gets `IN_USE` (ur_rtde raises "input registers are already in use"); ownership e
 from __future__ import annotations
 
 import itertools
+import os
 import re
 import socket
 import struct
@@ -259,16 +266,72 @@ class RtdeConnection:
         self.closed = threading.Event()
         self._send_lock = threading.Lock()
         self._streamer: threading.Thread | None = None
+        # direct sends from the physics thread (see the module doc); all of these under _send_lock
+        self._nb: socket.socket | None = None    # a non-blocking twin (dup) of conn for the physics thread
+        self._tail = b""                          # unsent end of a package the physics thread sent in part
+        self._next_t = -1.0                       # controller time from which the next package is due
+        self._last_wall = 0.0                     # host time the last package went out
+        self._kick = threading.Event()            # wakes the streamer when the physics thread needs it
+        self._push_failed = False
+
+    def _write(self, data: bytes) -> None:
+        """Send data (blocking, bounded by SEND_TIMEOUT_S) after any tail. Call with _send_lock held."""
+        if self._tail:
+            tail, self._tail = self._tail, b""
+            self.conn.sendall(tail)
+        if data:
+            self.conn.sendall(data)
 
     def send(self, data: bytes) -> None:
         with self._send_lock:
-            self.conn.sendall(data)
+            self._write(data)
 
     def send_data(self, package: bytes) -> None:
         """A data package, only while streaming (checked under the lock that orders it against replies)."""
         with self._send_lock:
             if self.streaming:
-                self.conn.sendall(package)
+                self._write(package)
+
+    def _due(self, t: float, now: float) -> bool:
+        """A package for snapshot time t is due (the output rate), or the last one left too long ago."""
+        return t >= self._next_t - 1e-9 or now - self._last_wall > STALL_RESEND_S
+
+    def _sent(self, t: float, now: float) -> None:
+        self._next_t = t + self.period - 0.5 * self.s.loop.period
+        self._last_wall = now
+
+    def _push(self, snap) -> None:
+        """Physics thread, right after a publish: send the package now if it is due and sending cannot block."""
+        if not self._send_lock.acquire(blocking=False):
+            self._kick.set()                  # a reply is going out: the streamer sends after it
+            return
+        try:
+            if not self.streaming or self.output is None or self._nb is None:
+                return
+            if self._tail:
+                self._kick.set()              # the stream is still behind: the streamer catches it up
+                return
+            if snap.t < self._next_t - 1e-9:
+                return
+            package = P.data_package(self.output, snap.values)
+            try:
+                n = self._nb.send(package)
+            except BlockingIOError:
+                n = 0
+            self._sent(snap.t, time.perf_counter())
+            if n < len(package):
+                self._tail = package[n:]
+                self._kick.set()
+        except OSError:
+            self._kick.set()                  # the streamer meets the error and closes the connection
+        except Exception as e:                # a bug here must not stop the physics: fall back to the streamer
+            if not self._push_failed:
+                self._push_failed = True
+                self.s.log(f"direct RTDE send failed ({type(e).__name__}: {e}); streaming from a thread")
+            self.s.loop.remove_sender(self._push)
+            self._kick.set()
+        finally:
+            self._send_lock.release()
 
     def run(self) -> None:
         reader = P.PacketReader()
@@ -323,7 +386,7 @@ class RtdeConnection:
         elif kind == P.CONTROL_PACKAGE_START:
             # the reply must reach the client before the first data package: it reads them in that order
             with self._send_lock:
-                self.conn.sendall(P.reply_success(kind, self.output is not None))
+                self._write(P.reply_success(kind, self.output is not None))
                 self.streaming = self.output is not None
             if self.streaming and self._streamer is None:
                 self._streamer = threading.Thread(target=self._stream, name=f"rtde-stream-{self.id}", daemon=True)
@@ -331,19 +394,51 @@ class RtdeConnection:
         elif kind == P.CONTROL_PACKAGE_PAUSE:
             with self._send_lock:               # no data package may follow the reply
                 self.streaming = False
-                self.conn.sendall(P.reply_success(kind))
+                self._write(P.reply_success(kind))
         # anything else has no reply in the protocol: ignore it
 
     def _stream(self) -> None:
+        if self.s.faults.delays_packages:
+            self._stream_delayed()
+            return
+        loop = self.s.loop
+        with self._send_lock:
+            self._nb = socket.socket(fileno=os.dup(self.conn.fileno()))
+            self._nb.setblocking(False)
+        loop.add_sender(self._push)
+        try:
+            while not self.closed.is_set():
+                self._kick.wait(STALL_RESEND_S / 4)
+                self._kick.clear()
+                with self._send_lock:
+                    self._write(b"")                      # the tail of a package sent in part, if any
+                    now = time.perf_counter()
+                    snap = loop.latest
+                    if self.streaming and self.output is not None and self._due(snap.t, now):
+                        self._write(P.data_package(self.output, snap.values))
+                        self._sent(snap.t, now)
+        except OSError:
+            try:
+                self.conn.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        finally:
+            loop.remove_sender(self._push)
+            with self._send_lock:
+                nb, self._nb = self._nb, None
+            nb.close()
+
+    def _stream_delayed(self) -> None:
+        """The latency/jitter faults: every package goes through the delay line, sent from this thread."""
         loop, faults = self.s.loop, self.s.faults
-        delay = DelayLine(faults.latency_s, faults.jitter_s, self.period) if faults.delays_packages else None
+        delay = DelayLine(faults.latency_s, faults.jitter_s, self.period)
         wake = loop.subscribe()
         next_t = -1.0
         last_wall = 0.0
         try:
             while not self.closed.is_set():
                 timeout = self.period
-                if delay is not None and delay.next_due() is not None:
+                if delay.next_due() is not None:
                     timeout = min(timeout, max(delay.next_due() - time.perf_counter(), 0.0))
                 wake.wait(timeout)
                 wake.clear()
@@ -353,14 +448,9 @@ class RtdeConnection:
                     if snap.t >= next_t - 1e-9 or now - last_wall > STALL_RESEND_S:
                         next_t = snap.t + self.period - 0.5 * loop.period
                         last_wall = now
-                        package = P.data_package(self.output, snap.values)
-                        if delay is None:
-                            self.send_data(package)
-                        else:
-                            delay.push(now, package)
-                if delay is not None:
-                    for package in delay.pop_due(time.perf_counter()):
-                        self.send_data(package)
+                        delay.push(now, P.data_package(self.output, snap.values))
+                for package in delay.pop_due(time.perf_counter()):
+                    self.send_data(package)
         except OSError:
             try:
                 self.conn.shutdown(socket.SHUT_RDWR)

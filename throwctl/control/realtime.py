@@ -1,0 +1,168 @@
+"""Real-time scheduling for the control loop while it runs (Linux; elsewhere a no-op with a note).
+
+What a real cell does for a 500 Hz loop, applied only for the duration of one `Loop.run`:
+
+* **SCHED_FIFO** for the control thread. It then preempts every normal (SCHED_OTHER) thread the moment its
+  sample is due, is never time-sliced away mid-cycle, and sleeps without the 50 µs timer slack normal
+  threads get (on the 2-core VM: `time.sleep(1e-4)` takes 183 µs normally, 132 µs under SCHED_FIFO).
+* The device's **helper threads** (`arm.helper_threads`: native ids of the driver's own I/O threads, e.g.
+  ur_rtde's receive threads) get priority + 1. The control thread waits on them, busy-waiting at times
+  (`RobotClock` spins for the sample the receive thread delivers; ur_rtde's blocking calls such as
+  `servoStop` spin until the controller answers): below the control thread on a shared core they would be
+  starved by the very wait that needs them (seen: the controller watchdog fired), so they must preempt it.
+* The process's other Python threads (the recorder's feeder, the emulator-truth poller) are left alone.
+  Raising them too (one step below the loop, against priority inversion through the GIL) was measured on
+  the 2-core VM and made things worse: 4 of 5 runs of 30 s stalled for 35 ms or more, one for over 100 ms
+  (the connection was lost), against at most 21 ms in 5 runs without.
+* Optionally one **CPU** for the control and helper threads (`cpu`), so that they do not migrate. On a
+  machine that also runs the controller emulator, give it the other CPU: a spinning wait at equal priority
+  on a shared core holds off the very thread that is to publish the sample.
+* A short **GIL switch interval** (`switch_interval_s`, 0.5 ms; Python's default is 5 ms): when another
+  Python thread took the GIL while the loop was in a driver call, the loop gets it back within that time
+  instead of up to 5 ms later. Measured on the 2-core VM: period error p99 0.51 ms in both of two 30 s runs,
+  against 0.62 and 0.71 ms with the default interval in the runs between them.
+* **No garbage collection** during the run: `gc.freeze()` moves every object that exists to the permanent
+  generation and `gc.disable()` stops automatic collections (a full collection of a large heap takes
+  milliseconds). Both are undone at exit; what the run allocated is collected afterwards as usual. The
+  loop's own objects (setpoint lists, record dicts) hold no reference cycles: reference counting frees them.
+
+Everything is restored on exit: each thread's previous policy and priority, the CPU sets, the switch interval
+and the collector.
+Where the host does not permit real-time scheduling (no root / CAP_SYS_NICE, RLIMIT_RTPRIO 0, not Linux),
+the loop runs with normal scheduling and `note` says so; nothing raises. `mlockall` is not available from
+the Python standard library, so pages are not locked.
+"""
+from __future__ import annotations
+
+import gc
+import os
+import sys
+from dataclasses import dataclass
+from typing import Iterable
+
+DEFAULT_PRIORITY = 50     # mid-range: above every normal thread, below the kernel's own RT threads (99)
+
+
+@dataclass(frozen=True)
+class Realtime:
+    """How the control loop runs while a throw executes (see the module doc)."""
+
+    priority: int = DEFAULT_PRIORITY     # SCHED_FIFO priority of the control thread (2–97)
+    cpu: int | None = None               # pin the control thread and the helper threads to this CPU
+    freeze_gc: bool = True               # gc.freeze() + gc.disable() for the run
+    switch_interval_s: float | None = 5e-4   # sys.setswitchinterval for the run (None: leave it)
+
+    @classmethod
+    def for_arm(cls, arm) -> "Realtime | None":
+        """From the rig's `[arm]` (realtime, realtime_priority, realtime_cpu); None when realtime is off."""
+        if not getattr(arm, "realtime", False):
+            return None
+        cpu = getattr(arm, "realtime_cpu", -1)
+        return cls(priority=getattr(arm, "realtime_priority", DEFAULT_PRIORITY), cpu=None if cpu < 0 else cpu)
+
+
+def _fifo_supported() -> bool:
+    return all(hasattr(os, n) for n in ("sched_setscheduler", "sched_getscheduler", "sched_getparam",
+                                        "SCHED_FIFO", "sched_param"))
+
+
+class RealtimeSection:
+    """Apply `Realtime` to the calling thread (and the given helper threads) for a `with` block.
+
+    `note` says what was applied, e.g. "SCHED_FIFO 50 (2 helper threads at 51), cpu 1, switch interval
+    0.5 ms, gc frozen", or why not ("SCHED_FIFO not applied (Operation not permitted); normal scheduling")."""
+
+    def __init__(self, config: Realtime | None, helper_threads: Iterable[int] = ()):
+        self.config = config
+        self.helpers = [int(t) for t in helper_threads]
+        self.note = "off"
+        self._restore: list[tuple[int, int, int]] = []     # (tid, policy, priority)
+        self._affinity: set[int] | None = None
+        self._helper_affinity: list[tuple[int, set[int]]] = []
+        self._gc: tuple[bool, bool] | None = None          # (was enabled, froze)
+        self._switch: float | None = None
+
+    def __enter__(self) -> "RealtimeSection":
+        c = self.config
+        if c is None:
+            return self
+        parts = []
+        if not _fifo_supported():
+            parts.append("SCHED_FIFO not available on this platform; normal scheduling")
+        else:
+            try:
+                self._set(0, c.priority)                # 0 = the calling thread (Linux: per thread)
+            except OSError as e:
+                parts.append(f"SCHED_FIFO not applied ({e.strerror or e}); normal scheduling")
+            else:
+                helper = min(c.priority + 1, 98)
+                n_help = sum(self._try_set(t, helper) for t in self.helpers)
+                parts.append(f"SCHED_FIFO {c.priority} ({n_help} helper threads at {helper})")
+        if c.cpu is not None and hasattr(os, "sched_setaffinity"):
+            try:
+                self._affinity = os.sched_getaffinity(0)
+                os.sched_setaffinity(0, {c.cpu})
+                for t in self.helpers:
+                    try:
+                        self._helper_affinity.append((t, os.sched_getaffinity(t)))
+                        os.sched_setaffinity(t, {c.cpu})
+                    except OSError:
+                        pass
+                parts.append(f"cpu {c.cpu}")
+            except OSError as e:
+                self._affinity = None
+                parts.append(f"cpu {c.cpu} refused ({e.strerror or e})")
+        if c.switch_interval_s is not None:
+            self._switch = sys.getswitchinterval()
+            sys.setswitchinterval(c.switch_interval_s)
+            parts.append(f"switch interval {c.switch_interval_s * 1e3:g} ms")
+        if c.freeze_gc:
+            was = gc.isenabled()
+            gc.freeze()
+            gc.disable()
+            self._gc = (was, True)
+            parts.append("gc frozen")
+        self.note = ", ".join(parts)
+        return self
+
+    def _set(self, tid: int, priority: int) -> None:
+        policy, prio = os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        self._restore.append((tid, policy, prio))
+
+    def _try_set(self, tid: int, priority: int) -> bool:
+        try:
+            self._set(tid, priority)
+            return True
+        except OSError:           # the thread has ended, or not permitted for it
+            return False
+
+    def __exit__(self, *exc) -> None:
+        for tid, policy, prio in reversed(self._restore):
+            try:
+                os.sched_setscheduler(tid, policy, os.sched_param(prio))
+            except OSError:
+                pass
+        self._restore.clear()
+        if self._affinity is not None:
+            try:
+                os.sched_setaffinity(0, self._affinity)
+            except OSError:
+                pass
+            self._affinity = None
+        for tid, cpus in self._helper_affinity:
+            try:
+                os.sched_setaffinity(tid, cpus)
+            except OSError:
+                pass
+        self._helper_affinity.clear()
+        if self._switch is not None:
+            sys.setswitchinterval(self._switch)
+            self._switch = None
+        if self._gc is not None:
+            was, froze = self._gc
+            if froze:
+                gc.unfreeze()
+            if was:
+                gc.enable()
+            self._gc = None
