@@ -96,6 +96,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--protective-stop-at", type=float, metavar="T", help="fault: protective stop at time T")
     e.add_argument("--latency-ms", type=float, default=0.0, help="fault: delay each RTDE data package")
     e.add_argument("--jitter-ms", type=float, default=0.0, help="fault: ± jitter on that delay")
+    e.add_argument("--realtime", type=int, metavar="PRIO", help="run the emulator's control thread under "
+                   "SCHED_FIFO at PRIO (when permitted), as a real controller's is")
+    e.add_argument("--cpu", type=int, help="pin the emulator's control thread to this CPU")
     c = verb("calibrate", "calibrate the cell: camera (locate the landing camera against the target's markers) or "
              "release-delay (estimate the gripper's delay from throws the camera scores)")
     c.add_argument("what", choices=["camera", "release-delay"])
@@ -257,7 +260,7 @@ def cmd_emulate(a) -> int:
     rig = load_rig(a.rig)
     try:
         run(a.host, a.version, rig.model_dump(), faults, gripper_output=rig.gripper.output,
-            gripper_open_high=rig.gripper.open_level)
+            gripper_open_high=rig.gripper.open_level, realtime_priority=a.realtime, cpu=a.cpu)
     except OSError as e:
         return _fail(f"cannot listen on {a.host}: {e}")
     return 0

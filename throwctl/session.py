@@ -21,6 +21,7 @@ from drivers.base import DeviceError
 from drivers.registry import Devices, open_devices
 from throwctl import __version__
 from throwctl.control.loop import Loop, LoopResult
+from throwctl.control.realtime import Realtime
 from throwctl.plan.envelope import Workspace
 from throwctl.plan.flight import Projectile
 from throwctl.plan.kinematics import SerialArm
@@ -198,8 +199,11 @@ class Session:
         self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()},
                                  arm={"base_position": list(rig.arm.base_position_m),
                                       "tool_length": rig.arm.tool_length_m})
+        # [arm] realtime: SCHED_FIFO for the loop on a real arm; never for a lock-step sim (CPU-bound, it would
+        # starve the machine)
         self.loop = Loop(self.devices.arm, self.devices.gripper, self.devices.clock,
-                         record=self.recorder.write, max_missed_streak=rig.arm.missed_deadline_streak)
+                         record=self.recorder.write, max_missed_streak=rig.arm.missed_deadline_streak,
+                         realtime=None if rig.simulated else Realtime.for_arm(rig.arm))
         t0 = self.devices.clock.now()
         for text in self.warnings:                     # a missing or mismatched record is said at start
             self.recorder.write("/log", t0, {"t": t0, "level": "warning", "text": text})
