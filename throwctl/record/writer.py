@@ -2,17 +2,19 @@
 
 Control thread               feeder thread (this process)          writer process (writer_process.py)
 --------------               ----------------------------          ----------------------------------
-write(topic, t, msg) -append->  bounded deque  --every 10 ms-->    pipe  -->  JSON, MCAP zstd chunks,
-   full? count a drop              one pickled batch per wake-up             flush ≤ flush_interval_s,
-                                                                             footer + summary at close
+write(topic, t, msg) -append->  bounded deque  --every 10 ms-->    pipe  -->  JSON / protobuf, MCAP zstd
+   full? count a drop              one pickled batch per wake-up             chunks, flush ≤ flush_interval_s,
+write(joint state…) --pack--> shared-memory ring (ring.py) --read every 10 ms-->  footer + summary at close
 
 Why a process: JSON encoding and the Python MCAP writer cost ~15 µs a message and a chunk flush holds the
 interpreter for tens of ms; on a writer *thread* that work competes for the GIL with the control loop
 (measured: loop work p99 3.3× with recording on). In its own process it competes for nothing, and it
 finishes the file even when the controller is killed (it sees its stdin close).
 
-* ``write()`` checks the topic and the time (programming errors) and only appends to a deque; a full deque
-  drops the message and counts it per topic. Every message carries an MCAP ``sequence`` = earlier write()
+* ``write()`` checks the topic and the time (programming errors) and only appends to a deque — or, for the
+  control-rate streams (joint states, the object's pose), packs the message into a shared-memory ring the
+  writer process drains itself, so no thread here spends GIL time on them. A full deque or ring drops the
+  message and counts it per topic. Every message carries an MCAP ``sequence`` = earlier write()
   calls on its topic (dropped ones included), so gaps in a file show where messages were dropped.
 * A failure in the writer process (disk full, …) is kept: later messages are counted as dropped and
   ``close()`` raises ``RecordingError`` with the reason. A message that cannot be encoded as JSON is counted
@@ -33,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from throwctl.record import frames
+from throwctl.record import frames, ring
 from throwctl.record.topics import TOPICS, lookup
 
 log = logging.getLogger(__name__)
@@ -83,7 +85,8 @@ class Recorder:
 
     :param metadata: MCAP metadata records, name → {key: value} (all str). ``throwctl.recording`` is added.
     :param attachments: file name → bytes (e.g. ``{"rig.toml": …}``); the media type follows the extension.
-    :param queue_size: messages waiting in this process before write() starts dropping.
+    :param queue_size: messages waiting before write() starts dropping (in the deque, and in the shared-memory
+        ring that carries the control-rate streams: throwctl.record.ring).
     :param flush_interval_s: the writer ends the open chunk at least this often while data comes in.
     :param overwrite: an existing file is an error unless this is set.
     :param arm: ``{"base_position": [x, y, z], "tool_length": m}`` of the UR5e: the writer then derives `/tf`
@@ -112,6 +115,8 @@ class Recorder:
         self._sequence = {topic: itertools.count() for topic in TOPICS}
         self._sent = dict.fromkeys(TOPICS, 0)
         self._dropped = dict.fromkeys(TOPICS, 0)
+        self._ring_sent = dict.fromkeys(ring.LAYOUTS, 0)
+        self._ring_dropped = dict.fromkeys(ring.LAYOUTS, 0)
         self._lock = threading.Lock()
         self._flush_ids = itertools.count()
         self._flushes: dict[int, _Flush] = {}
@@ -119,12 +124,16 @@ class Recorder:
         self._error: str | None = None
         self._closed = False
         self._result: RecordStats | RecordingError | None = None
+        ring_fd = ring.create(capacity=queue_size)
+        self._ring = ring.Ring(ring_fd)
         self._proc = subprocess.Popen([sys.executable, "-m", "throwctl.record.writer_process"],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True,
+                                      pass_fds=(ring_fd,))
+        os.close(ring_fd)                  # both sides hold the mapping; the memory goes when both are gone
         self._out = self._proc.stdin.fileno()
         self._replies = frames.FrameReader(self._proc.stdout.fileno())
         frames.send(self._out, ("open", str(self.path), meta, atts, chunk_size, float(flush_interval_s),
-                                dict(_faults or {}), None if arm is None else dict(arm)))
+                                dict(_faults or {}), None if arm is None else dict(arm), ring_fd))
         self._thread = threading.Thread(target=self._feed, name="throwctl-recorder", daemon=True)
         self._thread.start()
         atexit.register(self._close_at_exit)   # a forgotten close() still writes the summary
@@ -141,6 +150,11 @@ class Recorder:
         if self._closed:
             raise RecordingError(f"{self.path}: write() after close()")
         seq = next(self._sequence[topic])
+        if topic in ring.LAYOUTS and self._error is None:     # control-rate streams: straight to the writer
+            done = self._ring.put(topic, seq, t, message)
+            if done is not None:      # counted apart: only this (the producer's) thread touches these
+                (self._ring_sent if done else self._ring_dropped)[topic] += 1
+                return
         if self._error is None and len(self._pending) < self._queue_size:
             self._pending.append((topic, t, message, seq))
         else:
@@ -166,8 +180,7 @@ class Recorder:
 
     def stats(self) -> RecordStats:
         """A snapshot so far: messages handed to the writer, and drops."""
-        with self._lock:
-            sent, dropped = _nonzero(self._sent), _nonzero(self._dropped)
+        sent, dropped = self._counts()
         return RecordStats(self.path, sent, dropped, sum(sent.values()), sum(dropped.values()),
                            self._size(), {})
 
@@ -198,6 +211,15 @@ class Recorder:
             log.error("%s", error)   # do not hide the exception that ended the with-block
 
     # ------------------------------------------------------------------ internals
+    def _counts(self) -> tuple[dict[str, int], dict[str, int]]:
+        """(sent, dropped) per topic, both paths (the ring's counts are the producer's own)."""
+        with self._lock:
+            sent, dropped = dict(self._sent), dict(self._dropped)
+        for topic in ring.LAYOUTS:
+            sent[topic] += self._ring_sent[topic]
+            dropped[topic] += self._ring_dropped[topic]
+        return _nonzero(sent), _nonzero(dropped)
+
     def _size(self) -> int:
         try:
             return self.path.stat().st_size
@@ -212,8 +234,7 @@ class Recorder:
             self._proc.kill()
             self._proc.wait()
             why = self._error or f"the writer did not finish within {self._close_timeout_s} s"
-            with self._lock:
-                dropped = _nonzero(self._dropped)
+            dropped = self._counts()[1]
             stats = RecordStats(self.path, {}, dropped, 0, sum(dropped.values()), self._size(), {})
             return RecordingError(f"{self.path}: {why}; the file may have no summary", stats)
         self._proc.wait()
@@ -221,7 +242,7 @@ class Recorder:
         with self._lock:
             for topic, n in discarded.items():
                 self._dropped[topic] += n
-            dropped = _nonzero(self._dropped)
+        dropped = self._counts()[1]
         stats = RecordStats(self.path, _nonzero(written), dropped, sum(written.values()), sum(dropped.values()),
                             self._size(), _nonzero(rejected))
         if error:

@@ -21,10 +21,11 @@ from typing import Any
 
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from throwctl.record import codecs, frames
+from throwctl.record import codecs, frames, ring
 from throwctl.record.topics import TF_TOPIC
 
 MEASURED_TOPIC = "/arm/joint_state/measured"
+RING_POLL_S = 0.01     # how often the control-rate ring is drained (it holds ~20 s)
 
 _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json", ".yaml": "application/yaml",
                 ".txt": "text/plain", ".csv": "text/csv", ".xml": "application/xml", ".png": "image/png",
@@ -128,27 +129,36 @@ def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # the controller decides when the recording ends
     reader = frames.FrameReader(sys.stdin.fileno())
     out = sys.stdout.fileno()
-    _, path, metadata, attachments, chunk_size, flush_interval, faults, arm = reader.poll(None)
+    _, path, metadata, attachments, chunk_size, flush_interval, faults, arm, ring_fd = reader.poll(None)
     session = SessionFile(path, metadata, attachments, chunk_size, faults, arm)
+    shared = ring.Ring(ring_fd)
     error: str | None = None
     discarded: dict[str, int] = {}
     dirty, last_flush = False, time.monotonic()
+
+    def add_all(items) -> None:
+        nonlocal error, dirty
+        for topic, t, message, seq in items:
+            dirty = True
+            if error is None:
+                try:
+                    session.add(topic, t, message, seq)
+                    continue
+                except Exception as e:                 # noqa: BLE001 - reported to the controller, not lost
+                    error = f"{type(e).__name__}: {e}"
+            discarded[topic] = discarded.get(topic, 0) + 1
+
     while True:
-        timeout = max(0.0, last_flush + flush_interval - time.monotonic()) if dirty else None
+        timeout = RING_POLL_S
+        if dirty:
+            timeout = min(timeout, max(0.0, last_flush + flush_interval - time.monotonic()))
         frame = reader.poll(timeout)
+        add_all(shared.take())                         # before the frame: a flush or close covers it
         if frame is None and reader.eof:
             break                                      # the controller is gone: still close the file
         kind = None if frame is None else frame[0]
         if kind == "batch":
-            for topic, t, message, seq in frame[1]:
-                if error is None:
-                    try:
-                        session.add(topic, t, message, seq)
-                        continue
-                    except Exception as e:             # noqa: BLE001 - reported to the controller, not lost
-                        error = f"{type(e).__name__}: {e}"
-                discarded[topic] = discarded.get(topic, 0) + 1
-            dirty = True
+            add_all(frame[1])
         if error is None and (kind in ("flush", "close") or (dirty and time.monotonic() - last_flush >= flush_interval)):
             try:
                 session.flush()
