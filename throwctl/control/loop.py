@@ -12,8 +12,10 @@ watchdog there: a blocking round trip of several ms that would otherwise make th
 """
 from __future__ import annotations
 
+import gc
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable
 
@@ -46,6 +48,19 @@ def _noop(topic: str, t: float, msg: dict) -> None:
     pass
 
 
+@contextmanager
+def _no_collections():
+    """No garbage collection while the loop runs: a collection is a pause of up to milliseconds in the middle
+    of a cycle, and the loop's own garbage is freed by reference counting anyway (no cycles)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 class Loop:
     def __init__(self, arm: Arm, gripper: Gripper, clock: Clock, *, record: Record = _noop,
                  max_missed_streak: int = 5, realtime: Realtime | None = None):
@@ -66,7 +81,7 @@ class Loop:
             except BaseException:
                 self.arm.stop()
                 raise
-        with RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
+        with _no_collections(), RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
             res = self._run(sample, duration, t_open, until, on_cycle, profile, tag)
         res.realtime = rt.note
         return res

@@ -57,7 +57,9 @@ class Ring:
     def __init__(self, fd: int):
         size = os.fstat(fd).st_size
         self.capacity = (size - HEADER) // SLOT.size
-        self.buf = mmap.mmap(fd, size)
+        # populate now: a first touch of each page later would be a page fault in the control loop
+        flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
+        self.buf = mmap.mmap(fd, size, flags=flags)
         self.written = _COUNT.unpack_from(self.buf, 0)[0]
         self.read = _COUNT.unpack_from(self.buf, 8)[0]
 

@@ -124,7 +124,7 @@ class Recorder:
         self._error: str | None = None
         self._closed = False
         self._result: RecordStats | RecordingError | None = None
-        ring_fd = ring.create(capacity=queue_size)
+        ring_fd = ring.create(capacity=min(queue_size, ring.CAPACITY))
         self._ring = ring.Ring(ring_fd)
         self._proc = subprocess.Popen([sys.executable, "-m", "throwctl.record.writer_process"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True,
