@@ -26,6 +26,7 @@ import _common as C  # noqa: E402
 import numpy as np  # noqa: E402
 
 TARGET_P99_US = 100.0
+TARGET_RATIO = 1.10        # issue 5: loop p99 with recording on ≤ 1.10 × recording off
 
 
 def main() -> int:
@@ -86,7 +87,7 @@ def main() -> int:
         p999_us={"recording_on": round(float(np.percentile(on, 99.9)) * 1e6, 2) if on.size else None,
                  "recording_off": round(float(np.percentile(off, 99.9)) * 1e6, 2) if off.size else None},
         over_100us={"recording_on": int((on > 100e-6).sum()), "recording_off": int((off > 100e-6).sum())},
-        target_p99_us=TARGET_P99_US, meets_target=bool(on.size) and s_on["p99"] <= TARGET_P99_US,
+        target_p99_us=TARGET_P99_US, target_ratio=TARGET_RATIO, meets_target=bool(on.size) and s_on["p99"] <= TARGET_P99_US,
         hits_recorded=f"{hits}/{len(session.throws)}", landed_unrecorded=f"{off_landed}/{len(off_work)}",
         recorder={"messages": stats.total, "dropped": stats.dropped_total},
         refused=refused, clock="lock-step sim (physics excluded from work_s)"))

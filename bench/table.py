@@ -26,7 +26,8 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                  f"p99 ≤ {d['target_p99_us']:.0f} µs: {ok(d['meets_target'])}"),
                 ("", "same, recording off (no-op record)",
                  f"{off['p50']:.1f} / {off['p99']:.1f} / {off['max']:.1f} µs",
-                 f"p99 ratio on/off {d['p99_ratio_on_over_off']}")]
+                 f"p99 ratio on/off {d['p99_ratio_on_over_off']}, target ≤ {d.get('target_ratio', 1.1):g}: "
+                 f"{ok(d['p99_ratio_on_over_off'] is not None and d['p99_ratio_on_over_off'] <= d.get('target_ratio', 1.1))}")]
     if b == "paced_loop":
         on, off, base = d["recording_on"], d["recording_off"], d.get("platform_sleep_only", {})
         fmt = lambda x: (f"{x['error_ms']['p50']:.3f} / {x['error_ms']['p99']:.3f} / {x['error_ms']['max']:.2f} ms, "  # noqa: E731
@@ -71,6 +72,20 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                 ("", "CPU, share of one core (RTDE run): emulator / client / writer; sim run: client / writer",
                  f"{cpu['emulator']:.2f} / {cpu['client']:.2f} / {cpu['writer']:.2f}; "
                  f"{cpu['sim_client']:.2f} / {cpu['sim_writer']:.2f}", "")]
+    if b == "record_sustained":
+        w = d["write_us"]
+        return [("record_sustained", f"{d['duration_s']:.0f} s at 500 Hz state (measured + commanded) + 30 Hz 720p "
+                                     f"JPEG ({d['jpeg_kb_mean']:.0f} kB), paced to the wall clock",
+                 f"{d['messages_written']} written, {d['dropped']} dropped, all read back: "
+                 f"{ok(d['all_messages_read_back'])}; {d['mb_per_s']:.2f} MB/s",
+                 f"0 dropped: {ok(d['meets_target'])}"),
+                ("", "write() calls per cycle, control thread: p50 / p99 / max",
+                 f"{w['p50']:.1f} / {w['p99']:.1f} / {w['max']:.0f} µs", "")]
+    if b == "view_convert":
+        return [("view_convert", f"`view --save` vs `rerun mcap convert`, {d['duration_s']:.0f} s session "
+                                 f"({d['messages']} messages, {d['mcap_mb']:.0f} MB), median of {d['rounds']}",
+                 f"{d['view_s']:.2f} s vs {d['native_convert_s']:.2f} s: {d['ratio']:.2f}× "
+                 f"(CPU {d['cpu_ratio']:.2f}×)", f"≤ {d['target_ratio']:g}×: {ok(d['meets_target'])}")]
     return [(b, "?", "?", "?")]
 
 

@@ -271,6 +271,27 @@ def test_accounting_holds_when_writing_faster_than_the_thread_drains(tmp_path):
     assert open_session(tmp_path / "s.mcap").summary.get("/arm/joint_state/commanded", 0) == stats.total
 
 
+def test_the_control_rate_ring_never_duplicates_or_reorders_under_pressure(tmp_path):
+    """Joint states go through the shared-memory ring: a small ring, a writer slower than the producer, and
+    many laps — every message read back is one that was sent, once, in order, and the counts add up."""
+    rec = Recorder(tmp_path / "s.mcap", {}, queue_size=256)
+    rec.flush(wait=True)                              # the writer process is up
+    attempted = 0
+    for burst in range(150):                          # many laps of the ring, some bursts overflowing it
+        for _ in range(150 if burst % 10 else 400):
+            rec.write("/arm/joint_state/measured", attempted * PERIOD, joint(attempted))
+            attempted += 1
+        time.sleep(0.004)
+    stats = rec.close()
+    assert stats.total + stats.dropped_total == attempted and stats.total > 20 * 256   # many laps
+    assert stats.dropped_total > 0                    # the 400-message bursts did not fit
+    with open(tmp_path / "s.mcap", "rb") as f:
+        got = [(m.sequence, json.loads(m.data)) for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    seqs = [s for s, _ in got]
+    assert len(seqs) == stats.total == len(set(seqs)) and seqs == sorted(seqs)
+    assert all(m == {"t": s * PERIOD, **joint(s)} for s, m in got)   # each slot carries its own message
+
+
 # ---------------------------------------------------------------- flush
 
 

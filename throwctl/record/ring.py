@@ -30,7 +30,6 @@ SLOT = struct.Struct(f"=IIdi4x{VALUES}d")      # topic id, sequence, t, throw, v
 # per topic, the same slot prefix with exactly its values: one pack_into straight from the message's lists
 _PACK = {topic: struct.Struct(f"=IIdi4x{sum(n for _, n in fields)}d")
          for topic, (_, fields, _) in LAYOUTS.items()}
-_COUNT = struct.Struct("=Q")
 MEASURED = "/arm/joint_state/measured"         # the busiest stream gets its own straight-line packing
 _PACK_MEASURED = _PACK[MEASURED]
 HEADER = 64
@@ -60,15 +59,18 @@ class Ring:
         # populate now: a first touch of each page later would be a page fault in the control loop
         flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
         self.buf = mmap.mmap(fd, size, flags=flags)
-        self.written = _COUNT.unpack_from(self.buf, 0)[0]
-        self.read = _COUNT.unpack_from(self.buf, 8)[0]
+        # The two counts as native, aligned 8-byte words: each is stored and loaded in one access, so the
+        # other process never sees half an update (struct's "=Q" packs byte by byte).
+        self._counts = memoryview(self.buf)[:16].cast("Q")
+        self.written = self._counts[0]
+        self.read = self._counts[1]
 
     # ------------------------------------------------------------------ producer (the control thread)
     def put(self, topic: str, seq: int, t: float, message: dict) -> bool | None:
         """Pack one message: True; False when the ring is full; None when the message does not fit the layout
         (the caller sends it the generic way). One producer only."""
         if self.written - self.read >= self.capacity:
-            self.read = _COUNT.unpack_from(self.buf, 8)[0]      # what the consumer has taken since
+            self.read = self._counts[1]                         # what the consumer has taken since
             if self.written - self.read >= self.capacity:
                 return False
         offset = HEADER + (self.written % self.capacity) * SLOT.size
@@ -83,13 +85,15 @@ class Ring:
         except (KeyError, TypeError, ValueError, struct.error):
             return None
         self.written += 1
-        _COUNT.pack_into(self.buf, 0, self.written)   # publish after the slot is complete
+        self._counts[0] = self.written                 # publish after the slot is complete
         return True
 
     # ------------------------------------------------------------------ consumer (the writer process)
     def take(self) -> list[tuple[str, float, dict, int]]:
         """Every record written since the last take, as (topic, t, message, sequence)."""
-        end = _COUNT.unpack_from(self.buf, 0)[0]
+        end = self._counts[0]
+        if not self.read <= end <= self.read + self.capacity:
+            raise RuntimeError(f"record ring: write count {end} with {self.read} read (capacity {self.capacity})")
         out = []
         for k in range(self.read, end):
             ident, seq, t, throw, *values = SLOT.unpack_from(self.buf, HEADER + (k % self.capacity) * SLOT.size)
@@ -103,5 +107,5 @@ class Ring:
                 i += n
             out.append((topic, t, msg, seq))
         self.read = end
-        _COUNT.pack_into(self.buf, 8, end)
+        self._counts[1] = end
         return out

@@ -153,7 +153,10 @@ def main() -> None:
         if dirty:
             timeout = min(timeout, max(0.0, last_flush + flush_interval - time.monotonic()))
         frame = reader.poll(timeout)
-        add_all(shared.take())                         # before the frame: a flush or close covers it
+        try:
+            add_all(shared.take())                     # before the frame: a flush or close covers it
+        except RuntimeError as e:                      # a corrupt ring: say so, never write garbage
+            error = error or f"{type(e).__name__}: {e}"
         if frame is None and reader.eof:
             break                                      # the controller is gone: still close the file
         kind = None if frame is None else frame[0]
