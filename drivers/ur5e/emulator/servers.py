@@ -418,15 +418,19 @@ class RtdeConnection:
                         self._write(P.data_package(self.output, snap.values))
                         self._sent(snap.t, now)
         except OSError:
-            try:
-                self.conn.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
+            self._hang_up()
         finally:
             loop.remove_sender(self._push)
             with self._send_lock:
                 nb, self._nb = self._nb, None
             nb.close()
+
+    def _hang_up(self) -> None:
+        """The client's socket failed: end the connection both ways (its reader thread then sees it close)."""
+        try:
+            self.conn.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
 
     def _stream_delayed(self) -> None:
         """The latency/jitter faults: every package goes through the delay line, sent from this thread."""
@@ -452,9 +456,6 @@ class RtdeConnection:
                 for package in delay.pop_due(time.perf_counter()):
                     self.send_data(package)
         except OSError:
-            try:
-                self.conn.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
+            self._hang_up()
         finally:
             loop.unsubscribe(wake)
