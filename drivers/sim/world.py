@@ -142,9 +142,13 @@ class SimWorld:
         mujoco.mj_forward(self.model, d)
 
     # ------------------------------------------------------------------ commands
-    def push_setpoint(self, q, qd, qdd) -> None:
-        """A servo setpoint; the joints start following it `servo_lag_s` later, like servoJ's lookahead."""
-        self._ref.append((self.time, np.asarray(q, float), np.asarray(qd, float), np.asarray(qdd, float)))
+    def push_setpoint(self, q, qd, qdd, t: float | None = None) -> None:
+        """A servo setpoint for time t (default: now, never before the previous one); the joints start following
+        it `servo_lag_s` later, like servoJ's lookahead."""
+        t = self.time if t is None else t
+        if self._ref and t < self._ref[-1][0]:
+            t = self._ref[-1][0]
+        self._ref.append((t, np.asarray(q, float), np.asarray(qd, float), np.asarray(qdd, float)))
 
     def hold(self, q) -> None:
         """Drop pending setpoints and hold q (the controller's own stop, no lag)."""

@@ -483,6 +483,10 @@ class Controller:
 
     # ------------------------------------------------------------------ arm
     def _controlled_stop(self, t: float, deceleration: float) -> Stop:
+        if isinstance(self.motion, Servo) and self.safety_mode == SAFETY_NORMAL:
+            last = self.motion.finish()          # the newest servo target, still moving, is where the stop starts
+            if last is not None:
+                self._command(t, last)
         m = Stop(t, self.cmd_q, self.cmd_qd, deceleration if deceleration > 0 else PROGRAM_STOP_DECELERATION)
         self.motion = m
         return m
@@ -505,16 +509,22 @@ class Controller:
         sp = self.motion.setpoint(t)
         if sp is None:
             return
-        q, qd, qdd = sp
-        why = self._position_violation(q) or self._speed_violation(qd)
-        if why:
-            self.protective_stop(t, f"commanded {why}")
+        if self._command(t, sp):
             return
-        self.cmd_q, self.cmd_qd, self.cmd_qdd = q, qd, qdd
-        self.world.push_setpoint(q, qd, qdd)
         m = self.motion
         if m.finished(t) and t >= m.t_end + self._settle(m):
             self.motion = None          # at rest on the final setpoint: nothing more to stream
+
+    def _command(self, t: float, sp) -> bool:
+        """Send one setpoint (t_sp, q, qd, qdd) to the arm; True when it was refused (protective stop)."""
+        t_sp, q, qd, qdd = sp
+        why = self._position_violation(q) or self._speed_violation(qd)
+        if why:
+            self.protective_stop(t, f"commanded {why}")
+            return True
+        self.cmd_q, self.cmd_qd, self.cmd_qdd = q, qd, qdd
+        self.world.push_setpoint(q, qd, qdd, t_sp)
+        return False
 
     def _check_measured(self, t: float) -> None:
         if self.safety_mode != SAFETY_NORMAL:

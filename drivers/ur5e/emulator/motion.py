@@ -1,15 +1,16 @@
 """Joint-space motions the emulated controller generates, one setpoint per 2 ms control cycle.
 
-Each motion is asked `setpoint(t)` once per cycle and answers the commanded (q, qd, qdd) for controller time t,
-or None when nothing needs sending this cycle (a servo target that did not change). `finished(t)` is True once
+Each motion is asked `setpoint(t)` once per cycle and answers (t', q, qd, qdd): the commanded state and the
+controller time t' it is for (t itself, except for servoj below), or None when nothing needs sending this cycle. `finished(t)` is True once
 the commanded motion is at rest at its end; the controller adds the arm's servo lag before it reports done.
 
 * `Trapezoid` — URScript movej: the leading joint (largest travel) runs a trapezoidal (or triangular) speed
   profile with the given speed and acceleration; the other joints are scaled so that all start and stop
   together (a straight line in joint space).
-* `Servo` — servoj: the latest target is the setpoint; its velocity is estimated by differencing successive
-  targets over the client's `t` times the number of servoJ packages that brought the step (network bunching
-  does not fake speed). If the client stops streaming, the last target is held at rest.
+* `Servo` — servoj: each target is the setpoint for the instant it arrived, sent one target later with its
+  velocity and acceleration from central differences over its neighbours (a lookahead of one target). Stream
+  time between targets is the client's `t` times the number of servoJ packages that brought the step (network
+  bunching does not fake speed). If the client stops streaming, the last target is held at rest.
 * `Speed` — speedj: the commanded joint velocity ramps towards the target velocity at the given
   acceleration (leading joint; the others scaled to arrive together) and is integrated until stopped.
 * `Stop` — stopj: every joint decelerates to rest together, the fastest one at the given deceleration.
@@ -20,7 +21,7 @@ import math
 
 import numpy as np
 
-Setpoint = tuple[np.ndarray, np.ndarray, np.ndarray]
+Setpoint = tuple[float, np.ndarray, np.ndarray, np.ndarray]   # (controller time it is for, q, qd, qdd)
 _ZERO = np.zeros(6)
 
 
@@ -68,13 +69,11 @@ class Trapezoid:
         return d - 0.5 * a * r * r, a * r, -a
 
     def setpoint(self, t: float) -> Setpoint:
-        if self.distance <= 0.0:
-            return self.q1.copy(), _ZERO.copy(), _ZERO.copy()
+        if self.distance <= 0.0 or t - self.t0 >= self.duration:
+            return t, self.q1.copy(), _ZERO.copy(), _ZERO.copy()
         p, v, a = self._path(t - self.t0)
         u = self.delta / self.distance
-        if t - self.t0 >= self.duration:
-            return self.q1.copy(), _ZERO.copy(), _ZERO.copy()
-        return self.q0 + u * p, u * v, u * a
+        return t, self.q0 + u * p, u * v, u * a
 
     def finished(self, t: float) -> bool:
         return t - self.t0 >= self.duration
@@ -90,41 +89,57 @@ class Servo:
 
     def __init__(self, t0: float, q_start, period: float):
         self.period = period
-        self.q = np.asarray(q_start, float).copy()
-        self.qd = np.zeros(6)
-        self.qdd = np.zeros(6)
-        self.t_last = t0
         self.target_t = period
+        # the newest targets as (arrival time, stream time, q): the last one waits for its successor
+        self._window: list[tuple[float, float, np.ndarray]] = [(t0, 0.0, np.asarray(q_start, float).copy())]
         self._pending: np.ndarray | None = None
         self._steps = 0
-        self._held = False
 
     def update(self, q_target, t_servo: float, packets: int = 1) -> None:
         """The registers' target this cycle; `packets` servoJ packages arrived since the last cycle.
 
         Successive targets are `t_servo` apart in the client's stream (servoj's `t`), however their packages
-        were bunched or spread by the network: the velocity is the step over packets × t_servo."""
+        were bunched or spread by the network: stream time advances by packets × t_servo."""
         q_target = np.asarray(q_target, float)
         self.target_t = t_servo if t_servo > 0 else self.period
-        if np.array_equal(q_target, self.q):
+        if np.array_equal(q_target, self._window[-1][2]):
             return
         self._pending = q_target.copy()
         self._steps = max(int(packets), 1)
 
     def setpoint(self, t: float) -> Setpoint | None:
+        """A target becomes a setpoint one target later, stamped with its arrival time: its velocity and
+        acceleration are the central differences over both its neighbours. servoj's lookahead lets the real
+        controller do the same (the arm follows a servo lag behind, so the next target is in hand before the
+        current one is needed); a backward difference would feed the velocity half a period and the
+        acceleration a period late, and at throw speeds that is 10–17 mm of landing error (lock-step, the five
+        test targets) against 3–5 mm centred, as with exact setpoints."""
+        w = self._window
         if self._pending is not None:
-            dt = self._steps * self.target_t
-            qd = (self._pending - self.q) / dt
-            self.qdd = (qd - self.qd) / max(t - self.t_last, dt)
-            self.q, self.qd, self.t_last = self._pending, qd, t
+            w.append((t, w[-1][1] + self._steps * self.target_t, self._pending))
             self._pending = None
-            self._held = False
-            return self.q.copy(), self.qd.copy(), self.qdd.copy()
-        if not self._held and t - self.t_last >= self.STALE_CYCLES * self.period - 1e-9:
-            self.qd, self.qdd = np.zeros(6), np.zeros(6)
-            self._held = True
-            return self.q.copy(), self.qd.copy(), self.qdd.copy()
+            if len(w) == 3:
+                (_, s0, q0), (tm, s1, q1), (_, s2, q2) = w
+                h1, h2 = s1 - s0, s2 - s1
+                qd = (h1 * h1 * (q2 - q1) + h2 * h2 * (q1 - q0)) / (h1 * h2 * (h1 + h2))
+                qdd = 2.0 * (h1 * (q2 - q1) - h2 * (q1 - q0)) / (h1 * h2 * (h1 + h2))
+                del w[0]
+                return tm, q1.copy(), qd, qdd
+            return None
+        if len(w) == 2 and t - w[-1][0] >= self.STALE_CYCLES * self.period - 1e-9:
+            return self.finish(at_rest=True)
         return None
+
+    def finish(self, at_rest: bool = False) -> Setpoint | None:
+        """The newest target as a setpoint now (the stream stopped, or a stop takes over): at rest, or moving
+        at its backward-difference velocity. None when every target has been sent."""
+        w = self._window
+        if len(w) < 2:
+            return None
+        (_, s0, q0), (t1, s1, q1) = w
+        del w[0]
+        qd = _ZERO.copy() if at_rest else (q1 - q0) / (s1 - s0)
+        return t1, q1.copy(), qd, _ZERO.copy()
 
     def finished(self, t: float) -> bool:
         return False
@@ -167,7 +182,7 @@ class Speed:
         self.qdd = step / dt if dt > 0 else np.zeros(6)
         self.q = self.q + 0.5 * (self.qd + qd_new) * dt
         self.qd = qd_new
-        return self.q.copy(), self.qd.copy(), self.qdd.copy()
+        return t, self.q.copy(), self.qd.copy(), self.qdd.copy()
 
     def finished(self, t: float) -> bool:
         return False
@@ -187,8 +202,8 @@ class Stop:
     def setpoint(self, t: float) -> Setpoint:
         s = min(max(t - self.t0, 0.0), self.duration)
         if s >= self.duration:
-            return self.q_end.copy(), _ZERO.copy(), _ZERO.copy()
-        return self.q0 + self.v0 * s + 0.5 * self.rate * s * s, self.v0 + self.rate * s, self.rate.copy()
+            return t, self.q_end.copy(), _ZERO.copy(), _ZERO.copy()
+        return t, self.q0 + self.v0 * s + 0.5 * self.rate * s * s, self.v0 + self.rate * s, self.rate.copy()
 
     def finished(self, t: float) -> bool:
         return t - self.t0 >= self.duration
