@@ -296,15 +296,19 @@ def test_servoj_stream_is_tracked_with_the_emulated_lag(emu):
         q0 = np.array(r.getActualQ())
         rows = []
         n, f = 1000, 0.8
+        # paced by the robot's clock as throwctl's loop is: target k once the robot has published time k × 2 ms,
+        # late ones sent back to back (a client paced by its own clock streams a little slower than its t says;
+        # the emulator then plays it as it arrives, with less than LAG)
+        t0 = r.getTimestamp()
         for k in range(n):
-            tick = c.initPeriod()
+            while r.getTimestamp() < t0 + k * 0.002 - 1e-6:
+                time.sleep(1e-4)
             s = k * 0.002
             q = q0.copy()
             q[0] += 0.3 * math.sin(2 * math.pi * f * s)
             q[5] += 0.5 * (1 - math.cos(2 * math.pi * f * s))
             assert c.servoJ(q.tolist(), 0.5, 0.5, 0.002, 0.03, 1200)
             rows.append((r.getTimestamp(), *r.getTargetQ(), *r.getActualQ()))
-            c.waitPeriod(tick)
         last = q.copy()
         time.sleep(0.3)                                                  # the stream stopped: holds the target
         held = np.array(r.getActualQ())

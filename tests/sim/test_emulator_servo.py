@@ -20,10 +20,17 @@ TARGETS = [((1.3, -0.4, 0.0), (0, 0, 1)), ((1.7, 0.0, 0.0), (0, 0, 1)), ((2.0, 0
            ((2.2, -0.3, 0.0), (0, 0, 1)), ((1.7, 0.1, 0.7), (-1, 0, 0))]
 
 
-def stream_throw(target, late=frozenset()) -> float:
+def release_cycle(target) -> int:
+    rig = load_rig()
+    q = world_for(rig.model_dump(), {}).arm_state()[1]
+    return int(math.ceil(Planner(rig).plan(target_from(rig, *target), q).t_release_command / PERIOD - 1e-9))
+
+
+def stream_throw(target, arrival=lambda j: j + 1) -> float:
     """Plan a throw on the emulator's world and stream it as servoJ targets: the target of cycle j reaches the
-    controller at cycle j + 1 (one RTDE round trip), except those in `late`, which wait for the next package;
-    the gripper output is set through the controller's RTDE inputs at the release command. Landing error."""
+    controller in cycle `arrival(j)` (normally j + 1: one RTDE round trip; never before an earlier target's;
+    targets arriving in the same cycle are one bunch of packages); the gripper output is set through the
+    controller's RTDE inputs at the release command. The landing error."""
     rig = load_rig()
     world = world_for(rig.model_dump(), {})
     ctl = Controller(world, period_s=PERIOD, tcp_offset=(0, 0, rig.arm.tool_length_m, 0, 0, 0))
@@ -34,16 +41,15 @@ def stream_throw(target, late=frozenset()) -> float:
     traj = plan.trajectory
     n = int(math.ceil(traj.duration / PERIOD - 1e-9)) + 1
     open_at = int(math.ceil(plan.t_release_command / PERIOD - 1e-9)) + 1
-    ctl.motion = Servo(t, q, PERIOD)
-    waiting = 0
+    bunches: dict[int, list[int]] = {}
+    last = 0
+    for j in range(n):
+        last = max(last, arrival(j))
+        bunches.setdefault(last, []).append(j)
+    ctl.motion = Servo(t, q, PERIOD, patience_s=ctl.lag - 2 * PERIOD)
     for k in range(n + 2000):
-        j = k - 1                                  # the target computed from the previous cycle's sample
-        if 0 <= j < n:
-            if j in late:
-                waiting += 1
-            else:
-                ctl.motion.update(traj.sample(j * PERIOD)[0], PERIOD, waiting + 1)
-                waiting = 0
+        if k in bunches:
+            ctl.motion.update(traj.sample(bunches[k][-1] * PERIOD)[0], PERIOD, len(bunches[k]))
         if k == open_at:
             ctl.write_inputs({"tool_digital_output_mask": 1, "tool_digital_output": 1})
         t = ctl.tick(t).t
@@ -61,35 +67,48 @@ def test_servoj_stream_lands_like_the_in_process_sim():
 
 
 @pytest.mark.timeout(120)
-def test_bunched_servoj_packages_move_the_landing_by_under_a_millimetre():
-    target = TARGETS[3]                            # the farthest: the most sensitive to the release velocity
-    on_time = stream_throw(target)
-    rng = np.random.default_rng(7)
-    late = frozenset(int(j) for j in rng.choice(np.arange(50, 1200), size=40, replace=False))
-    assert abs(stream_throw(target, late) - on_time) <= 0.001
+@pytest.mark.parametrize("pattern", ["scattered", "sustained_before_release", "stall"])
+def test_late_servoj_packages_move_the_landing_by_under_a_millimetre(pattern):
+    """Packages a cycle late here and there, every package late from 40 ms before the release command on (a
+    client answering slowly: a one-cycle slip the arm would follow 6 ms before the release), and a 20 ms stall:
+    the buffer plays the stream at its own cadence."""
+    target = TARGETS[4]                            # the board: the most sensitive to the release timing
+    on_time, k = stream_throw(target), release_cycle(target)
+    late = set(np.random.default_rng(7).choice(np.arange(50, k), size=40, replace=False).tolist())
+    arrival = {"scattered": lambda j: j + 1 + (j in late),
+               "sustained_before_release": lambda j: j + 1 + (j >= k - 20),
+               "stall": lambda j: k - 19 if k - 30 <= j < k - 20 else j + 1}[pattern]
+    assert abs(stream_throw(target, arrival) - on_time) <= 0.001
 
 
-def test_servo_velocity_and_acceleration_are_central_differences_in_stream_time():
-    """Targets on a parabola, one arriving as two bunched packages: each setpoint comes one target later,
-    stamped with its arrival, with the parabola's exact velocity and acceleration at its stream time."""
+def test_servo_plays_targets_at_the_stream_cadence_with_central_differences():
+    """Targets on a parabola, one arriving as two bunched packages and the last two a cycle late: each setpoint
+    comes one target later, stamped with its place in the stream (not its arrival), with the parabola's exact
+    velocity and acceleration there."""
     a, b = np.linspace(0.1, 0.6, 6), np.linspace(-1.0, 1.0, 6)
     path = lambda s: 0.5 + b * s + a * s * s                  # noqa: E731
-    servo = Servo(0.0, path(0.0), PERIOD)
+    servo = Servo(0.0, path(0.0), PERIOD, patience_s=0.03)
     steps = [1, 1, 2, 1, 1]                                   # the third target's package came with the fourth's
+    arrive = [1, 2, 4, 6, 7]                                  # cycles; the last two a cycle late
     s, out = 0.0, []
-    for k, n in enumerate(steps):
+    for n, k in zip(steps, arrive):
         s += n * PERIOD
         servo.update(path(s), PERIOD, n)
-        out.append((s, servo.setpoint(0.01 * (k + 1))))
+        out.append((s, servo.setpoint(k * PERIOD)))
     assert out[0][1] is None                                  # the first target waits for its successor
     for k in range(1, len(out)):
         s_prev = out[k - 1][0]
         t_sp, q, qd, qdd = out[k][1]
-        assert t_sp == pytest.approx(0.01 * k)                # the previous target's arrival time
+        assert t_sp == pytest.approx(PERIOD + s_prev - out[0][0])   # its place in the stream
         np.testing.assert_allclose(q, path(s_prev), atol=1e-12)
         np.testing.assert_allclose(qd, b + 2 * a * s_prev, atol=1e-9)
         np.testing.assert_allclose(qdd, 2 * a, atol=1e-6)
-    held = servo.setpoint(0.1)                                # the stream stopped: the last target, at rest
-    assert held[0] == pytest.approx(0.05) and not held[2].any()
+    assert servo.setpoint(7 * PERIOD + 0.029) is None         # a stalled client, within the buffer: wait
+    held = servo.setpoint(7 * PERIOD + 0.030)                 # the buffer would run dry: rest on the last target
+    assert held[0] == pytest.approx(s) and not held[2].any()
     np.testing.assert_allclose(held[1], path(s))
     assert servo.setpoint(0.2) is None                        # once
+    servo.update(path(s + PERIOD), PERIOD, 1)                 # the stream restarts: its cadence starts anew
+    assert servo.setpoint(0.3) is None
+    servo.update(path(s + 2 * PERIOD), PERIOD, 1)
+    assert servo.setpoint(0.302)[0] == pytest.approx(0.3)

@@ -416,7 +416,8 @@ class Controller:
                 p.blocking, done = m, False
         elif cmd == 11:                                # servoJ(q, speed, acc, t, lookahead, gain)
             if not isinstance(self.motion, Servo):
-                self.motion = Servo(t, self.cmd_q, self.period)
+                # the buffer: what the arm has not yet followed (its servo lag), less the one-target lookahead
+                self.motion = Servo(t, self.cmd_q, self.period, patience_s=self.lag - 2 * self.period)
             self.motion.update(q6(0), d(8), self._servo_packets)
             self._servo_packets = 0
         elif cmd == 9:                                 # speedJ(qd, acc, t)

@@ -7,10 +7,10 @@ the commanded motion is at rest at its end; the controller adds the arm's servo 
 * `Trapezoid` — URScript movej: the leading joint (largest travel) runs a trapezoidal (or triangular) speed
   profile with the given speed and acceleration; the other joints are scaled so that all start and stop
   together (a straight line in joint space).
-* `Servo` — servoj: each target is the setpoint for the instant it arrived, sent one target later with its
-  velocity and acceleration from central differences over its neighbours (a lookahead of one target). Stream
-  time between targets is the client's `t` times the number of servoJ packages that brought the step (network
-  bunching does not fake speed). If the client stops streaming, the last target is held at rest.
+* `Servo` — servoj with a lookahead buffer: targets are played at the client stream's cadence (the client's
+  `t` for each servoJ package), within the buffer's depth of their arrival, each sent one target later with
+  central-difference velocity and acceleration; late answers within that depth move nothing. If the client
+  stops streaming, the arm comes to rest on the last target (see the class).
 * `Speed` — speedj: the commanded joint velocity ramps towards the target velocity at the given
   acceleration (leading joint; the others scaled to arrive together) and is integrated until stopped.
 * `Stop` — stopj: every joint decelerates to rest together, the fastest one at the given deceleration.
@@ -84,49 +84,67 @@ class Trapezoid:
 
 
 class Servo:
-    kind = "servoj"
-    STALE_CYCLES = 5   # no new target for this many cycles: the stream stopped, hold the last target at rest
+    """servoj with a lookahead buffer: the arm follows the targets `lag` behind (world.servo_lag_s), so the
+    controller holds that much of the client's stream before the arm needs it.
 
-    def __init__(self, t0: float, q_start, period: float):
+    * Each target is stamped with its place in the stream's cadence: the previous target's stamp plus the
+      client's `t` for every servoJ package that brought the step, kept within [arrival − patience, arrival].
+      A client that answers a cycle late now and then, or for a while, moves nothing: stamped by arrival, one
+      such slip was a 2 ms step in the arm's reference, and a slip in the last 50 ms before a release put the
+      landing 20–40 mm off (recorded RTDE streams replayed in lock-step). A client faster than its `t` is
+      played as it arrives; one slower falls behind its cadence until `patience` and is then played as it
+      arrives, that far behind.
+    * It becomes a setpoint one target later, with velocity and acceleration from central differences over
+      both its neighbours' stamps (a backward difference feeds the velocity half a period and the acceleration
+      a period late: 10–17 mm of landing error at throw speeds, against 3–5 mm centred, as exact setpoints).
+    * No new target for `patience`: the stream stopped; the arm comes to rest on the last target before the
+      buffer runs dry.
+    """
+
+    kind = "servoj"
+    STALE_CYCLES = 5   # the shortest patience (a world with no servo lag has no buffer to play from)
+
+    def __init__(self, t0: float, q_start, period: float, patience_s: float = 0.0):
         self.period = period
         self.target_t = period
-        # the newest targets as (arrival time, stream time, q): the last one waits for its successor
-        self._window: list[tuple[float, float, np.ndarray]] = [(t0, 0.0, np.asarray(q_start, float).copy())]
+        self.patience = max(self.STALE_CYCLES * period, patience_s)
+        # the newest targets as (stamp, q): the last one waits for its successor
+        self._window: list[tuple[float, np.ndarray]] = [(t0, np.asarray(q_start, float).copy())]
+        self._streaming = False                # False: the next target starts a stream (stamped as it arrives)
+        self._arrived = t0                     # when the newest target arrived
         self._pending: np.ndarray | None = None
         self._steps = 0
 
     def update(self, q_target, t_servo: float, packets: int = 1) -> None:
-        """The registers' target this cycle; `packets` servoJ packages arrived since the last cycle.
-
-        Successive targets are `t_servo` apart in the client's stream (servoj's `t`), however their packages
-        were bunched or spread by the network: stream time advances by packets × t_servo."""
+        """The registers' target this cycle; `packets` servoJ packages arrived since the last cycle: the step
+        from the previous target spans packets × t_servo of the client's stream."""
         q_target = np.asarray(q_target, float)
         self.target_t = t_servo if t_servo > 0 else self.period
-        if np.array_equal(q_target, self._window[-1][2]):
+        if np.array_equal(q_target, self._window[-1][1]):
             return
         self._pending = q_target.copy()
         self._steps = max(int(packets), 1)
 
     def setpoint(self, t: float) -> Setpoint | None:
-        """A target becomes a setpoint one target later, stamped with its arrival time: its velocity and
-        acceleration are the central differences over both its neighbours. servoj's lookahead lets the real
-        controller do the same (the arm follows a servo lag behind, so the next target is in hand before the
-        current one is needed); a backward difference would feed the velocity half a period and the
-        acceleration a period late, and at throw speeds that is 10–17 mm of landing error (lock-step, the five
-        test targets) against 3–5 mm centred, as with exact setpoints."""
         w = self._window
         if self._pending is not None:
-            w.append((t, w[-1][1] + self._steps * self.target_t, self._pending))
-            self._pending = None
+            step = self._steps * self.target_t
+            if self._streaming:
+                stamp = min(max(w[-1][0] + step, t - self.patience), t)
+            else:                       # a new stream starts as it arrives, one step after the point it starts from
+                stamp = t
+                w[-1] = (min(w[-1][0], t - step), w[-1][1])
+            w.append((stamp, self._pending))
+            self._streaming, self._arrived, self._pending = True, t, None
             if len(w) == 3:
-                (_, s0, q0), (tm, s1, q1), (_, s2, q2) = w
+                (s0, q0), (s1, q1), (s2, q2) = w
                 h1, h2 = s1 - s0, s2 - s1
                 qd = (h1 * h1 * (q2 - q1) + h2 * h2 * (q1 - q0)) / (h1 * h2 * (h1 + h2))
                 qdd = 2.0 * (h1 * (q2 - q1) - h2 * (q1 - q0)) / (h1 * h2 * (h1 + h2))
                 del w[0]
-                return tm, q1.copy(), qd, qdd
+                return s1, q1.copy(), qd, qdd
             return None
-        if len(w) == 2 and t - w[-1][0] >= self.STALE_CYCLES * self.period - 1e-9:
+        if len(w) == 2 and t - self._arrived >= self.patience - 1e-9:
             return self.finish(at_rest=True)
         return None
 
@@ -136,10 +154,11 @@ class Servo:
         w = self._window
         if len(w) < 2:
             return None
-        (_, s0, q0), (t1, s1, q1) = w
+        (s0, q0), (s1, q1) = w
         del w[0]
-        qd = _ZERO.copy() if at_rest else (q1 - q0) / (s1 - s0)
-        return t1, q1.copy(), qd, _ZERO.copy()
+        self._streaming = False
+        qd = _ZERO.copy() if at_rest else (q1 - q0) / max(s1 - s0, self.period)
+        return s1, q1.copy(), qd, _ZERO.copy()
 
     def finished(self, t: float) -> bool:
         return False
