@@ -73,6 +73,7 @@ class ThrowResult:
             "hit": self.hit,
             "predicted_landing": self.plan["predicted_landing"],
             "release": {"planned_t": self.planned_t, "commanded_t": self.commanded_t, "actual_t": self.actual_t,
+                        "shift_s": self.loop.release_shift_s,     # + : commanded later, the arm ran behind
                         **{k: r[k] for k in ("q", "qd", "velocity", "speed", "elevation_deg", "accel_match")}},
             "loop": {"cycles": self.loop.cycles, "missed_deadlines": self.loop.missed_deadlines,
                      "max_late_s": self.loop.max_late_s},
@@ -293,7 +294,9 @@ class Session:
             rec.write("/projectile/pose", t, {"t": t, "throw": index, "position": pos.tolist(),
                                               "orientation_wxyz": quat.tolist()})
 
-        res = self.loop.run(sample, duration, t_open=t_open, on_cycle=observe, profile=self.profile, tag=index)
+        # the open is timed on the measured arm: where it is on its trajectory, not only the robot's clock
+        res = self.loop.run(sample, duration, t_open=t_open, lag_s=plan["tracking_lag_s"], on_cycle=observe,
+                            profile=self.profile, tag=index)
         # Hold the final pose (still at control rate, still recorded) until the object has landed.
         q_end = list(sample(duration)[0])
 

@@ -2,8 +2,10 @@
 measured robot clock, and the arm stopped on Ctrl-C, on any exception and on a streak of missed deadlines.
 
 Each cycle: wait for the cycle's instant (in lock-step simulation this advances the physics) → read the
-measured state → sample the trajectory → send the setpoint → fire the gripper once the measured time has
-passed the release command time → hand the samples to the recorder (a non-blocking queue).
+measured state → sample the trajectory → send the setpoint → fire the gripper at the release command time,
+on the measured robot clock or, given the arm's tracking lag, when the measured joint state has reached the
+release command's point of the trajectory (throwctl.control.release) → hand the samples to the recorder (a
+non-blocking queue).
 
 Before the first cycle the loop calls the arm's optional `prepare_servo()` (ur5e.rtde arms the controller's
 watchdog there: a blocking round trip of several ms that would otherwise make the first cycles late). With
@@ -23,6 +25,7 @@ import numpy as np
 
 from drivers.base import Arm, Clock, Gripper, JointState
 from throwctl.control.realtime import Realtime, RealtimeSection
+from throwctl.control.release import ReleaseTimer
 
 Sampler = Callable[[float], tuple]   # trajectory time -> (q, qd, qdd)
 Record = Callable[[str, float, dict], None]
@@ -39,6 +42,7 @@ class LoopResult:
     missed_deadlines: int
     max_late_s: float
     t_open_command: float | None   # device time the gripper was told to open
+    release_shift_s: float | None  # when it was: after (+) the clock's instant by how far the arm ran behind
     stopped_early: bool            # `until` ended the run before the trajectory did
     work_s: np.ndarray | None      # per-cycle loop work (wall seconds), when profiling
     realtime: str = "off"          # what real-time scheduling the run had (RealtimeSection.note)
@@ -70,10 +74,11 @@ class Loop:
         self.max_missed_streak = max_missed_streak
         self.realtime = realtime       # None: normal scheduling (lock-step sims are CPU-bound: never FIFO)
 
-    def run(self, sample: Sampler, duration: float, *, t_open: float | None = None,
+    def run(self, sample: Sampler, duration: float, *, t_open: float | None = None, lag_s: float | None = None,
             until: Callable[[JointState], bool] | None = None, on_cycle: Callable[[float], None] | None = None,
             profile: bool = False, tag: int = 0) -> LoopResult:
-        """Execute `sample` over [0, duration]; open the gripper when measured time ≥ start + t_open."""
+        """Execute `sample` over [0, duration]; open the gripper at start + t_open on the measured clock or, with
+        `lag_s` (the arm's tracking lag), when the measured arm has reached trajectory time t_open − lag_s."""
         prepare = getattr(self.arm, "prepare_servo", None)
         if prepare is not None:
             try:
@@ -82,16 +87,17 @@ class Loop:
                 self.arm.stop()
                 raise
         with _no_collections(), RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
-            res = self._run(sample, duration, t_open, until, on_cycle, profile, tag)
+            res = self._run(sample, duration, t_open, lag_s, until, on_cycle, profile, tag)
         res.realtime = rt.note
         return res
 
-    def _run(self, sample, duration, t_open, until, on_cycle, profile, tag) -> LoopResult:
+    def _run(self, sample, duration, t_open, lag_s, until, on_cycle, profile, tag) -> LoopResult:
         period, arm, record, clock = self.period, self.arm, self.record, self.clock
         wall = time.perf_counter
         n = int(math.ceil(duration / period - 1e-9)) + 1
         work = np.zeros(n) if profile else None
         t0 = clock.now()
+        timer = None if t_open is None or lag_s is None else ReleaseTimer(sample, t_open, lag_s, period)
         t_fire = None if t_open is None else t0 + t_open - 1e-9
         missed = streak = 0
         max_late = 0.0
@@ -116,7 +122,8 @@ class Loop:
                 s = arm.state()
                 q, qd, qdd = sample(k * period)
                 arm.servo(q, qd, qdd)
-                if t_fire is not None and opened is None and s.t >= t_fire:
+                if t_fire is not None and opened is None and (s.t >= t_fire if timer is None
+                                                              else timer.due(s.t - t0, s.q)):
                     opened = self.gripper.open()
                     record("/gripper/command", opened, {"t": opened, "throw": tag, "command": "open"})
                 record("/arm/joint_state/measured", s.t, {"t": s.t, "q": s.q.tolist(), "qd": s.qd.tolist()})
@@ -132,5 +139,6 @@ class Loop:
             arm.stop()
             raise
         return LoopResult(t_start=t0, cycles=k + 1, missed_deadlines=missed, max_late_s=max_late,
-                          t_open_command=opened, stopped_early=k + 1 < n,
+                          t_open_command=opened, release_shift_s=None if timer is None else timer.shift_s,
+                          stopped_early=k + 1 < n,
                           work_s=None if work is None else work[:k + 1])
