@@ -16,9 +16,6 @@ TARGETS = [((1.3, -0.4, 0.0), (0, 0, 1)), ((1.7, 0.0, 0.0), (0, 0, 1)), ((2.0, 0
            ((2.2, -0.3, 0.0), (0, 0, 1)), ((1.7, 0.1, 0.7), (-1, 0, 0))]
 
 
-# accuracy over RTDE rides on the host's scheduling (2 cores shared by emulator, client and writer): a run on a
-# stalled VM is repeated, at most twice, rather than read as a regression
-@pytest.mark.flaky(reruns=2)
 @pytest.mark.timeout(300)
 def test_sim_throws_replayed_over_rtde_meet_the_landing_bar(tmp_path):
     rig = load_rig()
@@ -34,10 +31,9 @@ def test_sim_throws_replayed_over_rtde_meet_the_landing_bar(tmp_path):
                 r.replay(logged_throw(log, n))
     errors = [t.error_m for t in r.throws]
     assert len(errors) == 5 and all(t.landing_source == "emulator_truth" for t in r.throws)
-    # The normal bar is mean ≤ 2 cm, max ≤ 4 cm. Replayed over RTDE, runs have given a mean of 1.7–2.2 cm and a
-    # worst throw up to 4.7 cm (the release command rides on RTDE cycle timing): a known gap, noted on issue 5.
-    # Until it is fixed this holds what the runs so far have met: mean ≤ 3 cm, worst ≤ 6 cm.
-    assert np.mean(errors) <= 0.03 and max(errors) <= 0.06, errors
+    assert np.mean(errors) <= 0.02 and max(errors) <= 0.04, errors          # the normal bar
+    # the same setpoints and release command on another arm (the emulator's servoJ, over loopback): the landing
+    # moves by the two paths' tracking differences only
     moved = [np.linalg.norm(t.landing - logged_throw(log, i).landing) for i, t in enumerate(r.throws)]
-    assert max(moved) <= 0.06, moved
+    assert max(moved) <= 0.02, moved
     assert [m["replay"]["throw"] for m in open_session(r.path).messages("/throw/plan")] == [0, 1, 2, 3, 4]

@@ -45,9 +45,6 @@ def wait_until_moving(out, timeout: float = 60.0):
     raise AssertionError("the throw never started")
 
 
-# accuracy over RTDE rides on the host's scheduling (2 cores shared by emulator, client and writer): a run on a
-# stalled VM is repeated, at most twice, rather than read as a regression
-@pytest.mark.flaky(reruns=2)
 @pytest.mark.timeout(240)
 def test_throws_through_rtde_meet_the_landing_bar(tmp_path):
     with emulator() as emu:
