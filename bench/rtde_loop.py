@@ -53,7 +53,7 @@ core fully busy). The same is reported for the client and writer in the sim run.
 
 Scheduling, as a real cell runs its loop (`--no-realtime`: normal scheduling everywhere, for comparison).
 The client's loop runs with `Loop(realtime=Realtime(...))` (`throwctl/control/realtime.py`): its thread under
-SCHED_FIFO 50, ur_rtde's receive threads at 51, both on the second CPU, garbage collection frozen for the
+SCHED_FIFO 50, ur_rtde's receive threads at 51, both on the second CPU, garbage collection off for the
 run. The emulator runs with `--realtime 60 --cpu 0`: every emulator thread under SCHED_FIFO 60 on the first
 CPU. Where SCHED_FIFO is not permitted, both fall back to normal scheduling, and `realtime` in the line says
 so. The sim run uses the same client settings. On one CPU nothing is pinned.

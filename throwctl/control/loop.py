@@ -10,7 +10,8 @@ non-blocking queue).
 Before the first cycle the loop calls the arm's optional `prepare_servo()` (ur5e.rtde arms the controller's
 watchdog there: a blocking round trip of several ms that would otherwise make the first cycles late). With
 `realtime` set, each run executes under `throwctl.control.realtime` (SCHED_FIFO when permitted, the arm's
-`helper_threads` above the loop, optional CPU, no GC pauses); `LoopResult.realtime` says what was applied.
+`helper_threads` above the loop, optional CPU); `LoopResult.realtime` says what was applied. No run has
+garbage-collection pauses (`_no_collections`).
 """
 from __future__ import annotations
 
@@ -55,12 +56,16 @@ def _noop(topic: str, t: float, msg: dict) -> None:
 @contextmanager
 def _no_collections():
     """No garbage collection while the loop runs: a collection is a pause of up to milliseconds in the middle
-    of a cycle, and the loop's own garbage is freed by reference counting anyway (no cycles)."""
+    of a cycle, and the loop's own garbage is freed by reference counting anyway (no cycles). `gc.freeze()`
+    also moves what exists into the permanent generation, so the first collection after the run does not
+    walk the whole heap in one go either. Both are undone at exit."""
     enabled = gc.isenabled()
+    gc.freeze()
     gc.disable()
     try:
         yield
     finally:
+        gc.unfreeze()
         if enabled:
             gc.enable()
 

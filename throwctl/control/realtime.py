@@ -21,20 +21,16 @@ What a real cell does for a 500 Hz loop, applied only for the duration of one `L
   Python thread took the GIL while the loop was in a driver call, the loop gets it back within that time
   instead of up to 5 ms later. Measured on the 2-core VM: period error p99 0.51 ms in both of two 30 s runs,
   against 0.62 and 0.71 ms with the default interval in the runs between them.
-* **No garbage collection** during the run: `gc.freeze()` moves every object that exists to the permanent
-  generation and `gc.disable()` stops automatic collections (a full collection of a large heap takes
-  milliseconds). Both are undone at exit; what the run allocated is collected afterwards as usual. The
-  loop's own objects (setpoint lists, record dicts) hold no reference cycles: reference counting frees them.
+Garbage collection is off during every `Loop.run`, real-time or not (throwctl.control.loop).
 
-Everything is restored on exit: each thread's previous policy and priority, the CPU sets, the switch interval
-and the collector.
+Everything is restored on exit: each thread's previous policy and priority, the CPU sets and the switch
+interval.
 Where the host does not permit real-time scheduling (no root / CAP_SYS_NICE, RLIMIT_RTPRIO 0, not Linux),
 the loop runs with normal scheduling and `note` says so; nothing raises. `mlockall` is not available from
 the Python standard library, so pages are not locked.
 """
 from __future__ import annotations
 
-import gc
 import os
 import sys
 from dataclasses import dataclass
@@ -49,7 +45,6 @@ class Realtime:
 
     priority: int = DEFAULT_PRIORITY     # SCHED_FIFO priority of the control thread (2–97)
     cpu: int | None = None               # pin the control thread and the helper threads to this CPU
-    freeze_gc: bool = True               # gc.freeze() + gc.disable() for the run
     switch_interval_s: float | None = 5e-4   # sys.setswitchinterval for the run (None: leave it)
 
     @classmethod
@@ -70,7 +65,7 @@ class RealtimeSection:
     """Apply `Realtime` to the calling thread (and the given helper threads) for a `with` block.
 
     `note` says what was applied, e.g. "SCHED_FIFO 50 (2 helper threads at 51), cpu 1, switch interval
-    0.5 ms, gc frozen", or why not ("SCHED_FIFO not applied (Operation not permitted); normal scheduling")."""
+    0.5 ms", or why not ("SCHED_FIFO not applied (Operation not permitted); normal scheduling")."""
 
     def __init__(self, config: Realtime | None, helper_threads: Iterable[int] = ()):
         self.config = config
@@ -79,7 +74,6 @@ class RealtimeSection:
         self._restore: list[tuple[int, int, int]] = []     # (tid, policy, priority)
         self._affinity: set[int] | None = None
         self._helper_affinity: list[tuple[int, set[int]]] = []
-        self._gc: tuple[bool, bool] | None = None          # (was enabled, froze)
         self._switch: float | None = None
 
     def __enter__(self) -> "RealtimeSection":
@@ -116,12 +110,6 @@ class RealtimeSection:
             self._switch = sys.getswitchinterval()
             sys.setswitchinterval(c.switch_interval_s)
             parts.append(f"switch interval {c.switch_interval_s * 1e3:g} ms")
-        if c.freeze_gc:
-            was = gc.isenabled()
-            gc.freeze()
-            gc.disable()
-            self._gc = (was, True)
-            parts.append("gc frozen")
         self.note = ", ".join(parts)
         return self
 
@@ -159,10 +147,4 @@ class RealtimeSection:
         if self._switch is not None:
             sys.setswitchinterval(self._switch)
             self._switch = None
-        if self._gc is not None:
-            was, froze = self._gc
-            if froze:
-                gc.unfreeze()
-            if was:
-                gc.enable()
-            self._gc = None
+
