@@ -292,6 +292,169 @@ def test_the_control_rate_ring_never_duplicates_or_reorders_under_pressure(tmp_p
     assert all(m == {"t": s * PERIOD, **joint(s)} for s, m in got)   # each slot carries its own message
 
 
+def test_control_rate_messages_that_do_not_fit_their_slot_read_back_as_written(tmp_path):
+    """The ring packs a message only when its keys and lengths are exactly its layout's; anything else (an extra
+    key, 7 joints, a numpy throw) goes the generic way — and every message reads back as written."""
+    path = tmp_path / "s.mcap"
+    odd = [
+        ("/arm/joint_state/measured", 0.002, {"q": [0.5] * 7, "qd": [0.0] * 7}),
+        ("/arm/joint_state/measured", 0.004, {"t": 0.004, "q": [0.5] * 6, "qd": [0.0] * 6, "note": "extra"}),
+        ("/arm/joint_state/commanded", 0.006, {"throw": np.int64(2), "q": [1.0] * 6, "qd": [0.0] * 6,
+                                                "qdd": [0.0] * 6}),
+        ("/arm/joint_state/commanded", 0.008, {"throw": 2, "q": [1.0] * 6, "qd": [0.0] * 6, "qdd": [0.0] * 5}),
+        ("/projectile/pose", 0.010, {"throw": 1, "position": [1.0, 2.0], "orientation_wxyz": [1.0, 0, 0, 0]}),
+        ("/projectile/pose", 0.012, {"throw": True, "position": [1.0, 2.0, 3.0],
+                                     "orientation_wxyz": [1.0, 0, 0, 0]}),
+    ]
+    fits = [
+        ("/arm/joint_state/measured", 0.014, {"t": 0.014, "q": [0.25] * 6, "qd": [0.5] * 6}),
+        ("/arm/joint_state/commanded", 0.016, {"t": 0.016, "throw": 4, "q": [1.5] * 6, "qd": [0.5] * 6,
+                                                "qdd": [-2.0] * 6}),
+        ("/projectile/pose", 0.018, {"throw": 4, "position": [1.0, 2.0, 3.0], "orientation_wxyz": [0.5] * 4}),
+    ]
+    with Recorder(path, {}) as rec:
+        for topic, t, msg in odd + fits:
+            rec.write(topic, t, msg)
+        assert rec._ring.written == len(fits)              # only those went through the ring
+    log = open_session(path)
+    for topic, t, msg in odd + fits:
+        expected = {**msg, "t": t}
+        if isinstance(msg.get("throw"), np.integer):
+            expected["throw"] = int(msg["throw"])
+        assert expected in log.messages(topic), (topic, t)
+    assert sum(log.summary.values()) == len(odd) + len(fits)
+
+
+# ---------------------------------------------------------------- one call per control cycle
+
+
+def cycle(i: int) -> tuple:
+    """The arguments of write_cycle for cycle i: measured as numpy (as a JointState has them), commanded lists."""
+    t = i * PERIOD
+    return (t + 0.0005, np.array(joint(i)["q"]), np.array(joint(i)["qd"]), t, i // 100,
+            setpoint(i)["q"], setpoint(i)["qd"], setpoint(i)["qdd"])
+
+
+def as_two_writes(rec: Recorder, i: int) -> None:
+    """What write_cycle(*cycle(i)) stands for."""
+    t_m, q_m, qd_m, t_c, throw, q, qd, qdd = cycle(i)
+    rec.write("/arm/joint_state/measured", t_m, {"t": t_m, "q": q_m.tolist(), "qd": qd_m.tolist()})
+    rec.write("/arm/joint_state/commanded", t_c, {"t": t_c, "throw": throw, "q": q, "qd": qd, "qdd": qdd})
+
+
+def mcap_messages(path) -> dict[str, list[tuple[int, int, bytes]]]:
+    """Per topic, in file order: (sequence, log time, data)."""
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        for _, channel, m in make_reader(f).iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((m.sequence, m.log_time, m.data))
+    return out
+
+
+def test_write_cycle_records_exactly_the_two_writes_it_stands_for(tmp_path):
+    """One call (one ring slot) per control cycle gives the same file content as the two write() calls: the same
+    messages, bytes, log times, per-topic sequences and counts — also mixed with write() on the same topics, the
+    object's pose and the derived /tf."""
+    arm = {"base_position": [0.0, 0.0, 0.5], "tool_length": 0.15}
+    paths = {"cycle": tmp_path / "cycle.mcap", "writes": tmp_path / "writes.mcap"}
+    stats = {}
+    for how, path in paths.items():
+        with Recorder(path, METADATA, arm=arm) as rec:
+            rec.write("/log", 0.0, {"level": "info", "text": "start"})
+            for i in range(600):
+                if how == "cycle" and i % 50 != 7:             # now and then the two writes in the same file
+                    rec.write_cycle(*cycle(i))
+                else:
+                    as_two_writes(rec, i)
+                if i >= 550:
+                    rec.write("/projectile/pose", i * PERIOD, {"t": i * PERIOD, "throw": 5,
+                                                               "position": [0.1 * i, 0.0, 1.0],
+                                                               "orientation_wxyz": [1.0, 0.0, 0.0, 0.0]})
+            live = rec.stats()
+        stats[how] = rec.close()
+        for topic in ("/arm/joint_state/measured", "/arm/joint_state/commanded"):
+            assert live.messages[topic] == 600            # the live counts already include the cycles
+    assert stats["cycle"].messages == stats["writes"].messages == {
+        "/log": 1, "/arm/joint_state/measured": 600, "/arm/joint_state/commanded": 600, "/projectile/pose": 50,
+        "/tf": 60}
+    assert stats["cycle"].dropped_total == 0
+    got, want = mcap_messages(paths["cycle"]), mcap_messages(paths["writes"])
+    assert got == want
+    assert [s for s, _, _ in got["/arm/joint_state/commanded"]] == list(range(600))
+    log = open_session(paths["cycle"])
+    measured, commanded = log.messages("/arm/joint_state/measured"), log.messages("/arm/joint_state/commanded")
+    assert measured[123] == {"t": 123 * PERIOD + 0.0005, **joint(123)}
+    assert commanded[456] == {"t": 456 * PERIOD, "throw": 4, **setpoint(456)}
+
+
+def test_write_cycle_drops_both_messages_and_counts_them_when_the_ring_is_full(tmp_path):
+    """A full ring drops the cycle: both its messages counted per topic, both sequences skipped, so the file's
+    gaps show where; what was written reads back whole, each message its own cycle's."""
+    path = tmp_path / "s.mcap"
+    # test hook: the writer process stalls 1.5 s at its first message, so the 16-slot ring fills
+    rec = Recorder(path, {}, queue_size=16, _faults={"stall_at": 0, "stall_s": 1.5})
+    attempted = 200
+    for i in range(attempted):
+        rec.write_cycle(*cycle(i))
+    live = rec.stats()
+    assert live.dropped["/arm/joint_state/measured"] == live.dropped["/arm/joint_state/commanded"] > 100
+    rec.flush(wait=True)
+    for i in range(attempted, attempted + 5):                 # room again
+        rec.write_cycle(*cycle(i))
+    attempted += 5
+    stats = rec.close()
+    n_written = stats.messages["/arm/joint_state/measured"]
+    assert stats.messages == {"/arm/joint_state/measured": n_written, "/arm/joint_state/commanded": n_written}
+    assert stats.dropped == {"/arm/joint_state/measured": attempted - n_written,
+                             "/arm/joint_state/commanded": attempted - n_written}
+    assert 16 <= n_written < attempted
+    msgs = mcap_messages(path)
+    for topic in ("/arm/joint_state/measured", "/arm/joint_state/commanded"):
+        seqs = [s for s, _, _ in msgs[topic]]
+        assert len(seqs) == n_written and seqs == sorted(seqs) and seqs[-1] == attempted - 1
+    log = open_session(path)
+    for (seq, _, _), m in zip(msgs["/arm/joint_state/measured"], log.messages("/arm/joint_state/measured")):
+        assert m == {"t": seq * PERIOD + 0.0005, **joint(seq)}
+    for (seq, _, _), m in zip(msgs["/arm/joint_state/commanded"], log.messages("/arm/joint_state/commanded")):
+        assert m == {"t": seq * PERIOD, "throw": seq // 100, **setpoint(seq)}
+
+
+def test_write_cycle_checks_like_write_and_sends_odd_shapes_the_generic_way(tmp_path):
+    path = tmp_path / "s.mcap"
+    rec = Recorder(path, {})
+    rec.write_cycle(0.002, [0.1] * 7, [0.0] * 7, 0.002, 1, [0.2] * 7, [0.0] * 7, [0.0] * 7)   # a 7-joint arm
+    rec.write_cycle(0.004, (0.1,) * 6, (0.0,) * 6, 0.004, np.int64(1), [0.2] * 6, [0.0] * 6, [0.0] * 6)
+    with pytest.raises(ValueError, match="measured: t must be"):
+        rec.write_cycle(-1.0, [0.0] * 6, [0.0] * 6, 0.006, 1, [0.0] * 6, [0.0] * 6, [0.0] * 6)
+    with pytest.raises(ValueError, match="commanded: t must be"):
+        rec.write_cycle(0.006, [0.0] * 6, [0.0] * 6, float("nan"), 1, [0.0] * 6, [0.0] * 6, [0.0] * 6)
+    stats = rec.close()
+    with pytest.raises(RecordingError, match="after close"):
+        rec.write_cycle(0.008, [0.0] * 6, [0.0] * 6, 0.008, 1, [0.0] * 6, [0.0] * 6, [0.0] * 6)
+    # the bad-time cycles count on the topic whose write raised first, as two write()s would
+    assert stats.messages == {"/arm/joint_state/measured": 3, "/arm/joint_state/commanded": 2}
+    log = open_session(path)
+    assert log.messages("/arm/joint_state/measured")[0] == {"t": 0.002, "q": [0.1] * 7, "qd": [0.0] * 7}
+    assert log.messages("/arm/joint_state/commanded")[1] == {"t": 0.004, "throw": 1, "q": [0.2] * 6,
+                                                              "qd": [0.0] * 6, "qdd": [0.0] * 6}
+    with open(path, "rb") as f:
+        seqs = [m.sequence for _, c, m in make_reader(f).iter_messages() if c.topic == "/arm/joint_state/measured"]
+    assert seqs == [0, 1, 2]
+
+
+def test_cycle_writer_is_write_cycle_for_a_recorder_and_two_calls_otherwise(tmp_path):
+    from throwctl.record.writer import cycle_writer
+    with Recorder(tmp_path / "s.mcap", {}) as rec:
+        assert cycle_writer(rec.write) == rec.write_cycle
+    calls = []
+    f = cycle_writer(lambda topic, t, msg: calls.append((topic, t, msg)))
+    t_m, q_m, qd_m, t_c, throw, q, qd, qdd = cycle(3)
+    f(t_m, q_m, qd_m, t_c, throw, q, qd, qdd)
+    assert calls == [("/arm/joint_state/measured", t_m, {"t": t_m, "q": q_m.tolist(), "qd": qd_m.tolist()}),
+                     ("/arm/joint_state/commanded", t_c, {"t": t_c, "throw": throw, "q": q, "qd": qd, "qdd": qdd})]
+    assert type(calls[0][2]["q"]) is list and type(calls[1][2]["q"]) is list and calls[1][2]["q"] is not q
+
+
 # ---------------------------------------------------------------- flush
 
 

@@ -3,7 +3,7 @@ to the writer process.
 
 Why: the generic path (deque → feeder thread → pickle → pipe) costs the control thread nothing per message,
 but the feeder's pickling holds the GIL, and at 500 Hz that shows in the loop's p99 cycle time (measured: 1.8×
-the cycle work with recording off). Packing a joint state into shared memory is a couple of µs on the control
+the cycle work with recording off). Packing a joint state into shared memory is about a µs on the control
 thread and needs no other thread in this process at all: the writer process reads the ring itself.
 
 Layout (native byte order, one producer, one consumer): a 64-byte header — the count of records written, then
@@ -11,6 +11,12 @@ the count read — and `capacity` slots of SLOT.size bytes. The producer writes 
 write count; the consumer reads slots up to the write count, then publishes its read count. A full ring drops
 (the caller counts it). The memory is an anonymous file (memfd) inherited by the writer process, so nothing is
 left behind when either side dies.
+
+A slot holds one message of a topic in LAYOUTS, or one whole control cycle (`put_cycle`: the measured and the
+commanded joint state, one pack on the control thread) that `take` gives back as those two messages, each with
+its own topic's sequence. Every put is one straight-line `pack_into` of exactly the slot's fields; a message
+whose keys or lengths do not match its layout exactly is not packed (the caller sends it the generic way), so
+what the ring carries reads back as written.
 """
 from __future__ import annotations
 
@@ -18,22 +24,31 @@ import mmap
 import os
 import struct
 
+MEASURED = "/arm/joint_state/measured"
+COMMANDED = "/arm/joint_state/commanded"
+POSE = "/projectile/pose"
+JOINTS = 6
+
 # topic → (id, fields: (name, number of doubles)…, whether the slot's integer is the message's "throw")
 LAYOUTS: dict[str, tuple[int, tuple[tuple[str, int], ...], bool]] = {
-    "/arm/joint_state/measured": (0, (("q", 6), ("qd", 6)), False),
-    "/arm/joint_state/commanded": (1, (("q", 6), ("qd", 6), ("qdd", 6)), True),
-    "/projectile/pose": (2, (("position", 3), ("orientation_wxyz", 4)), True),
+    MEASURED: (0, (("q", JOINTS), ("qd", JOINTS)), False),
+    COMMANDED: (1, (("q", JOINTS), ("qd", JOINTS), ("qdd", JOINTS)), True),
+    POSE: (2, (("position", 3), ("orientation_wxyz", 4)), True),
 }
+CYCLE = 3                                      # the id of a slot holding one cycle: MEASURED + COMMANDED
 _BY_ID = {ident: (topic, fields, throw) for topic, (ident, fields, throw) in LAYOUTS.items()}
-VALUES = 18
-SLOT = struct.Struct(f"=IIdi4x{VALUES}d")      # topic id, sequence, t, throw, values (zero-padded)
-# per topic, the same slot prefix with exactly its values: one pack_into straight from the message's lists
-_PACK = {topic: struct.Struct(f"=IIdi4x{sum(n for _, n in fields)}d")
-         for topic, (_, fields, _) in LAYOUTS.items()}
-MEASURED = "/arm/joint_state/measured"         # the busiest stream gets its own straight-line packing
-_PACK_MEASURED = _PACK[MEASURED]
+_HEAD = "=IIIidd"                              # id, sequence, second sequence, throw, t, second t
+VALUES = 5 * JOINTS                            # a cycle's: measured q, qd; commanded q, qd, qdd
+SLOT = struct.Struct(f"{_HEAD}{VALUES}d")      # a shorter record leaves the rest of its slot as it was
+_SIZE = SLOT.size
+_PACK_MEASURED = struct.Struct(f"{_HEAD}{2 * JOINTS}d")
+_PACK_COMMANDED = struct.Struct(f"{_HEAD}{3 * JOINTS}d")
+_PACK_POSE = struct.Struct(f"{_HEAD}7d")
+_PACK_CYCLE = struct.Struct(f"{_HEAD}{5 * JOINTS}d")
+_SEQ = 0xFFFFFFFF
+_FAILED = (KeyError, TypeError, ValueError, struct.error)
 HEADER = 64
-CAPACITY = 32768                              # default: ~20 s of 500 Hz measured + commanded + pose
+CAPACITY = 32768                              # default slots: ~30 s of 500 Hz cycles + pose
 
 
 def create(capacity: int = CAPACITY) -> int:
@@ -64,46 +79,124 @@ class Ring:
         self._counts = memoryview(self.buf)[:16].cast("Q")
         self.written = self._counts[0]
         self.read = self._counts[1]
+        # per topic, the put that packs it (Recorder.write looks the topic up here)
+        self.puts = {MEASURED: self.put_measured, COMMANDED: self.put_commanded, POSE: self.put_pose}
 
     # ------------------------------------------------------------------ producer (the control thread)
+    # Each put returns True (packed), False (the ring is full: the caller counts a drop) or None (the message
+    # does not fit the layout: the caller sends it the generic way). One producer only.
     def put(self, topic: str, seq: int, t: float, message: dict) -> bool | None:
-        """Pack one message: True; False when the ring is full; None when the message does not fit the layout
-        (the caller sends it the generic way). One producer only."""
-        if self.written - self.read >= self.capacity:
-            self.read = self._counts[1]                         # what the consumer has taken since
-            if self.written - self.read >= self.capacity:
-                return False
-        offset = HEADER + (self.written % self.capacity) * SLOT.size
+        """Pack one message of a topic in LAYOUTS."""
+        return self.puts[topic](seq, t, message)
+
+    # Straight-line code on purpose (no helper calls): this is the control loop's per-cycle cost. Each put
+    # checks the shape, finds the next slot (re-reading the consumer's count only when the ring looks full),
+    # packs, then publishes the new write count.
+    def put_measured(self, seq: int, t: float, message: dict) -> bool | None:
         try:
-            if topic == MEASURED:
-                _PACK_MEASURED.pack_into(self.buf, offset, 0, seq & 0xFFFFFFFF, t, 0, *message["q"], *message["qd"])
-            else:
-                ident, fields, has_throw = LAYOUTS[topic]
-                values = [x for name, _ in fields for x in message[name]]
-                _PACK[topic].pack_into(self.buf, offset, ident, seq & 0xFFFFFFFF, t,
-                                       int(message["throw"]) if has_throw else 0, *values)
-        except (KeyError, TypeError, ValueError, struct.error):
+            q, qd = message["q"], message["qd"]
+            n = len(message)
+            if len(q) != JOINTS or len(qd) != JOINTS or not (n == 2 or n == 3 and "t" in message):
+                return None
+            w = self.written
+            if w - self.read >= self.capacity:
+                self.read = self._counts[1]                     # what the consumer has taken since
+                if w - self.read >= self.capacity:
+                    return False
+            _PACK_MEASURED.pack_into(self.buf, HEADER + (w % self.capacity) * _SIZE, 0, seq & _SEQ, 0, 0, t, 0.0,
+                                     *q, *qd)
+        except _FAILED:
             return None
-        self.written += 1
-        self._counts[0] = self.written                 # publish after the slot is complete
+        self.written = w = w + 1
+        self._counts[0] = w                            # after the slot is complete
+        return True
+
+    def put_commanded(self, seq: int, t: float, message: dict) -> bool | None:
+        try:
+            throw, q, qd, qdd = message["throw"], message["q"], message["qd"], message["qdd"]
+            n = len(message)
+            if (type(throw) is not int or len(q) != JOINTS or len(qd) != JOINTS or len(qdd) != JOINTS
+                    or not (n == 4 or n == 5 and "t" in message)):
+                return None
+            w = self.written
+            if w - self.read >= self.capacity:
+                self.read = self._counts[1]
+                if w - self.read >= self.capacity:
+                    return False
+            _PACK_COMMANDED.pack_into(self.buf, HEADER + (w % self.capacity) * _SIZE, 1, seq & _SEQ, 0, throw, t,
+                                      0.0, *q, *qd, *qdd)
+        except _FAILED:
+            return None
+        self.written = w = w + 1
+        self._counts[0] = w
+        return True
+
+    def put_pose(self, seq: int, t: float, message: dict) -> bool | None:
+        try:
+            throw, p, o = message["throw"], message["position"], message["orientation_wxyz"]
+            n = len(message)
+            if type(throw) is not int or len(p) != 3 or len(o) != 4 or not (n == 3 or n == 4 and "t" in message):
+                return None
+            w = self.written
+            if w - self.read >= self.capacity:
+                self.read = self._counts[1]
+                if w - self.read >= self.capacity:
+                    return False
+            _PACK_POSE.pack_into(self.buf, HEADER + (w % self.capacity) * _SIZE, 2, seq & _SEQ, 0, throw, t, 0.0,
+                                 *p, *o)
+        except _FAILED:
+            return None
+        self.written = w = w + 1
+        self._counts[0] = w
+        return True
+
+    def put_cycle(self, seq_measured: int, t_measured: float, q_measured, qd_measured,
+                  seq_commanded: int, t_commanded: float, throw: int, q, qd, qdd) -> bool | None:
+        """One control cycle: the measured joint state (q, qd) and the commanded one (throw, q, qd, qdd)."""
+        try:
+            if (type(throw) is not int or len(q_measured) != JOINTS or len(qd_measured) != JOINTS
+                    or len(q) != JOINTS or len(qd) != JOINTS or len(qdd) != JOINTS):
+                return None
+            w = self.written
+            if w - self.read >= self.capacity:
+                self.read = self._counts[1]
+                if w - self.read >= self.capacity:
+                    return False
+            _PACK_CYCLE.pack_into(self.buf, HEADER + (w % self.capacity) * _SIZE, CYCLE, seq_measured & _SEQ,
+                                  seq_commanded & _SEQ, throw, t_measured, t_commanded,
+                                  *q_measured, *qd_measured, *q, *qd, *qdd)
+        except _FAILED:
+            return None
+        self.written = w = w + 1
+        self._counts[0] = w
         return True
 
     # ------------------------------------------------------------------ consumer (the writer process)
     def take(self) -> list[tuple[str, float, dict, int]]:
-        """Every record written since the last take, as (topic, t, message, sequence)."""
+        """Every message written since the last take, as (topic, t, message, sequence); a cycle slot gives its
+        measured, then its commanded joint state."""
         end = self._counts[0]
         if not self.read <= end <= self.read + self.capacity:
             raise RuntimeError(f"record ring: write count {end} with {self.read} read (capacity {self.capacity})")
         out = []
         for k in range(self.read, end):
-            ident, seq, t, throw, *values = SLOT.unpack_from(self.buf, HEADER + (k % self.capacity) * SLOT.size)
-            topic, fields, has_throw = _BY_ID[ident]
+            ident, seq, seq2, throw, t, t2, *v = SLOT.unpack_from(self.buf, HEADER + (k % self.capacity) * _SIZE)
+            if ident == CYCLE:
+                j = JOINTS
+                out.append((MEASURED, t, {"t": t, "q": v[:j], "qd": v[j:2 * j]}, seq))
+                out.append((COMMANDED, t2, {"t": t2, "throw": throw, "q": v[2 * j:3 * j], "qd": v[3 * j:4 * j],
+                                            "qdd": v[4 * j:5 * j]}, seq2))
+                continue
+            layout = _BY_ID.get(ident)
+            if layout is None:
+                raise RuntimeError(f"record ring: slot {k} has no known record (id {ident})")
+            topic, fields, has_throw = layout
             msg: dict = {"t": t}
             if has_throw:
                 msg["throw"] = throw
             i = 0
             for name, n in fields:
-                msg[name] = values[i:i + n]
+                msg[name] = v[i:i + n]
                 i += n
             out.append((topic, t, msg, seq))
         self.read = end

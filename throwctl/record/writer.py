@@ -4,7 +4,8 @@ Control thread               feeder thread (this process)          writer proces
 --------------               ----------------------------          ----------------------------------
 write(topic, t, msg) -append->  bounded deque  --every 10 ms-->    pipe  -->  JSON / protobuf, MCAP zstd
    full? count a drop              one pickled batch per wake-up             chunks, flush ≤ flush_interval_s,
-write(joint state…) --pack--> shared-memory ring (ring.py) --read every 10 ms-->  footer + summary at close
+write(joint state…),                                                         footer + summary at close
+write_cycle(…)      --pack--> shared-memory ring (ring.py) --read every 10 ms-->
 
 Why a process: JSON encoding and the Python MCAP writer cost ~15 µs a message and a chunk flush holds the
 interpreter for tens of ms; on a writer *thread* that work competes for the GIL with the control loop
@@ -13,9 +14,11 @@ finishes the file even when the controller is killed (it sees its stdin close).
 
 * ``write()`` checks the topic and the time (programming errors) and only appends to a deque — or, for the
   control-rate streams (joint states, the object's pose), packs the message into a shared-memory ring the
-  writer process drains itself, so no thread here spends GIL time on them. A full deque or ring drops the
-  message and counts it per topic. Every message carries an MCAP ``sequence`` = earlier write()
-  calls on its topic (dropped ones included), so gaps in a file show where messages were dropped.
+  writer process drains itself, so no thread here spends GIL time on them. ``write_cycle()`` packs a control
+  cycle's two joint states (measured, commanded) into one ring slot: the same two messages for the cost of
+  about one write(). A full deque or ring drops the message and counts it per topic. Every message carries an
+  MCAP ``sequence`` = earlier writes on its topic (dropped ones included), so gaps in a file show where
+  messages were dropped.
 * A failure in the writer process (disk full, …) is kept: later messages are counted as dropped and
   ``close()`` raises ``RecordingError`` with the reason. A message that cannot be encoded as JSON is counted
   in ``RecordStats.rejected``.
@@ -33,7 +36,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from throwctl.record import frames, ring
 from throwctl.record.topics import TOPICS, lookup
@@ -121,11 +124,16 @@ class Recorder:
         self._flush_ids = itertools.count()
         self._flushes: dict[int, _Flush] = {}
         self._wake = threading.Event()
+        self._seq_measured = self._sequence[ring.MEASURED]
+        self._seq_commanded = self._sequence[ring.COMMANDED]
         self._error: str | None = None
         self._closed = False
         self._result: RecordStats | RecordingError | None = None
         ring_fd = ring.create(capacity=min(queue_size, ring.CAPACITY))
         self._ring = ring.Ring(ring_fd)
+        self._puts = self._ring.puts
+        self._put_cycle = self._ring.put_cycle
+        self._cycles_sent = self._cycles_dropped = 0     # write_cycle()s: one message on each of two topics
         self._proc = subprocess.Popen([sys.executable, "-m", "throwctl.record.writer_process"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True,
                                       pass_fds=(ring_fd,))
@@ -150,11 +158,61 @@ class Recorder:
         if self._closed:
             raise RecordingError(f"{self.path}: write() after close()")
         seq = next(self._sequence[topic])
-        if topic in ring.LAYOUTS and self._error is None:     # control-rate streams: straight to the writer
-            done = self._ring.put(topic, seq, t, message)
+        put = self._puts.get(topic)
+        if put is not None and self._error is None:           # control-rate streams: straight to the writer
+            done = put(seq, t, message)
             if done is not None:      # counted apart: only this (the producer's) thread touches these
                 (self._ring_sent if done else self._ring_dropped)[topic] += 1
                 return
+        self._enqueue(topic, t, message, seq)
+
+    def write_cycle(self, t_measured: float, q_measured: Any, qd_measured: Any, t_commanded: float, throw: int,
+                    q: Any, qd: Any, qdd: Any) -> None:
+        """A control cycle's two joint states in one call (one ring slot). Records exactly what
+        ``write(MEASURED, t_measured, {"t": t_measured, "q": q_measured, "qd": qd_measured})`` and then
+        ``write(COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": q, "qd": qd, "qdd": qdd})``
+        record — the same messages, per-topic sequences, counts, drops and errors — for about the cost of one.
+        The joint vectors: 6 floats each (lists, tuples or numpy arrays; not kept after the call)."""
+        if not (0.0 <= t_measured < _MAX_T_S and 0.0 <= t_commanded < _MAX_T_S) or self._closed or self._error:
+            # as write() does: raise, or count the drops
+            self._write_both(t_measured, q_measured, qd_measured, t_commanded, throw, q, qd, qdd)
+            return
+        try:
+            q_measured, qd_measured = q_measured.tolist(), qd_measured.tolist()   # numpy arrays: plain floats
+        except AttributeError:
+            pass
+        seq_m, seq_c = next(self._seq_measured), next(self._seq_commanded)
+        done = self._put_cycle(seq_m, t_measured, q_measured, qd_measured, seq_c, t_commanded, throw, q, qd, qdd)
+        if done:                      # counted apart (both topics at once): only this thread touches these
+            self._cycles_sent += 1
+            return
+        if done is False:
+            self._cycles_dropped += 1
+            return
+        # not 6 floats each, or the throw not an int: the two messages the generic way, as write() would
+        self._send(ring.MEASURED, t_measured, {"t": t_measured, "q": _aslist(q_measured),
+                                               "qd": _aslist(qd_measured)}, seq_m)
+        self._send(ring.COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": _aslist(q),
+                                                 "qd": _aslist(qd), "qdd": _aslist(qdd)}, seq_c)
+
+    def _write_both(self, t_measured, q_measured, qd_measured, t_commanded, throw, q, qd, qdd) -> None:
+        self.write(ring.MEASURED, t_measured, {"t": t_measured, "q": _aslist(q_measured),
+                                               "qd": _aslist(qd_measured)})
+        self.write(ring.COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": _aslist(q),
+                                                 "qd": _aslist(qd), "qdd": _aslist(qdd)})
+
+    def _send(self, topic: str, t: float, message: dict, seq: int) -> None:
+        """A checked message with its sequence: the ring when it fits, else the deque."""
+        put = self._puts.get(topic)
+        if put is not None and self._error is None:
+            done = put(seq, t, message)
+            if done is not None:
+                (self._ring_sent if done else self._ring_dropped)[topic] += 1
+                return
+        self._enqueue(topic, t, message, seq)
+
+    def _enqueue(self, topic: str, t: float, message: dict, seq: int) -> None:
+        """The generic path: the deque the feeder ships (full, or the writer failed: a drop)."""
         if self._error is None and len(self._pending) < self._queue_size:
             self._pending.append((topic, t, message, seq))
         else:
@@ -218,6 +276,9 @@ class Recorder:
         for topic in ring.LAYOUTS:
             sent[topic] += self._ring_sent[topic]
             dropped[topic] += self._ring_dropped[topic]
+        for topic in (ring.MEASURED, ring.COMMANDED):
+            sent[topic] += self._cycles_sent
+            dropped[topic] += self._cycles_dropped
         return _nonzero(sent), _nonzero(dropped)
 
     def _size(self) -> int:
@@ -345,3 +406,26 @@ def _check_attachments(attachments: Mapping[str, bytes]) -> dict[str, bytes]:
             raise TypeError(f"attachment {name!r} must be bytes, got {type(data).__name__}")
         out[name] = bytes(data)
     return out
+
+
+def _aslist(values: Any) -> list:
+    tolist = getattr(values, "tolist", None)          # numpy arrays: plain floats
+    return tolist() if tolist is not None else list(values)
+
+
+def cycle_writer(record: Callable[[str, float, dict], None]) -> Callable[..., None]:
+    """What a control loop calls once a cycle for its two joint states, given its ``record`` callable:
+    ``f(t_measured, q_measured, qd_measured, t_commanded, throw, q, qd, qdd)``. For a Recorder's own ``write``
+    that is the recorder's ``write_cycle`` (one ring slot); any other callable gets the two calls a loop makes
+    with it, with the same dicts: ``record(MEASURED, t_measured, {"t", "q", "qd"})`` then
+    ``record(COMMANDED, t_commanded, {"t", "throw", "q", "qd", "qdd"})``."""
+    recorder = getattr(record, "__self__", None)
+    if isinstance(recorder, Recorder) and getattr(record, "__func__", None) is Recorder.write:
+        return recorder.write_cycle
+
+    def both(t_measured: float, q_measured: Any, qd_measured: Any, t_commanded: float, throw: int,
+             q: Any, qd: Any, qdd: Any) -> None:
+        record(ring.MEASURED, t_measured, {"t": t_measured, "q": _aslist(q_measured), "qd": _aslist(qd_measured)})
+        record(ring.COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": list(q), "qd": list(qd),
+                                             "qdd": list(qdd)})
+    return both
