@@ -499,6 +499,43 @@ def test_writer_thread_flushes_by_itself(tmp_path):
     rec.close()
 
 
+def test_feeder_sleeps_while_only_the_ring_is_written_and_wakes_for_a_queued_message(tmp_path):
+    """While the loop writes only the control-rate streams (the ring), nothing in this process wakes up to take
+    the GIL from it: the feeder waits for write() to queue something (or, as a backstop, the flush interval).
+    A message queued after a long quiet spell is still shipped and flushed within the flush interval."""
+    import threading
+
+    class CountingEvent(threading.Event):
+        waits = 0
+
+        def wait(self, timeout=None):
+            CountingEvent.waits += 1
+            return super().wait(timeout)
+
+    path = tmp_path / "s.mcap"
+    rec = Recorder(path, {}, flush_interval_s=0.2)
+    rec.flush(wait=True)
+    rec._wake = CountingEvent()
+    time.sleep(0.3)                                   # the feeder is now waiting on the counting event
+    CountingEvent.waits = 0
+    start = time.monotonic()
+    i = 0
+    while time.monotonic() - start < 0.5:             # 0.5 s of joint states at ~500 Hz: ring only
+        rec.write_cycle(*cycle(i))
+        i += 1
+        time.sleep(PERIOD)
+    assert CountingEvent.waits <= 5, CountingEvent.waits   # ~ every 0.2 s, not every 10 ms (50)
+    rec.write("/log", i * PERIOD, {"level": "info", "text": "after a quiet spell"})
+    deadline = time.monotonic() + 2.0
+    while count_readable_messages(path) < 2 * i + 1 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert count_readable_messages(path) == 2 * i + 1
+    assert time.monotonic() - deadline < -1.0          # well within the flush interval (+ a batch), not 2 s
+    rec.close()
+    assert open_session(path).messages("/log") == [{"t": i * PERIOD, "level": "info",
+                                                    "text": "after a quiet spell"}]
+
+
 # ---------------------------------------------------------------- failures and close
 
 

@@ -2,8 +2,8 @@
 
 Control thread               feeder thread (this process)          writer process (writer_process.py)
 --------------               ----------------------------          ----------------------------------
-write(topic, t, msg) -append->  bounded deque  --every 10 ms-->    pipe  -->  JSON / protobuf, MCAP zstd
-   full? count a drop              one pickled batch per wake-up             chunks, flush ≤ flush_interval_s,
+write(topic, t, msg) -append->  bounded deque  --10 ms after-->    pipe  -->  JSON / protobuf, MCAP zstd
+   full? count a drop           the first message: one pickled batch         chunks, flush ≤ flush_interval_s,
 write(joint state…),                                                         footer + summary at close
 write_cycle(…)      --pack--> shared-memory ring (ring.py) --read every 10 ms-->
 
@@ -19,6 +19,9 @@ finishes the file even when the controller is killed (it sees its stdin close).
   about one write(). A full deque or ring drops the message and counts it per topic. Every message carries an
   MCAP ``sequence`` = earlier writes on its topic (dropped ones included), so gaps in a file show where
   messages were dropped.
+* The feeder thread sleeps while the deque is empty: write() wakes it (the first message queued), and it
+  ships the batch BATCH_INTERVAL_S later, so while the loop only writes the ring nothing in this process
+  wakes up to compete with the control thread for the GIL.
 * A failure in the writer process (disk full, …) is kept: later messages are counted as dropped and
   ``close()`` raises ``RecordingError`` with the reason. A message that cannot be encoded as JSON is counted
   in ``RecordStats.rejected``.
@@ -123,7 +126,9 @@ class Recorder:
         self._lock = threading.Lock()
         self._flush_ids = itertools.count()
         self._flushes: dict[int, _Flush] = {}
-        self._wake = threading.Event()
+        self._wake = threading.Event()       # something is queued for the feeder
+        self._urgent = threading.Event()     # … and someone waits for it (flush(wait=True), close())
+        self._flush_interval_s = float(flush_interval_s)
         self._seq_measured = self._sequence[ring.MEASURED]
         self._seq_commanded = self._sequence[ring.COMMANDED]
         self._error: str | None = None
@@ -215,6 +220,8 @@ class Recorder:
         """The generic path: the deque the feeder ships (full, or the writer failed: a drop)."""
         if self._error is None and len(self._pending) < self._queue_size:
             self._pending.append((topic, t, message, seq))
+            if not self._wake.is_set():      # the feeder sleeps while the deque is empty
+                self._wake.set()
         else:
             with self._lock:
                 self._dropped[topic] += 1
@@ -229,7 +236,9 @@ class Recorder:
             self._flushes[request.id] = request
         self._pending.append(request)
         if not wait:
+            self._wake.set()
             return
+        self._urgent.set()
         self._wake.set()
         if not request.done.wait(timeout):
             raise RecordingError(f"{self.path}: flush() timed out after {timeout} s")
@@ -289,6 +298,7 @@ class Recorder:
 
     def _close(self) -> RecordStats | RecordingError:
         self._pending.append(_CLOSE)
+        self._urgent.set()
         self._wake.set()
         self._thread.join(self._close_timeout_s)
         if self._thread.is_alive() or self._final is None:
@@ -319,11 +329,17 @@ class Recorder:
             log.error("%s", error)
 
     def _feed(self) -> None:
-        """Every BATCH_INTERVAL_S: ship what is queued as one frame; pass flushes on in order; read replies."""
+        """Ship what is queued as one frame, BATCH_INTERVAL_S after the first message (at once for a waiting
+        flush or the close); pass flushes on in order; read replies. Asleep while nothing is queued."""
         try:
             while True:
-                self._wake.wait(BATCH_INTERVAL_S)
-                self._wake.clear()
+                # asleep until write()/flush() queue something; while a flush waits for its reply, poll for it.
+                # (The timeout is only a backstop: a message is never left queued for want of a wake-up.)
+                self._wake.wait(BATCH_INTERVAL_S if self._flushes else self._flush_interval_s)
+                if self._pending and not self._urgent.is_set():
+                    self._urgent.wait(BATCH_INTERVAL_S)       # gather the batch
+                self._urgent.clear()
+                self._wake.clear()                              # before draining: a later write() sets it again
                 batch: list = []
                 closing = False
                 while self._pending:
