@@ -7,6 +7,7 @@ private handle on the real stdout for `emit()`.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import os
@@ -167,8 +168,9 @@ def throw_targets(n: int) -> list:
 
 # --------------------------------------------------------------------------------------------- unrecorded throw
 def throw_unrecorded(session, loop, target, sticky: bool):
-    """What `Session.throw` does (plan from the current state, place the board, close the gripper, run the throw,
-    hold until landing), on the session's devices but through `loop`, recording nothing.
+    """What `Session.throw` does (plan from the current state, place the board, close the gripper, run the throw
+    with the release timed the same way, hold until landing), on the session's devices but through `loop`,
+    recording nothing.
 
     Returns the throw's LoopResult (profiled) and the landing (or None)."""
     from throwctl import session as S
@@ -186,7 +188,10 @@ def throw_unrecorded(session, loop, target, sticky: bool):
         world.projectile_pose()
 
     traj = plan.trajectory
-    res = loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe, profile=True)
+    # the release timed as the session times it: on the measured arm, given its tracking lag, where the loop can
+    timing = {"lag_s": plan.tracking_lag_s} if "lag_s" in inspect.signature(loop.run).parameters else {}
+    res = loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe, profile=True,
+                   **timing)
     q_end = list(traj.sample(traj.duration)[0])
     zero = [0.0] * len(q_end)
 
