@@ -42,6 +42,9 @@ The figures are error p50/p99/max. Jitter is the stamp spacing minus 2 ms, which
 any anchor. A cycle is **missed on the wall grid** when its error exceeds one period. The loop's own
 robot-clock figures are reported too: `loop_missed_deadlines` (the clock had passed the next instant when the
 cycle started) and `loop_max_late_ms`. `missed_share` is the larger of the two counts over the cycles.
+`controller_missed` is the third view, the controller's own: the servoJ cycles the emulator ran during the
+loop and those in which no new servoJ package had arrived (read from its dashboard before and after), i.e.
+setpoints the arm really went without, whatever made them late.
 `first_cycle_work_ms` is cycle 0's work.
 
 CPU share, over the rtde run only (from the loop's start to its return): the utime + stime from
@@ -276,8 +279,12 @@ def run_rtde(tmp: str, duration: float, realtime: bool) -> dict:
                 meter = CpuMeter({"emulator": emu.proc.pid, "client": os.getpid(),
                                   "writer": recorder._proc.pid})
                 C.log(f"rtde_loop: rtde, {duration} s at {1 / rig.arm.period_s:.0f} Hz, recording on")
+                before = dev.truth.servo_counts()
                 out = timed_run(dev, recorder, C.slow_sampler(home), duration, rig.arm.missed_deadline_streak,
                                 meter, client_rt)
+                cycles, without = (b - a for a, b in zip(before, dev.truth.servo_counts()))
+                out["controller"] = {"servo_cycles": cycles, "without_new_setpoint": without,
+                                     "share": round(without / cycles, 6) if cycles else None}
             finally:
                 rec = close_recorder(recorder)
         finally:
@@ -348,6 +355,7 @@ def main() -> int:
         p50_ms=e.get("p50"), p99_ms=r99, max_ms=e.get("max"),
         missed_cycles=rtde.get("missed_cycles"), loop_missed_deadlines=rtde["loop_missed_deadlines"],
         loop_max_late_ms=rtde["loop_max_late_ms"], missed_share=rtde["missed_share"],
+        controller_missed=rtde["controller"],
         session_would_stop=rtde["session_would_stop"],
         sim_p99_ms=s99, p99_ratio_rtde_over_sim=ratio,
         cpu_core_share={"emulator": rtde["cpu"].get("emulator_core_share"),

@@ -65,6 +65,11 @@ class EmulatorTruth:
         return None if d is None else Landing(point=np.array(d["point"]), t=d["t"], surface=d["surface"],
                                               velocity=np.zeros(3))
 
+    def servo_counts(self) -> tuple[int, int]:
+        """(servoJ cycles the controller has run, those without a new servoJ package): asked now."""
+        self.refresh()
+        return int(self._status.get("servo_cycles", 0)), int(self._status.get("servo_cycles_without_new_target", 0))
+
     def projectile_pose(self) -> tuple[np.ndarray, np.ndarray]:
         p = self._status.get("projectile") or {"position": [np.nan] * 3, "orientation_wxyz": [1.0, 0, 0, 0]}
         return np.array(p["position"]), np.array(p["orientation_wxyz"])

@@ -115,7 +115,8 @@ class Program:
 
 _TRUTH_KEYS = ("time", "holding", "release_at", "released_t", "landing", "q", "runtime_state", "safety_mode",
                "protective_stop_t", "protective_stop_reason", "program_register_offset", "has_last_program",
-               "watchdog_hz", "motion", "digital_output_bits", "tcp_offset", "projectile")
+               "watchdog_hz", "motion", "digital_output_bits", "tcp_offset", "projectile", "servo_cycles",
+               "servo_cycles_without_new_target")
 
 
 @dataclass(frozen=True)
@@ -163,6 +164,8 @@ class Controller:
 
         self._posted: deque = deque()
         self._servo_packets = 0
+        # servoJ cycles run, and those in which no new servoJ package had arrived: setpoints the controller missed
+        self.servo_cycles = self.servo_cycles_without_new_target = 0
         self.in_int = [0] * N_REGISTERS
         self.in_double = [0.0] * N_REGISTERS
         self.in_bits = 0                       # input bit registers 0..127
@@ -419,6 +422,8 @@ class Controller:
                 # the buffer: what the arm has not yet followed (its servo lag), less the one-target lookahead
                 self.motion = Servo(t, self.cmd_q, self.period, patience_s=self.lag - 2 * self.period)
             self.motion.update(q6(0), d(8), self._servo_packets)
+            self.servo_cycles += 1
+            self.servo_cycles_without_new_target += self._servo_packets == 0
             self._servo_packets = 0
         elif cmd == 9:                                 # speedJ(qd, acc, t)
             qd = q6(0)
@@ -625,7 +630,7 @@ class Controller:
                  None if self.program is None else self.program.offset_int, self.last_program is not None,
                  None if self.program is None else self.program.watchdog_hz,
                  None if self.motion is None else self.motion.kind, self.digital_out, list(self.tcp_offset),
-                 projectile)
+                 projectile, self.servo_cycles, self.servo_cycles_without_new_target)
         return Snapshot(t=t, values=v, raw_truth=truth)
 
 
