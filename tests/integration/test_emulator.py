@@ -300,6 +300,7 @@ def test_servoj_stream_is_tracked_with_the_emulated_lag(emu):
         # late ones sent back to back (a client paced by its own clock streams a little slower than its t says;
         # the emulator then plays it as it arrives, with less than LAG)
         t0 = r.getTimestamp()
+        before = emu.status()
         for k in range(n):
             while r.getTimestamp() < t0 + k * 0.002 - 1e-6:
                 time.sleep(1e-4)
@@ -310,8 +311,16 @@ def test_servoj_stream_is_tracked_with_the_emulated_lag(emu):
             assert c.servoJ(q.tolist(), 0.5, 0.5, 0.002, 0.03, 1200)
             rows.append((r.getTimestamp(), *r.getTargetQ(), *r.getActualQ()))
         last = q.copy()
+        streamed = emu.status()
         time.sleep(0.3)                                                  # the stream stopped: holds the target
         held = np.array(r.getActualQ())
+        idle = emu.status()
+        # the controller counts the servoJ cycles it ran without a new package: few while streaming on time,
+        # every one of them once the stream has stopped
+        ran = streamed["servo_cycles"] - before["servo_cycles"]
+        assert ran >= n - 5 and streamed["servo_cycles_without_new_target"] - before["servo_cycles_without_new_target"] < 0.05 * n
+        assert (idle["servo_cycles_without_new_target"] - streamed["servo_cycles_without_new_target"]
+                >= 0.9 * (idle["servo_cycles"] - streamed["servo_cycles"]) >= 100)
         assert c.servoStop(5.0)
         assert not r.isProtectiveStopped()
         assert np.abs(held - last).max() < 3e-3
