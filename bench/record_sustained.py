@@ -1,9 +1,11 @@
 """Sustained recording: 500 Hz joint state (measured + commanded) and 30 Hz 720p JPEG frames, paced to the
-wall clock, through the real Recorder — does anything drop, and what does write() cost the control thread?
+wall clock, through the real Recorder — does anything drop, and what does recording cost the control thread?
 
 The frames are real renders of the simulated landing camera (kinect.sim, 1280×720), JPEG-encoded once before
 the timed run (rendering is not what is measured) and cycled. The loop writes exactly what a session writes
 per 2 ms cycle (measured and commanded joint state; a frame every 33.3 ms) and sleeps to the next cycle.
+Cycles alternate between the two ways a loop can hand over its joint states — two `write()` calls
+(`write_us`) or one `write_cycle()` (`write_cycle_us`, one ring slot) — which record the same messages.
 Afterwards the file is read back and every message counted.
 
     /work/venv/bin/python bench/record_sustained.py [--quick]
@@ -55,6 +57,7 @@ def main() -> int:
     write_s = np.zeros(n)
     late_s = np.zeros(n)
     q = [0.0, -1.6, 1.2, -1.2, -1.57, 0.0]
+    q_measured, zeros = np.array(q), np.zeros(6)          # as a JointState holds them
     with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
         path = Path(tmp) / "sustained.mcap"
         rec = Recorder(path, {"bench": {"name": "record_sustained"}},
@@ -68,9 +71,12 @@ def main() -> int:
             late_s[k] = wall() - due
             t = k * PERIOD_S
             w0 = wall()
-            rec.write("/arm/joint_state/measured", t, {"t": t, "q": q, "qd": [0.0] * 6})
-            rec.write("/arm/joint_state/commanded", t, {"t": t, "throw": 0, "q": q, "qd": [0.0] * 6,
-                                                         "qdd": [0.0] * 6})
+            if k % 2:
+                rec.write_cycle(t, q_measured, zeros, t, 0, q, [0.0] * 6, [0.0] * 6)
+            else:
+                rec.write("/arm/joint_state/measured", t, {"t": t, "q": q, "qd": [0.0] * 6})
+                rec.write("/arm/joint_state/commanded", t, {"t": t, "throw": 0, "q": q, "qd": [0.0] * 6,
+                                                             "qdd": [0.0] * 6})
             if k % FRAME_EVERY == 0:
                 rec.write(IMAGE_TOPIC, t, {"t": t, "frame_id": "landing_cam", "data": jpegs[k // FRAME_EVERY % 4],
                                            "format": "jpeg", "throw": 0, "role": "after", "index": k})
@@ -92,7 +98,8 @@ def main() -> int:
         read_back=counts, all_messages_read_back=all_there, images=images,
         jpeg_kb_mean=round(sum(len(j) for j in jpegs) / len(jpegs) / 1024, 1),
         file_mb=round(size / 1e6, 1), mb_per_s=round(size / 1e6 / elapsed, 2),
-        write_us=C.pct(write_s, 1e6, 2), cycle_late_us=C.pct(late_s, 1e6, 1), close_s=round(close_s, 2),
+        write_us=C.pct(write_s[0::2], 1e6, 2), write_cycle_us=C.pct(write_s[1::2], 1e6, 2),
+        cycle_late_us=C.pct(late_s, 1e6, 1), close_s=round(close_s, 2),
         target_dropped=0, meets_target=stats.dropped_total == 0 and all_there))
     return 0
 
