@@ -1,10 +1,10 @@
 """The control loop's own work per cycle (excluding the physics step), recording on vs recording off.
 
 Lock-step simulated cell (built-in rig). Recording on: `Session(rig, profile=True).throw(...)`, the normal
-session, whose Loop writes joint states to the MCAP recorder (writer thread running). Recording off: a `Loop`
-built here on the *same* session's devices with `record` a no-op, executing the same steps as `Session.throw`
-(plan from the current joint state, place the board, close the gripper, run the throw with `profile=True`,
-hold until landing) but recording nothing. The two kinds alternate throw by throw over a fixed target list;
+session, whose Loop writes joint states to the MCAP recorder (its writer process running). Recording off: a
+`Loop` built here on the *same* session's devices with `record` a no-op, executing the same steps as
+`Session.throw` (plan from the current joint state, place the board, close the gripper, run the throw with
+`profile=True` and the release timed the same way, hold until landing) but recording nothing. The two kinds alternate throw by throw over a fixed target list;
 before every throw the arm is moved home (`arm.move_to`, not timed), so both kinds run the same trajectories.
 
 `LoopResult.work_s` is each cycle's wall time from the end of `clock.wait_until` (where lock-step physics runs)
