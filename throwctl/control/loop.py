@@ -27,6 +27,7 @@ import numpy as np
 from drivers.base import Arm, Clock, Gripper, JointState
 from throwctl.control.realtime import Realtime, RealtimeSection
 from throwctl.control.release import ReleaseTimer
+from throwctl.record.writer import cycle_writer
 
 Sampler = Callable[[float], tuple]   # trajectory time -> (q, qd, qdd)
 Record = Callable[[str, float, dict], None]
@@ -79,6 +80,17 @@ class Loop:
         self.max_missed_streak = max_missed_streak
         self.realtime = realtime       # None: normal scheduling (lock-step sims are CPU-bound: never FIFO)
 
+    @property
+    def record(self) -> Record:
+        return self._record
+
+    @record.setter
+    def record(self, record: Record) -> None:
+        # both joint states of a cycle in one call (a Recorder packs them into one ring slot); nothing at all
+        # when nothing records
+        self._record = record
+        self.record_cycle = None if record is _noop else cycle_writer(record)
+
     def run(self, sample: Sampler, duration: float, *, t_open: float | None = None, lag_s: float | None = None,
             until: Callable[[JointState], bool] | None = None, on_cycle: Callable[[float], None] | None = None,
             profile: bool = False, tag: int = 0) -> LoopResult:
@@ -97,7 +109,7 @@ class Loop:
         return res
 
     def _run(self, sample, duration, t_open, lag_s, until, on_cycle, profile, tag) -> LoopResult:
-        period, arm, record, clock = self.period, self.arm, self.record, self.clock
+        period, arm, record, record_cycle, clock = self.period, self.arm, self.record, self.record_cycle, self.clock
         wall = time.perf_counter
         n = int(math.ceil(duration / period - 1e-9)) + 1
         work = np.zeros(n) if profile else None
@@ -131,9 +143,8 @@ class Loop:
                                                               else timer.due(s.t - t0, s.q)):
                     opened = self.gripper.open()
                     record("/gripper/command", opened, {"t": opened, "throw": tag, "command": "open"})
-                record("/arm/joint_state/measured", s.t, {"t": s.t, "q": s.q.tolist(), "qd": s.qd.tolist()})
-                record("/arm/joint_state/commanded", tk, {"t": tk, "throw": tag, "q": list(q), "qd": list(qd),
-                                                          "qdd": list(qdd)})
+                if record_cycle is not None:
+                    record_cycle(s.t, s.q, s.qd, tk, tag, q, qd, qdd)
                 if on_cycle is not None:
                     on_cycle(tk)
                 if work is not None:
