@@ -92,7 +92,8 @@ class Recorder:
     :param metadata: MCAP metadata records, name → {key: value} (all str). ``throwctl.recording`` is added.
     :param attachments: file name → bytes (e.g. ``{"rig.toml": …}``); the media type follows the extension.
     :param queue_size: messages waiting before write() starts dropping (in the deque, and in the shared-memory
-        ring that carries the control-rate streams: throwctl.record.ring).
+        ring that carries the control-rate streams: throwctl.record.ring, whose slots hold one message or one
+        write_cycle(); at most ring.CAPACITY slots).
     :param flush_interval_s: the writer ends the open chunk at least this often while data comes in.
     :param overwrite: an existing file is an error unless this is set.
     :param arm: ``{"base_position": [x, y, z], "tool_length": m}`` of the UR5e: the writer then derives `/tf`
