@@ -532,8 +532,8 @@ def test_feeder_sleeps_while_only_the_ring_is_written_and_wakes_for_a_queued_mes
     assert count_readable_messages(path) == 2 * i + 1
     assert time.monotonic() - deadline < -1.0          # well within the flush interval (+ a batch), not 2 s
     rec.close()
-    assert open_session(path).messages("/log") == [{"t": i * PERIOD, "level": "info",
-                                                    "text": "after a quiet spell"}]
+    (line,) = open_session(path).messages("/log")    # foxglove.Log: t read back from its nanoseconds
+    assert line == {"t": pytest.approx(i * PERIOD, abs=1e-9), "level": "info", "text": "after a quiet spell"}
 
 
 # ---------------------------------------------------------------- failures and close
