@@ -2,7 +2,7 @@
 
 Lock-step simulated cell (built-in rig). Recording on: `Session(rig, profile=True).throw(...)`, the normal
 session, whose Loop writes joint states to the MCAP recorder (its writer process running). Recording off: a
-`Loop` built here on the *same* session's devices with `record` a no-op, executing the same steps as
+`Loop` built here on the *same* session's devices with no `record` (it builds nothing), executing the same steps as
 `Session.throw` (plan from the current joint state, place the board, close the gripper, run the throw with
 `profile=True` and the release timed the same way, hold until landing) but recording nothing. The two kinds alternate throw by throw over a fixed target list;
 before every throw the arm is moved home (`arm.move_to`, not timed), so both kinds run the same trajectories.
@@ -46,7 +46,7 @@ def main() -> int:
         session = Session(rig, out_dir=tmp, verb="bench", profile=True)
         try:
             dev = session.devices
-            quiet = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None)
+            quiet = Loop(dev.arm, dev.gripper, dev.clock)        # records nothing, builds nothing to record
             home = list(rig.arm.home_q_rad)
             gc.collect()
             for i, (p, nrm, sticky) in enumerate(C.throw_targets(n)):
@@ -61,7 +61,7 @@ def main() -> int:
                     on_cycles += r.loop.cycles
                 except PlanRefused as e:
                     refused.append({"target": p, "recording": True, "reason": str(e)})
-                # recording off: same devices, no-op record
+                # recording off: same devices, nothing recorded
                 dev.arm.move_to(home)
                 try:
                     res, landing = C.throw_unrecorded(session, quiet, tg, sticky)

@@ -6,7 +6,12 @@ for 20 s (`--quick`: 3 s) in one `Loop.run` (paced clock). Two runs, each on fre
 clock anchors its wall-clock grid at its first wait):
 
 * recording on: the session's own Loop (`Session(rig).loop`, joint states to the MCAP recorder);
-* recording off: a Loop on freshly opened devices with a no-op `record`.
+* recording off: a Loop on freshly opened devices with no `record` (it builds nothing to record).
+
+Each run is profiled too: `work_us` is `LoopResult.work_s`, the loop's own work per cycle (from the end of
+its wait, where the paced physics runs, to the end of the cycle), and `work_p99_ratio_on_over_off` compares
+the two at real time — recording at the rate a session really records, where `loop_work.py`'s lock-step
+throws run ~15× faster than real time and so load the writer process 15× as much.
 
 Every cycle an `on_cycle` callback stamps `time.perf_counter()`; the cycle's error is that stamp minus its
 ideal instant on the grid (grid start + k * period; the grid start is the clock's own wall anchor, else the
@@ -38,6 +43,7 @@ import _common as C  # noqa: E402
 import numpy as np  # noqa: E402
 
 TARGET_P99_MS = 0.25
+TARGET_WORK_RATIO = 1.10     # issue 5: loop p99 with recording on ≤ 1.10 × off, here at real time
 def streaks(err, period: float) -> int:
     longest = cur = 0
     for late in (err > period):
@@ -87,7 +93,7 @@ def run(loop, clock, sample, duration: float) -> dict:
     error = None
     res = None
     try:
-        res = loop.run(sample, duration, on_cycle=stamp)
+        res = loop.run(sample, duration, on_cycle=stamp, profile=True)
     except DeadlineMissed as e:
         error = str(e)
     finally:
@@ -103,6 +109,8 @@ def run(loop, clock, sample, duration: float) -> dict:
         "loop_max_late_ms": None if res is None else round(res.max_late_s * 1e3, 4),
         "deadline_missed_error": error,
         "grid_anchor": anchor_src,
+        # the loop's own work per cycle, wall clock from the end of its wait to the end of the cycle
+        "work_us": C.pct(res.work_s if res is not None else [], 1e6, 2),
     })
     return out
 
@@ -132,7 +140,7 @@ def main() -> int:
 
     dev = open_devices(rig.model_dump())
     try:
-        loop = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None)
+        loop = Loop(dev.arm, dev.gripper, dev.clock)          # nothing recorded, nothing built to record
         C.log(f"paced_loop: recording off, {duration} s")
         off = run(loop, dev.clock, sample, duration)
     finally:
@@ -152,6 +160,10 @@ def main() -> int:
         p50_ms=e["p50"], p99_ms=e["p99"], max_ms=e["max"], missed_cycles=on["missed_cycles"],
         session_would_stop=on["session_would_stop"],
         recording_on=on, recording_off=off, platform_sleep_only=base_line,
+        work_p99_us={"recording_on": on["work_us"].get("p99"), "recording_off": off["work_us"].get("p99")},
+        work_p99_ratio_on_over_off=(round(on["work_us"]["p99"] / off["work_us"]["p99"], 3)
+                                    if on["work_us"].get("p99") and off["work_us"].get("p99") else None),
+        target_work_ratio=TARGET_WORK_RATIO,
         gil_switch_interval_s=sys.getswitchinterval(),
         target_p99_ms=TARGET_P99_MS, meets_target=e["p99"] <= TARGET_P99_MS and not on["session_would_stop"],
         trajectory=f"each joint {C.AMPLITUDE_RAD} rad out and back from home, 1-cos, {C.CYCLE_S} s period"))
