@@ -24,7 +24,7 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
         return [("loop_work", f"loop work p50 / p99 / max, recording on ({d['cycles']['recording_on']} cycles)",
                  f"{d['p50_us']:.1f} / {d['p99_us']:.1f} / {d['max_us']:.1f} µs",
                  f"p99 ≤ {d['target_p99_us']:.0f} µs: {ok(d['meets_target'])}"),
-                ("", "same, recording off (no-op record)",
+                ("", "same, recording off (nothing recorded)",
                  f"{off['p50']:.1f} / {off['p99']:.1f} / {off['max']:.1f} µs",
                  f"p99 ratio on/off {d['p99_ratio_on_over_off']}, target ≤ {d.get('target_ratio', 1.1):g}: "
                  f"{ok(d['p99_ratio_on_over_off'] is not None and d['p99_ratio_on_over_off'] <= d.get('target_ratio', 1.1))}")]
@@ -36,6 +36,12 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                               f"{d['rate_hz']} Hz, {on['cycles']} cycles)", fmt(on),
                 f"p99 ≤ {d['target_p99_ms']} ms: {ok(d['meets_target'])}"),
                ("", "same, recording off", fmt(off), "")]
+        if d.get("work_p99_ratio_on_over_off") is not None:
+            w = d["work_p99_us"]
+            out.append(("", "loop work p99 at real time, recording on / off",
+                        f"{w['recording_on']:.1f} / {w['recording_off']:.1f} µs",
+                        f"ratio {d['work_p99_ratio_on_over_off']}, target ≤ {d['target_work_ratio']:g}: "
+                        f"{ok(d['work_p99_ratio_on_over_off'] <= d['target_work_ratio'])}"))
         if "error_ms" in base:
             out.append(("", "platform baseline: sleep_until_wall only", fmt(base), ""))
         return out
@@ -69,18 +75,23 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                  f"{ok(d['meets_target'])}"),
                 ("", "same trajectory on the paced in-process sim", fmt(s),
                  f"p99 ratio RTDE/sim {d['p99_ratio_rtde_over_sim']}"),
+                *([("", "servoJ cycles the controller ran without a new setpoint (emulator's count)",
+                    f"{d['controller_missed']['without_new_setpoint']} of {d['controller_missed']['servo_cycles']} "
+                    f"({d['controller_missed']['share']:.2%})", "")] if d.get("controller_missed") else []),
                 ("", "CPU, share of one core (RTDE run): emulator / client / writer; sim run: client / writer",
                  f"{cpu['emulator']:.2f} / {cpu['client']:.2f} / {cpu['writer']:.2f}; "
                  f"{cpu['sim_client']:.2f} / {cpu['sim_writer']:.2f}", "")]
     if b == "record_sustained":
-        w = d["write_us"]
+        w, wc = d["write_us"], d.get("write_cycle_us")
         return [("record_sustained", f"{d['duration_s']:.0f} s at 500 Hz state (measured + commanded) + 30 Hz 720p "
                                      f"JPEG ({d['jpeg_kb_mean']:.0f} kB), paced to the wall clock",
                  f"{d['messages_written']} written, {d['dropped']} dropped, all read back: "
                  f"{ok(d['all_messages_read_back'])}; {d['mb_per_s']:.2f} MB/s",
                  f"0 dropped: {ok(d['meets_target'])}"),
                 ("", "write() calls per cycle, control thread: p50 / p99 / max",
-                 f"{w['p50']:.1f} / {w['p99']:.1f} / {w['max']:.0f} µs", "")]
+                 f"{w['p50']:.1f} / {w['p99']:.1f} / {w['max']:.0f} µs", ""),
+                *([("", "one write_cycle() per cycle instead (what the loop calls)",
+                    f"{wc['p50']:.1f} / {wc['p99']:.1f} / {wc['max']:.0f} µs", "")] if wc else [])]
     if b == "view_convert":
         return [("view_convert", f"`view --save` vs `rerun mcap convert`, {d['duration_s']:.0f} s session "
                                  f"({d['messages']} messages, {d['mcap_mb']:.0f} MB), median of {d['rounds']}",
