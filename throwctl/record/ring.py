@@ -92,23 +92,33 @@ class Ring:
     # Straight-line code on purpose (no helper calls): this is the control loop's per-cycle cost. Each put
     # checks the shape, finds the next slot (re-reading the consumer's count only when the ring looks full),
     # packs, then publishes the new write count.
+    def _free_slot(self) -> int | None:
+        """The byte offset of the next slot, or None when the ring is full (after looking again at what the
+        consumer has taken since)."""
+        w = self.written
+        if w - self.read >= self.capacity:
+            self.read = self._counts[1]
+            if w - self.read >= self.capacity:
+                return None
+        return HEADER + (w % self.capacity) * _SIZE
+
+    def _publish(self) -> None:
+        self.written += 1
+        self._counts[0] = self.written                 # after the slot is complete
+
     def put_measured(self, seq: int, t: float, message: dict) -> bool | None:
         try:
             q, qd = message["q"], message["qd"]
             n = len(message)
             if len(q) != JOINTS or len(qd) != JOINTS or not (n == 2 or n == 3 and "t" in message):
                 return None
-            w = self.written
-            if w - self.read >= self.capacity:
-                self.read = self._counts[1]                     # what the consumer has taken since
-                if w - self.read >= self.capacity:
-                    return False
-            _PACK_MEASURED.pack_into(self.buf, HEADER + (w % self.capacity) * _SIZE, 0, seq & _SEQ, 0, 0, t, 0.0,
-                                     *q, *qd)
+            offset = self._free_slot()
+            if offset is None:
+                return False
+            _PACK_MEASURED.pack_into(self.buf, offset, 0, seq & _SEQ, 0, 0, t, 0.0, *q, *qd)
         except _FAILED:
             return None
-        self.written = w = w + 1
-        self._counts[0] = w                            # after the slot is complete
+        self._publish()
         return True
 
     def put_commanded(self, seq: int, t: float, message: dict) -> bool | None:
@@ -118,17 +128,13 @@ class Ring:
             if (type(throw) is not int or len(q) != JOINTS or len(qd) != JOINTS or len(qdd) != JOINTS
                     or not (n == 4 or n == 5 and "t" in message)):
                 return None
-            w = self.written
-            if w - self.read >= self.capacity:
-                self.read = self._counts[1]
-                if w - self.read >= self.capacity:
-                    return False
-            _PACK_COMMANDED.pack_into(self.buf, HEADER + (w % self.capacity) * _SIZE, 1, seq & _SEQ, 0, throw, t,
-                                      0.0, *q, *qd, *qdd)
+            offset = self._free_slot()
+            if offset is None:
+                return False
+            _PACK_COMMANDED.pack_into(self.buf, offset, 1, seq & _SEQ, 0, throw, t, 0.0, *q, *qd, *qdd)
         except _FAILED:
             return None
-        self.written = w = w + 1
-        self._counts[0] = w
+        self._publish()
         return True
 
     def put_pose(self, seq: int, t: float, message: dict) -> bool | None:
@@ -137,17 +143,13 @@ class Ring:
             n = len(message)
             if type(throw) is not int or len(p) != 3 or len(o) != 4 or not (n == 3 or n == 4 and "t" in message):
                 return None
-            w = self.written
-            if w - self.read >= self.capacity:
-                self.read = self._counts[1]
-                if w - self.read >= self.capacity:
-                    return False
-            _PACK_POSE.pack_into(self.buf, HEADER + (w % self.capacity) * _SIZE, 2, seq & _SEQ, 0, throw, t, 0.0,
-                                 *p, *o)
+            offset = self._free_slot()
+            if offset is None:
+                return False
+            _PACK_POSE.pack_into(self.buf, offset, 2, seq & _SEQ, 0, throw, t, 0.0, *p, *o)
         except _FAILED:
             return None
-        self.written = w = w + 1
-        self._counts[0] = w
+        self._publish()
         return True
 
     def put_cycle(self, seq_measured: int, t_measured: float, q_measured, qd_measured,
@@ -157,18 +159,14 @@ class Ring:
             if (type(throw) is not int or len(q_measured) != JOINTS or len(qd_measured) != JOINTS
                     or len(q) != JOINTS or len(qd) != JOINTS or len(qdd) != JOINTS):
                 return None
-            w = self.written
-            if w - self.read >= self.capacity:
-                self.read = self._counts[1]
-                if w - self.read >= self.capacity:
-                    return False
-            _PACK_CYCLE.pack_into(self.buf, HEADER + (w % self.capacity) * _SIZE, CYCLE, seq_measured & _SEQ,
-                                  seq_commanded & _SEQ, throw, t_measured, t_commanded,
-                                  *q_measured, *qd_measured, *q, *qd, *qdd)
+            offset = self._free_slot()
+            if offset is None:
+                return False
+            _PACK_CYCLE.pack_into(self.buf, offset, CYCLE, seq_measured & _SEQ, seq_commanded & _SEQ, throw,
+                                  t_measured, t_commanded, *q_measured, *qd_measured, *q, *qd, *qdd)
         except _FAILED:
             return None
-        self.written = w = w + 1
-        self._counts[0] = w
+        self._publish()
         return True
 
     # ------------------------------------------------------------------ consumer (the writer process)

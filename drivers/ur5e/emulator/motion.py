@@ -1,8 +1,9 @@
 """Joint-space motions the emulated controller generates, one setpoint per 2 ms control cycle.
 
 Each motion is asked `setpoint(t)` once per cycle and answers (t', q, qd, qdd): the commanded state and the
-controller time t' it is for (t itself, except for servoj below), or None when nothing needs sending this cycle. `finished(t)` is True once
-the commanded motion is at rest at its end; the controller adds the arm's servo lag before it reports done.
+controller time t' it is for (t itself, except for servoj below), or None when nothing needs sending this
+cycle. `finished(t)` is True once the commanded motion is at rest at its end; the controller adds the arm's
+servo lag before it reports done.
 
 * `Trapezoid` — URScript movej: the leading joint (largest travel) runs a trapezoidal (or triangular) speed
   profile with the given speed and acceleration; the other joints are scaled so that all start and stop
