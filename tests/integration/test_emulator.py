@@ -7,6 +7,7 @@ controller's own clock where possible, with slack for a loaded 2-core machine.
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -298,18 +299,24 @@ def test_servoj_stream_is_tracked_with_the_emulated_lag(emu):
         n, f = 1000, 0.8
         # paced by the robot's clock as throwctl's loop is: target k once the robot has published time k × 2 ms,
         # late ones sent back to back (a client paced by its own clock streams a little slower than its t says;
-        # the emulator then plays it as it arrives, with less than LAG)
+        # the emulator then plays it as it arrives, with less than LAG). And like throwctl's loop, without
+        # garbage collection: a full collection of the test process's heap stalls the stream for tens of ms,
+        # and a stream that then catches up jumps further than the arm may move in a cycle
         t0 = r.getTimestamp()
         before = emu.status()
-        for k in range(n):
-            while r.getTimestamp() < t0 + k * 0.002 - 1e-6:
-                time.sleep(1e-4)
-            s = k * 0.002
-            q = q0.copy()
-            q[0] += 0.3 * math.sin(2 * math.pi * f * s)
-            q[5] += 0.5 * (1 - math.cos(2 * math.pi * f * s))
-            assert c.servoJ(q.tolist(), 0.5, 0.5, 0.002, 0.03, 1200)
-            rows.append((r.getTimestamp(), *r.getTargetQ(), *r.getActualQ()))
+        gc.disable()
+        try:
+            for k in range(n):
+                while r.getTimestamp() < t0 + k * 0.002 - 1e-6:
+                    time.sleep(1e-4)
+                s = k * 0.002
+                q = q0.copy()
+                q[0] += 0.3 * math.sin(2 * math.pi * f * s)
+                q[5] += 0.5 * (1 - math.cos(2 * math.pi * f * s))
+                assert c.servoJ(q.tolist(), 0.5, 0.5, 0.002, 0.03, 1200)
+                rows.append((r.getTimestamp(), *r.getTargetQ(), *r.getActualQ()))
+        finally:
+            gc.enable()
         last = q.copy()
         streamed = emu.status()
         time.sleep(0.3)                                                  # the stream stopped: holds the target

@@ -89,7 +89,9 @@ class Servo:
     controller holds that much of the client's stream before the arm needs it.
 
     * Each target is stamped with its place in the stream's cadence: the previous target's stamp plus the
-      client's `t` for every servoJ package that brought the step, kept within [arrival − patience, arrival].
+      client's `t` for every servoJ package that brought the step, kept within patience of its arrival (a
+      stream whose first target came late catches up in a bunch that must not be squeezed into less time
+      than it spans).
       A client that answers a cycle late now and then, or for a while, moves nothing: stamped by arrival, one
       such slip was a 2 ms step in the arm's reference, and a slip in the last 50 ms before a release put the
       landing 20–40 mm off (recorded RTDE streams replayed in lock-step). A client faster than its `t` is
@@ -131,7 +133,7 @@ class Servo:
         if self._pending is not None:
             step = self._steps * self.target_t
             if self._streaming:
-                stamp = min(max(w[-1][0] + step, t - self.patience), t)
+                stamp = min(max(w[-1][0] + step, t - self.patience), t + self.patience)
             else:                       # a new stream starts as it arrives, one step after the point it starts from
                 stamp = t
                 w[-1] = (min(w[-1][0], t - step), w[-1][1])
