@@ -85,13 +85,8 @@ class Ring:
     # ------------------------------------------------------------------ producer (the control thread)
     # Each put returns True (packed), False (the ring is full: the caller counts a drop) or None (the message
     # does not fit the layout: the caller sends it the generic way). One producer only.
-    def put(self, topic: str, seq: int, t: float, message: dict) -> bool | None:
-        """Pack one message of a topic in LAYOUTS."""
-        return self.puts[topic](seq, t, message)
-
-    # Straight-line code on purpose (no helper calls): this is the control loop's per-cycle cost. Each put
-    # checks the shape, finds the next slot (re-reading the consumer's count only when the ring looks full),
-    # packs, then publishes the new write count.
+    # This is the control loop's per-cycle cost: each put checks the shape, finds the next slot (re-reading the
+    # consumer's count only when the ring looks full), packs once, then publishes the new write count.
     def _free_slot(self) -> int | None:
         """The byte offset of the next slot, or None when the ring is full (after looking again at what the
         consumer has taken since)."""

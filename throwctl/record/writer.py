@@ -163,14 +163,7 @@ class Recorder:
             raise ValueError(f"{topic}: t must be device-clock seconds in [0, {_MAX_T_S:.0f}), got {t!r}")
         if self._closed:
             raise RecordingError(f"{self.path}: write() after close()")
-        seq = next(self._sequence[topic])
-        put = self._puts.get(topic)
-        if put is not None and self._error is None:           # control-rate streams: straight to the writer
-            done = put(seq, t, message)
-            if done is not None:      # counted apart: only this (the producer's) thread touches these
-                (self._ring_sent if done else self._ring_dropped)[topic] += 1
-                return
-        self._enqueue(topic, t, message, seq)
+        self._send(topic, t, message, next(self._sequence[topic]))
 
     def write_cycle(self, t_measured: float, q_measured: Any, qd_measured: Any, t_commanded: float, throw: int,
                     q: Any, qd: Any, qdd: Any) -> None:
@@ -180,8 +173,9 @@ class Recorder:
         record — the same messages, per-topic sequences, counts, drops and errors — for about the cost of one.
         The joint vectors: 6 floats each (lists, tuples or numpy arrays; not kept after the call)."""
         if not (0.0 <= t_measured < _MAX_T_S and 0.0 <= t_commanded < _MAX_T_S) or self._closed or self._error:
-            # as write() does: raise, or count the drops
-            self._write_both(t_measured, q_measured, qd_measured, t_commanded, throw, q, qd, qdd)
+            for topic, t, message in _cycle_messages(t_measured, q_measured, qd_measured, t_commanded, throw,
+                                                     q, qd, qdd):
+                self.write(topic, t, message)          # as write() does: raise, or count the drops
             return
         try:
             q_measured, qd_measured = q_measured.tolist(), qd_measured.tolist()   # numpy arrays: plain floats
@@ -196,23 +190,17 @@ class Recorder:
             self._cycles_dropped += 1
             return
         # not 6 floats each, or the throw not an int: the two messages the generic way, as write() would
-        self._send(ring.MEASURED, t_measured, {"t": t_measured, "q": _aslist(q_measured),
-                                               "qd": _aslist(qd_measured)}, seq_m)
-        self._send(ring.COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": _aslist(q),
-                                                 "qd": _aslist(qd), "qdd": _aslist(qdd)}, seq_c)
-
-    def _write_both(self, t_measured, q_measured, qd_measured, t_commanded, throw, q, qd, qdd) -> None:
-        self.write(ring.MEASURED, t_measured, {"t": t_measured, "q": _aslist(q_measured),
-                                               "qd": _aslist(qd_measured)})
-        self.write(ring.COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": _aslist(q),
-                                                 "qd": _aslist(qd), "qdd": _aslist(qdd)})
+        for (topic, t, message), seq in zip(_cycle_messages(t_measured, q_measured, qd_measured, t_commanded,
+                                                            throw, q, qd, qdd), (seq_m, seq_c)):
+            self._send(topic, t, message, seq)
 
     def _send(self, topic: str, t: float, message: dict, seq: int) -> None:
-        """A checked message with its sequence: the ring when it fits, else the deque."""
+        """A checked message with its sequence: the ring when it fits (control-rate streams, straight to the
+        writer process), else the deque."""
         put = self._puts.get(topic)
         if put is not None and self._error is None:
             done = put(seq, t, message)
-            if done is not None:
+            if done is not None:      # counted apart: only this (the producer's) thread touches these
                 (self._ring_sent if done else self._ring_dropped)[topic] += 1
                 return
         self._enqueue(topic, t, message, seq)
@@ -440,9 +428,14 @@ def cycle_writer(record: Callable[[str, float, dict], None]) -> Callable[..., No
     if isinstance(recorder, Recorder) and getattr(record, "__func__", None) is Recorder.write:
         return recorder.write_cycle
 
-    def both(t_measured: float, q_measured: Any, qd_measured: Any, t_commanded: float, throw: int,
-             q: Any, qd: Any, qdd: Any) -> None:
-        record(ring.MEASURED, t_measured, {"t": t_measured, "q": _aslist(q_measured), "qd": _aslist(qd_measured)})
-        record(ring.COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": list(q), "qd": list(qd),
-                                             "qdd": list(qdd)})
+    def both(*cycle) -> None:
+        for topic, t, message in _cycle_messages(*cycle):
+            record(topic, t, message)
     return both
+
+
+def _cycle_messages(t_measured, q_measured, qd_measured, t_commanded, throw, q, qd, qdd):
+    """A control cycle's two joint-state messages, as (topic, t, message)."""
+    return ((ring.MEASURED, t_measured, {"t": t_measured, "q": _aslist(q_measured), "qd": _aslist(qd_measured)}),
+            (ring.COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": _aslist(q), "qd": _aslist(qd),
+                                           "qdd": _aslist(qdd)}))
