@@ -194,3 +194,13 @@ def test_view_saves_a_session_and_repairs_one_whose_writer_died(tmp_path):
     p = run("view", str(tmp_path / "junk.mcap"), "--save", str(tmp_path / "junk.rrd"))
     assert p.returncode == 2 and len(errors(p.stderr)) == 1 and "not an MCAP file" in p.stderr
     assert not (tmp_path / "junk.rrd").exists()
+
+
+def test_python_m_throwctl_in_a_folder_with_calibration_records(tmp_path):
+    """`python -m throwctl` puts the working directory on sys.path: a lab folder whose ./calibration/records
+    holds records must not shadow the installed `calibration` package (it did: AttributeError on in_force)."""
+    (tmp_path / "calibration" / "records").mkdir(parents=True)
+    p = subprocess.run([sys.executable, "-m", "throwctl", "throw", "--target", "1.7", "0", "0", "--json",
+                        "--out", str(tmp_path / "logs")], cwd=tmp_path, capture_output=True, text=True, timeout=150)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["throw"] == 0
