@@ -26,10 +26,9 @@ import numpy as np
 
 from drivers.base import Arm, Clock, Gripper, JointState
 from throwctl.control.realtime import Realtime, RealtimeSection
-from throwctl.control.release import ReleaseTimer
+from throwctl.control.release import ReleaseTimer, Sampler
 from throwctl.record.writer import cycle_writer
 
-Sampler = Callable[[float], tuple]   # trajectory time -> (q, qd, qdd)
 Record = Callable[[str, float, dict], None]
 
 
