@@ -8,6 +8,7 @@ a new session constructs fresh interfaces instead.
 """
 from __future__ import annotations
 
+import ctypes
 import math
 import os
 import threading
@@ -26,6 +27,15 @@ def _import(name: str):
         return __import__(name)
     except ImportError as e:
         raise BackendUnavailable(f"the ur5e.rtde backend needs ur-rtde: pip install ur-rtde==1.6.5 ({e})") from e
+
+
+def _never_destroy(iface) -> None:
+    """ur_rtde 1.6.5's RTDEIOInterface destructor writes to the controller and, once the controller is gone,
+    throws out of the destructor: std::terminate aborts the whole process (even after disconnect() failed).
+    An interface can outlive its controller anywhere (a traceback, an aborted session, interpreter exit), so
+    the driver holds one reference it never releases: the object's C++ destructor never runs. disconnect()
+    still closes its socket while the link is up; what is kept is a few hundred bytes per connection."""
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(iface))
 
 
 @dataclass(frozen=True)
@@ -248,6 +258,7 @@ class UrIoGripper:
             self.io = rtde_io.RTDEIOInterface(self.host, False, self.upper)
         except RuntimeError as e:
             raise ConnectionLost(f"cannot open the RTDE IO interface at {self.host}: {e}") from e
+        _never_destroy(self.io)
         bits = self.arm.receive.getActualDigitalOutputBits()
         level = bool(bits >> (16 + self.pin if self.bank == "tool" else self.pin) & 1)
         self._holding = level != self.open_level
@@ -278,4 +289,4 @@ class UrIoGripper:
                 self.io.disconnect()
             except RuntimeError:
                 pass
-            self.io = None
+        self.io = None                  # safe to drop: see _never_destroy

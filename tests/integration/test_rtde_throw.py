@@ -15,7 +15,7 @@ import pytest
 
 from drivers.base import SetpointRejected
 from drivers.registry import open_devices
-from emulators import emulator  # tests/integration/emulators.py
+from emulators import REPO, emulator  # tests/integration/emulators.py
 from throwctl.record.reader import SessionLogError, open_session
 from throwctl.rig import load_rig
 from throwctl.session import Session, target_from
@@ -115,6 +115,46 @@ def test_robot_gone_mid_throw_is_noticed_and_the_samples_kept(tmp_path):
     assert all(b["t"] - a["t"] == pytest.approx(0.002, abs=1e-6) for a, b in zip(commanded, commanded[1:]))
     if not aborted_by_client:
         assert any("aborted, arm stopped: ConnectionLost" in m["text"] for m in log.messages("/log"))
+
+
+DRIVER_OUTLIVES_ROBOT = """
+import gc, sys
+from drivers.base import ConnectionLost
+from drivers.ur5e.rtde import RtdeArm, RtdeConfig, UrIoGripper
+arm = RtdeArm(RtdeConfig(sys.argv[1]))
+arm.connect()
+gripper = UrIoGripper(sys.argv[1], "tool:0", True, arm)
+gripper.connect()
+print("connected", flush=True)
+sys.stdin.readline()                                     # the emulator is killed meanwhile
+if sys.argv[2] == "closed":                              # the way a session ends on a lost link
+    try:
+        while True:
+            arm.state()
+    except ConnectionLost:
+        pass
+    gripper.disconnect()
+    arm.close()
+del arm, gripper                                         # "dropped": as a traceback or a test would
+gc.collect()
+print("survived", flush=True)
+"""
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("ending", ["closed", "dropped"])
+def test_the_driver_outliving_its_controller_does_not_abort_the_process(ending):
+    """ur_rtde 1.6.5's RTDEIOInterface aborts the process (std::terminate) when it is destroyed after its
+    controller went away; the driver must never let that destructor run. Seen in CI: a failed RTDE test's
+    traceback kept the gripper alive, and a garbage collection in a later test killed pytest."""
+    with emulator() as emu:
+        p = subprocess.Popen([sys.executable, "-c", DRIVER_OUTLIVES_ROBOT, emu.host, ending], cwd=REPO,
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert p.stdout.readline().strip() == "connected", p.stderr.read()
+        emu.proc.send_signal(signal.SIGKILL)
+        emu.proc.wait()
+        out, err = p.communicate("go\n", timeout=60)
+    assert p.returncode == 0 and out.split()[-1] == "survived", (p.returncode, err)   # ur_rtde prints too
 
 
 @pytest.mark.timeout(180)
