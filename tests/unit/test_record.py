@@ -190,6 +190,23 @@ def test_t_argument_is_authoritative_and_numpy_tolerated(tmp_path):
     assert log.messages("/loop/stats")[0]["throw"] == 3 and log.messages("/loop/stats")[0]["ok"] is True
 
 
+def test_json_channels_hold_strict_json_non_finite_floats_as_null(tmp_path):
+    """JSON has no NaN: the old encoder wrote NaN tokens, which strict readers (JavaScript's JSON.parse)
+    refuse. Non-finite floats are stored as null; the payloads parse with NaN tokens forbidden."""
+    path = tmp_path / "s.mcap"
+    with Recorder(path, {}) as rec:
+        rec.write("/throw/result", 1.0, {"throw": 0, "result": {"error_m": float("nan"), "v": [1.5, float("inf")],
+                                                                  "counts": {3: 1}}})
+    assert open_session(path).messages("/throw/result") == [
+        {"t": 1.0, "throw": 0, "result": {"error_m": None, "v": [1.5, None], "counts": {"3": 1}}}]
+
+    def refuse(token):
+        raise ValueError(token)
+    with open(path, "rb") as f:
+        payloads = [m.data for _, ch, m in make_reader(f).iter_messages() if ch.message_encoding == "json"]
+    assert len(payloads) == 1 and json.loads(payloads[0], parse_constant=refuse)["result"]["error_m"] is None
+
+
 def test_unencodable_message_is_rejected_not_fatal(tmp_path):
     with Recorder(tmp_path / "s.mcap", {}) as rec:
         rec.write("/throw/result", 1.0, {"throw": 0, "result": {"bad": object()}})
@@ -679,3 +696,25 @@ def test_standard_data_is_foxglove_protobuf_and_reads_back_as_written(tmp_path):
     assert Log.FromString(decoded["/log"][1]).level == Log.Level.WARNING
     assert CompressedImage.FromString(decoded["/camera/landing/image"][1]).data == jpeg
     assert len(FrameTransforms.FromString(decoded["/tf"][1]).transforms) == 8
+
+
+def test_tf_links_compose_back_to_the_forward_kinematics():
+    """Each /tf transform is a link relative to the one before: chained from world they give every pose."""
+    from throwctl.plan.kinematics import SerialArm
+    from throwctl.record.codecs import LINK_FRAMES, tf_message
+
+    arm = SerialArm.ur5e(base_position=(0.1, -0.2, 0.8), tool_length=0.15)
+    for q in np.random.default_rng(7).uniform(-3.0, 3.0, size=(20, 6)):
+        poses = arm.poses(q)
+        transforms = tf_message(poses)["transforms"]
+        assert [(t["parent"], t["child"]) for t in transforms] == list(zip(("world",) + LINK_FRAMES, LINK_FRAMES))
+        chained = np.eye(4)
+        for tf, pose in zip(transforms, poses):
+            x, y, z, w = tf["rotation_xyzw"]
+            rel = np.eye(4)
+            rel[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                           [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                           [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+            rel[:3, 3] = tf["translation"]
+            chained = chained @ rel
+            np.testing.assert_allclose(chained, pose, atol=1e-9)

@@ -1,5 +1,8 @@
 """How each channel is stored, both ways: the dicts callers write ↔ the bytes in the file.
 
+JSON is written and read with orjson: the writer process encodes two joint states every 2 ms, and the standard
+library's encoder was a third of its CPU time. JSON has no NaN or infinity: such floats are written as null.
+
 Standard data uses Foxglove's well-known protobuf schemas, the only encoding both Foxglove and Rerun decode
 natively: `/log` as `foxglove.Log`, camera frames as `foxglove.CompressedImage`, the robot's links as
 `foxglove.FrameTransforms` on `/tf`. Everything else is JSON under a named `throwctl.*` JSON Schema.
@@ -15,6 +18,7 @@ import math
 from typing import Any, Callable
 
 import numpy as np
+import orjson
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -78,7 +82,10 @@ def encode(topic: str, t: float, message: dict) -> bytes:
     encoder = _ENCODERS.get(topic)
     if encoder is not None:
         return encoder(t, message).SerializeToString()
-    return json.dumps({**message, "t": t}, separators=(",", ":"), default=_json_default).encode()
+    return orjson.dumps({**message, "t": t}, default=_json_default, option=_ORJSON_OPTIONS)
+
+
+_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
 def _json_default(obj: Any) -> Any:
@@ -127,14 +134,13 @@ _ENCODERS: dict[str, Callable[[float, dict], Any]] = {"/log": _log, IMAGE_TOPIC:
 
 def tf_message(poses: np.ndarray) -> dict:
     """A /tf dict from world ← frame poses (n, 4, 4) of LINK_FRAMES: each link relative to the one before."""
-    transforms = []
-    parent_pose, parent = np.eye(4), "world"
-    for child, pose in zip(LINK_FRAMES, poses):
-        rel = np.linalg.solve(parent_pose, pose)
-        transforms.append({"parent": parent, "child": child, "translation": rel[:3, 3].tolist(),
-                           "rotation_xyzw": quaternion_xyzw(rel[:3, :3])})
-        parent_pose, parent = pose, child
-    return {"transforms": transforms}
+    poses = np.asarray(poses, float)
+    parents = np.concatenate([np.eye(4)[None], poses[:-1]])
+    # a rigid pose's inverse is its transposed rotation: parent⁻¹·pose without a general solve
+    rot = np.einsum("nji,njk->nik", parents[:, :3, :3], poses[:, :3, :3])
+    trans = np.einsum("nji,nj->ni", parents[:, :3, :3], poses[:, :3, 3] - parents[:, :3, 3]).tolist()
+    return {"transforms": [{"parent": parent, "child": child, "translation": p, "rotation_xyzw": quaternion_xyzw(r)}
+                           for parent, child, p, r in zip(("world",) + LINK_FRAMES, LINK_FRAMES, trans, rot)]}
 
 
 def quaternion_xyzw(r: np.ndarray) -> list[float]:
@@ -160,7 +166,7 @@ def quaternion_xyzw(r: np.ndarray) -> list[float]:
 def decode(schema_name: str, encoding: str, data: bytes, t: float) -> dict:
     """The dict a caller wrote (``t`` from the log time); ValueError for bytes that do not decode."""
     if encoding == "json":
-        return json.loads(data)
+        return loads_json(data)
     if encoding != "protobuf":
         raise ValueError(f"unsupported message encoding {encoding!r}")
     decoder = _DECODERS.get(schema_name)
@@ -173,6 +179,14 @@ def decode(schema_name: str, encoding: str, data: bytes, t: float) -> dict:
     except Exception as error:                      # protobuf's DecodeError has no stable import path
         raise ValueError(f"{schema_name}: {error}") from error
     return {"t": t, **to_dict(msg)}
+
+
+def loads_json(data: bytes | memoryview) -> Any:
+    """A JSON payload (or several joined into one array); ValueError when it does not parse."""
+    try:
+        return orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return json.loads(bytes(data))     # files written before orjson may hold NaN tokens
 
 
 def _log_dict(m: Log) -> dict:

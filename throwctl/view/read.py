@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from throwctl.record import codecs
 from throwctl.record.reader import SessionLog, SessionLogError
 from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META_TOPIC, IMAGE_TOPIC, TF_TOPIC
 
@@ -85,8 +86,6 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
 
 def _decode_topic(topic: str, schema_name: str, encoding: str, batches: list):
     """("messages" | "columns", data, log times ns (sorted), count) for one topic's record batches."""
-    import json
-
     import pyarrow as pa
 
     ns = np.concatenate([b.column("message_log_time").cast(pa.int64()).to_numpy() for b in batches])
@@ -105,7 +104,7 @@ def _decode_topic(topic: str, schema_name: str, encoding: str, batches: list):
             return None                                           # a protobuf schema Rerun could not decode
         if topic in _JOINT_FIELDS:
             return "columns", _joint_columns(datas, _JOINT_FIELDS[topic]), ns, len(datas)
-        msgs = json.loads(b"[" + b",".join(datas) + b"]")
+        msgs = codecs.loads_json(b"[" + b",".join(datas) + b"]")
         if topic == IMAGE_TOPIC:                                        # format 1 files: JSON frames, base64 data
             return "columns", _image_columns(msgs), ns, len(msgs)
         return "messages", msgs, ns, len(msgs)
