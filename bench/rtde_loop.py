@@ -30,13 +30,16 @@ lower envelope is a sound bound: a cycle cannot end before the robot published i
 wall deadline (paced sim). `first_stamp_offset_ms` and `cycle1_offset_ms` tell how far those two stamps lie
 from it.
 
-One exception: the emulator's physics thread re-anchors its schedule when it falls more than 50 ms behind
-(`drivers/ur5e/emulator/physics.py`). From then on the robot clock, and with it every later cycle, runs that
-much behind the wall grid for good, while the loop itself is not late at all. A real controller does not
-do this. So the grid is re-started at each lasting step of more than 25 ms, found from the suffix minimum of
-stamp_k − k × 2 ms. It must be followed by ≥ 100 cycles. `grid_reanchors` and `grid_reanchor_shifts_ms` list
-them. The stall still shows as one long stamp gap in the jitter max. It is not counted as a period error,
-and the loop's robot-clock lateness does not see it either. A stall that is caught up again is not a step.
+One exception: when the emulator's own process stalls past its next cycle's instant, its physics thread
+pauses the robot clock and re-anchors its schedule (`drivers/ur5e/emulator/physics.py`; it never races to
+catch up). From then on the robot clock, and with it every later cycle, runs that much behind the wall grid
+for good, while the loop itself is not late at all. A real controller does not stall. So the grid is
+re-started at each pause, at the host instant the emulator logged for it (`clock_stall_log` in its status;
+`perf_counter` is the same clock in both processes); the new stretch's grid is its own lowest offset. The
+count and total length of the pauses are reported (`controller.clock_stalls`, `controller.clock_stalled_ms`),
+and the grid's shift at each (`grid_reanchors`, `grid_reanchor_shifts_ms`). A pause still shows as one long
+stamp gap in the jitter max. It is not counted as a period error, and the loop's robot-clock lateness does not
+see it either; the cycles the controller ran without a new setpoint around it are counted.
 
 The figures are error p50/p99/max. Jitter is the stamp spacing minus 2 ms, which does not depend on
 any anchor. A cycle is **missed on the wall grid** when its error exceeds one period. The loop's own
@@ -87,8 +90,6 @@ EMULATOR_RT_PRIORITY = 60   # every emulator thread: the robot outranks its clie
 TARGET_P99_MS = 0.5
 TARGET_MISSED_SHARE = 0.001
 EMULATOR_VERSION = "5.15"
-REANCHOR_S = 0.025      # a lasting step of the wall grid larger than this is a re-anchored robot clock
-MIN_STRETCH = 100       # ... if at least this many cycles follow it
 _TICK = os.sysconf("SC_CLK_TCK")
 
 
@@ -131,27 +132,26 @@ def longest_streak(flags) -> int:
     return longest
 
 
-def grid_offsets(stamps: np.ndarray, period: float) -> tuple[np.ndarray, list[float]]:
-    """Error of each stamp against its ideal grid instant, and the re-anchor shifts (s) found (see the doc).
+def grid_offsets(stamps: np.ndarray, period: float, pauses=()) -> tuple[np.ndarray, list[float]]:
+    """Error of each stamp against its ideal grid instant, and the grid's shift (s) at each robot-clock pause.
 
-    offset_k = stamp_k − k·period; the grid start of a stretch is the lowest offset in it. A stretch ends where
-    the suffix minimum (the lowest offset from k to the end) steps up by more than REANCHOR_S. That needs a
-    lasting shift; a stall that is caught up leaves the suffix minimum alone."""
+    offset_k = stamp_k − k·period. The stamps are cut into stretches at the host instants (`pauses`) at which
+    the emulator paused its clock; a stretch's grid start is its lowest offset, leaving out its first two
+    cycles (they may still answer samples from before the pause)."""
     offset = stamps - np.arange(stamps.size) * period
-    floor = np.minimum.accumulate(offset[::-1])[::-1]          # non-decreasing
-    steps = [j + 1 for j in np.nonzero(np.diff(floor) > REANCHOR_S)[0] if stamps.size - (j + 1) >= MIN_STRETCH]
-    starts = [0, *steps]
+    cuts = sorted({int(np.searchsorted(stamps, w)) for w in pauses} - {0, stamps.size})
+    starts = [0, *cuts]
     g = np.empty_like(offset)
-    for a, b in zip(starts, [*steps, stamps.size]):
-        g[a:b] = floor[a]                                      # = the stretch's own minimum
-    return offset - g, [float(floor[j] - floor[j - 1]) for j in steps]
+    for a, b in zip(starts, [*cuts, stamps.size]):
+        g[a:b] = offset[a + 2:b].min() if b - a > 2 else offset[a:b].min()
+    return offset - g, [float(g[j] - g[j - 1]) for j in cuts]
 
 
-def period_stats(stamps: np.ndarray, period: float) -> dict:
+def period_stats(stamps: np.ndarray, period: float, pauses=()) -> dict:
     """Period error of the stamps against the grid through the earliest cycle(s), g + k·period (see the doc)."""
     if stamps.size < 2:
         return {}
-    err, shifts = grid_offsets(stamps, period)
+    err, shifts = grid_offsets(stamps, period, pauses)
     late = err > period
     return {
         "error_ms": C.pct(err, 1e3, 4),
@@ -199,6 +199,8 @@ def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMete
     stamp = C.CycleStamps(duration, period)
     tap = LatenessTap(dev.clock, stamp.all.size)
     loop = Loop(dev.arm, dev.gripper, tap, record=recorder.write, max_missed_streak=10 ** 9, realtime=realtime)
+    counters = getattr(dev.truth, "counters", None)             # the emulator's own (RTDE only)
+    before = counters() if counters else None
     gc.collect()
     res, error = None, None
     meter.start()
@@ -210,7 +212,17 @@ def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMete
         cpu = meter.stop()
         dev.arm.stop()
     out = {"cycles": stamp.n, "period_s": period}
-    out.update(period_stats(stamp.values, period))
+    pauses = ()
+    if counters:
+        after = counters()
+        d = {k: after[k] - before[k] for k in ("servo_cycles", "servo_cycles_without_new_target", "clock_stalls",
+                                               "clock_stalled_s")}
+        cycles, without = d["servo_cycles"], d["servo_cycles_without_new_target"]
+        out["controller"] = {"servo_cycles": cycles, "without_new_setpoint": without,
+                             "share": round(without / cycles, 6) if cycles else None,
+                             "clock_stalls": d["clock_stalls"], "clock_stalled_ms": round(d["clock_stalled_s"] * 1e3, 2)}
+        pauses = [w for w, _ in after["clock_stall_log"] if w > meter.w0]
+    out.update(period_stats(stamp.values, period, pauses))
     loop_missed = None if res is None else res.missed_deadlines
     out.update({
         "loop_missed_deadlines": loop_missed,
@@ -279,12 +291,8 @@ def run_rtde(tmp: str, duration: float, realtime: bool) -> dict:
                 meter = CpuMeter({"emulator": emu.proc.pid, "client": os.getpid(),
                                   "writer": recorder._proc.pid})
                 C.log(f"rtde_loop: rtde, {duration} s at {1 / rig.arm.period_s:.0f} Hz, recording on")
-                before = dev.truth.servo_counts()
                 out = timed_run(dev, recorder, C.slow_sampler(home), duration, rig.arm.missed_deadline_streak,
                                 meter, client_rt)
-                cycles, without = (b - a for a, b in zip(before, dev.truth.servo_counts()))
-                out["controller"] = {"servo_cycles": cycles, "without_new_setpoint": without,
-                                     "share": round(without / cycles, 6) if cycles else None}
             finally:
                 rec = close_recorder(recorder)
         finally:

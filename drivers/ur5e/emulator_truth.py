@@ -65,10 +65,16 @@ class EmulatorTruth:
         return None if d is None else Landing(point=np.array(d["point"]), t=d["t"], surface=d["surface"],
                                               velocity=np.zeros(3))
 
-    def servo_counts(self) -> tuple[int, int]:
-        """(servoJ cycles the controller has run, those without a new servoJ package): asked now."""
+    COUNTERS = ("servo_cycles", "servo_cycles_without_new_target", "clock_stalls", "clock_stalled_s")
+
+    def counters(self) -> dict:
+        """The controller's running counts, asked now: servoJ cycles run, those without a new servoJ package,
+        the pauses of its clock after the emulator's own process stalled (count, seconds), and
+        `clock_stall_log`, the latest pauses as (host perf_counter, seconds late)."""
         self.refresh()
-        return int(self._status.get("servo_cycles", 0)), int(self._status.get("servo_cycles_without_new_target", 0))
+        out = {k: self._status.get(k, 0) for k in self.COUNTERS}
+        out["clock_stall_log"] = self._status.get("clock_stall_log", [])
+        return out
 
     def projectile_pose(self) -> tuple[np.ndarray, np.ndarray]:
         p = self._status.get("projectile") or {"position": [np.nan] * 3, "orientation_wxyz": [1.0, 0, 0, 0]}

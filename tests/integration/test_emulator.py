@@ -214,7 +214,8 @@ def test_receive_getters_track_the_cell(emu):
         t0, w0 = r.getTimestamp(), time.monotonic()
         time.sleep(1.0)
         rate = (r.getTimestamp() - t0) / (time.monotonic() - w0)
-        assert 0.9 < rate < 1.1, rate
+        status = emu.status()       # the emulator pauses its clock when its own process stalls: say so
+        assert 0.9 < rate < 1.1, (rate, status["clock_stalls"], status["clock_stalled_s"])
         # TCP pose = UR DH forward kinematics of actual_q with the TCP offset, in UR's base frame
         for _ in range(3):
             q = np.array(r.getActualQ())

@@ -49,6 +49,7 @@ BIT_NORMAL, BIT_PROTECTIVE, BIT_ROBOT_ESTOP, BIT_ESTOP, BIT_STOPPED_BY_SAFETY = 
 STATUS_POWER_ON, STATUS_PROGRAM_RUNNING = 1, 2
 
 N_REGISTERS = 48
+STALL_LOG = 100
 REALTIME_COMMANDS = frozenset({24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71})
 CMD_STOP_SCRIPT = 255
 
@@ -116,7 +117,7 @@ class Program:
 _TRUTH_KEYS = ("time", "holding", "release_at", "released_t", "landing", "q", "runtime_state", "safety_mode",
                "protective_stop_t", "protective_stop_reason", "program_register_offset", "has_last_program",
                "watchdog_hz", "motion", "digital_output_bits", "tcp_offset", "projectile", "servo_cycles",
-               "servo_cycles_without_new_target")
+               "servo_cycles_without_new_target", "clock_stalls", "clock_stalled_s", "clock_stall_log")
 
 
 @dataclass(frozen=True)
@@ -166,6 +167,9 @@ class Controller:
         self._servo_packets = 0
         # servoJ cycles run, and those in which no new servoJ package had arrived: setpoints the controller missed
         self.servo_cycles = self.servo_cycles_without_new_target = 0
+        # times the real-time thread paused the controller clock after a stall of its process, and the time lost
+        self.clock_stalls, self.clock_stalled_s = 0, 0.0
+        self.clock_stall_log: tuple = ()        # the latest STALL_LOG pauses: (host perf_counter, seconds late)
         self.in_int = [0] * N_REGISTERS
         self.in_double = [0.0] * N_REGISTERS
         self.in_bits = 0                       # input bit registers 0..127
@@ -217,6 +221,12 @@ class Controller:
         self.post(lambda c, t: c._start_program(text, t))
 
     # ------------------------------------------------------------------ the control cycle
+    def clock_stalled(self, wall: float, late_s: float) -> None:
+        """The real-time thread paused this controller's clock at host time `wall`, `late_s` behind."""
+        self.clock_stalls += 1
+        self.clock_stalled_s += late_s
+        self.clock_stall_log = (*self.clock_stall_log[-(STALL_LOG - 1):], (wall, late_s))
+
     def tick(self, t: float) -> Snapshot:
         """One 2 ms cycle at controller time t: apply posts, run the program, command the arm, step physics."""
         w0 = time.perf_counter()
@@ -630,7 +640,8 @@ class Controller:
                  None if self.program is None else self.program.offset_int, self.last_program is not None,
                  None if self.program is None else self.program.watchdog_hz,
                  None if self.motion is None else self.motion.kind, self.digital_out, list(self.tcp_offset),
-                 projectile, self.servo_cycles, self.servo_cycles_without_new_target)
+                 projectile, self.servo_cycles, self.servo_cycles_without_new_target, self.clock_stalls,
+                 self.clock_stalled_s, self.clock_stall_log)
         return Snapshot(t=t, values=v, raw_truth=truth)
 
 

@@ -1,8 +1,12 @@
 """The real-time thread: one controller cycle (program pass + 2 ms of MuJoCo) per 2 ms of wall time.
 
 Pacing is sleep-then-spin against an absolute schedule (no drift): sleep until `SPIN_S` before the deadline,
-then spin. If the machine stalls the thread by more than `MAX_BEHIND_S`, the schedule is re-anchored (the
-controller clock then runs behind the wall clock by the stall; it never races to catch up).
+then spin. If the machine stalls the thread past the next cycle's instant, the schedule is re-anchored: the
+controller clock pauses with its physics and then runs behind the wall clock by the stall. It never races to
+catch up. A real controller never stalls; racing would show its client a robot clock running many times too
+fast, with samples arriving faster than it can answer them (every one counted late, a missed-deadline streak
+stopping a throw after a 20 ms hiccup of the emulator's own process). The controller counts these pauses
+(`clock_stalls`, `clock_stalled_s`, and the latest ones' host-clock instants in `throwctl status`).
 
 Output timing. A cycle starts at its instant k × 2 ms, runs the controller (inputs that arrived before that
 instant, the program pass, the physics step) and publishes its snapshot `PUBLISH_S` after the instant, not
@@ -26,7 +30,6 @@ import threading
 import time
 
 SPIN_S = 1e-4
-MAX_BEHIND_S = 0.05
 PUBLISH_S = 5e-4          # a cycle's snapshot goes out this long after the cycle's instant (see the doc)
 
 
@@ -46,7 +49,6 @@ class RealtimeLoop:
         self.on_cycle = on_cycle            # on_cycle(snapshot), after each publish (fault timers)
         self.latest = controller.snapshot
         self.cycles = 0
-        self.reanchors = 0
         self.max_late_s = 0.0
         self.error: BaseException | None = None
         self._subscribers: set[threading.Event] = set()
@@ -108,8 +110,8 @@ class RealtimeLoop:
                 k += 1
                 deadline = anchor + k * self.period
                 late = time.perf_counter() - deadline
-                if late > MAX_BEHIND_S:
-                    self.reanchors += 1
+                if late > self.period:              # the next cycle's instant has passed too: pause, never race
+                    c.clock_stalled(time.perf_counter(), late)
                     anchor, k = time.perf_counter(), 0
                     continue
                 self.max_late_s = max(self.max_late_s, late)

@@ -1,0 +1,61 @@
+"""The emulator's real-time thread after a stall of its own process: the controller clock pauses, never races.
+
+A stand-in controller (only the tick interface the thread drives; the real one needs a MuJoCo cell) stalls
+one of its cycles by 20 ms. Racing to catch up would publish ~10 samples back to back, a robot clock running
+many times too fast for its client; pausing publishes the next sample one period of robot time later."""
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from drivers.ur5e.emulator.controller import STALL_LOG, Controller
+from drivers.ur5e.emulator.physics import RealtimeLoop
+
+PERIOD = 0.002
+
+
+class StallingController:
+    def __init__(self, stall_at: int, stall_s: float):
+        self.snapshot = SimpleNamespace(t=0.0)
+        self.stall_at, self.stall_s = stall_at, stall_s
+        self.n = 0
+        self.published: list[tuple[float, float]] = []          # (robot t, host time)
+        self.clock_stalls, self.clock_stalled_s, self.clock_stall_log = 0, 0.0, ()
+
+    clock_stalled = Controller.clock_stalled                    # the real bookkeeping
+
+    def tick(self, t: float):
+        self.n += 1
+        if self.n == self.stall_at:
+            time.sleep(self.stall_s)
+        return SimpleNamespace(t=t + PERIOD)
+
+
+def test_a_stall_pauses_the_controller_clock_instead_of_racing():
+    c = StallingController(stall_at=100, stall_s=0.02)
+    loop = RealtimeLoop(c, PERIOD, on_cycle=lambda snap: c.published.append((snap.t, time.perf_counter())))
+    loop.start()
+    while len(c.published) < 250:
+        time.sleep(0.01)
+    loop.stop()
+    t, wall = np.array(c.published[:250]).T
+    assert np.allclose(np.diff(t), PERIOD)                       # robot time: one period per sample, always
+    gaps = np.diff(wall)
+    stall = int(np.argmax(gaps))
+    assert gaps[stall] >= 0.018 and 95 <= stall <= 100
+    after = gaps[stall + 1:stall + 20]
+    # the late cycle's sample, then the next one a publish offset later, then the period: no burst
+    assert after[0] > 0.4e-3 and after[1:].min() > 0.5 * PERIOD, after
+    assert c.clock_stalls >= 1 and c.clock_stalled_s >= 0.016
+    (w, late), = c.clock_stall_log[-1:]
+    assert late >= 0.016 and abs(w - wall[stall + 1]) < 0.005
+
+
+def test_the_stall_log_keeps_the_latest():
+    c = StallingController(0, 0.0)
+    for k in range(STALL_LOG + 5):
+        c.clock_stalled(float(k), 0.003)
+    assert c.clock_stalls == STALL_LOG + 5 and len(c.clock_stall_log) == STALL_LOG
+    assert c.clock_stall_log[0] == (5.0, 0.003) and c.clock_stall_log[-1] == (STALL_LOG + 4.0, 0.003)
