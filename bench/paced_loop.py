@@ -1,30 +1,35 @@
-"""The wall-clock-paced loop: period error of a 500 Hz loop on the paced simulated cell.
+"""The wall-clock-paced loop: period error of a 500 Hz loop on the paced simulated cell, recording on vs off.
 
 A rig with `sim.paced = true` (each `clock.wait_until` steps the physics, then sleeps/spins to the wall clock).
-The arm tracks a slow smooth trajectory (each joint 0.1 rad out and back, 1-cos profile, 4 s period) from home
-for 20 s (`--quick`: 3 s) in one `Loop.run` (paced clock). Two runs, each on freshly opened devices (the paced
-clock anchors its wall-clock grid at its first wait):
+The arm tracks a slow smooth trajectory (each joint 0.1 rad out and back, 1-cos profile, 4 s period) from home,
+for 20 s with recording on and 20 s with it off (`--quick`: 4 s each), **interleaved in the same run**: one
+session's devices, and `SEGMENT_S` (2 s) `Loop.run` segments alternating between
 
 * recording on: the session's own Loop (`Session(rig).loop`, joint states to the MCAP recorder);
-* recording off: a Loop on freshly opened devices with no `record` (it builds nothing to record).
+* recording off: a Loop on the same devices with no `record` (it builds nothing to record; the session's
+  writer process stays up, idle);
 
-Each run is profiled too: `work_us` is `LoopResult.work_s`, the loop's own work per cycle (from the end of
+each segment continuing the trajectory where the last one ended. Machine load drifts on this VM within
+seconds; back-to-back 20 s runs of the two modes gave work-p99 ratios from 0.76 to 1.41 for the same code.
+
+Each segment is profiled: `work_us` is `LoopResult.work_s`, the loop's own work per cycle (from the end of
 its wait, where the paced physics runs, to the end of the cycle), and `work_p99_ratio_on_over_off` compares
-the two at real time — recording at the rate a session really records, where `loop_work.py`'s lock-step
-throws run ~15× faster than real time and so load the writer process 15× as much.
+the two modes at real time — recording at the rate a session really records, where `loop_work.py`'s lock-step
+throws run ~15× faster than real time.
 
 Every cycle an `on_cycle` callback stamps `time.perf_counter()`; the cycle's error is that stamp minus its
-ideal instant on the grid (grid start + k * period; the grid start is the clock's own wall anchor, else the
-first stamp). The stamp is taken after the cycle's work, so the error is "deadline overshoot + loop work";
-the loop's own lateness at cycle start (`LoopResult.max_late_s`, `missed_deadlines`) is reported too.
-Also reported: the spacing of consecutive stamps minus the period (jitter). Missed cycles: error > one period.
+ideal instant on the segment's grid (the paced clock re-anchors its wall grid at each run's first wait:
+grid start + k * period, else the first stamp). The stamp is taken after the cycle's work, so the error is
+"deadline overshoot + loop work"; the loop's own lateness at cycle start (`LoopResult.max_late_s`,
+`missed_deadlines`) is reported too. Also reported: the spacing of consecutive stamps minus the period
+(jitter, within segments). Missed cycles: error > one period.
 
 The loops are built with the safety stop on missed deadlines disabled (`max_missed_streak` huge) so that one
 stall does not end the measurement; `longest_miss_streak` and `session_would_stop` (a streak reaching the
 session's own limit, 5) say whether a real session would have stopped the arm.
 
-Baseline (`platform_sleep_only`): the same 500 Hz grid, same duration, paced by the library's own
-`sleep_until_wall` with no simulation, no loop and no recorder: what this machine's sleep/wake-up gives.
+Baseline (`platform_sleep_only`): the same 500 Hz grid, 20 s, paced by the library's own `sleep_until_wall`
+with no simulation, no loop and no recorder: what this machine's sleep/wake-up gives.
 
     /work/venv/bin/python bench/paced_loop.py [--quick]
 """
@@ -44,6 +49,9 @@ import numpy as np  # noqa: E402
 
 TARGET_P99_MS = 0.25
 TARGET_WORK_RATIO = 1.10     # issue 5: loop p99 with recording on ≤ 1.10 × off, here at real time
+SEGMENT_S = 2.0              # length of one Loop.run; the two modes alternate segment by segment
+
+
 def streaks(err, period: float) -> int:
     longest = cur = 0
     for late in (err > period):
@@ -52,22 +60,19 @@ def streaks(err, period: float) -> int:
     return longest
 
 
-def stats(s, anchor: float, period: float, limit: int) -> dict:
-    err = s - (anchor + np.arange(s.size) * period)
-    jitter = np.abs(np.diff(s) - period)
+def stats(err, jitter, period: float, limit: int) -> dict:
     a = np.abs(err)
     longest = streaks(err, period)
     return {
-        "cycles": int(s.size),
+        "cycles": int(err.size),
         "error_ms": C.pct(a, 1e3, 4),
-        "signed_error_min_ms": round(float(err.min()) * 1e3, 4) if s.size else None,
+        "signed_error_min_ms": round(float(err.min()) * 1e3, 4) if err.size else None,
         "jitter_ms": C.pct(jitter, 1e3, 4),
         "missed_cycles": int((err > period).sum()),
         "over_0p25ms": int((a > 0.25e-3).sum()),
         "over_1ms": int((a > 1e-3).sum()),
         "longest_miss_streak": longest,
         "session_would_stop": longest >= limit,
-        "wall_s": round(float(s[-1] - s[0]), 3) if s.size > 1 else 0.0,
     }
 
 
@@ -81,71 +86,83 @@ def sleep_only(duration: float, period: float, limit: int) -> dict:
     for k in range(n):
         sleep_until_wall(w0 + k * period)
         stamps[k] = wall()
-    return stats(stamps, w0, period, limit)
+    return stats(stamps - (w0 + np.arange(n) * period), np.abs(np.diff(stamps) - period), period, limit)
 
 
-def run(loop, clock, sample, duration: float) -> dict:
-    from throwctl.control.loop import DeadlineMissed
-    limit = loop.max_missed_streak
-    loop.max_missed_streak = 10 ** 9                 # measure through stalls; see session_would_stop
-    stamp = C.CycleStamps(duration, loop.period)
-    gc.collect()
-    error = None
-    res = None
-    try:
-        res = loop.run(sample, duration, on_cycle=stamp, profile=True)
-    except DeadlineMissed as e:
-        error = str(e)
-    finally:
-        loop.max_missed_streak = limit
-    s = stamp.values
-    anchor = getattr(clock, "_wall0", None)
-    anchor_src = "clock"
-    if anchor is None or not s.size or abs(anchor - s[0]) > 0.05:
-        anchor, anchor_src = (s[0] if s.size else 0.0), "first_stamp"
-    out = stats(s, anchor, loop.period, limit)
-    out.update({
-        "loop_missed_deadlines": None if res is None else res.missed_deadlines,
-        "loop_max_late_ms": None if res is None else round(res.max_late_s * 1e3, 4),
-        "deadline_missed_error": error,
-        "grid_anchor": anchor_src,
-        # the loop's own work per cycle, wall clock from the end of its wait to the end of the cycle
-        "work_us": C.pct(res.work_s if res is not None else [], 1e6, 2),
-    })
-    return out
+class Mode:
+    """One mode's segments, collected: per-cycle errors, jitter, work, and the loop's own lateness counts."""
+
+    def __init__(self, loop):
+        self.loop = loop
+        self.err, self.jitter, self.work = [], [], []
+        self.missed = 0
+        self.max_late = 0.0
+        self.anchors = {"clock": 0, "first_stamp": 0}
+        self.error: str | None = None
+
+    def segment(self, clock, sample, t0: float, duration: float) -> None:
+        from throwctl.control.loop import DeadlineMissed
+        stamp = C.CycleStamps(duration, self.loop.period)
+        gc.collect()
+        try:
+            res = self.loop.run(lambda t: sample(t0 + t), duration, on_cycle=stamp, profile=True)
+        except DeadlineMissed as e:             # cannot happen with the streak limit this large
+            self.error = str(e)
+            return
+        s = stamp.values
+        anchor, how = getattr(clock, "_wall0", None), "clock"
+        if anchor is None or not s.size or abs(anchor - s[0]) > 0.05:
+            anchor, how = (s[0] if s.size else 0.0), "first_stamp"
+        self.anchors[how] += 1
+        self.err.append(s - (anchor + np.arange(s.size) * self.loop.period))
+        self.jitter.append(np.abs(np.diff(s) - self.loop.period))
+        self.work.append(res.work_s)
+        self.missed += res.missed_deadlines
+        self.max_late = max(self.max_late, res.max_late_s)
+
+    def result(self, limit: int) -> dict:
+        cat = (lambda xs: np.concatenate(xs) if xs else np.zeros(0))
+        out = stats(cat(self.err), cat(self.jitter), self.loop.period, limit)
+        out.update({"segments": len(self.err), "loop_missed_deadlines": self.missed,
+                    "loop_max_late_ms": round(self.max_late * 1e3, 4), "deadline_missed_error": self.error,
+                    "grid_anchor": self.anchors, "work_us": C.pct(cat(self.work), 1e6, 2)})
+        return out
 
 
 def main() -> int:
     a = C.parser(__doc__.splitlines()[0]).parse_args()
     C.claim_stdout()
-    from drivers.registry import open_devices
     from throwctl.control.loop import Loop
     from throwctl.rig import Rig
     from throwctl.session import Session
 
-    duration = 3.0 if a.quick else 20.0
+    duration = 4.0 if a.quick else 20.0
+    segment = SEGMENT_S
     base = Rig()
     rig = base.model_copy(update={"sim": base.sim.model_copy(update={"paced": True})})
     sample = C.slow_sampler(rig.arm.home_q_rad)
     period = rig.arm.period_s
+    limit = rig.arm.missed_deadline_streak
 
     with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
         session = Session(rig, out_dir=tmp, verb="bench")
         try:
-            C.log(f"paced_loop: recording on, {duration} s at {1 / period:.0f} Hz")
-            on = run(session.loop, session.devices.clock, sample, duration)
+            dev = session.devices
+            on = Mode(session.loop)
+            off = Mode(Loop(dev.arm, dev.gripper, dev.clock))       # nothing recorded, nothing built to record
+            for mode in (on, off):
+                mode.loop.max_missed_streak = 10 ** 9                # measure through stalls: see session_would_stop
+            C.log(f"paced_loop: {duration} s at {1 / period:.0f} Hz recording on and {duration} s off, "
+                  f"alternating {segment} s segments")
+            t = 0.0
+            for k in range(int(math.ceil(duration / segment - 1e-9))):
+                for mode in (on, off) if k % 2 == 0 else (off, on):  # each mode first in half the pairs
+                    mode.segment(dev.clock, sample, t, segment)
+                    t += segment
         finally:
-            stats = session.close()
-    on["recorder"] = {"messages": stats.total, "dropped": stats.dropped_total}
-
-    dev = open_devices(rig.model_dump())
-    try:
-        loop = Loop(dev.arm, dev.gripper, dev.clock)          # nothing recorded, nothing built to record
-        C.log(f"paced_loop: recording off, {duration} s")
-        off = run(loop, dev.clock, sample, duration)
-    finally:
-        dev.arm.stop()
-        dev.close()
+            stats_ = session.close()
+    on_r, off_r = on.result(limit), off.result(limit)
+    on_r["recorder"] = {"messages": stats_.total, "dropped": stats_.dropped_total}
 
     C.log(f"paced_loop: platform baseline (sleep only), {duration} s")
     try:
@@ -153,19 +170,19 @@ def main() -> int:
     except ImportError as e:
         base_line = {"error": str(e)}
 
-    e = on["error_ms"]
+    e = on_r["error_ms"]
+    w_on, w_off = on_r["work_us"].get("p99"), off_r["work_us"].get("p99")
     C.emit(C.result(
         "paced_loop", a.quick,
-        duration_s=duration, rate_hz=round(1 / period), cycles=on["cycles"],
-        p50_ms=e["p50"], p99_ms=e["p99"], max_ms=e["max"], missed_cycles=on["missed_cycles"],
-        session_would_stop=on["session_would_stop"],
-        recording_on=on, recording_off=off, platform_sleep_only=base_line,
-        work_p99_us={"recording_on": on["work_us"].get("p99"), "recording_off": off["work_us"].get("p99")},
-        work_p99_ratio_on_over_off=(round(on["work_us"]["p99"] / off["work_us"]["p99"], 3)
-                                    if on["work_us"].get("p99") and off["work_us"].get("p99") else None),
+        duration_s=duration, segment_s=segment, rate_hz=round(1 / period), cycles=on_r["cycles"],
+        p50_ms=e["p50"], p99_ms=e["p99"], max_ms=e["max"], missed_cycles=on_r["missed_cycles"],
+        session_would_stop=on_r["session_would_stop"],
+        recording_on=on_r, recording_off=off_r, platform_sleep_only=base_line,
+        work_p99_us={"recording_on": w_on, "recording_off": w_off},
+        work_p99_ratio_on_over_off=round(w_on / w_off, 3) if w_on and w_off else None,
         target_work_ratio=TARGET_WORK_RATIO,
         gil_switch_interval_s=sys.getswitchinterval(),
-        target_p99_ms=TARGET_P99_MS, meets_target=e["p99"] <= TARGET_P99_MS and not on["session_would_stop"],
+        target_p99_ms=TARGET_P99_MS, meets_target=e["p99"] <= TARGET_P99_MS and not on_r["session_would_stop"],
         trajectory=f"each joint {C.AMPLITUDE_RAD} rad out and back from home, 1-cos, {C.CYCLE_S} s period"))
     return 0
 

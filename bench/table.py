@@ -32,7 +32,8 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
         on, off, base = d["recording_on"], d["recording_off"], d.get("platform_sleep_only", {})
         fmt = lambda x: (f"{x['error_ms']['p50']:.3f} / {x['error_ms']['p99']:.3f} / {x['error_ms']['max']:.2f} ms, "  # noqa: E731
                          f"{x['missed_cycles']} missed, longest streak {x.get('longest_miss_streak', '?')}")
-        out = [("paced_loop", f"period error p50 / p99 / max, recording on ({d['duration_s']:.0f} s, "
+        inter = f", in {d['segment_s']:g} s segments alternating with off" if d.get("segment_s") else ""
+        out = [("paced_loop", f"period error p50 / p99 / max, recording on ({d['duration_s']:.0f} s{inter}, "
                               f"{d['rate_hz']} Hz, {on['cycles']} cycles)", fmt(on),
                 f"p99 ≤ {d['target_p99_ms']} ms: {ok(d['meets_target'])}"),
                ("", "same, recording off", fmt(off), "")]

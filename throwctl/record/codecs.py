@@ -69,6 +69,8 @@ def _descriptor_set(proto) -> bytes:
 
 
 # ------------------------------------------------------------------ writing
+_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS   # numpy arrays; int keys as strings
+
 def split(topic: str, message: dict) -> list[tuple[str, dict]]:
     """The records one write() becomes: a camera frame also gives its side-channel metadata."""
     if topic != IMAGE_TOPIC:
@@ -83,9 +85,6 @@ def encode(topic: str, t: float, message: dict) -> bytes:
     if encoder is not None:
         return encoder(t, message).SerializeToString()
     return orjson.dumps({**message, "t": t}, default=_json_default, option=_ORJSON_OPTIONS)
-
-
-_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
 def _json_default(obj: Any) -> Any:

@@ -8,7 +8,8 @@ real client:
   `projectile` (position, orientation_wxyz), `q`, runtime/safety state, the program's register offset,
   watchdog, digital outputs, TCP offset, and `servo_cycles` / `servo_cycles_without_new_target` (servoJ cycles
   run, and those in which no new servoJ package had arrived: setpoints the controller missed), `clock_stalls` /
-  `clock_stalled_s` (pauses of the controller clock after the emulator's own process stalled, and their total);
+  `clock_stalled_s` / `clock_stall_log` (pauses of the controller clock after the emulator's own process
+  stalled, their total, and the latest ones as [host perf_counter, seconds late]);
 * `throwctl protective-stop` → raise a protective stop now;
 * `throwctl target {"position": [x, y, z], "normal": [nx, ny, nz], "radius": r, "sticky": bool}` → move the
   target (`Target set`, or `Target refused: <why>`);
