@@ -1,7 +1,9 @@
 """Reading a session file into the mapping's input in one pass (`read_session` says why not `SessionLog.messages()`)."""
 from __future__ import annotations
 
+import re
 from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -32,21 +34,26 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
 
     Why not `messages()` per topic: it re-reads the file per topic, and even one pass of the Python MCAP reader
     with a dict per message takes ~2 s for a 60 s session. Here Rerun's reader (`rr.chunk.McapReader`) reads
-    the records and decodes the Foxglove protobuf channels into Arrow (by the schemas in the file); JSON
-    joint states go through Arrow's JSON parser. It gives no MCAP sequence numbers, so a frame meets its
+    the records and decodes the Foxglove protobuf channels into Arrow (by the schemas in the file), one reader
+    for those channels and one for the rest, at once (view_convert: 2.95/2.77× against 3.6/2.88× with one
+    reader, interleaved runs); JSON joint states go through Arrow's JSON parser. It gives no MCAP sequence numbers, so a frame meets its
     metadata by log time (and order among frames of the same time: one write() stores both records in turn).
     tests/integration/test_view.py checks all of it against `SessionLog.messages()`."""
     import rerun as rr
 
     path = str(log.path)
     try:
-        reader = rr.chunk.McapReader(path, timeline_type="duration_ns", decoders=["raw", "protobuf"])
         channels: dict[str, tuple[str, str]] = {}
-        for c in reader.info().channels:
+        for c in rr.chunk.McapReader(path).info().channels:
             channels.setdefault(c.topic, (c.schema.name if c.schema is not None else "", c.message_encoding))
-        parts: dict[str, list] = defaultdict(list)
-        for chunk in reader.stream():
-            parts[chunk.entity_path].append(chunk.to_record_batch())
+        # two readers on the two cores: Rerun decodes the protobuf channels (the images: most of the bytes)
+        # while the other reader hands over the JSON channels' raw payloads
+        protobuf = [f"^{re.escape(t)}$" for t, (_, enc) in channels.items() if enc == "protobuf"]
+        with ThreadPoolExecutor(1) as pool:
+            decoded = pool.submit(_read_chunks, path, ["protobuf"], {"include_topic_regex": protobuf}) if protobuf else None
+            parts = _read_chunks(path, ["raw"], {"exclude_topic_regex": protobuf} if protobuf else {})
+            for entity, batches in (decoded.result() if decoded else {}).items():
+                parts[entity] += batches
     except Exception as error:                      # the bindings raise plain exceptions (IOError, ValueError)
         raise SessionLogError(f"{path}: cannot read: {error}") from error
     by_entity = {"/" + t.lstrip("/"): t for t in channels}
@@ -82,6 +89,16 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
             if key not in images or any(key in r for r in rows):
                 images[key] = [r.get(key) for r in rows]
     return messages, columns
+
+
+def _read_chunks(path: str, decoders: list[str], topics: dict) -> dict[str, list]:
+    """Entity path → Arrow record batches of the file's chunks, through Rerun's MCAP reader."""
+    import rerun as rr
+
+    parts: dict[str, list] = defaultdict(list)
+    for chunk in rr.chunk.McapReader(path, timeline_type="duration_ns", decoders=decoders, **topics).stream():
+        parts[chunk.entity_path].append(chunk.to_record_batch())
+    return parts
 
 
 def _decode_topic(topic: str, schema_name: str, encoding: str, batches: list):
