@@ -26,7 +26,7 @@ grid start + k * period, else the first stamp). The stamp is taken after the cyc
 
 The loops are built with the safety stop on missed deadlines disabled (`max_missed_streak` huge) so that one
 stall does not end the measurement; `longest_miss_streak` and `session_would_stop` (a streak reaching the
-session's own limit, 5) say whether a real session would have stopped the arm.
+session's own limit, the rig's `missed_deadline_streak`) say whether a real session would have stopped the arm.
 
 Baseline (`platform_sleep_only`): the same 500 Hz grid, 20 s, paced by the library's own `sleep_until_wall`
 with no simulation, no loop and no recorder: what this machine's sleep/wake-up gives.
@@ -166,7 +166,7 @@ def main() -> int:
 
     C.log(f"paced_loop: platform baseline (sleep only), {duration} s")
     try:
-        base_line = sleep_only(duration, period, 5)
+        base_line = sleep_only(duration, period, limit)
     except ImportError as e:
         base_line = {"error": str(e)}
 
