@@ -19,7 +19,6 @@ class SimClock:
         self.paced = paced
         self._wall0: float | None = None
         self._sim0 = 0.0
-        self._last = -1.0
 
     def now(self) -> float:
         return self.world.time
@@ -29,16 +28,18 @@ class SimClock:
             return 0.0
         return time.perf_counter() - (self._wall0 + (t - self._sim0))
 
+    def begin_run(self) -> None:
+        """A control run starts (the sim stood still since the last one): the next wait paces from the wall
+        clock's now instead of racing to catch up with it."""
+        self._wall0 = None
+
     def wait_until(self, t: float) -> None:
         self.world.step_until(t)
         if self.paced:
-            if self._wall0 is None or t <= self._last + 1e-6:
-                # a wait that does not advance time starts a run (the sim stood still in between):
-                # pace from now on instead of racing to catch up with the wall clock
+            if self._wall0 is None:
                 self._wall0, self._sim0 = time.perf_counter(), t
             else:
                 sleep_until_wall(self._wall0 + (t - self._sim0))
-            self._last = t
 
 
 def sleep_until_wall(deadline: float) -> None:
@@ -92,6 +93,7 @@ class SimArm:
         inp.max_velocity = (self.limits.velocity * speed).tolist()
         inp.max_acceleration = [3.0] * self.dof
         inp.max_jerk = [30.0] * self.dof
+        self.clock.begin_run()
         t = self.clock.now()
         result = ruckig.Result.Working
         while result == ruckig.Result.Working:

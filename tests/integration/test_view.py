@@ -1,5 +1,6 @@
 """`throwctl view`: a recorded session → .rrd (read back with rr.chunk.RrdReader), the stored layout, errors that
 leave no file behind, sessions killed mid-throw, and the viewer bound to 127.0.0.1 that stops on Ctrl-C."""
+import math
 import os
 import signal
 import subprocess
@@ -231,7 +232,8 @@ def test_without_tf_the_robot_comes_from_the_measured_joints(tmp_path, session):
     report = view(path, save=tmp_path / "old.rrd")
     rrd = Rrd(tmp_path / "old.rrd")
     assert report.robot == "fk"
-    assert rrd.rows[("/world/robot/links", "LineStrips3D:strips")] == 60     # 50 Hz over the 1.2 s
+    slots = {math.floor(m["t"] / 0.02 + 1e-6) for m in meas}                # 50 Hz: one per 20 ms slot touched
+    assert len(slots) in (60, 61) and rrd.rows[("/world/robot/links", "LineStrips3D:strips")] == len(slots)
     # the links' end points are the arm's frames: the last segment ends at the TCP of the FK
     arm = SerialArm.ur5e(base_position=rig.arm.base_position_m, tool_length=rig.arm.tool_length_m)
     strips = rrd.values[("/world/robot/links", "LineStrips3D:strips")]

@@ -68,7 +68,7 @@ class LateClock:
 
     def __init__(self, clock, period, late):
         self.clock, self.period, self.late = clock, period, late
-        self.t0 = clock.now()
+        self.t0 = clock.now() + period          # the loop's first cycle: the clock's next instant
 
     def now(self):
         return self.clock.now()
@@ -110,7 +110,8 @@ def test_one_setpoint_per_period_on_the_device_clock(make_cell, monkeypatch):
     commanded = stamps(records, COMMANDED)
     measured = stamps(records, MEASURED)
     assert len(commanded) == len(measured) == len(pushed) == res.cycles
-    assert commanded[0] == res.t_start == pytest.approx(0.0173, abs=1e-12)
+    # the first cycle is the clock's next instant (the current one may have been served already)
+    assert commanded[0] == res.t_start == pytest.approx(0.0173 + period, abs=1e-12)
     np.testing.assert_allclose(np.diff(commanded), period, rtol=0, atol=1e-12)
     # lock-step: each setpoint is sent at its cycle's instant, stamped with the measurement of that instant
     np.testing.assert_allclose([t for t, _ in pushed], commanded, rtol=0, atol=1e-9)
@@ -121,10 +122,27 @@ def test_one_setpoint_per_period_on_the_device_clock(make_cell, monkeypatch):
     assert dev.arm.state().t == pytest.approx(commanded[-1], abs=1e-9), "the loop ran the clock past its last cycle"
 
 
+def test_back_to_back_runs_serve_each_instant_once(make_cell, monkeypatch):
+    """A run starts at the clock's next instant: the cycle that ended the previous run served the current one
+    (two setpoints for one instant reach a servo stream as two steps)."""
+    dev = make_cell()
+    pushed = spy_setpoints(monkeypatch, dev.truth)
+    records, record = recorder()
+    loop = Loop(dev.arm, dev.gripper, dev.clock, record=record)
+    q0 = dev.arm.state().q
+    for _ in range(3):
+        loop.run(lambda _t: (q0, np.zeros(6), np.zeros(6)), 0.02)
+    for topic in (MEASURED, COMMANDED):
+        t = stamps(records, topic)
+        assert len(t) == 3 * 11
+        np.testing.assert_allclose(np.diff(t), dev.arm.period_s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.diff([t for t, _ in pushed]), dev.arm.period_s, rtol=0, atol=1e-9)
+
+
 def test_until_ends_the_run_early_and_counts_cycles(make_cell):
     dev = make_cell()
     records, record = recorder()
-    t_start = dev.clock.now()
+    t_start = dev.clock.now() + dev.arm.period_s          # the first cycle: the clock's next instant
     res = Loop(dev.arm, dev.gripper, dev.clock, record=record).run(
         swing(dev.arm.state().q), 1.0, until=lambda s: s.t >= t_start + 0.05 - 1e-9)
     assert res.stopped_early and res.cycles == 26
@@ -190,7 +208,8 @@ def test_ctrl_c_mid_motion_stops_the_arm_and_keeps_the_samples(make_cell, monkey
     dev = make_cell()
     pushed = spy_setpoints(monkeypatch, dev.truth)
     records, record = recorder()
-    period, t_start, k_stop = dev.arm.period_s, dev.clock.now(), 80
+    period, k_stop = dev.arm.period_s, 80
+    t_start = dev.clock.now() + period                    # the first cycle: the clock's next instant
 
     def on_cycle(t):
         if t >= t_start + k_stop * period - 1e-9:
@@ -340,7 +359,7 @@ def test_paced_clock_does_not_race_after_a_pause():
         clock.wait_until(t)
     _time.sleep(0.3)                    # the operator thinks
     w0 = _time.perf_counter()
-    clock.wait_until(t)                 # a new run starts where the last one stopped (as Loop.run does)
+    clock.begin_run()                   # a new run starts (as Loop.run says)
     for _ in range(100):                # 0.2 s of simulation
         t += 0.002
         clock.wait_until(t)

@@ -112,7 +112,12 @@ class Loop:
         wall = time.perf_counter
         n = int(math.ceil(duration / period - 1e-9)) + 1
         work = np.zeros(n) if profile else None
-        t0 = clock.now()
+        begin = getattr(clock, "begin_run", None)     # a paced sim clock re-anchors its wall grid here
+        if begin is not None:
+            begin()
+        # the first cycle is the clock's next instant: the current one was already served (by the cycle that
+        # ended the previous run, if any), and two setpoints for one instant would reach the arm as two steps
+        t0 = clock.now() + period
         timer = None if t_open is None or lag_s is None else ReleaseTimer(sample, t_open, lag_s, period)
         t_fire = None if t_open is None else t0 + t_open - 1e-9
         missed = streak = 0
