@@ -21,11 +21,11 @@ longer, because it also counts time the emulator's own clock fell behind the wal
 Period error. Every cycle, `on_cycle` stamps `time.perf_counter()`. That is the host wall time at the end of
 the cycle's work, so the stamp is "start of cycle + work". The error is that stamp minus the ideal grid
 g + k × 2 ms. The grid start g is the lower envelope min_k(stamp_k − k × 2 ms): the grid through the earliest
-cycle, so every error is ≥ 0. A first-stamp anchor does not work on RTDE. The loop starts at the clock's
-current instant, so cycle 0 has an arbitrary phase against the robot's 2 ms samples, and its work is the
-longest (first calls; before `RtdeArm.prepare_servo` armed the controller watchdog ahead of the loop, cycle 0
-also held that blocking round trip of several ms). Cycle 1 can therefore start late, and the loop catches up
-over the next cycle or two. Both stamps may lie off the grid that the rest of the run keeps. The
+cycle, so every error is ≥ 0. A first-stamp anchor does not work on RTDE: cycle 0's work is the longest
+(first calls; before `RtdeArm.prepare_servo` armed the controller watchdog ahead of the loop, cycle 0 also held
+that blocking round trip of several ms), and until the loop started at the clock's next instant (not its
+current one) cycle 0 also had an arbitrary phase against the robot's 2 ms samples. Cycle 1 can therefore start
+late, and the loop catches up over the next cycle or two. Both stamps may lie off the grid that the rest of the run keeps. The
 lower envelope is a sound bound: a cycle cannot end before the robot published its sample (RTDE) or before its
 wall deadline (paced sim). `first_stamp_offset_ms` and `cycle1_offset_ms` tell how far those two stamps lie
 from it.

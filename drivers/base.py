@@ -90,7 +90,10 @@ class GripperState:
 # --------------------------------------------------------------------------------------------- interfaces
 @runtime_checkable
 class Clock(Protocol):
-    """The loop's clock. In lock-step simulation waiting advances the physics; on hardware it sleeps."""
+    """The loop's clock. In lock-step simulation waiting advances the physics; on hardware it sleeps.
+
+    A clock may also have `begin_run()`, which the loop calls before a run's first wait: a paced simulation
+    re-anchors its wall grid there (the simulation stood still since the last run)."""
 
     def now(self) -> float: ...
 
