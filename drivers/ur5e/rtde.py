@@ -172,8 +172,9 @@ class RtdeArm:
         rcv = self.receive
         if not rcv.isConnected():
             self.lost = True
-            raise ConnectionLost(f"lost the RTDE connection to {self.config.host}, "
-                                 f"{self.clock.since_fresh_ms():.0f} ms after the last fresh sample")
+            since = self.clock.since_fresh_ms()
+            raise ConnectionLost(f"lost the RTDE connection to {self.config.host}"
+                                 + ("" if math.isnan(since) else f", {since:.0f} ms after the last fresh sample"))
         if rcv.isEmergencyStopped():
             raise EmergencyStop("the robot's emergency stop is engaged")
         if rcv.isProtectiveStopped():
@@ -265,7 +266,11 @@ class UrIoGripper:
 
     def _set(self, level: bool) -> float:
         io = self.io
-        ok = (io.setToolDigitalOut if self.bank == "tool" else io.setStandardDigitalOut)(self.pin, level)
+        try:
+            ok = (io.setToolDigitalOut if self.bank == "tool" else io.setStandardDigitalOut)(self.pin, level)
+        except RuntimeError as e:       # ur_rtde raises on a dead socket ("write: Broken pipe")
+            raise self.arm._lost(f"could not set {self.bank} digital output {self.pin}: the RTDE link to "
+                                 f"{self.host} is gone ({e})") from e
         if not ok:
             raise ConnectionLost(f"could not set {self.bank} digital output {self.pin}")
         self._t_command = self.arm.clock.now()

@@ -118,7 +118,7 @@ def test_robot_gone_mid_throw_is_noticed_and_the_samples_kept(tmp_path):
 
 
 DRIVER_OUTLIVES_ROBOT = """
-import gc, sys
+import gc, sys, time
 from drivers.base import ConnectionLost
 from drivers.ur5e.rtde import RtdeArm, RtdeConfig, UrIoGripper
 arm = RtdeArm(RtdeConfig(sys.argv[1]))
@@ -128,6 +128,12 @@ gripper.connect()
 print("connected", flush=True)
 sys.stdin.readline()                                     # the emulator is killed meanwhile
 if sys.argv[2] == "closed":                              # the way a session ends on a lost link
+    try:
+        for _ in range(1000):                            # once the socket has seen the reset, ur_rtde
+            gripper.open()                               # raises "write: Broken pipe" here
+            time.sleep(0.002)
+    except ConnectionLost as e:
+        print("gripper:", e, flush=True)
     try:
         while True:
             arm.state()
@@ -146,7 +152,8 @@ print("survived", flush=True)
 def test_the_driver_outliving_its_controller_does_not_abort_the_process(ending):
     """ur_rtde 1.6.5's RTDEIOInterface aborts the process (std::terminate) when it is destroyed after its
     controller went away; the driver must never let that destructor run. Seen in CI: a failed RTDE test's
-    traceback kept the gripper alive, and a garbage collection in a later test killed pytest."""
+    traceback kept the gripper alive, and a garbage collection in a later test killed pytest. And a gripper
+    command on the dead link is a ConnectionLost (ur_rtde itself raises a bare RuntimeError)."""
     with emulator() as emu:
         p = subprocess.Popen([sys.executable, "-c", DRIVER_OUTLIVES_ROBOT, emu.host, ending], cwd=REPO,
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -155,6 +162,8 @@ def test_the_driver_outliving_its_controller_does_not_abort_the_process(ending):
         emu.proc.wait()
         out, err = p.communicate("go\n", timeout=60)
     assert p.returncode == 0 and out.split()[-1] == "survived", (p.returncode, err)   # ur_rtde prints too
+    if ending == "closed":                               # a named error, not ur_rtde's RuntimeError
+        assert "gripper: could not set tool digital output 0: the RTDE link to" in out, (out, err)
 
 
 @pytest.mark.timeout(180)
