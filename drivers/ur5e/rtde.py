@@ -195,6 +195,9 @@ class RtdeArm:
         which every servoJ package writes, so the stream itself keeps it fed (no kickWatchdog per cycle:
         that was a second RTDE package, and a second loopback send, every 2 ms)."""
         if not self._servoing:
+            # setWatchdog on a dead link waits for an answer that never comes: see a fresh sample first
+            # (a stale or broken link raises ConnectionLost within stale_after_s)
+            self.clock.wait_until(self.clock.now() + self.period_s)
             self.control.setWatchdog(self.config.watchdog_hz)
             self._servoing = True
 

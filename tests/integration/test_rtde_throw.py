@@ -127,6 +127,11 @@ gripper = UrIoGripper(sys.argv[1], "tool:0", True, arm)
 gripper.connect()
 print("connected", flush=True)
 sys.stdin.readline()                                     # the emulator is killed meanwhile
+if sys.argv[2] == "servo":                               # a stream starting now: setWatchdog would wait forever
+    try:
+        arm.prepare_servo()
+    except ConnectionLost as e:
+        print("servo:", e, flush=True)
 if sys.argv[2] == "closed":                              # the way a session ends on a lost link
     try:
         for _ in range(1000):                            # once the socket has seen the reset, ur_rtde
@@ -148,22 +153,29 @@ print("survived", flush=True)
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("ending", ["closed", "dropped"])
+@pytest.mark.parametrize("ending", ["closed", "dropped", "servo"])
 def test_the_driver_outliving_its_controller_does_not_abort_the_process(ending):
     """ur_rtde 1.6.5's RTDEIOInterface aborts the process (std::terminate) when it is destroyed after its
     controller went away; the driver must never let that destructor run. Seen in CI: a failed RTDE test's
     traceback kept the gripper alive, and a garbage collection in a later test killed pytest. And a gripper
-    command on the dead link is a ConnectionLost (ur_rtde itself raises a bare RuntimeError)."""
+    command on the dead link is a ConnectionLost (ur_rtde itself raises a bare RuntimeError), and so is a servo
+    stream starting on it (setWatchdog, asked first, would wait for the dead controller's answer forever)."""
     with emulator() as emu:
         p = subprocess.Popen([sys.executable, "-c", DRIVER_OUTLIVES_ROBOT, emu.host, ending], cwd=REPO,
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert p.stdout.readline().strip() == "connected", p.stderr.read()
         emu.proc.send_signal(signal.SIGKILL)
         emu.proc.wait()
-        out, err = p.communicate("go\n", timeout=60)
+        try:
+            out, err = p.communicate("go\n", timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            raise AssertionError(f"the driver hung on the dead link ({ending})") from None
     assert p.returncode == 0 and out.split()[-1] == "survived", (p.returncode, err)   # ur_rtde prints too
     if ending == "closed":                               # a named error, not ur_rtde's RuntimeError
         assert "gripper: could not set tool digital output 0: the RTDE link to" in out, (out, err)
+    if ending == "servo":                                # refused, not a hang in setWatchdog
+        assert "servo: lost the RTDE connection to" in out or "servo: no fresh sample" in out, (out, err)
 
 
 @pytest.mark.timeout(180)
