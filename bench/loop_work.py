@@ -2,10 +2,11 @@
 
 Lock-step simulated cell (built-in rig). Recording on: `Session(rig, profile=True).throw(...)`, the normal
 session, whose Loop writes joint states to the MCAP recorder (its writer process running). Recording off: a
-`Loop` built here on the *same* session's devices with no `record` (it builds nothing), executing the same steps as
-`Session.throw` (plan from the current joint state, place the board, close the gripper, run the throw with
-`profile=True` and the release timed the same way, hold until landing) but recording nothing. The two kinds alternate throw by throw over a fixed target list;
-before every throw the arm is moved home (`arm.move_to`, not timed), so both kinds run the same trajectories.
+`Loop` built here on the *same* session's devices with no `record` (it builds nothing), executing the same
+steps as `Session.throw` (plan from the current joint state, place the board, close the gripper, run the throw
+with `profile=True` and the release timed the same way, hold until landing) but recording nothing. The two
+kinds alternate throw by throw over a fixed target list; before every throw the arm is moved home
+(`arm.move_to`, not timed), so both kinds run the same trajectories.
 
 `LoopResult.work_s` is each cycle's wall time from the end of `clock.wait_until` (where lock-step physics runs)
 to the end of the cycle: read state, sample, servo, release check, record calls and `on_cycle`. Only the throw

@@ -25,10 +25,10 @@ cycle, so every error is ≥ 0. A first-stamp anchor does not work on RTDE: cycl
 (first calls; before `RtdeArm.prepare_servo` armed the controller watchdog ahead of the loop, cycle 0 also held
 that blocking round trip of several ms), and until the loop started at the clock's next instant (not its
 current one) cycle 0 also had an arbitrary phase against the robot's 2 ms samples. Cycle 1 can therefore start
-late, and the loop catches up over the next cycle or two. Both stamps may lie off the grid that the rest of the run keeps. The
-lower envelope is a sound bound: a cycle cannot end before the robot published its sample (RTDE) or before its
-wall deadline (paced sim). `first_stamp_offset_ms` and `cycle1_offset_ms` tell how far those two stamps lie
-from it.
+late, and the loop catches up over the next cycle or two. Both stamps may lie off the grid that the rest of
+the run keeps. The lower envelope is a sound bound: a cycle cannot end before the robot published its sample
+(RTDE) or before its wall deadline (paced sim). `first_stamp_offset_ms` and `cycle1_offset_ms` tell how far
+those two stamps lie from it.
 
 One exception: when the emulator's own process stalls past its next cycle's instant, its physics thread
 pauses the robot clock and re-anchors its schedule (`drivers/ur5e/emulator/physics.py`; it never races to
@@ -215,12 +215,12 @@ def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMete
     pauses = ()
     if counters:
         after = counters()
-        d = {k: after[k] - before[k] for k in ("servo_cycles", "servo_cycles_without_new_target", "clock_stalls",
-                                               "clock_stalled_s")}
+        d = {k: after[k] - before[k] for k in dev.truth.COUNTERS}
         cycles, without = d["servo_cycles"], d["servo_cycles_without_new_target"]
         out["controller"] = {"servo_cycles": cycles, "without_new_setpoint": without,
                              "share": round(without / cycles, 6) if cycles else None,
-                             "clock_stalls": d["clock_stalls"], "clock_stalled_ms": round(d["clock_stalled_s"] * 1e3, 2)}
+                             "clock_stalls": d["clock_stalls"],
+                             "clock_stalled_ms": round(d["clock_stalled_s"] * 1e3, 2)}
         pauses = [w for w, _ in after["clock_stall_log"] if w > meter.w0]
     out.update(period_stats(stamp.values, period, pauses))
     loop_missed = None if res is None else res.missed_deadlines

@@ -71,6 +71,7 @@ def _descriptor_set(proto) -> bytes:
 # ------------------------------------------------------------------ writing
 _ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS   # numpy arrays; int keys as strings
 
+
 def split(topic: str, message: dict) -> list[tuple[str, dict]]:
     """The records one write() becomes: a camera frame also gives its side-channel metadata."""
     if topic != IMAGE_TOPIC:
@@ -138,7 +139,8 @@ def tf_message(poses: np.ndarray) -> dict:
     # a rigid pose's inverse is its transposed rotation: parent⁻¹·pose without a general solve
     rot = np.einsum("nji,njk->nik", parents[:, :3, :3], poses[:, :3, :3])
     trans = np.einsum("nji,nj->ni", parents[:, :3, :3], poses[:, :3, 3] - parents[:, :3, 3]).tolist()
-    return {"transforms": [{"parent": parent, "child": child, "translation": p, "rotation_xyzw": quaternion_xyzw(r)}
+    return {"transforms": [{"parent": parent, "child": child, "translation": p,
+                            "rotation_xyzw": quaternion_xyzw(r)}
                            for parent, child, p, r in zip(("world",) + LINK_FRAMES, LINK_FRAMES, trans, rot)]}
 
 

@@ -36,8 +36,9 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
     with a dict per message takes ~2 s for a 60 s session. Here Rerun's reader (`rr.chunk.McapReader`) reads
     the records and decodes the Foxglove protobuf channels into Arrow (by the schemas in the file), one reader
     for those channels and one for the rest, at once (view_convert: 2.95/2.77× against 3.6/2.88× with one
-    reader, interleaved runs); JSON joint states go through Arrow's JSON parser. It gives no MCAP sequence numbers, so a frame meets its
-    metadata by log time (and order among frames of the same time: one write() stores both records in turn).
+    reader, interleaved runs); JSON joint states go through Arrow's JSON parser. It gives no MCAP sequence
+    numbers, so a frame meets its metadata by log time (and order among frames of the same time: one write()
+    stores both records in turn).
     tests/integration/test_view.py checks all of it against `SessionLog.messages()`."""
     import rerun as rr
 
@@ -50,8 +51,9 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
         # while the other reader hands over the JSON channels' raw payloads
         protobuf = [f"^{re.escape(t)}$" for t, (_, enc) in channels.items() if enc == "protobuf"]
         with ThreadPoolExecutor(1) as pool:
-            decoded = pool.submit(_read_chunks, path, ["protobuf"], {"include_topic_regex": protobuf}) if protobuf else None
-            parts = _read_chunks(path, ["raw"], {"exclude_topic_regex": protobuf} if protobuf else {})
+            decoded = (pool.submit(_read_chunks, path, ["protobuf"], include_topic_regex=protobuf)
+                       if protobuf else None)
+            parts = _read_chunks(path, ["raw"], exclude_topic_regex=protobuf)
             for entity, batches in (decoded.result() if decoded else {}).items():
                 parts[entity] += batches
     except Exception as error:                      # the bindings raise plain exceptions (IOError, ValueError)
@@ -91,7 +93,7 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
     return messages, columns
 
 
-def _read_chunks(path: str, decoders: list[str], topics: dict) -> dict[str, list]:
+def _read_chunks(path: str, decoders: list[str], **topics) -> dict[str, list]:
     """Entity path → Arrow record batches of the file's chunks, through Rerun's MCAP reader."""
     import rerun as rr
 

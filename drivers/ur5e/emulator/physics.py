@@ -111,8 +111,8 @@ class RealtimeLoop:
                 deadline = anchor + k * self.period
                 late = time.perf_counter() - deadline
                 if late > self.period:              # the next cycle's instant has passed too: pause, never race
-                    c.clock_stalled(time.perf_counter(), late)
                     anchor, k = time.perf_counter(), 0
+                    c.clock_stalled(anchor, late)
                     continue
                 self.max_late_s = max(self.max_late_s, late)
                 sleep_until(deadline)
