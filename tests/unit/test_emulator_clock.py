@@ -45,9 +45,11 @@ def test_a_stall_pauses_the_controller_clock_instead_of_racing():
     gaps = np.diff(wall)
     stall = int(np.argmax(gaps))
     assert gaps[stall] >= 0.018 and 95 <= stall <= 100
-    after = gaps[stall + 1:stall + 20]
-    # the late cycle's sample, then the next one a publish offset later, then the period: no burst
-    assert after[0] > 0.4e-3 and after[1:].min() > 0.5 * PERIOD, after
+    # the late cycle's sample, then a schedule re-anchored at it: sample j after it comes no earlier than a
+    # publish offset plus j − 1 periods later, however loaded the machine (racing would put ~10 in 1 ms)
+    since = wall[stall + 2:stall + 22] - wall[stall + 1]
+    earliest = 0.5e-3 + PERIOD * np.arange(since.size) - 1e-4
+    assert np.all(since >= earliest), since - earliest
     assert c.clock_stalls >= 1 and c.clock_stalled_s >= 0.016
     (w, late), = c.clock_stall_log[-1:]
     assert late >= 0.016 and abs(w - wall[stall + 1]) < 0.005
