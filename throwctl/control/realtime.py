@@ -14,9 +14,16 @@ What a real cell does for a 500 Hz loop, applied only for the duration of one `L
   Raising them too (one step below the loop, against priority inversion through the GIL) was measured on
   the 2-core VM and made things worse: 4 of 5 runs of 30 s stalled for 35 ms or more, one for over 100 ms
   (the connection was lost), against at most 21 ms in 5 runs without.
-* Optionally one **CPU** for the control and helper threads (`cpu`), so that they do not migrate. On a
-  machine that also runs the controller emulator, give it the other CPU: a spinning wait at equal priority
-  on a shared core holds off the very thread that is to publish the sample.
+* Optionally one **CPU** for the control thread (`cpu`), so that it does not migrate, and one for the helper
+  threads (`helper_cpu`; by default the control thread's). ur_rtde 1.6.5's receive threads poll their socket
+  every 100 µs (measured: 14–15 % of a core each, idle or not, whatever the subscribed variables), and on the
+  loop's core each poll preempts it. Given another core they no longer interrupt the loop's work: on the 2-core
+  VM the loop's work per cycle went from p50 143–168 / p99 379–442 µs to 98–124 / 238–326 µs (4 runs each of
+  `bench/rtde_loop.py`, with and without `--helpers-apart`). There the other core is the emulator's, though,
+  and the period error p99 (0.51–0.77 vs 0.69–0.75 ms) and the missed cycles did not improve; on a cell with
+  a core to spare for them, give the helpers their own. On a machine that also runs the controller emulator,
+  give the emulator a CPU other than the loop's: a spinning wait at equal priority on a shared core holds off
+  the very thread that is to publish the sample.
 * A short **GIL switch interval** (`switch_interval_s`, 0.5 ms; Python's default is 5 ms): when another
   Python thread took the GIL while the loop was in a driver call, the loop gets it back within that time
   instead of up to 5 ms later. Measured on the 2-core VM: period error p99 0.51 ms in both of two 30 s runs,
@@ -44,16 +51,19 @@ class Realtime:
     """How the control loop runs while a throw executes (see the module doc)."""
 
     priority: int = DEFAULT_PRIORITY     # SCHED_FIFO priority of the control thread (2–97)
-    cpu: int | None = None               # pin the control thread and the helper threads to this CPU
+    cpu: int | None = None               # pin the control thread (and by default the helpers) to this CPU
+    helper_cpu: int | None = None        # pin the helper threads to this CPU instead (None: `cpu`)
     switch_interval_s: float | None = 5e-4   # sys.setswitchinterval for the run (None: leave it)
 
     @classmethod
     def for_arm(cls, arm) -> "Realtime | None":
-        """From the rig's `[arm]` (realtime, realtime_priority, realtime_cpu); None when realtime is off."""
+        """From the rig's `[arm]` (realtime, realtime_priority, realtime_cpu, realtime_helper_cpu); None when
+        realtime is off."""
         if not getattr(arm, "realtime", False):
             return None
-        cpu = getattr(arm, "realtime_cpu", -1)
-        return cls(priority=getattr(arm, "realtime_priority", DEFAULT_PRIORITY), cpu=None if cpu < 0 else cpu)
+        cpu, helper = getattr(arm, "realtime_cpu", -1), getattr(arm, "realtime_helper_cpu", -1)
+        return cls(priority=getattr(arm, "realtime_priority", DEFAULT_PRIORITY), cpu=None if cpu < 0 else cpu,
+                   helper_cpu=None if helper < 0 else helper)
 
 
 def _fifo_supported() -> bool:
@@ -72,8 +82,7 @@ class RealtimeSection:
         self.helpers = [int(t) for t in helper_threads]
         self.note = "off"
         self._restore: list[tuple[int, int, int]] = []     # (tid, policy, priority)
-        self._affinity: set[int] | None = None
-        self._helper_affinity: list[tuple[int, set[int]]] = []
+        self._affinity: list[tuple[int, set[int]]] = []   # (tid, CPU set before)
         self._switch: float | None = None
 
     def __enter__(self) -> "RealtimeSection":
@@ -92,26 +101,33 @@ class RealtimeSection:
                 helper = min(c.priority + 1, 98)
                 n_help = sum(self._try_set(t, helper) for t in self.helpers)
                 parts.append(f"SCHED_FIFO {c.priority} ({n_help} helper threads at {helper})")
-        if c.cpu is not None and hasattr(os, "sched_setaffinity"):
-            try:
-                self._affinity = os.sched_getaffinity(0)
-                os.sched_setaffinity(0, {c.cpu})
-                for t in self.helpers:
-                    try:
-                        self._helper_affinity.append((t, os.sched_getaffinity(t)))
-                        os.sched_setaffinity(t, {c.cpu})
-                    except OSError:
-                        pass
-                parts.append(f"cpu {c.cpu}")
-            except OSError as e:
-                self._affinity = None
-                parts.append(f"cpu {c.cpu} refused ({e.strerror or e})")
+        if hasattr(os, "sched_setaffinity"):
+            if c.cpu is not None:
+                parts.append(self._pin([0], c.cpu, "cpu"))
+            helper_cpu = c.cpu if c.helper_cpu is None else c.helper_cpu
+            if helper_cpu is not None and self.helpers:
+                parts.append(self._pin(self.helpers, helper_cpu, "helpers on cpu"))
         if c.switch_interval_s is not None:
             self._switch = sys.getswitchinterval()
             sys.setswitchinterval(c.switch_interval_s)
             parts.append(f"switch interval {c.switch_interval_s * 1e3:g} ms")
         self.note = ", ".join(parts)
         return self
+
+    def _pin(self, tids: list[int], cpu: int, what: str) -> str:
+        """Pin threads to one CPU (0: the calling thread), keeping each one's CPU set to restore."""
+        pinned = 0
+        for tid in tids:
+            try:
+                before = os.sched_getaffinity(tid)
+                os.sched_setaffinity(tid, {cpu})
+            except OSError as e:
+                if tid == 0:
+                    return f"{what} {cpu} refused ({e.strerror or e})"
+                continue          # a helper that has ended
+            self._affinity.append((tid, before))
+            pinned += 1
+        return f"{what} {cpu}" if tids == [0] or pinned == len(tids) else f"{pinned} {what} {cpu}"
 
     def _set(self, tid: int, priority: int) -> None:
         policy, prio = os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
@@ -132,18 +148,12 @@ class RealtimeSection:
             except OSError:
                 pass
         self._restore.clear()
-        if self._affinity is not None:
-            try:
-                os.sched_setaffinity(0, self._affinity)
-            except OSError:
-                pass
-            self._affinity = None
-        for tid, cpus in self._helper_affinity:
+        for tid, cpus in reversed(self._affinity):
             try:
                 os.sched_setaffinity(tid, cpus)
             except OSError:
                 pass
-        self._helper_affinity.clear()
+        self._affinity.clear()
         if self._switch is not None:
             sys.setswitchinterval(self._switch)
             self._switch = None
