@@ -54,23 +54,34 @@ class RobotClock:
     """The controller's `timestamp`. Waiting polls until the robot has published the sample for `t`.
 
     How it polls. ur_rtde offers no way to block until a sample arrives, so `wait_until` polls
-    `getTimestamp()`. Samples arrive every period, so the next one is due one period after the last fresh
-    one was seen. Far from that instant the wait sleeps `POLL_S` between polls; from `SPIN_S` before it
-    until `SPIN_S` after it, it polls without sleeping, so the cycle starts within microseconds of the
-    sample's arrival instead of up to one sleep later (a `time.sleep(1e-4)` takes 130–190 µs on the 2-core
-    VM). A sample later than that window is waited for by sleeping again, so a stalled controller costs no
-    CPU. The spin costs about `SPIN_S` of CPU per cycle (~0.1 core at 500 Hz). Under real-time scheduling
-    (`throwctl.control.realtime`) ur_rtde's receive threads run above this one, so the spin never holds
-    off the thread that delivers the sample; a controller emulator on the same machine belongs on another
-    CPU or above the loop's priority for the same reason.
+    `getTimestamp()`. Samples arrive every period, so the next one is due one period after the last one
+    arrived. Far from that instant the wait sleeps `POLL_S` between polls; from `SPIN_S` before it until
+    `SPIN_LATE_S` after it, it polls without sleeping, so the cycle starts within microseconds of the sample's
+    arrival instead of up to one sleep later (a `time.sleep(1e-4)` takes 130–190 µs on the 2-core VM). A
+    sample later than that is a missed cycle anyway and is waited for by sleeping again, so a stalled
+    controller costs no CPU. The spin costs about `SPIN_S` of CPU per cycle (~0.1 core at 500 Hz).
+
+    The arrival instant is estimated from the poll before the one that saw the sample (the earliest it can
+    have come), moving later than predicted by at most `DRIFT_S` per sample. Taken from the poll that saw
+    it, as until session 5, one sample found after a sleep opened the next window a sleep late: the samples
+    after it then arrived before their windows and were found a sleep late too (on the emulator, a tenth of
+    all cycles started 0.4–0.6 ms after their sample; p90 0.62 → 0.20–0.24 ms with this estimate).
+
+    Under real-time scheduling (`throwctl.control.realtime`) ur_rtde's receive threads run above this one,
+    so the spin never holds off the thread that delivers the sample; a controller emulator on the same
+    machine belongs on another CPU or above the loop's priority for the same reason.
     """
 
     POLL_S = 1e-4
-    SPIN_S = 2e-4
+    SPIN_S = 2e-4           # spin from this long before a sample is due …
+    SPIN_LATE_S = 2e-3      # … until this long after (a sample later than that is a missed cycle anyway)
+    DRIFT_S = 5e-5          # how much later than predicted the arrival estimate may move per sample
 
     def __init__(self, arm: "RtdeArm"):
         self.arm = arm
-        self.fresh_wall: float | None = None     # host time the robot's timestamp last moved
+        self.fresh_wall: float | None = None     # host time the robot's timestamp was last seen to move
+        self._fresh_ts: float | None = None       # … to this value
+        self._arrival: tuple[float, float] | None = None   # (timestamp, earliest host time it can have arrived)
 
     def now(self) -> float:
         return self.arm.receive.getTimestamp()
@@ -84,20 +95,27 @@ class RobotClock:
 
     def wait_until(self, t: float) -> None:
         rcv, stale = self.arm.receive, self.arm.config.stale_after_s
-        period, spin, poll = self.arm.period_s, self.SPIN_S, self.POLL_S
         last = rcv.getTimestamp()
-        now = time.perf_counter()
-        if self.fresh_wall is None:
-            self.fresh_wall = now
+        seen = time.perf_counter()          # the latest poll: nothing newer than `last` had arrived by then
+        if last != self._fresh_ts or self.fresh_wall is None:     # it moved on while the loop worked
+            self._fresh_ts, self.fresh_wall = last, seen
+            if self._arrival is None:
+                self._arrival = (last, seen)
         while last < t - 1e-6:
-            # the sample for t is due this many periods after the last fresh one was seen
-            due = self.fresh_wall + period * max(1, round((t - last) / period))
-            if not due - spin <= now <= due + spin:
-                time.sleep(poll)
+            t_seen, wall_seen = self._arrival           # the sample for t is due this much later
+            due = wall_seen + (t - t_seen)
+            if not due - self.SPIN_S <= seen <= due + self.SPIN_LATE_S:
+                time.sleep(self.POLL_S)
             ts = rcv.getTimestamp()
             now = time.perf_counter()
             if ts != last:
-                last, self.fresh_wall = ts, now
+                # It arrived after the previous poll (`seen`), and that is the estimate, not `now`: a sample
+                # found only after a sleep would otherwise open the next window a sleep late, the next sample
+                # would arrive before it, be found a sleep late too, and so on. Later than predicted, the
+                # estimate moves by at most DRIFT_S a sample: one late sample (delivery jitter) does not
+                # shift the window off the samples after it; a shift that lasts is followed in a few cycles.
+                self._arrival = (ts, min(seen, wall_seen + (ts - t_seen) + self.DRIFT_S))
+                last, self._fresh_ts, self.fresh_wall = ts, ts, now
             elif now - self.fresh_wall > stale:
                 self.arm.lost = True
                 raise ConnectionLost(f"no fresh sample from the robot for {self.since_fresh_ms():.0f} ms "
@@ -106,6 +124,7 @@ class RobotClock:
                 self.arm.lost = True
                 raise ConnectionLost(f"lost the RTDE connection to {self.arm.config.host}, "
                                      f"{self.since_fresh_ms():.0f} ms after the last fresh sample")
+            seen = now
 
 
 def _native_threads() -> set[int]:
