@@ -65,7 +65,7 @@ class RobotClock:
     have come), moving later than predicted by at most `DRIFT_S` per sample. Taken from the poll that saw
     it instead, one sample found after a sleep opened the next window a sleep late: the samples after it
     then arrived before their windows and were found a sleep late too (on the emulator, a tenth of
-    all cycles started 0.4–0.6 ms after their sample; p90 0.62 → 0.20–0.24 ms with this estimate).
+    all cycles started 0.4–0.6 ms after their sample; p90 0.62 → 0.20–0.29 ms with this estimate).
 
     Under real-time scheduling (`throwctl.control.realtime`) ur_rtde's receive threads run above this one,
     so the spin never holds off the thread that delivers the sample; a controller emulator on the same
