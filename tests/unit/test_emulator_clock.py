@@ -43,7 +43,7 @@ def test_a_stall_pauses_the_controller_clock_instead_of_racing():
     t, wall = np.array(c.published[:250]).T
     assert np.allclose(np.diff(t), PERIOD)                       # robot time: one period per sample, always
     gaps = np.diff(wall)
-    stall = int(np.argmax(gaps))
+    stall = 90 + int(np.argmax(gaps[90:110]))                  # ours (a loaded machine may add its own elsewhere)
     assert gaps[stall] >= 0.018 and 95 <= stall <= 100
     # the late cycle's sample, then a schedule re-anchored at it: sample j after it comes no earlier than a
     # publish offset plus j − 1 periods later, however loaded the machine (racing would put ~10 in 1 ms)
@@ -51,8 +51,9 @@ def test_a_stall_pauses_the_controller_clock_instead_of_racing():
     earliest = 0.5e-3 + PERIOD * np.arange(since.size) - 1e-4
     assert np.all(since >= earliest), since - earliest
     assert c.clock_stalls >= 1 and c.clock_stalled_s >= 0.016
-    (w, late), = c.clock_stall_log[-1:]
-    assert late >= 0.016 and abs(w - wall[stall + 1]) < 0.005
+    # logged with the instant it re-anchored at (a loaded machine may add pauses of its own, before or after)
+    w, late = min(c.clock_stall_log, key=lambda entry: abs(entry[0] - wall[stall + 1]))
+    assert late >= 0.016 and abs(w - wall[stall + 1]) < 0.005, c.clock_stall_log
 
 
 def test_the_stall_log_keeps_the_latest():
