@@ -56,20 +56,30 @@ class JointLimits:
     velocity: np.ndarray
     torque: np.ndarray
 
-    def check(self, q: np.ndarray, qd: np.ndarray | None = None) -> str | None:
-        """Return why (q, qd) breaks the limits, or None when it is inside them."""
-        q = np.asarray(q, dtype=float)
-        bad_q = (q < self.lower) | (q > self.upper)
-        if bad_q.any():
-            i = int(np.argmax(bad_q))
-            return (f"joint {i + 1} position {q[i]:.3f} rad outside "
-                    f"[{self.lower[i]:.3f}, {self.upper[i]:.3f}]")
+    def __post_init__(self):
+        # plain floats for `check`, which runs on every setpoint: a loop over six floats costs a seventh of the
+        # same test in numpy on arrays this small
+        object.__setattr__(self, "_bounds", tuple(zip(np.asarray(self.lower, float).tolist(),
+                                                      np.asarray(self.upper, float).tolist(),
+                                                      np.asarray(self.velocity, float).tolist())))
+
+    def check(self, q, qd=None) -> str | None:
+        """Return why (q, qd) breaks the limits, or None when it is inside them. Not one value per joint, or a
+        value that is not a number (NaN: it fails no comparison, so it would pass a plain range test), breaks
+        them too."""
+        bounds = self._bounds
+        if len(q) != len(bounds) or qd is not None and len(qd) != len(bounds):
+            return (f"{len(q)} joint positions" + ("" if qd is None else f" and {len(qd)} speeds")
+                    + f" for a {len(bounds)}-joint arm")
+        for i, (x, (lo, hi, _)) in enumerate(zip(q, bounds)):
+            if not lo <= x <= hi:
+                return (f"joint {i + 1} position is not a number" if x != x else
+                        f"joint {i + 1} position {float(x):.3f} rad outside [{lo:.3f}, {hi:.3f}]")
         if qd is not None:
-            qd = np.asarray(qd, dtype=float)
-            bad_qd = np.abs(qd) > self.velocity
-            if bad_qd.any():
-                i = int(np.argmax(bad_qd))
-                return f"joint {i + 1} speed {abs(qd[i]):.3f} rad/s above {self.velocity[i]:.3f}"
+            for i, (v, (_, _, vmax)) in enumerate(zip(qd, bounds)):
+                if not abs(v) <= vmax:
+                    return (f"joint {i + 1} speed is not a number" if v != v else
+                            f"joint {i + 1} speed {abs(float(v)):.3f} rad/s above {vmax:.3f}")
         return None
 
 

@@ -90,9 +90,22 @@ def logged_throw(log: SessionLog, index: int | None = None) -> LoggedThrow:
                           f"({len(cmds)} of {n} control periods recorded)")
     tgt = plan["target"]
     target = Target(position=np.array(tgt["position"]), normal=np.array(tgt["normal"]), radius=tgt["radius"])
-    return LoggedThrow(source=log.path, index=index, period_s=period,
-                       q=np.array([m["q"] for m in cmds[:n]]), qd=np.array([m["qd"] for m in cmds[:n]]),
-                       qdd=np.array([m["qdd"] for m in cmds[:n]]), plan=plan, target=target, result=result)
+    q, qd, qdd = (_setpoints(log, index, cmds[:n], key) for key in ("q", "qd", "qdd"))
+    return LoggedThrow(source=log.path, index=index, period_s=period, q=q, qd=qd, qdd=qdd, plan=plan, target=target,
+                       result=result)
+
+
+def _setpoints(log: SessionLog, index: int, cmds: list[dict], key: str) -> np.ndarray:
+    """One field of the logged setpoints as an (n, joints) array. A JSON null (how a NaN is written) reads as
+    NaN, which the envelope check then refuses with the joint and the time; a ragged or missing field is a
+    ReplayError here."""
+    try:
+        values = np.array([m[key] for m in cmds], float)
+    except (KeyError, TypeError, ValueError) as e:
+        raise ReplayError(f"{log.path}: throw {index}'s commanded {key!r} cannot be read as joint values: {e}") from e
+    if values.ndim != 2:
+        raise ReplayError(f"{log.path}: throw {index}'s commanded {key!r} is not one list of joint values per cycle")
+    return values
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ class RigError(ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)   # NaN passes every range check
 
 
 class ArmConfig(_Section):

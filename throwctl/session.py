@@ -97,8 +97,9 @@ def plane_error(landing: np.ndarray, target: Target) -> float:
 def target_from(rig: Rig, position=None, normal=None) -> Target:
     t = rig.target
     n = np.asarray(normal if normal is not None else t.normal, float)
+    norm = float(np.linalg.norm(n))
     return Target(position=np.asarray(position if position is not None else t.position_m, float),
-                  normal=n / np.linalg.norm(n), radius=t.radius_m)
+                  normal=n / norm if norm > 0 else n, radius=t.radius_m)     # (a zero normal: refused by the plan)
 
 
 class Planner:

@@ -2,19 +2,22 @@
 refused before anything moves, incomplete throws are named, and perception re-runs on the logged frames."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
 import subprocess
 import sys
 import textwrap
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.reader import open_session
-from throwctl.replay import ReplayError, complete_throws, logged_throw, recorded_rig, replay_perception
+from throwctl.replay import (ReplayError, _setpoints, complete_throws, logged_throw, recorded_rig,
+                             replay_perception)
 from throwctl.rig import load_rig
 from throwctl.session import Session, target_from
 
@@ -65,6 +68,31 @@ def test_a_replay_too_fast_for_the_arm_is_refused_before_anything_moves(recorded
     log2 = open_session(s.path)
     assert log2.summary.get("/arm/joint_state/commanded", 0) == 0
     assert any("replay refused" in m["text"] for m in log2.messages("/log"))
+
+
+def test_a_logged_setpoint_that_is_not_a_number_is_refused_before_anything_moves(recorded, tmp_path):
+    # a NaN is written as null, and a null reads back as NaN: it must not reach the arm
+    log = open_session(recorded)
+    logged = logged_throw(log, 0)
+    q = logged.q.copy()
+    q[25, 1] = np.nan
+    with Session(recorded_rig(log), out_dir=tmp_path, verb="replay") as s:
+        q0 = s.devices.arm.state().q.copy()
+        with pytest.raises(PlanRefused, match=r"joint 2 position at t=0\.050 s is nan"):
+            s.replay(dataclasses.replace(logged, q=q))
+        assert np.array_equal(s.devices.arm.state().q, q0)
+
+
+def test_logged_setpoints_that_are_not_joint_vectors_are_a_replay_error():
+    log = SimpleNamespace(path="doctored.mcap")
+    good = {"q": [0.0] * 6}
+    assert np.isnan(_setpoints(log, 3, [good, {"q": [0.1, None, 0, 0, 0, 0]}], "q")[1, 1])   # refused by the envelope
+    with pytest.raises(ReplayError, match="doctored.mcap: throw 3's commanded 'q' cannot be read as joint values"):
+        _setpoints(log, 3, [good, {"q": [0.0] * 5}], "q")
+    with pytest.raises(ReplayError, match="throw 3's commanded 'qd' cannot be read"):
+        _setpoints(log, 3, [good], "qd")
+    with pytest.raises(ReplayError, match="not one list of joint values per cycle"):
+        _setpoints(log, 3, [{"q": 0.5}, {"q": 0.6}], "q")
 
 
 def test_a_slow_replay_is_checked_and_runs(recorded, tmp_path):

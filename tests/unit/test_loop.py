@@ -307,8 +307,14 @@ def test_paced_clock_reports_wall_lateness(make_cell):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("bad, why", [("position", "joint 3 position"), ("velocity", "joint 1 speed")])
-def test_setpoint_outside_limits_is_refused_before_the_world_and_stops_the_arm(make_cell, monkeypatch, bad, why):
+@pytest.mark.parametrize("bad, value, why", [
+    ("position", 3.3, "joint 3 position 3.300 rad outside"),       # the elbow's limit is ±π
+    ("velocity", 4.0, "joint 1 speed 4.000 rad/s above"),           # the speed limit is π rad/s
+    ("position", float("nan"), "joint 3 position is not a number"),
+    ("velocity", float("nan"), "joint 1 speed is not a number"),
+])
+def test_setpoint_outside_limits_is_refused_before_the_world_and_stops_the_arm(make_cell, monkeypatch, bad, value,
+                                                                                 why):
     dev = make_cell()
     world, arm = dev.truth, dev.arm
     pushed = spy_setpoints(monkeypatch, world)
@@ -319,9 +325,9 @@ def test_setpoint_outside_limits_is_refused_before_the_world_and_stops_the_arm(m
         q, qd, qdd = smooth(t)
         if t >= k_bad * arm.period_s - 1e-9:
             if bad == "position":
-                q[2] = 3.3                   # elbow limit is ±π
+                q[2] = value
             else:
-                qd[0] = 4.0                  # speed limit is π rad/s
+                qd[0] = value
         return q, qd, qdd
 
     buffer_at_stop = []
@@ -364,3 +370,16 @@ def test_paced_clock_does_not_race_after_a_pause():
         t += 0.002
         clock.wait_until(t)
     assert _time.perf_counter() - w0 > 0.15
+
+
+def test_joint_limits_refuse_what_is_not_one_finite_number_per_joint():
+    from drivers.ur5e import spec
+    limits, nan, inf = spec.limits(), float("nan"), float("inf")
+    zero = [0.0] * 6
+    assert limits.check(zero, zero) is None and limits.check(np.zeros(6), np.ones(6)) is None
+    assert limits.check([0, nan, 0, 0, 0, 0]) == "joint 2 position is not a number"
+    assert limits.check(zero, [0, 0, 0, 0, 0, nan]) == "joint 6 speed is not a number"
+    assert limits.check([inf, 0, 0, 0, 0, 0]).startswith("joint 1 position inf rad outside")
+    assert limits.check(zero, [0, 0, -inf, 0, 0, 0]).startswith("joint 3 speed inf rad/s above")
+    assert limits.check(zero[:5]) == "5 joint positions for a 6-joint arm"
+    assert limits.check(zero, zero + [0.0]) == "6 joint positions and 7 speeds for a 6-joint arm"

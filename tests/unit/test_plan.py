@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from throwctl.plan import envelope
 from throwctl.plan.flight import fly
 from throwctl.plan.throw import PlanRefused
 from throwctl.rig import load_rig
@@ -74,6 +75,17 @@ def test_unreachable_or_unsafe_targets_are_refused(planner, pos, why):
         planner.plan(target_from(RIG, pos), HOME)
 
 
+@pytest.mark.parametrize("pos, normal, why", [
+    ((math.nan, 0.0, 0.0), None, r"target position \(nan, 0, 0\) m is not a point"),
+    ((1.5, math.inf, 0.0), None, r"target position \(1.5, inf, 0\) m is not a point"),
+    ((1.5, 0.0, 0.0), (0.0, 0.0, 0.0), r"target normal \(0, 0, 0\) is not a direction"),
+    ((1.5, 0.0, 0.0), (0.0, math.nan, 1.0), r"target normal \(0, nan, 1\) is not a direction"),
+])
+def test_targets_that_are_not_numbers_are_refused_as_such(planner, pos, normal, why):
+    with pytest.raises(PlanRefused, match=why):
+        planner.plan(target_from(RIG, pos, normal), HOME)
+
+
 def test_envelope_refuses_a_plan_that_would_dip_too_low():
     low_floor = RIG.model_copy(update={"workspace": RIG.workspace.model_copy(update={"min_clearance_m": 0.6})})
     with pytest.raises(PlanRefused, match="unsafe: the arm would come within"):
@@ -99,3 +111,19 @@ def test_plan_dict_is_json_ready(planner):
     assert back["t_release_command"] < back["t_release_measured"]
     assert [s["name"] for s in back["segments"]] == ["approach", "swing", "brake"]
     assert math.isfinite(back["release"]["speed"])
+
+
+@pytest.mark.parametrize("field, i", [("q", 1), ("qd", 4), ("qdd", 0)])
+def test_envelope_refuses_setpoints_that_are_not_numbers(planner, field, i):
+    # NaN fails every comparison, so without its own test a NaN setpoint would pass every limit
+    plan = planner.plan(target_from(RIG, (1.7, 0.0, 0.0)), HOME)
+    ts = np.arange(0.0, plan.trajectory.duration, 0.002)
+    q, qd, qdd = (np.array(a) for a in zip(*(plan.trajectory.sample(t) for t in ts)))
+    samples = {"q": q, "qd": qd, "qdd": qdd}
+    samples[field][50, i] = np.nan
+    report = envelope.check_samples(ts, samples["q"], samples["qd"], planner.arm, planner.velocity_limit,
+                                    planner.workspace, qdd=samples["qdd"],
+                                    acceleration_limit=planner.settings.motion.acceleration)
+    name = {"q": "position", "qd": "speed", "qdd": "acceleration"}[field]
+    assert not report.ok
+    assert report.reason == f"joint {i + 1} {name} at t=0.100 s is nan (a setpoint must be a finite number)"

@@ -1,4 +1,6 @@
 """Rig files: the built-in rig round-trips, and bad input names the key and what is allowed."""
+import math
+
 import pytest
 
 from throwctl.rig import Rig, RigError, load_rig, parse_rig
@@ -28,6 +30,9 @@ def test_required_keys_are_accepted():
     ({"projectile": {"mass_kg": "heavy"}}, "projectile.mass_kg: Input should be a valid number"),
     ({"sim": None}, "a simulated arm needs a [sim] section"),
     ({"colour": "red"}, "colour: unknown key"),
+    # TOML has nan and inf; NaN passes every range check, so no number in a rig may be one
+    ({"arm": {"base_position_m": [math.nan, 0, 0]}}, "arm.base_position_m.0: Input should be a finite number"),
+    ({"projectile": {"mass_kg": math.inf}}, "projectile.mass_kg: Input should be a finite number"),
 ])
 def test_bad_values_name_the_key(data, expected):
     with pytest.raises(RigError) as e:
