@@ -579,6 +579,14 @@ def test_limit_violations_raise_a_protective_stop():
             assert "speed" in e.status()["protective_stop_reason"]
             assert wait_for(lambda: abs(r.getActualQd()[5]) < 1e-2, 2.0)
             assert max(abs(v) for v in r.getActualQd()) < 1e-2
+    with emulator() as e:
+        with connected(e.host) as (r, c, _):
+            q = list(HOME)
+            q[1] = math.nan                                              # ur_rtde checks no joint value
+            assert c.servoJ(q, 0.0, 0.0, 0.002, 0.1, 300)
+            assert wait_for(lambda: r.isProtectiveStopped(), 1.0)
+            assert "commanded joint 2 position nan" in e.status()["protective_stop_reason"]
+            assert r.getActualQ() == pytest.approx(HOME, abs=2e-3)
 
 
 def _output_round_trip_s(host: str, n: int = 8) -> list[float]:

@@ -509,13 +509,13 @@ class Controller:
 
     def _position_violation(self, q) -> str | None:
         for i, (v, lim) in enumerate(zip(q.tolist() if hasattr(q, "tolist") else q, self._q_limit)):
-            if abs(v) > lim + 1e-9:
+            if not abs(v) <= lim + 1e-9:            # (written so that NaN fails too)
                 return f"joint {i + 1} position {v:.3f} rad outside ±{lim:.3f}"
         return None
 
     def _speed_violation(self, qd, tolerance: float = 0.0) -> str | None:
         for i, (v, lim) in enumerate(zip(qd.tolist() if hasattr(qd, "tolist") else qd, self._qd_limit)):
-            if abs(v) > lim * (1.0 + tolerance) + 1e-9:
+            if not abs(v) <= lim * (1.0 + tolerance) + 1e-9:
                 return f"joint {i + 1} speed {abs(v):.3f} rad/s above {lim:.3f}"
         return None
 
