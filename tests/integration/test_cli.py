@@ -171,6 +171,13 @@ def test_calibrate_release_delay_refuses_sessions_without_landings(tmp_path):
     assert "release-delay calibration failed:" in p.stderr and "need at least 3" in p.stderr
 
 
+def test_calibrate_release_delay_refuses_too_few_throws_before_anything_moves(tmp_path):
+    p = run("calibrate", "release-delay", "--throws", "2", "--yes", "--out", str(tmp_path / "logs"),
+            "--records", str(tmp_path / "r"))
+    assert p.returncode == 4 and p.stderr == "throwctl: release-delay calibration failed: --throws 2: need at least 3\n"
+    assert not (tmp_path / "logs").exists()                        # no session: nothing was opened, nothing moved
+
+
 @pytest.mark.timeout(180)
 def test_view_saves_a_session_and_repairs_one_whose_writer_died(tmp_path):
     import rerun as rr

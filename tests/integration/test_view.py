@@ -328,6 +328,17 @@ def test_unreadable_files_are_an_error_and_leave_no_file(tmp_path, content, why)
 
 
 @pytest.mark.timeout(60)
+def test_an_output_that_cannot_be_written_is_a_one_line_error(tmp_path, session):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    with pytest.raises(ViewError, match=f"cannot write {blocker}/x.rrd: {blocker} is not a folder"):
+        view(session, save=blocker / "x.rrd")
+    with pytest.raises(ViewError, match="cannot write /proc/x.rrd: "):       # not a place files can be made in
+        view(session, save="/proc/x.rrd")
+    assert blocker.read_text() == "not a folder"
+
+
+@pytest.mark.timeout(60)
 def test_an_existing_output_is_replaced_only_when_the_new_one_is_complete(tmp_path, session):
     out = tmp_path / "x.rrd"
     out.write_bytes(b"previous")

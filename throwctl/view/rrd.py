@@ -25,8 +25,12 @@ def write_rrd(d: SessionData, sends: Iterator[Send], out: Path) -> dict[str, int
     (a failure removes it). Returns entity path → rows sent; ViewError if nothing but static data was."""
     import rerun as rr
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    except OSError as e:
+        why = f"{out.parent} is not a folder" if out.parent.exists() and not out.parent.is_dir() else e.strerror or e
+        raise ViewError(f"cannot write {out}: {why}") from e
     os.close(fd)
     tmp = Path(tmp_name)
     umask = os.umask(0)
