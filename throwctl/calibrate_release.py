@@ -186,6 +186,13 @@ class _StateTap:
         self.t, self.q, self.qd = [], [], []
 
 
+def require_throws(throws: int) -> None:
+    """ReleaseDelayError unless `throws` calibration throws can give an estimate: checked before anything starts
+    (the CLI and the console call it before their confirmation and progress bar too)."""
+    if throws < MIN_THROWS:
+        raise ReleaseDelayError(f"{throws} throws: need at least {MIN_THROWS}")
+
+
 def run_live(rig: Rig, throws: int = 10, out_dir: Path | str = "logs", records_dir: Path | str | None = None,
              progress: Callable[[int, int], None] | None = None, *, on_warning: Callable[[str], None] | None = None,
              targets: list[Target] | None = None, adapt: bool = True, seed: int | None = None) -> dict:
@@ -199,8 +206,7 @@ def run_live(rig: Rig, throws: int = 10, out_dir: Path | str = "logs", records_d
     record for another gripper, a damaged one) before the first throw; `progress(i, n)` is called after each.
     Raises ReleaseDelayError (TooFewThrows) when the landings do not give an estimate; the session stays."""
     from throwctl.session import Session
-    if throws < MIN_THROWS:
-        raise ReleaseDelayError(f"{throws} throws: need at least {MIN_THROWS}")
+    require_throws(throws)
     if rig.camera.type == "none":
         raise ReleaseDelayError(NO_CAMERA)
     d = Path(records_dir if records_dir is not None else rig.calibration.records_dir)
@@ -228,8 +234,7 @@ def calibrate_in_session(s, throws: int = 10, progress: Callable[[int, int], Non
 
     from calibration.in_force import in_force
     from throwctl.record.repair import repair
-    if throws < MIN_THROWS:
-        raise ReleaseDelayError(f"{throws} throws: need at least {MIN_THROWS}")
+    require_throws(throws)
     if s.devices.camera is None:
         raise ReleaseDelayError(NO_CAMERA)
     previous = _in_force_summary(s.calibration)

@@ -376,13 +376,12 @@ def _check_calibration(log, rig, force: bool) -> None:
 
 
 def _calibrate_release_delay(a, rig) -> int:
-    from throwctl.calibrate_release import MIN_THROWS, ReleaseDelayError, calibrate_from_sessions, run_live
+    from throwctl.calibrate_release import ReleaseDelayError, calibrate_from_sessions, require_throws, run_live
     try:
         if a.sessions:
             out = calibrate_from_sessions(a.sessions, rig)
         else:
-            if a.throws < MIN_THROWS:                  # said before the question and before anything moves
-                raise ReleaseDelayError(f"--throws {a.throws}: need at least {MIN_THROWS}")
+            require_throws(a.throws)                   # said before the question and before anything moves
             _confirm_motion(rig, a.yes, f"{a.throws} calibration throws")
             with _progress("calibration throws", a.throws) as update:
                 out = run_live(rig, a.throws, a.out, progress=update, on_warning=lambda t: err.print(t))

@@ -19,7 +19,7 @@ import numpy as np
 from calibration.release_delay import ReleaseDelayError
 from drivers.base import DeviceError
 from throwctl.control.loop import DeadlineMissed
-from throwctl.plan.throw import PlanRefused
+from throwctl.plan.throw import PlanRefused, target_problem
 from throwctl.record.reader import SessionLogError
 from throwctl.rig import Rig
 from throwctl.session import Session, target_from
@@ -118,7 +118,11 @@ class Console(cmd.Cmd):
             if len(nums) not in (3, 6):
                 raise ValueError("target needs X Y Z, optionally a normal NX NY NZ and r R")
             t = target_from(self.s.rig, nums[:3], nums[3:] if len(nums) == 6 else None)
-            self.target = type(t)(position=t.position, normal=t.normal, radius=radius)
+            t = type(t)(position=t.position, normal=t.normal, radius=radius)
+            why = target_problem(t)
+            if why:                                    # said now, not at the next throw; the old target stays
+                raise PlanRefused(why)
+            self.target = t
         self.say(f"target {_vec(self.target.position)} normal {_vec(self.target.normal)} "
                  f"r {self.target.radius:.2f} m")
 
@@ -167,8 +171,9 @@ class Console(cmd.Cmd):
         words = shlex.split(arg)
         if len(words) != 2 or words[0] != "release-delay":
             raise ValueError("usage: calibrate release-delay N")
-        from throwctl.calibrate_release import calibrate_in_session
+        from throwctl.calibrate_release import calibrate_in_session, require_throws
         n = int(words[1])
+        require_throws(n)                              # before the progress bar
         with (self.progress("calibration throws", n) if self.progress else nullcontext()) as update:
             out = calibrate_in_session(self.s, n, progress=update)
         lo, hi = out["ci95_ms"]

@@ -174,7 +174,7 @@ def test_calibrate_release_delay_refuses_sessions_without_landings(tmp_path):
 def test_calibrate_release_delay_refuses_too_few_throws_before_anything_moves(tmp_path):
     p = run("calibrate", "release-delay", "--throws", "2", "--yes", "--out", str(tmp_path / "logs"),
             "--records", str(tmp_path / "r"))
-    assert p.returncode == 4 and p.stderr == "throwctl: release-delay calibration failed: --throws 2: need at least 3\n"
+    assert p.returncode == 4 and p.stderr == "throwctl: release-delay calibration failed: 2 throws: need at least 3\n"
     assert not (tmp_path / "logs").exists()                        # no session: nothing was opened, nothing moved
 
 

@@ -111,6 +111,15 @@ def test_scripted_status_plan_throw_last_quit(tmp_path, env):
     assert "/world/throws/0/target" in {str(p) for p in rr.chunk.RrdReader(m.group(1)).store().schema().entity_paths()}
     term.send("frobnicate\n")
     assert "unknown command 'frobnicate'" in term.expect(PROMPT)
+    term.send("target nan 0 0\n")                                     # refused when given, not at the next throw
+    assert "refused: target position (nan, 0, 0) m is not a point" in term.expect(PROMPT)
+    term.send("target 1.5 0 0 r -1\n")
+    assert "refused: target radius -1 m must be a positive number" in term.expect(PROMPT)
+    term.send("calibrate release-delay 2\n")
+    out = term.expect(PROMPT)
+    assert "refused: 2 throws: need at least 3" in out and "calibration throws" not in out
+    term.send("status\n")
+    assert "target (1.700, 0.100, 0.750)" in term.expect(PROMPT)        # the last good one stays
     term.send("quit\n")
     assert term.wait() == 0
     (path,) = tmp_path.glob("*-session.mcap")

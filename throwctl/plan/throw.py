@@ -119,16 +119,25 @@ def _rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _check_target(target: Target, ws: Workspace, projectile: Projectile) -> None:
+def target_problem(target: Target) -> str | None:
+    """Why `target` is not a target at all (a position that is not a point, a normal that is not a direction, a
+    radius that is not positive), or None. NaN fails every comparison: without this it would pass the checks
+    that follow and be refused, much later, as unreachable."""
     p, n = target.position, target.normal
-    # NaN fails every comparison below: refused here with what it is, not later as an unreachable target
     if not np.all(np.isfinite(p)):
-        raise PlanRefused(f"target position ({', '.join(f'{x:g}' for x in p)}) m is not a point (finite numbers)")
+        return f"target position ({', '.join(f'{x:g}' for x in p)}) m is not a point (finite numbers)"
     if not (np.all(np.isfinite(n)) and abs(float(np.linalg.norm(n)) - 1.0) < 1e-6):
-        raise PlanRefused(f"target normal ({', '.join(f'{x:g}' for x in n)}) is not a direction "
-                          "(finite numbers, not all zero)")
+        return f"target normal ({', '.join(f'{x:g}' for x in n)}) is not a direction (finite numbers, not all zero)"
     if not (math.isfinite(target.radius) and target.radius > 0):
-        raise PlanRefused(f"target radius {target.radius:g} m must be a positive number")
+        return f"target radius {target.radius:g} m must be a positive number"
+    return None
+
+
+def _check_target(target: Target, ws: Workspace, projectile: Projectile) -> None:
+    why = target_problem(target)
+    if why:
+        raise PlanRefused(why)
+    p = target.position
     if p[2] < ws.floor_z - 1e-6:
         raise PlanRefused(f"target z={p[2]:.2f} m is below the floor (z={ws.floor_z:.2f} m)")
     horizontal = float(np.linalg.norm(p[:2] - ws.base_position[:2]))
