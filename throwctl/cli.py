@@ -254,9 +254,13 @@ def _terminate(signum, frame):
 
 
 def cmd_emulate(a) -> int:
-    from drivers.ur5e.emulator import Faults, run
-    faults = Faults(drop_at_s=a.drop_at, protective_stop_at_s=a.protective_stop_at,
-                    latency_s=a.latency_ms / 1e3, jitter_s=a.jitter_ms / 1e3)
+    from drivers.ur5e.emulator import Faults, parse_version, run
+    try:
+        parse_version(a.version)
+        faults = Faults(drop_at_s=a.drop_at, protective_stop_at_s=a.protective_stop_at,
+                        latency_s=a.latency_ms / 1e3, jitter_s=a.jitter_ms / 1e3)
+    except ValueError as e:
+        return _fail(str(e))
     rig = load_rig(a.rig)
     try:
         run(a.host, a.version, rig.model_dump(), faults, gripper_output=rig.gripper.output,

@@ -11,6 +11,7 @@ import gc
 import json
 import math
 import os
+import re
 import socket
 import struct
 import subprocess
@@ -149,6 +150,12 @@ def test_program_detection_and_versions():
     assert extract_program("junk line\n" + prog[:20]) == (None, prog[:20])
     assert extract_program(prog + "def") == (prog.rstrip("\n"), "\ndef")
     assert parse_version("5.15") == (5, 15, 0, 123456) and parse_version("5.23.1.7") == (5, 23, 1, 7)
+    for bad in ("abc", "5", "4.0", "3.15", "5.-1", "5.15.2.1.0"):       # a UR5e runs PolyScope 5
+        with pytest.raises(ValueError, match=f"controller version '{re.escape(bad)}': a UR5e runs PolyScope 5"):
+            parse_version(bad)
+    p = subprocess.run([sys.executable, "-m", "throwctl", "emulate", "ur5e", "--version", "abc"],
+                       capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "PolyScope 5" in p.stderr, p.stderr
 
 
 def test_delay_line_keeps_order_and_bounds_the_queue():

@@ -88,10 +88,15 @@ SIM_DEFAULTS = {"seed": 0, "release_delay_s": 0.030, "release_jitter_s": 0.002, 
 
 
 def parse_version(text: str) -> tuple[int, int, int, int]:
-    """'5.15' → (5, 15, 0, BUILD); '5.15.2' → (5, 15, 2, BUILD); '5.15.2.99' → as given."""
-    parts = [int(p) for p in str(text).split(".")]
-    if not 2 <= len(parts) <= 4 or parts[0] < 1:
-        raise ValueError(f"controller version {text!r}: use MAJOR.MINOR[.BUGFIX[.BUILD]], e.g. 5.15")
+    """'5.15' → (5, 15, 0, BUILD); '5.15.2' → (5, 15, 2, BUILD); '5.15.2.99' → as given. A UR5e is an e-Series
+    arm: its controller runs PolyScope 5, so the major version is 5."""
+    try:
+        parts = [int(p) for p in str(text).split(".")]
+    except ValueError:
+        parts = []
+    if not 2 <= len(parts) <= 4 or parts[0] != 5 or min(parts) < 0:
+        raise ValueError(f"controller version {text!r}: a UR5e runs PolyScope 5; give 5.MINOR[.BUGFIX[.BUILD]], "
+                         "e.g. 5.15")
     parts += [0] * (3 - len(parts)) if len(parts) < 3 else []
     if len(parts) == 3:
         parts.append(BUILD)
