@@ -165,7 +165,7 @@ class CameraConfig(_Section):
 class SimConfig(_Section):
     """Ground truth of the simulated cell. The planner never reads it."""
 
-    seed: int = 0
+    seed: int = Field(0, ge=0, description="the simulation's random seed")
     release_delay_s: float = Field(0.030, ge=0.0, le=1.0)
     release_jitter_s: float = Field(0.002, ge=0.0, le=0.1, description="std of the per-throw release delay")
     servo_lag_s: float = Field(0.034, ge=0.0, le=0.5)

@@ -34,7 +34,7 @@ from throwctl.plan.trajectory import MotionLimits
 from throwctl.perception.capture import observe_landing
 from throwctl.perception.messages import AsRecorded
 from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
-from throwctl.record.writer import Recorder
+from throwctl.record.writer import Recorder, RecordingError
 from throwctl.rig import Rig
 
 FLIGHT_TIMEOUT_S = 3.0     # give up waiting for a landing this long after release
@@ -157,7 +157,10 @@ class _Holding:
 
 
 def session_path(out_dir: Path, verb: str) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RecordingError(f"cannot create the session folder {out_dir}: {e.strerror or e}") from e
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     path = out_dir / f"{stamp}-{verb}.mcap"
     n = 1

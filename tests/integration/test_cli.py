@@ -171,6 +171,17 @@ def test_calibrate_release_delay_refuses_sessions_without_landings(tmp_path):
     assert "release-delay calibration failed:" in p.stderr and "need at least 3" in p.stderr
 
 
+def test_a_bad_seed_or_an_unusable_output_folder_is_one_line(tmp_path):
+    p = run("throw", "--target", "1.5", "0", "0", "--seed", "-1", "--out", str(tmp_path))
+    assert p.returncode == 2 and "argument --seed: must be a whole number ≥ 0, got '-1'" in p.stderr, p.stderr
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    p = run("demo", "--out", str(blocker / "logs"))
+    assert p.returncode == 3 and p.stderr.endswith(
+        f"throwctl: RecordingError: cannot create the session folder {blocker / 'logs'}: Not a directory\n"), p.stderr
+    assert "Traceback" not in p.stderr
+
+
 def test_calibrate_release_delay_refuses_too_few_throws_before_anything_moves(tmp_path):
     p = run("calibrate", "release-delay", "--throws", "2", "--yes", "--out", str(tmp_path / "logs"),
             "--records", str(tmp_path / "r"))

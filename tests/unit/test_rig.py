@@ -33,6 +33,7 @@ def test_required_keys_are_accepted():
     # TOML has nan and inf; NaN passes every range check, so no number in a rig may be one
     ({"arm": {"base_position_m": [math.nan, 0, 0]}}, "arm.base_position_m.0: Input should be a finite number"),
     ({"projectile": {"mass_kg": math.inf}}, "projectile.mass_kg: Input should be a finite number"),
+    ({"sim": {"seed": -3}}, "sim.seed: Input should be greater than or equal to 0"),
 ])
 def test_bad_values_name_the_key(data, expected):
     with pytest.raises(RigError) as e:
