@@ -186,11 +186,13 @@ class _StateTap:
         self.t, self.q, self.qd = [], [], []
 
 
-def require_throws(throws: int) -> None:
-    """ReleaseDelayError unless `throws` calibration throws can give an estimate: checked before anything starts
-    (the CLI and the console call it before their confirmation and progress bar too)."""
+def require_calibration(throws: int, has_camera: bool) -> None:
+    """ReleaseDelayError unless `throws` calibration throws, seen by a camera, can give an estimate: checked before
+    anything starts (the CLI and the console call it before their confirmation and progress bar too)."""
     if throws < MIN_THROWS:
         raise ReleaseDelayError(f"{throws} throws: need at least {MIN_THROWS}")
+    if not has_camera:
+        raise ReleaseDelayError(NO_CAMERA)
 
 
 def run_live(rig: Rig, throws: int = 10, out_dir: Path | str = "logs", records_dir: Path | str | None = None,
@@ -206,9 +208,7 @@ def run_live(rig: Rig, throws: int = 10, out_dir: Path | str = "logs", records_d
     record for another gripper, a damaged one) before the first throw; `progress(i, n)` is called after each.
     Raises ReleaseDelayError (TooFewThrows) when the landings do not give an estimate; the session stays."""
     from throwctl.session import Session
-    require_throws(throws)
-    if rig.camera.type == "none":
-        raise ReleaseDelayError(NO_CAMERA)
+    require_calibration(throws, rig.camera.type != "none")
     d = Path(records_dir if records_dir is not None else rig.calibration.records_dir)
     rig = rig.model_copy(update={"calibration": rig.calibration.model_copy(update={"records_dir": str(d)})})
     with Session(rig, out_dir=out_dir, verb="calibrate-release-delay", seed=seed) as s:
@@ -234,9 +234,7 @@ def calibrate_in_session(s, throws: int = 10, progress: Callable[[int, int], Non
 
     from calibration.in_force import in_force
     from throwctl.record.repair import repair
-    require_throws(throws)
-    if s.devices.camera is None:
-        raise ReleaseDelayError(NO_CAMERA)
+    require_calibration(throws, s.devices.camera is not None)
     previous = _in_force_summary(s.calibration)
     planned = calibration_throws(s, throws, progress)
     s.recorder.flush(wait=True)

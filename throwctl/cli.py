@@ -391,12 +391,12 @@ def _check_calibration(log, rig, force: bool) -> None:
 
 
 def _calibrate_release_delay(a, rig) -> int:
-    from throwctl.calibrate_release import ReleaseDelayError, calibrate_from_sessions, require_throws, run_live
+    from throwctl.calibrate_release import ReleaseDelayError, calibrate_from_sessions, require_calibration, run_live
     try:
         if a.sessions:
             out = calibrate_from_sessions(a.sessions, rig)
         else:
-            require_throws(a.throws)                   # said before the question and before anything moves
+            require_calibration(a.throws, rig.camera.type != "none")   # before the question, before anything moves
             _confirm_motion(rig, a.yes, f"{a.throws} calibration throws")
             with _progress("calibration throws", a.throws) as update:
                 out = run_live(rig, a.throws, a.out, progress=update, on_warning=lambda t: err.print(t))

@@ -171,9 +171,9 @@ class Console(cmd.Cmd):
         words = shlex.split(arg)
         if len(words) != 2 or words[0] != "release-delay":
             raise ValueError("usage: calibrate release-delay N")
-        from throwctl.calibrate_release import calibrate_in_session, require_throws
+        from throwctl.calibrate_release import calibrate_in_session, require_calibration
         n = int(words[1])
-        require_throws(n)                              # before the progress bar
+        require_calibration(n, self.s.devices.camera is not None)      # before the progress bar
         with (self.progress("calibration throws", n) if self.progress else nullcontext()) as update:
             out = calibrate_in_session(self.s, n, progress=update)
         lo, hi = out["ci95_ms"]

@@ -187,6 +187,11 @@ def test_calibrate_release_delay_refuses_too_few_throws_before_anything_moves(tm
             "--records", str(tmp_path / "r"))
     assert p.returncode == 4 and p.stderr == "throwctl: release-delay calibration failed: 2 throws: need at least 3\n"
     assert not (tmp_path / "logs").exists()                        # no session: nothing was opened, nothing moved
+    rig = tmp_path / "no-camera.toml"
+    rig.write_text('[camera]\ntype = "none"\n')
+    p = run("calibrate", "release-delay", "--rig", str(rig), "--throws", "3", "--yes", "--out", str(tmp_path / "logs"))
+    assert p.returncode == 4 and "the rig has no camera" in p.stderr and "calibration throws" not in p.stderr, p.stderr
+    assert not (tmp_path / "logs").exists()
 
 
 @pytest.mark.timeout(180)
