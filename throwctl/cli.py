@@ -71,11 +71,11 @@ def _parser() -> argparse.ArgumentParser:
 
     d = verb("demo", "a few throws on the simulated cell at preset targets, with a summary table")
     common(d)
-    d.add_argument("--seed", type=_seed, help="simulation seed")
+    d.add_argument("--seed", type=int, help="simulation seed")
     t = verb("throw", "plan, check and execute one throw at a target; records the session")
     common(t)
     target(t)
-    t.add_argument("--seed", type=_seed, help="simulation seed (same seed, same landing)")
+    t.add_argument("--seed", type=int, help="simulation seed (same seed, same landing)")
     t.add_argument("--backend", choices=["sim", "rtde"], help="sim: in-process MuJoCo; rtde: a UR controller "
                    "(real, or `throwctl emulate`) over RTDE (default: the rig's)")
     t.add_argument("--host", help="UR controller address for --backend rtde (default: the rig's)")
@@ -139,17 +139,6 @@ def _parser() -> argparse.ArgumentParser:
     dr.add_argument("--host", required=True, help="UR controller address")
     common(dr, out=False)
     return p
-
-
-def _seed(text: str) -> int:
-    """--seed: a whole number ≥ 0 (what the simulation's random generator takes)."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a whole number ≥ 0, got {text!r}")
-    return value
 
 
 def _fail(msg: str, code: int = 2) -> int:

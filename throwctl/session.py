@@ -35,7 +35,7 @@ from throwctl.perception.capture import observe_landing
 from throwctl.perception.messages import AsRecorded
 from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
 from throwctl.record.writer import Recorder, RecordingError
-from throwctl.rig import Rig
+from throwctl.rig import Rig, parse_rig
 
 FLIGHT_TIMEOUT_S = 3.0     # give up waiting for a landing this long after release
 AFTER_LANDING_S = 0.1      # keep recording the object briefly after touch-down
@@ -184,8 +184,10 @@ def _versions() -> dict[str, str]:
 class Session:
     def __init__(self, rig: Rig, *, out_dir: Path | str = "logs", verb: str = "session",
                  seed: int | None = None, profile: bool = False):
-        if seed is not None and rig.sim is not None:
-            rig = rig.model_copy(update={"sim": rig.sim.model_copy(update={"seed": seed})})
+        if seed is not None and rig.sim is not None:   # validated like a rig file's (a negative seed is refused)
+            data = rig.model_dump()
+            data["sim"]["seed"] = seed
+            rig = parse_rig(data, "command line")
         self.rig = rig
         self.calibration = in_force(rig)              # latest matching records, else the rig file's values
         self.warnings: list[str] = list(self.calibration.warnings)   # for the CLI to print at start

@@ -97,7 +97,7 @@ class RobotClock:
         rcv, stale = self.arm.receive, self.arm.config.stale_after_s
         last = rcv.getTimestamp()
         seen = time.perf_counter()          # the latest poll: nothing newer than `last` had arrived by then
-        if last != self._fresh_ts or self.fresh_wall is None:     # it moved on while the loop worked
+        if last != self._fresh_ts:                      # it moved on while the loop worked (or a first wait)
             self._fresh_ts, self.fresh_wall = last, seen
             if self._arrival is None:
                 self._arrival = (last, seen)

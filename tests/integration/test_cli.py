@@ -173,7 +173,8 @@ def test_calibrate_release_delay_refuses_sessions_without_landings(tmp_path):
 
 def test_a_bad_seed_or_an_unusable_output_folder_is_one_line(tmp_path):
     p = run("throw", "--target", "1.5", "0", "0", "--seed", "-1", "--out", str(tmp_path))
-    assert p.returncode == 2 and "argument --seed: must be a whole number ≥ 0, got '-1'" in p.stderr, p.stderr
+    assert p.returncode == 2 and p.stderr == ("throwctl: bad rig: command line: sim.seed: Input should be greater "
+                                              "than or equal to 0 (got -1)\n"), p.stderr
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     p = run("demo", "--out", str(blocker / "logs"))

@@ -51,9 +51,8 @@ def check_samples(ts: np.ndarray, q: np.ndarray, qd: np.ndarray, arm: SerialArm,
     is the samples' own unless `position_range` gives the exact extrema; accelerations when both are given.
     A setpoint that is not a number fails first (NaN fails no comparison: every other check would pass it)."""
     for name, values in (("position", q), ("speed", qd), ("acceleration", qdd)):
-        bad = None if values is None else ~np.isfinite(values)
-        if bad is not None and bad.any():
-            k, i = np.argwhere(bad)[0]
+        if values is not None and not np.isfinite(values).all():
+            k, i = np.argwhere(~np.isfinite(values))[0]
             return EnvelopeReport(False, f"joint {i + 1} {name} at t={ts[k]:.3f} s is {values[k, i]} "
                                          f"(a setpoint must be a finite number)", np.nan, np.nan, np.nan, np.nan)
     pts = arm.frames_batch(q)                        # (n, 8, 3): DH frames 0..6 and the TCP
