@@ -241,6 +241,26 @@ AMPLITUDE_RAD = 0.1
 CYCLE_S = 4.0
 
 
+def sleep_only_stamps(duration: float, period: float, realtime=None) -> np.ndarray:
+    """The platform's floor: wall stamps of a loop that only waits for each instant of a `period` grid (the
+    library's `sleep_until_wall`, as the paced sim clock waits), for `duration` seconds, under `realtime`
+    (a throwctl.control.realtime.Realtime, as a control loop would run; None: normal scheduling). Stamp k is
+    taken right after the wait for grid instant k; the grid starts at the first wait."""
+    import gc
+    from drivers.sim.backends import sleep_until_wall
+    from throwctl.control.realtime import RealtimeSection
+    n = int(math.ceil(duration / period - 1e-9)) + 1
+    stamps = np.zeros(n)
+    wall = time.perf_counter
+    gc.collect()
+    with RealtimeSection(realtime):
+        w0 = wall()
+        for k in range(n):
+            sleep_until_wall(w0 + k * period)
+            stamps[k] = wall()
+    return stamps
+
+
 def slow_sampler(home):
     """(q, qd, qdd) at trajectory time t; starts and ends at rest at home."""
     home = np.asarray(home, float)

@@ -39,7 +39,6 @@ import gc
 import math
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -77,16 +76,9 @@ def stats(err, jitter, period: float, limit: int) -> dict:
 
 
 def sleep_only(duration: float, period: float, limit: int) -> dict:
-    from drivers.sim.backends import sleep_until_wall
-    n = int(math.ceil(duration / period - 1e-9)) + 1
-    stamps = np.zeros(n)
-    wall = time.perf_counter
-    gc.collect()
-    w0 = wall()
-    for k in range(n):
-        sleep_until_wall(w0 + k * period)
-        stamps[k] = wall()
-    return stats(stamps - (w0 + np.arange(n) * period), np.abs(np.diff(stamps) - period), period, limit)
+    stamps = C.sleep_only_stamps(duration, period)
+    return stats(stamps - (stamps[0] + np.arange(stamps.size) * period), np.abs(np.diff(stamps) - period),
+                 period, limit)
 
 
 class Mode:

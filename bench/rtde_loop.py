@@ -66,6 +66,11 @@ so. The sim run uses the same client settings. On one CPU nothing is pinned. `--
 receive threads on the emulator's CPU instead (`Realtime.helper_cpu`): the loop's own work halves, but on this
 machine they then share a core with the emulator (bench/README.md has the comparison).
 
+The platform floor (`platform_floor`, after both runs, nothing else of this bench running): a loop that only
+waits for each instant of the same 2 ms grid (`sleep_until_wall`, as the paced sim clock waits) under the
+client's scheduling, for the same duration, judged by the same period error. It is what this machine's
+sleep/wake-up alone gives: a loop that talks to a robot cannot do better, so read the RTDE figures beside it.
+
 Targets: rtde p99 ≤ 0.5 ms and missed share ≤ 0.1 %.
 
     /work/venv/bin/python bench/rtde_loop.py [--quick] [--no-realtime] [--helpers-apart]
@@ -355,6 +360,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
         rtde = run_rtde(tmp, duration, not a.no_realtime, a.helpers_apart)
         sim = run_sim(tmp, duration, not a.no_realtime)
+    C.log(f"rtde_loop: platform floor (sleep only, the client's scheduling), {duration} s")
+    stamps = C.sleep_only_stamps(duration, rtde["period_s"], realtime_setup(not a.no_realtime)[0])
+    floor, n_floor = period_stats(stamps, rtde["period_s"]), stamps.size
 
     def p99(x):
         return (x.get("error_ms") or {}).get("p99")
@@ -372,6 +380,8 @@ def main() -> int:
         controller_missed=rtde["controller"],
         session_would_stop=rtde["session_would_stop"],
         sim_p99_ms=s99, p99_ratio_rtde_over_sim=ratio,
+        platform_floor_p99_ms=p99(floor), platform_floor_missed_share=round(floor["missed_cycles"] / n_floor, 5),
+        platform_floor=floor,
         cpu_core_share={"emulator": rtde["cpu"].get("emulator_core_share"),
                         "client": rtde["cpu"].get("client_core_share"),
                         "writer": rtde["cpu"].get("writer_core_share"),

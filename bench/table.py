@@ -76,6 +76,10 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                  f"{ok(d['meets_target'])}"),
                 ("", "same trajectory on the paced in-process sim", fmt(s),
                  f"p99 ratio RTDE/sim {d['p99_ratio_rtde_over_sim']}"),
+                *([("", "platform floor: a loop that only sleeps to the same grid, the client's scheduling",
+                    f"{f['error_ms']['p50']:.3f} / {f['error_ms']['p99']:.3f} / {f['error_ms']['max']:.2f} ms, "
+                    f"{f['missed_cycles']} missed ({d['platform_floor_missed_share']:.2%})", "")]
+                  if (f := d.get("platform_floor")) else []),
                 *([("", "servoJ cycles the controller ran without a new setpoint (emulator's count)",
                     f"{d['controller_missed']['without_new_setpoint']} of {d['controller_missed']['servo_cycles']} "
                     f"({d['controller_missed']['share']:.2%})", "")] if d.get("controller_missed") else []),

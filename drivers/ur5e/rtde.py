@@ -30,11 +30,13 @@ def _import(name: str):
 
 
 def _never_destroy(iface) -> None:
-    """ur_rtde 1.6.5's RTDEIOInterface destructor writes to the controller and, once the controller is gone,
+    """Keep a ur_rtde interface forever: one reference the driver never releases, so its C++ destructor never
+    runs. ur_rtde 1.6.5's RTDEIOInterface destructor writes to the controller and, once the controller is gone,
     throws out of the destructor: std::terminate aborts the whole process (even after disconnect() failed).
-    An interface can outlive its controller anywhere (a traceback, an aborted session, interpreter exit), so
-    the driver holds one reference it never releases: the object's C++ destructor never runs. disconnect()
-    still closes its socket while the link is up; what is kept is a few hundred bytes per connection."""
+    An IO interface can outlive its controller anywhere (a traceback, an aborted session, interpreter exit), so
+    it is always kept; the control and receive interfaces are kept when their link was lost (their destructors
+    block on it). disconnect() still closes a socket while the link is up; what is kept is a few hundred bytes
+    per connection."""
     ctypes.pythonapi.Py_IncRef(ctypes.py_object(iface))
 
 
@@ -46,7 +48,9 @@ class RtdeConfig:
     gain: float = 300.0             # servoJ proportional gain (100–2000)
     stop_deceleration: float = 4.0  # rad/s² for servoStop / stopJ
     watchdog_hz: float = 10.0       # the program stops the arm if the loop goes silent for 1/f s
-    stale_after_s: float = 0.1      # no fresh robot sample for this long = connection lost
+    # no fresh robot sample for this long = connection lost: noticed within 100 ms of the last fresh sample
+    # with room for the poll that sees it, yet 40 samples: longer than the emulator's worst stalls (70 ms seen)
+    stale_after_s: float = 0.08
     upper_range_registers: bool = False
 
 
@@ -170,15 +174,18 @@ class RtdeArm:
         self._check_safety()
 
     def close(self) -> None:
-        # On a dropped link ur_rtde's disconnect() waits on the dead controller (and its reconnect logic can
-        # block for seconds): leave the interfaces to the process's end instead.
-        if not self.lost:
-            for iface in (self.control, self.receive):
-                if iface is not None:
-                    try:
-                        iface.disconnect()
-                    except RuntimeError:
-                        pass
+        # On a dropped link ur_rtde's disconnect() and its destructors wait on the dead controller: 0.5 s when it
+        # is gone, 5 s when it went silent (measured), so the interfaces are left alone, never destroyed.
+        for iface in (self.control, self.receive):
+            if iface is None:
+                continue
+            if self.lost:
+                _never_destroy(iface)
+                continue
+            try:
+                iface.disconnect()
+            except RuntimeError:
+                pass
         self.control = self.receive = None
         self.helper_threads = ()      # their ids may be reused by other threads from now on
 

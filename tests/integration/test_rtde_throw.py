@@ -80,41 +80,57 @@ def test_cli_throw_over_rtde_needs_yes_without_a_terminal(tmp_path):
         assert open_session(result["session"]).summary["/throw/result"] == 1
 
 
-@pytest.mark.timeout(180)
-def test_robot_gone_mid_throw_is_noticed_and_the_samples_kept(tmp_path):
-    with emulator() as emu:
-        p = throw_cli(emu.host, tmp_path, "--yes")
-        session = wait_until_moving(tmp_path)
-        emu.proc.send_signal(signal.SIGKILL)                  # the controller vanishes mid-motion
-        out, err = p.communicate(timeout=60)
-    if p.returncode == -signal.SIGABRT:
-        # ur_rtde 1.6.5's own reconnect thread can throw on the dead socket and abort the process before
-        # throwctl reports (a client-library crash, seen about one run in ten). The recording survives it:
-        # the writer is a separate process that finishes the file when its input ends.
-        assert "terminate called" in err, err
-        aborted_by_client = True
-    else:
-        assert p.returncode == 3 and "ConnectionLost" in err, err
-        ms = float(re.search(r"(\d+) ms after the last fresh sample|for (\d+) ms", err).group(0).split()[0]
-                   if "after the last" in err else re.search(r"for (\d+) ms", err).group(1))
-        assert ms <= 100, err
-        aborted_by_client = False
+def _read_closed(session):
     deadline = time.monotonic() + 15                          # the writer process may still be finishing
     while True:
         try:
-            log = open_session(session)                       # closed properly despite the fault
-            break
+            return open_session(session)                      # closed properly despite the fault
         except SessionLogError:
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.1)
-    states = log.messages("/arm/joint_state/measured")
-    commanded = log.messages("/arm/joint_state/commanded")
-    # every cycle up to the fault is there: one measured and one commanded sample per 2 ms, no gaps
-    assert len(states) == len(commanded) > 50
-    assert all(b["t"] - a["t"] == pytest.approx(0.002, abs=1e-6) for a, b in zip(commanded, commanded[1:]))
-    if not aborted_by_client:
-        assert any("aborted, arm stopped: ConnectionLost" in m["text"] for m in log.messages("/log"))
+
+
+@pytest.mark.timeout(400)
+@pytest.mark.parametrize("fault", ["killed", "frozen"])
+def test_robot_gone_mid_throw_is_noticed_and_the_samples_kept(tmp_path, fault):
+    """The controller vanishes mid-motion: killed (its sockets close) or frozen (SIGSTOP: the link stays up and
+    goes silent, as with a pulled cable). throwctl notices within 100 ms of the last fresh sample, stops, exits 3
+    naming the fault, and the session keeps every sample up to it. ur_rtde 1.6.5's own receive thread can
+    throw on the dead socket and abort the client before throwctl reports (a client-library crash, about one
+    run in ten): such a run is tried again, so that a pass always means the whole check held."""
+    for attempt in range(3):
+        out_dir = tmp_path / f"try{attempt}"
+        out_dir.mkdir()
+        with emulator() as emu:
+            p = throw_cli(emu.host, out_dir, "--yes")
+            session = wait_until_moving(out_dir)
+            t_before = emu.status()["time"]                   # the robot's clock, just before the fault
+            emu.proc.send_signal(signal.SIGKILL if fault == "killed" else signal.SIGSTOP)
+            t_fault = time.monotonic()
+            out, err = p.communicate(timeout=60)
+            exit_s = time.monotonic() - t_fault
+            emu.proc.kill()
+        log = _read_closed(session)
+        states = log.messages("/arm/joint_state/measured")
+        commanded = log.messages("/arm/joint_state/commanded")
+        # every cycle up to the fault is there, even after an abort (the writer is a process of its own)
+        assert len(states) == len(commanded) > 50
+        assert all(b["t"] - a["t"] == pytest.approx(0.002, abs=1e-6) for a, b in zip(commanded, commanded[1:]))
+        assert states[-1]["t"] >= t_before, (states[-1]["t"], t_before)
+        if p.returncode != -signal.SIGABRT:
+            break
+        assert "terminate called" in err, err
+    else:
+        raise AssertionError(f"ur_rtde aborted the client in all {attempt + 1} runs")
+    assert p.returncode == 3 and "ConnectionLost" in err and "Traceback" not in err, err
+    # not held up by the dead link on the way out (ur_rtde's destructors wait 5 s on a frozen controller)
+    assert exit_s < 4.5, exit_s
+    ms = re.search(r"(\d+) ms after the last fresh sample|for (\d+) ms", err)
+    assert ms is not None and int(ms.group(1) or ms.group(2)) <= 100, err
+    if fault == "frozen":                                     # nothing closed: only the silence tells
+        assert "no fresh sample from the robot" in err, err
+    assert any("aborted, arm stopped: ConnectionLost" in m["text"] for m in log.messages("/log"))
 
 
 DRIVER_OUTLIVES_ROBOT = """
