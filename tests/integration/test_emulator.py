@@ -217,6 +217,10 @@ def test_receive_getters_track_the_cell(emu):
         q = np.array(r.getActualQ())
         assert np.allclose(q, HOME, atol=2e-3)
         assert np.abs(np.array(r.getActualQd())).max() < 1e-2
+        # what the client reads is the MuJoCo cell's own state (at rest, so the 2 ms between them do not show)
+        truth = emu.status()
+        assert np.allclose(r.getActualQ(), truth["q"], atol=1e-5), (r.getActualQ(), truth["q"])
+        assert r.getTimestamp() == pytest.approx(truth["time"], abs=0.05)
         # the clock is controller uptime advancing in real time
         t0, w0 = r.getTimestamp(), time.monotonic()
         time.sleep(1.0)

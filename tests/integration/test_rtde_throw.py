@@ -18,7 +18,6 @@ from drivers.registry import open_devices
 from emulators import REPO, emulator  # tests/integration/emulators.py
 from throwctl.record.reader import SessionLogError, open_session
 from throwctl.rig import load_rig
-from throwctl.session import Session, target_from
 
 EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executable, "-m", "throwctl"]
 TARGETS = [((1.3, -0.4, 0.0), (0, 0, 1)), ((1.7, 0.0, 0.0), (0, 0, 1)), ((2.0, 0.5, 0.0), (0, 0, 1)),
@@ -45,24 +44,32 @@ def wait_until_moving(out, timeout: float = 60.0):
     raise AssertionError("the throw never started")
 
 
-@pytest.mark.timeout(240)
-def test_throws_through_rtde_meet_the_landing_bar(tmp_path):
+@pytest.mark.timeout(400)
+def test_cli_throws_through_rtde_meet_the_landing_bar(tmp_path):
+    """`throwctl throw --backend rtde` at 5 targets, each its own run and session, as an operator would."""
+    # accuracy, not timing, is measured here: on a loaded 2-core runner (emulator, client and writer share it)
+    # a stall can outlast the rig's 10-cycle streak; test_latency_… covers missed deadlines
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text("[arm]\nmissed_deadline_streak = 50\n")
+    results = []
     with emulator() as emu:
-        rig = rtde_rig(emu.host)
-        with Session(rig, out_dir=tmp_path, verb="rtde") as s:
-            # accuracy, not timing, is measured here: on a loaded 2-core runner (emulator, client and writer
-            # share it) a stall can outlast the 10-cycle streak; test_latency_… covers missed deadlines
-            s.loop.max_missed_streak = 50
-            for pos, normal in TARGETS:
-                s.throw(target_from(rig, pos, normal))
-    errors = [r.error_m for r in s.throws]
-    assert all(r.landing_source == "emulator_truth" for r in s.throws)
+        for pos, normal in TARGETS:
+            p = subprocess.run(EXE + ["throw", "--rig", str(rig_file), "--backend", "rtde", "--host", emu.host,
+                                      "--target", *map(str, pos), "--normal", *map(str, normal),
+                                      "--out", str(tmp_path), "--yes", "--json"],
+                               capture_output=True, text=True, timeout=120)
+            assert p.returncode == 0, p.stderr
+            results.append(json.loads(p.stdout))
+    errors = [r["error_m"] for r in results]
+    assert all(r["landing_source"] == "emulator_truth" for r in results)
     assert np.mean(errors) <= 0.02 and max(errors) <= 0.04, errors
-    log = open_session(s.path)
-    assert log.metadata["backends"] == {"arm": "ur5e.rtde", "gripper": "gripper.ur_io"}
-    assert log.summary["/throw/result"] == len(TARGETS)
-    states = log.messages("/arm/joint_state/measured")
-    assert len(states) > 500 * 5 and all(b["t"] >= a["t"] for a, b in zip(states, states[1:]))
+    for r in results:                                     # recorded like any session
+        log = open_session(r["session"])
+        assert log.metadata["backends"] == {"arm": "ur5e.rtde", "gripper": "gripper.ur_io"}
+        assert log.summary["/throw/result"] == 1
+        assert log.messages("/throw/result")[0]["result"]["error_m"] == pytest.approx(r["error_m"])
+        states = log.messages("/arm/joint_state/measured")
+        assert len(states) > 500 and all(b["t"] >= a["t"] for a, b in zip(states, states[1:]))
 
 
 @pytest.mark.timeout(180)

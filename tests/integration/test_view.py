@@ -1,6 +1,7 @@
 """`throwctl view`: a recorded session → .rrd (read back with rr.chunk.RrdReader), the stored layout, errors that
 leave no file behind, sessions killed mid-throw, and the viewer bound to 127.0.0.1 that stops on Ctrl-C."""
 import math
+import json
 import os
 import signal
 import subprocess
@@ -353,7 +354,7 @@ def test_an_existing_output_is_replaced_only_when_the_new_one_is_complete(tmp_pa
 
 # ------------------------------------------------------------------ killed mid-throw
 CHILD = textwrap.dedent("""
-    import sys, time
+    import json, sys, time
     from throwctl.rig import load_rig
     from throwctl.session import Session, target_from
     rig = load_rig(None)
@@ -361,7 +362,7 @@ CHILD = textwrap.dedent("""
     print(s.path, flush=True)
     s.throw(target_from(rig, (1.7, 0.0, 0.0), (0.0, 0.0, 1.0)))
     def stuck_open():                     # the second throw never gets past its release command
-        print("RELEASE", flush=True)
+        print("RELEASE", json.dumps(s.recorder.stats().messages), flush=True)   # what was written so far
         time.sleep(600)
     s.devices.gripper.open = stuck_open
     s.throw(target_from(rig, (1.45, 0.3, 0.0), (0.0, 0.0, 1.0)))
@@ -381,14 +382,16 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _kill_mid_throw(tmp_path: Path, also_writer: bool) -> Path:
+def _kill_mid_throw(tmp_path: Path, also_writer: bool) -> tuple[Path, dict[str, int]]:
+    """The session's path, and how many messages of each topic it had written when it got stuck."""
     script = tmp_path / "child.py"
     script.write_text(CHILD)
     proc = subprocess.Popen([sys.executable, str(script), str(tmp_path)], stdout=subprocess.PIPE, text=True,
                             cwd=REPO)
     try:
         path = Path(proc.stdout.readline().strip())
-        assert proc.stdout.readline().strip() == "RELEASE"
+        word, written = proc.stdout.readline().split(" ", 1)
+        assert word == "RELEASE"
         time.sleep(1.5)                          # the feeder ships what was written; the writer flushes (≤ 0.5 s)
         writers = [c for c in _children(proc.pid) if b"writer_process" in Path(f"/proc/{c}/cmdline").read_bytes()]
         assert len(writers) == 1
@@ -409,11 +412,15 @@ def _kill_mid_throw(tmp_path: Path, also_writer: bool) -> Path:
             except SessionLogError:
                 assert time.monotonic() < deadline, "the writer did not finish the file"
                 time.sleep(0.1)
-    return path
+    return path, json.loads(written)
 
 
-def _check_incomplete_second_throw(path: Path, out: Path) -> None:
+def _check_incomplete_second_throw(path: Path, out: Path, written: dict[str, int]) -> None:
     log = open_session(path)
+    # nothing was written in the last 1.5 s (> the 0.5 s flush interval): every message is in the file (and
+    # what the writer derives itself, /tf and the images' metadata)
+    assert {topic: log.summary.get(topic) for topic in written} == written
+    assert written[MEASURED] > 500 and log.summary["/tf"] > 0
     assert [p["throw"] for p in log.messages("/throw/plan")] == [0, 1]
     assert [r["throw"] for r in log.messages("/throw/result")] == [0]
     report = view(path, save=out)
@@ -439,13 +446,13 @@ def _check_incomplete_second_throw(path: Path, out: Path) -> None:
 
 @pytest.mark.timeout(180)
 def test_a_session_killed_mid_throw_shows_what_it_has(tmp_path):
-    path = _kill_mid_throw(tmp_path, also_writer=False)
-    _check_incomplete_second_throw(path, tmp_path / "killed.rrd")
+    path, written = _kill_mid_throw(tmp_path, also_writer=False)
+    _check_incomplete_second_throw(path, tmp_path / "killed.rrd", written)
 
 
 @pytest.mark.timeout(180)
 def test_writer_killed_too_needs_a_repair_first(tmp_path):
-    path = _kill_mid_throw(tmp_path, also_writer=True)
+    path, written = _kill_mid_throw(tmp_path, also_writer=True)
     with pytest.raises(SessionLogError, match="no summary") as e:
         view(path, save=tmp_path / "killed.rrd")
     assert str(path) in str(e.value)
@@ -453,7 +460,7 @@ def test_writer_killed_too_needs_a_repair_first(tmp_path):
     repair = pytest.importorskip("throwctl.record.repair")
     fixed = tmp_path / "repaired.mcap"
     repair.repair(path, fixed)
-    _check_incomplete_second_throw(fixed, tmp_path / "repaired.rrd")
+    _check_incomplete_second_throw(fixed, tmp_path / "repaired.rrd", written)
 
 
 # ------------------------------------------------------------------ the viewer process

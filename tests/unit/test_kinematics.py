@@ -339,3 +339,18 @@ def test_ik_newton_refinement_polishes_a_rough_closed_form(arm, monkeypatch):
         sol = arm.ik(target, q + rng.normal(0, 0.01, 6))
         _check_solution(arm, sol, target)
         np.testing.assert_allclose(sol, q, rtol=0, atol=1e-7)
+
+
+def test_the_ur5e_table_is_universal_robots_published_one():
+    """An anchor outside the code: UR's published UR5e DH parameters (d1 0.1625, a2 −0.425, a3 −0.3922,
+    d4 0.1333, d5 0.0997, d6 0.0996 m). At all joints zero the flange is at (a2 + a3, −(d4 + d6), d1 − d5) in
+    the base frame, its z axis along −y; a tool of length L moves the TCP L further along it. Every FK in
+    throwctl (the planner, the emulator's actual_TCP_pose) is built from this one table."""
+    flange = SerialArm.ur5e(tool_length=0.0).fk(np.zeros(6))
+    assert np.allclose(flange[:3, 3], [-0.425 - 0.3922, -(0.1333 + 0.0996), 0.1625 - 0.0997], atol=1e-9)
+    assert np.allclose(flange[:3, 2], [0, -1, 0], atol=1e-12)
+    tcp = SerialArm.ur5e(tool_length=TOOL).fk(np.zeros(6))
+    assert np.allclose(tcp[:3, 3], flange[:3, 3] + [0, -TOOL, 0], atol=1e-9)
+    # shoulder lift −90°: the upper arm and forearm point straight up from the shoulder
+    up = SerialArm.ur5e(tool_length=0.0).fk(np.array([0, -math.pi / 2, 0, 0, 0, 0]))
+    assert np.allclose(up[:3, 3][[0, 2]], [-0.0997, 0.1625 + 0.425 + 0.3922], atol=1e-9)
