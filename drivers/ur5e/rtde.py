@@ -143,6 +143,7 @@ def _native_threads() -> set[int]:
 class RtdeArm:
     name = "ur5e.rtde"
     dof = spec.DOF
+    STOP_ANSWER_S = 0.5      # servoStop/stopJ: milliseconds on a live link; beyond this the link is dead
 
     def __init__(self, config: RtdeConfig):
         self.config = config
@@ -234,7 +235,11 @@ class RtdeArm:
         if not self._servoing:
             self.prepare_servo()
         c = self.config
-        if not self.control.servoJ(list(map(float, q)), 0.0, 0.0, c.period_s, c.lookahead_s, c.gain):
+        try:
+            accepted = self.control.servoJ(list(map(float, q)), 0.0, 0.0, c.period_s, c.lookahead_s, c.gain)
+        except RuntimeError as e:     # ur_rtde's own reconnect after a failed send failed too
+            raise self._lost(f"lost the RTDE connection to {c.host} (servoJ: {e})") from None
+        if not accepted:
             self._check_safety()
             raise self._lost("the controller did not accept servoJ")
 
@@ -254,15 +259,28 @@ class RtdeArm:
             self._servoing = False
 
     def stop(self) -> None:
+        """Stop the arm; never raises and never blocks for long. ur_rtde's servoStop/stopJ wait for the
+        controller's answer (milliseconds on a live link) and, on a link that died unnoticed, for minutes,
+        deaf to Ctrl-C: the command runs on a thread of its own (the call releases the GIL) and is given
+        STOP_ANSWER_S. Without an answer the link counts as lost; the stream has ended, so the controller's
+        watchdog stops the arm."""
         if self.control is None or self.lost or not self.control.isConnected():
             return           # nothing to tell: the controller's watchdog stops the arm on a dead link
-        try:
-            if self._servoing:
-                self._end_servo()
-            else:
-                self.control.stopJ(self.config.stop_deceleration, False)
-        except RuntimeError:
-            pass  # the link is gone: the controller's watchdog stops the arm
+        answered = threading.Event()
+
+        def command() -> None:
+            try:
+                if self._servoing:
+                    self._end_servo()
+                else:
+                    self.control.stopJ(self.config.stop_deceleration, False)
+            except RuntimeError:
+                pass         # the link is gone: the controller's watchdog stops the arm
+            answered.set()
+
+        threading.Thread(target=command, name="throwctl-rtde-stop", daemon=True).start()
+        if not answered.wait(self.STOP_ANSWER_S):
+            self.lost = True
 
 
 class UrIoGripper:

@@ -201,6 +201,47 @@ def test_the_driver_outliving_its_controller_does_not_abort_the_process(ending):
         assert "servo: lost the RTDE connection to" in out or "servo: no fresh sample" in out, (out, err)
 
 
+STOP_ON_A_SILENT_LINK = """
+import sys, time
+from drivers.ur5e.rtde import RtdeArm, RtdeConfig
+arm = RtdeArm(RtdeConfig(sys.argv[1]))
+arm.connect()
+q = arm.state().q
+for _ in range(50):
+    arm.clock.wait_until(arm.clock.now() + arm.period_s)
+    arm.servo(q, [0.0] * 6, [0.0] * 6)
+print("streaming", flush=True)
+sys.stdin.readline()                                     # the controller is frozen meanwhile
+t = time.perf_counter()
+arm.stop()
+print("stopped", time.perf_counter() - t, arm.lost, flush=True)
+arm.close()
+"""
+
+
+@pytest.mark.timeout(120)
+def test_stop_on_a_controller_that_went_silent_returns():
+    """The arm is stopped after an error the driver did not see as a lost link (so it still looks up): ur_rtde's
+    servoStop then waits for an answer the frozen controller never gives, for minutes and deaf to Ctrl-C. The
+    stop is bounded instead: the stream has ended, the controller's watchdog stops the arm, the link counts as
+    lost."""
+    with emulator() as emu:
+        p = subprocess.Popen([sys.executable, "-c", STOP_ON_A_SILENT_LINK, emu.host], cwd=REPO, stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert p.stdout.readline().strip() == "streaming", p.stderr.read()
+        emu.proc.send_signal(signal.SIGSTOP)
+        try:
+            out, err = p.communicate("go\n", timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            raise AssertionError("stop() hung on the silent link") from None
+        finally:
+            emu.proc.kill()
+    word, took, lost = out.split()[-3:]
+    assert p.returncode == 0 and word == "stopped" and lost == "True", (out, err)
+    assert float(took) < 2.0, took
+
+
 @pytest.mark.timeout(180)
 def test_protective_stop_mid_throw_aborts_cleanly_and_is_recorded(tmp_path):
     with emulator() as emu:
