@@ -8,12 +8,15 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
+# joint limits Ruckig can plan with (0 or negative is an error inside it; a tiny one makes it fail)
+_Accel = Annotated[float, Field(ge=0.1, le=100.0)]
+_Jerk = Annotated[float, Field(ge=1.0, le=20000.0)]
 
 
 class RigError(ValueError):
@@ -32,14 +35,15 @@ class ArmConfig(_Section):
     tool_length_m: float = Field(0.15, ge=0.0, le=0.5, description="flange → grasp point along tool z")
     period_s: float = Field(0.002, gt=0.0, le=0.02)
     speed_fraction: float = Field(0.9, gt=0.0, le=1.0, description="share of the joint speed limits plans may use")
-    max_acceleration_rad_s2: Vec6 = (12.0, 12.0, 14.0, 20.0, 20.0, 20.0)
-    max_jerk_rad_s3: Vec6 = (300.0, 300.0, 300.0, 500.0, 500.0, 500.0)
+    max_acceleration_rad_s2: tuple[_Accel, _Accel, _Accel, _Accel, _Accel, _Accel] = (12.0, 12.0, 14.0, 20.0, 20.0,
+                                                                                      20.0)
+    max_jerk_rad_s3: tuple[_Jerk, _Jerk, _Jerk, _Jerk, _Jerk, _Jerk] = (300.0, 300.0, 300.0, 500.0, 500.0, 500.0)
     missed_deadline_streak: int = Field(10, ge=1, le=100, description="stop the arm after this many control "
                                         "periods in a row were missed (10 = 20 ms without a timely setpoint)")
     servo_lookahead_s: float = Field(0.1, ge=0.03, le=0.2, description="servoJ lookahead (ur5e.rtde)")
     servo_gain: float = Field(300.0, ge=100.0, le=2000.0, description="servoJ gain (ur5e.rtde)")
-    upper_range_registers: bool = Field(False, description="use RTDE registers 24-47 (ur5e.rtde)")
-    realtime: bool = Field(False, description="run each control loop under SCHED_FIFO when the host permits it "
+    upper_range_registers: StrictBool = Field(False, description="use RTDE registers 24-47 (ur5e.rtde)")
+    realtime: StrictBool = Field(False, description="run each control loop under SCHED_FIFO when the host permits it "
                            "(throwctl.control.realtime); for a real robot, not a lock-step sim")
     realtime_priority: int = Field(50, ge=2, le=97, description="SCHED_FIFO priority of the control loop")
     realtime_cpu: int = Field(-1, ge=-1, description="pin the control loop to this CPU while it runs (-1: any)")
@@ -55,7 +59,7 @@ class ThrowConfig(_Section):
         ((0.75, -0.15), (0.75, 0.0)), description="candidate (forward, up) from the base")
     seed_q_rad: Vec6 = Field((0.0, -2.75, -1.4, -0.5, 1.571, 0.0), description="release pose family (IK branch)")
     elevation_range_deg: tuple[float, float] = Field((10.0, 68.0), description="launch angles the planner may pick")
-    elevation_step_deg: float = Field(2.0, gt=0.0, le=30.0)
+    elevation_step_deg: float = Field(2.0, ge=0.1, le=30.0)
     approach_speed: float = Field(0.7, gt=0.0, le=1.0, description="share of the throw limits for the wind-up move")
     windup_margin: float = Field(1.3, ge=1.0, le=3.0)
 
@@ -78,7 +82,7 @@ class GripperConfig(_Section):
     type: Literal["gripper.sim", "gripper.ur_io"] = "gripper.sim"
     output: str = Field("tool:0", description='digital output wired to the gripper: "tool:0", "tool:1" or '
                                               '"standard:0" … "standard:7"')
-    open_level: bool = Field(True, description="output level that opens the gripper")
+    open_level: StrictBool = Field(True, description="output level that opens the gripper")
 
     @field_validator("output")
     @classmethod
@@ -101,7 +105,7 @@ class TargetConfig(_Section):
     position_m: Vec3 = (1.7, 0.0, 0.0)
     normal: Vec3 = (0.0, 0.0, 1.0)
     radius_m: float = Field(0.15, gt=0.0, le=2.0)
-    sticky: bool = Field(True, description="the target holds what lands on it (a bin, a magnetic board)")
+    sticky: StrictBool = Field(True, description="the target holds what lands on it (a bin, a magnetic board)")
 
     @field_validator("normal")
     @classmethod
@@ -138,7 +142,7 @@ class CalibrationConfig(_Section):
     records_dir: str = Field("calibration/records", min_length=1,
                              description="calibration records (throwctl calibrate …); relative to the working "
                                          "directory")
-    use_records: bool = Field(True, description="false: plan with the values above, ignore the records")
+    use_records: StrictBool = Field(True, description="false: plan with the values above, ignore the records")
 
 
 class CameraConfig(_Section):
@@ -149,7 +153,7 @@ class CameraConfig(_Section):
     width: int = Field(1280, ge=64, le=4096)
     height: int = Field(720, ge=48, le=3072)
     fps: float = Field(0.0, ge=0.0, le=240.0, description="0 = the device's default")
-    depth: bool = Field(True, description="capture depth too (kinect.*)")
+    depth: StrictBool = Field(True, description="capture depth too (kinect.*)")
     fovy_deg: float = Field(45.0, gt=1.0, lt=179.0, description="camera.uvc without fx_px: nominal field of view")
     fx_px: float = Field(0.0, ge=0.0, description="camera.uvc intrinsics, px (0 = nominal from fovy_deg)")
     fy_px: float = Field(0.0, ge=0.0)
@@ -170,7 +174,7 @@ class SimConfig(_Section):
     release_jitter_s: float = Field(0.002, ge=0.0, le=0.1, description="std of the per-throw release delay")
     servo_lag_s: float = Field(0.034, ge=0.0, le=0.5)
     timestep_s: float = Field(0.0005, gt=0.0, le=0.002)
-    paced: bool = Field(False, description="pace the simulation to the wall clock instead of lock-step")
+    paced: StrictBool = Field(False, description="pace the simulation to the wall clock instead of lock-step")
 
 
 class Rig(_Section):
@@ -280,10 +284,16 @@ def load_rig(path: str | Path | None = None) -> Rig:
     if path is None:
         return Rig()
     p = Path(path)
+    if p.exists() and not p.is_file():        # a folder, or a pipe or device that reading would block on
+        raise RigError(f"{p}: not a rig file (it is a {'folder' if p.is_dir() else 'device or pipe'})")
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise RigError(f"{p}: no such rig file") from None
+    except UnicodeDecodeError as e:
+        raise RigError(f"{p}: not a text (UTF-8) file: byte {e.start} is {e.object[e.start:e.start + 1]!r}") from None
+    except OSError as e:
+        raise RigError(f"{p}: cannot read the rig file: {e.strerror or e}") from None
     except tomllib.TOMLDecodeError as e:
         raise RigError(f"{p}: not valid TOML: {e}") from None
     return parse_rig(data, str(p))

@@ -3,6 +3,7 @@ leave no file behind, sessions killed mid-throw, and the viewer bound to 127.0.0
 import math
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -337,6 +338,22 @@ def test_an_output_that_cannot_be_written_is_a_one_line_error(tmp_path, session)
     with pytest.raises(ViewError, match="cannot write /proc/x.rrd: "):       # not a place files can be made in
         view(session, save="/proc/x.rrd")
     assert blocker.read_text() == "not a folder"
+
+
+@pytest.mark.timeout(60)
+def test_an_output_that_would_destroy_something_is_refused(tmp_path, session):
+    """The session itself (it was replaced by the .rrd, the recording lost), a folder, a device (as root,
+    /dev/full became a regular file): refused before anything is read, and left as they were."""
+    copy = tmp_path / "s.mcap"
+    copy.write_bytes(session.read_bytes())
+    link = tmp_path / "link.rrd"
+    link.symlink_to(copy)
+    for out, why in ((copy, "it is the session being viewed"), (link, "it is the session being viewed"),
+                     (tmp_path, "it is a folder"), (Path("/dev/null"), "it is not a regular file")):
+        with pytest.raises(ViewError, match=f"cannot write {re.escape(str(out))}: {why}"):
+            view(copy, save=out)
+    assert copy.read_bytes() == session.read_bytes() and Path("/dev/null").is_char_device()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.rrd", "s.mcap"]
 
 
 @pytest.mark.timeout(60)

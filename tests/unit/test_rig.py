@@ -1,5 +1,6 @@
 """Rig files: the built-in rig round-trips, and bad input names the key and what is allowed."""
 import math
+import os
 
 import pytest
 
@@ -34,6 +35,15 @@ def test_required_keys_are_accepted():
     ({"arm": {"base_position_m": [math.nan, 0, 0]}}, "arm.base_position_m.0: Input should be a finite number"),
     ({"projectile": {"mass_kg": math.inf}}, "projectile.mass_kg: Input should be a finite number"),
     ({"sim": {"seed": -3}}, "sim.seed: Input should be greater than or equal to 0"),
+    # limits Ruckig cannot plan with were accepted, and every plan then died inside it (RuckigError)
+    ({"arm": {"max_acceleration_rad_s2": [12, 12, 14, 20, 20, 0.0]}},
+     "arm.max_acceleration_rad_s2.5: Input should be greater than or equal to 0.1"),
+    ({"arm": {"max_jerk_rad_s3": [300, -1, 300, 500, 500, 500]}},
+     "arm.max_jerk_rad_s3.1: Input should be greater than or equal to 1"),
+    ({"throw": {"elevation_step_deg": 1e-9}}, "throw.elevation_step_deg: Input should be greater than or equal"),
+    # a string is not a boolean ("no" was read as false, "yes" as true)
+    ({"target": {"sticky": "yes"}}, "target.sticky: Input should be a valid boolean"),
+    ({"calibration": {"use_records": "no"}}, "calibration.use_records: Input should be a valid boolean"),
 ])
 def test_bad_values_name_the_key(data, expected):
     with pytest.raises(RigError) as e:
@@ -48,6 +58,16 @@ def test_unreadable_files(tmp_path):
     bad.write_text("[arm\ntype=1")
     with pytest.raises(RigError, match="not valid TOML"):
         load_rig(bad)
+    with pytest.raises(RigError, match="not a rig file \\(it is a folder\\)"):
+        load_rig(tmp_path)
+    fifo = tmp_path / "rig.fifo"
+    os.mkfifo(fifo)                          # reading it would wait for a writer forever
+    with pytest.raises(RigError, match="not a rig file \\(it is a device or pipe\\)"):
+        load_rig(fifo)
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes(b'[arm]\nhost = "caf\xe9"\n')
+    with pytest.raises(RigError, match="not a text \\(UTF-8\\) file: byte 17"):
+        load_rig(latin)
 
 
 def test_mismatched_devices_and_outputs_are_named():

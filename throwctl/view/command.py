@@ -33,10 +33,28 @@ class ViewReport:
     seconds: float             # reading, mapping and writing the .rrd
 
 
+def _check_output(session: Path, out: Path) -> None:
+    """Refuse an output that would destroy something (before reading anything): the session itself, a folder,
+    a device or pipe. A new path or an existing regular file (replaced only once the new one is complete) is
+    fine."""
+    if not out.name:
+        raise ViewError("--save needs a file name, e.g. session.rrd")
+    if not out.exists():
+        return
+    if out.is_dir():
+        raise ViewError(f"cannot write {out}: it is a folder; name a file in it, e.g. {out / 'session.rrd'}")
+    if not out.is_file():
+        raise ViewError(f"cannot write {out}: it is not a regular file (a device or a pipe)")
+    if session.exists() and out.samefile(session):
+        raise ViewError(f"cannot write {out}: it is the session being viewed, and the recording would be lost; "
+                        f"name another file, e.g. {out.with_suffix('.rrd')}")
+
+
 def convert(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> ViewReport:
     """Read the session, map it, write `out` (.rrd with the stored layout). No viewer."""
     start = time.perf_counter()
     p = Path(path)
+    _check_output(p, Path(out))
     log = open_session(p)
     messages, columns = read_session(log)
     n = sum(log.summary.values())
