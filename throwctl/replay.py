@@ -22,6 +22,7 @@ from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.throw import PlanRefused, Target
 from throwctl.plan.trajectory import MotionLimits
 from throwctl.record.reader import SessionLog
+from throwctl.record.ring import JOINTS
 from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
 from throwctl.rig import Rig, RigError, parse_rig
 
@@ -105,6 +106,9 @@ def _setpoints(log: SessionLog, index: int, cmds: list[dict], key: str) -> np.nd
         raise ReplayError(f"{log.path}: throw {index}'s commanded {key!r} cannot be read as joint values: {e}") from e
     if values.ndim != 2:
         raise ReplayError(f"{log.path}: throw {index}'s commanded {key!r} is not one list of joint values per cycle")
+    if values.shape[1] != JOINTS:
+        raise ReplayError(f"{log.path}: throw {index}'s commanded {key!r} has {values.shape[1]} joint values per "
+                          f"cycle; the arm has {JOINTS}")
     return values
 
 

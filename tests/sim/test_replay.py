@@ -83,6 +83,30 @@ def test_a_logged_setpoint_that_is_not_a_number_is_refused_before_anything_moves
         assert np.array_equal(s.devices.arm.state().q, q0)
 
 
+@pytest.mark.parametrize("edit", ["spike", "step", "chatter"])
+def test_logged_positions_that_jump_are_refused_before_anything_moves(recorded, tmp_path, edit):
+    """Setpoints edited with their logged speeds left as they were: +0.5 rad on joint 1 at one setpoint, or at
+    every one from there on (250 rad/s for a cycle; run, the step reached 4.4 rad/s measured against a
+    3.14 rad/s limit), or ±2 mrad on every other one (1 rad/s of chatter, 1000 rad/s² back and forth). Each
+    setpoint is within the joint's range and its logged speed within the limit; the positions are not."""
+    log = open_session(recorded)
+    logged = logged_throw(log, 0)
+    q = logged.q.copy()
+    k = len(q) // 2
+    t0, dt = (k - 1) * logged.period_s, logged.period_s
+    if edit == "chatter":
+        q[k::2, 0] += 0.002
+        why = r"joint 1's setpoints would accelerate at \d{3,}% of its limit \(12\.0 rad/s²\) at t=\d\.\d{3} s"
+    else:
+        q[k:k + 1 if edit == "spike" else None, 0] += 0.5
+        why = rf"joint 1 would move 0\.[45]\d\d rad between the setpoints at t={t0:.3f} s and {t0 + dt:.3f} s: "
+    with Session(recorded_rig(log), out_dir=tmp_path, verb="replay") as s:
+        q0 = s.devices.arm.state().q.copy()
+        with pytest.raises(PlanRefused, match=why):
+            s.replay(dataclasses.replace(logged, q=q))
+        assert np.array_equal(s.devices.arm.state().q, q0)
+
+
 def test_logged_setpoints_that_are_not_joint_vectors_are_a_replay_error():
     log = SimpleNamespace(path="doctored.mcap")
     good = {"q": [0.0] * 6}
@@ -93,6 +117,8 @@ def test_logged_setpoints_that_are_not_joint_vectors_are_a_replay_error():
         _setpoints(log, 3, [good], "qd")
     with pytest.raises(ReplayError, match="not one list of joint values per cycle"):
         _setpoints(log, 3, [{"q": 0.5}, {"q": 0.6}], "q")
+    with pytest.raises(ReplayError, match="throw 3's commanded 'q' has 3 joint values per cycle; the arm has 6"):
+        _setpoints(log, 3, [{"q": [0.0] * 3}, {"q": [0.1] * 3}], "q")          # was a ValueError traceback
 
 
 def test_a_slow_replay_is_checked_and_runs(recorded, tmp_path):
