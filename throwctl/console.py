@@ -146,7 +146,7 @@ class Console(cmd.Cmd):
     def do_throw(self, arg: str) -> None:
         """throw [X Y Z] — plan, check and throw (Ctrl-C stops the arm)"""
         target = self._target_arg(arg)
-        self.say(f"throw {len(self.s.throws)} at {_vec(target.position)} …")
+        self.say(f"throw {self.s.next_index} at {_vec(target.position)} …")
         r = self.s.throw(target)
         self.say(_result_line(r))
         self._log(f"console: {_result_line(r)}")

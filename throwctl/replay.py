@@ -11,6 +11,7 @@ seed reproduces its landing.
 """
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,7 +80,11 @@ def logged_throw(log: SessionLog, index: int | None = None) -> LoggedThrow:
     plan_msg = next(m for m in log.messages("/throw/plan") if m["throw"] == index)
     result = next(m["result"] for m in log.messages("/throw/result") if m["throw"] == index)
     plan = plan_msg["plan"]
-    cmds = [m for m in log.messages("/arm/joint_state/commanded") if m.get("throw") == index]
+    # the throw's own cycles start at its loop's first instant: a move before it (the console's `home`, a
+    # replay's ease-in) carries its tag too (files before t_start was recorded: all the tagged cycles)
+    t_start = result.get("loop", {}).get("t_start", -math.inf)
+    cmds = [m for m in log.messages("/arm/joint_state/commanded")
+            if m.get("throw") == index and m["t"] >= t_start - 1e-9]
     if len(cmds) < 2:
         raise ReplayError(f"{log.path}: throw {index} has no commanded setpoints (recorded before format 2?)")
     t = np.array([m["t"] for m in cmds])

@@ -75,7 +75,8 @@ class ThrowResult:
             "release": {"planned_t": self.planned_t, "commanded_t": self.commanded_t, "actual_t": self.actual_t,
                         "shift_s": self.loop.release_shift_s,     # + : commanded later, the arm ran behind
                         **{k: r[k] for k in ("q", "qd", "velocity", "speed", "elevation_deg", "accel_match")}},
-            "loop": {"cycles": self.loop.cycles, "missed_deadlines": self.loop.missed_deadlines,
+            "loop": {"t_start": self.loop.t_start, "cycles": self.loop.cycles,
+                     "missed_deadlines": self.loop.missed_deadlines,
                      "max_late_s": self.loop.max_late_s},
         }
         if self.replay is not None:
@@ -216,21 +217,35 @@ class Session:
             self.recorder.write("/log", t0, {"t": t0, "level": "warning", "text": text})
         self.profile = profile
         self.throws: list[ThrowResult] = []
+        self._started = 0      # throws begun (their plan recorded): one stopped early keeps its index
         self._closed = False
 
     # ------------------------------------------------------------------ verbs
+    @property
+    def next_index(self) -> int:
+        """The index the next throw gets (moves before it carry it too)."""
+        return self._started
+
+    def _begin(self, t_now: float, message: dict) -> int:
+        """Record a throw's plan; the throw has its index from then on, whether it completes or not."""
+        index = self._started
+        self.recorder.write("/throw/plan", t_now, {"t": t_now, "throw": index, **message})
+        self._started += 1
+        return index
+
     def plan(self, target: Target) -> ThrowPlan:
         return self.planner.plan(target, self.devices.arm.state().q)
 
     def throw(self, target: Target) -> ThrowResult:
-        index, t_now = len(self.throws), self.devices.clock.now()
+        t_now = self.devices.clock.now()
         try:
             plan = self.plan(target)                   # refuses before anything moves
         except PlanRefused as e:
-            self.recorder.write("/log", t_now, {"t": t_now, "level": "error", "text": f"throw {index} refused: {e}"})
+            self.recorder.write("/log", t_now, {"t": t_now, "level": "error",
+                                                "text": f"throw {self.next_index} refused: {e}"})
             raise
         plan_dict = plan.to_dict()
-        self.recorder.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": plan_dict})
+        index = self._begin(t_now, {"plan": plan_dict})
         traj = plan.trajectory
         with self._abort_logged(index):
             return self._execute(index, target, traj.sample, traj.duration, plan.t_release_command,
@@ -240,7 +255,7 @@ class Session:
         """Re-execute a logged throw's commanded setpoints (no re-planning) at `rate`, after easing in from the
         arm's state to the logged start state. Everything is checked against the envelope before it moves."""
         from throwctl.replay import replayed
-        index, t_now = len(self.throws), self.devices.clock.now()
+        t_now = self.devices.clock.now()
         p = self.planner
         try:
             motion = replayed(logged, rate, p.arm, p.velocity_limit, p.settings.motion, p.workspace)
@@ -249,8 +264,7 @@ class Session:
             self.recorder.write("/log", t_now, {"t": t_now, "level": "error", "text": f"replay refused: {e}"})
             raise
         info = {"session": str(logged.source), "throw": logged.index, "rate": rate}
-        self.recorder.write("/throw/plan", t_now, {"t": t_now, "throw": index, "plan": logged.plan,
-                                                   "replay": info})
+        index = self._begin(t_now, {"plan": logged.plan, "replay": info})
         with self._abort_logged(index):
             if approach is not None:
                 self.loop.run(approach.sample, approach.duration, tag=index)
@@ -261,8 +275,8 @@ class Session:
         """A checked rest-to-rest move (e.g. home) through the loop: recorded, and stopped by Ctrl-C."""
         move = self._move(q, what)
         if move is not None:
-            with self._abort_logged(len(self.throws), what):
-                self.loop.run(move.sample, move.duration, tag=len(self.throws))
+            with self._abort_logged(self.next_index, what):
+                self.loop.run(move.sample, move.duration, tag=self.next_index)
 
     def _move(self, q, what: str):
         p = self.planner

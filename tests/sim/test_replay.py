@@ -207,3 +207,40 @@ def test_replay_refuses_a_changed_calibration_unless_forced(recorded, tmp_path):
     r = run("replay", str(recorded), "--throw", "0", "--json", "--force", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["difference_m"] <= 1e-3      # the setpoints are the logged ones either way
+
+
+def test_a_throw_after_a_move_and_an_aborted_throw_replays_its_own_setpoints(tmp_path):
+    """In a console session a move (`home`) and a throw stopped by Ctrl-C come before the next throw. The move's
+    setpoints carry the next throw's tag, so a replay took them for the throw's first cycles; the aborted throw
+    reused the next one's index, and a replay mixed the two (its plan with the other's result)."""
+    rig = load_rig()
+    target = target_from(rig, (1.7, 0.0, 0.0), (0, 0, 1))
+    with Session(rig, out_dir=tmp_path, verb="console", seed=3) as s:
+        q_off = np.array(rig.arm.home_q_rad) + [0.3, 0.1, -0.1, 0, 0, 0]
+        s.move_to(q_off)                                   # tagged with the next throw's index, 0
+        stop = {"after": 60}
+
+        def interrupt(_t):                                  # Ctrl-C in the middle of the throw
+            stop["after"] -= 1
+            if stop["after"] == 0:
+                raise KeyboardInterrupt
+        run = s.loop.run
+        s.loop.run = lambda *a, **k: run(*a, **{**k, "on_cycle": interrupt})
+        with pytest.raises(KeyboardInterrupt):
+            s.throw(target)
+        s.loop.run = run
+        s.move_to(rig.arm.home_q_rad)
+        plan = s.plan(target)                              # what the next throw plans, from the same state
+        r = s.throw(target)
+    assert r.index == 1                                    # the aborted throw kept index 0
+    log = open_session(s.path)
+    assert [m["throw"] for m in log.messages("/throw/plan")] == [0, 1]
+    assert complete_throws(log) == [1]
+    logged = logged_throw(log, 1)
+    ks = np.arange(len(logged.q)) * logged.period_s
+    expected = np.array([plan.trajectory.sample(t)[0] for t in ks])
+    assert len(logged.q) == int(round(plan.trajectory.duration / logged.period_s)) + 1
+    assert np.allclose(logged.q, expected, atol=1e-12)
+    with Session(recorded_rig(log), out_dir=tmp_path, verb="replay") as s2:
+        again = s2.replay(logged)
+    assert np.linalg.norm(again.landing - logged.landing) <= 1e-3
