@@ -5,6 +5,7 @@ closes the recording whatever happened before it.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import platform
@@ -158,17 +159,25 @@ class _Holding:
 
 
 def session_path(out_dir: Path, verb: str) -> Path:
+    """A new session file's path, created empty (exclusively: sessions started in the same second, by this
+    process or another, each get their own name)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RecordingError(f"cannot create the session folder {out_dir}: it is a file; give --out a folder")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise RecordingError(f"cannot create the session folder {out_dir}: {e.strerror or e}") from e
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = out_dir / f"{stamp}-{verb}.mcap"
-    n = 1
-    while path.exists():
-        path = out_dir / f"{stamp}-{verb}-{n}.mcap"
-        n += 1
-    return path
+    for n in itertools.count():
+        path = out_dir / f"{stamp}-{verb}{f'-{n}' if n else ''}.mcap"
+        try:
+            open(path, "xb").close()
+            return path
+        except FileExistsError:
+            continue
+        except OSError as e:
+            raise RecordingError(f"cannot create a session file in {out_dir}: {e.strerror or e}") from e
+    raise AssertionError("unreachable")
 
 
 def _versions() -> dict[str, str]:
@@ -194,7 +203,11 @@ class Session:
         self.warnings: list[str] = list(self.calibration.warnings)   # for the CLI to print at start
         self.planner = Planner(rig, self.calibration.values)
         self.devices: Devices = open_devices(rig.model_dump())
-        self.path = session_path(Path(out_dir), verb)
+        try:
+            self.path = session_path(Path(out_dir), verb)
+        except BaseException:
+            self.devices.close()
+            raise
         meta = {
             "session": {"verb": verb, "rig": rig.name, "started": datetime.now().isoformat(timespec="seconds"),
                         "clock": "sim" if rig.simulated else "robot",
@@ -204,9 +217,15 @@ class Session:
             "calibration": {k: v if isinstance(v, str) else json.dumps(v)
                             for k, v in self.calibration.metadata().items()},
         }
-        self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()},
-                                 arm={"base_position": list(rig.arm.base_position_m),
-                                      "tool_length": rig.arm.tool_length_m})
+        try:
+            self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()},
+                                     overwrite=True,              # the empty file session_path made for it
+                                     arm={"base_position": list(rig.arm.base_position_m),
+                                          "tool_length": rig.arm.tool_length_m})
+        except BaseException:
+            self.path.unlink(missing_ok=True)      # no empty file left to look like a broken recording
+            self.devices.close()
+            raise
         # [arm] realtime: SCHED_FIFO for the loop on a real arm; never for a lock-step sim (CPU-bound, it would
         # starve the machine)
         self.loop = Loop(self.devices.arm, self.devices.gripper, self.devices.clock,

@@ -718,3 +718,17 @@ def test_tf_links_compose_back_to_the_forward_kinematics():
             rel[:3, 3] = tf["translation"]
             chained = chained @ rel
             np.testing.assert_allclose(chained, pose, atol=1e-9)
+
+
+def test_sessions_started_in_the_same_second_get_their_own_files(tmp_path):
+    """Two `throwctl throw` runs in the same second, same --out: the second died with FileExistsError (the free
+    name was looked for, then opened later, by two processes at once). The name is now taken by creating it."""
+    from throwctl.session import session_path
+    from throwctl.record.writer import RecordingError
+    paths = [session_path(tmp_path, "throw") for _ in range(3)]
+    assert len(set(paths)) == 3 and all(p.exists() and p.stat().st_size == 0 for p in paths)
+    assert paths[1].name == paths[0].name.replace(".mcap", "-1.mcap")
+    a_file = tmp_path / "afile"
+    a_file.write_text("x")
+    with pytest.raises(RecordingError, match="cannot create the session folder .*afile: it is a file"):
+        session_path(a_file, "throw")
