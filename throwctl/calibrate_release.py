@@ -9,6 +9,7 @@ with the same code, so `--from` on that file gives the same estimate by construc
 from __future__ import annotations
 
 import dataclasses
+import os
 import tomllib
 from pathlib import Path
 from typing import Callable
@@ -113,6 +114,9 @@ def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = No
     delay, residual, sensitivity), record (the file written), sha256, previous (what was in force)."""
     from calibration.in_force import in_force
     paths = [str(p) for p in paths]
+    twice = sorted({p for p in paths if sum(os.path.realpath(q) == os.path.realpath(p) for q in paths) > 1})
+    if twice:                          # its throws would count twice, and the interval shrink with them
+        raise ReleaseDelayError(f"a session given more than once: {', '.join(twice)}")
     d = Path(records_dir if records_dir is not None else rig.calibration.records_dir)
     if previous is None:
         previous = _in_force_summary(in_force(rig, d))

@@ -19,6 +19,7 @@ from throwctl.control.loop import DeadlineMissed
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
+from calibration.records import RecordError
 from throwctl.replay import ReplayError
 from throwctl.rig import RigError, load_rig
 from throwctl.session import Planner, Session, target_from
@@ -46,6 +47,17 @@ EXAMPLES = {
     "view": "throwctl view logs/20261212-101500-demo.mcap --save demo.rrd   # or --serve for a browser",
     "replay": "throwctl replay logs/20261212-101500-demo.mcap --throw 2 --json",
 }
+
+
+def _count(text: str) -> int:
+    """An argparse type: a whole number ≥ 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -103,7 +115,7 @@ def _parser() -> argparse.ArgumentParser:
              "release-delay (estimate the gripper's delay from throws the camera scores)")
     c.add_argument("what", choices=["camera", "release-delay"])
     common(c)
-    c.add_argument("--frames", type=int, default=3, help="camera: frames to calibrate on (the best is kept)")
+    c.add_argument("--frames", type=_count, default=3, help="camera: frames to calibrate on (the best is kept)")
     c.add_argument("--throws", type=int, default=10, help="release-delay: calibration throws to make")
     c.add_argument("--from", dest="sessions", nargs="+", metavar="SESSION", help="release-delay: estimate from "
                    "these recorded sessions instead of throwing")
@@ -445,12 +457,13 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(3)
-    except (SessionLogError, ReplayError) as e:
+    except (SessionLogError, ReplayError, RecordError) as e:
         return _fail(str(e))
     except (DeviceError, RecordingError, DeadlineMissed) as e:
         return _fail(f"{type(e).__name__}: {e}", 3)
     except KeyboardInterrupt:
-        return _fail("interrupted: the arm was stopped and the session closed", 130)
+        moves = a.verb in ("demo", "throw", "calibrate", "replay", "session")
+        return _fail("interrupted" + (": the arm was stopped and the session closed" if moves else ""), 130)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,9 @@ from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOP
 from throwctl.rig import Rig, RigError, parse_rig
 
 
+MIN_RATE = 0.05
+
+
 class ReplayError(ValueError):
     """The recording cannot be replayed as asked (no such throw, incomplete setpoints, …); one line."""
 
@@ -151,8 +154,8 @@ class ReplayMotion:
 def replayed(logged: LoggedThrow, rate: float, arm: SerialArm, velocity_limit: np.ndarray, motion: MotionLimits,
              workspace: envelope.Workspace) -> ReplayMotion:
     """The replay's motion, refused (PlanRefused, before anything moves) unless it is inside the envelope."""
-    if not 0.0 < rate <= 2.0:
-        raise PlanRefused(f"--rate must be in (0, 2], got {rate}")
+    if not MIN_RATE <= rate <= 2.0:            # (slower than 1/20 would take hours and fill the disk)
+        raise PlanRefused(f"--rate must be in [{MIN_RATE}, 2], got {rate}")
     r = ReplayMotion(logged, rate)
     ts = np.arange(len(logged.q)) * logged.period_s / rate
     report = envelope.check_samples(ts, logged.q, logged.qd * rate, arm, velocity_limit, workspace,

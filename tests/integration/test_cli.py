@@ -154,6 +154,11 @@ def test_calibrate_release_delay_live_then_from_the_session(tmp_path):
     assert again["delay_s"] == pytest.approx(live["delay_s"], abs=1e-12) and again["n"] == live["n"]
     assert again["previous"]["record"] == live["record"]                # the first record is kept and named
     assert len(list(records.glob("*.json"))) == 2
+    # the same session twice would count its throws twice (n 4 from 2 usable throws, a narrower interval)
+    p = run("calibrate", "release-delay", "--from", live["session"], str(Path(live["session"]).parent / ".." /
+            Path(live["session"]).parent.name / Path(live["session"]).name), "--records", str(records))
+    assert p.returncode == 4 and "a session given more than once" in p.stderr, p.stderr
+    assert len(list(records.glob("*.json"))) == 2
     # later sessions plan with the newest record
     from calibration.in_force import in_force
     rig = load_rig()
@@ -181,6 +186,18 @@ def test_a_bad_seed_or_an_unusable_output_folder_is_one_line(tmp_path):
     assert p.returncode == 3 and p.stderr.endswith(
         f"throwctl: RecordingError: cannot create the session folder {blocker / 'logs'}: Not a directory\n"), p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_calibration_arguments_that_cannot_work_are_one_line(tmp_path):
+    p = run("calibrate", "camera", "--frames", "0", "--records", str(tmp_path / "r"))
+    assert p.returncode == 2 and "argument --frames: must be at least 1, got 0" in p.stderr, p.stderr
+    assert not (tmp_path / "r").exists()
+    a_file = tmp_path / "records.json"
+    a_file.write_text("{}")
+    p = run("calibrate", "camera", "--records", str(a_file))          # was a FileExistsError traceback
+    assert p.returncode == 2 and p.stderr.endswith(
+        f"throwctl: cannot write the record to {a_file}: it is a file, not a folder\n"), p.stderr
+    assert a_file.read_text() == "{}"
 
 
 def test_calibrate_release_delay_refuses_too_few_throws_before_anything_moves(tmp_path):

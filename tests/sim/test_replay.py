@@ -65,6 +65,9 @@ def test_a_replay_too_fast_for_the_arm_is_refused_before_anything_moves(recorded
         with pytest.raises(PlanRefused, match="rate 2: a joint would move at 1[0-9]{2}% of its speed limit"):
             s.replay(logged, rate=2.0)
         assert np.array_equal(s.devices.arm.state().q, q0)
+        # nor one so slow it would take hours (and fill the disk): rate 0.0001 was accepted
+        with pytest.raises(PlanRefused, match=r"--rate must be in \[0\.05, 2\], got 0\.0001"):
+            s.replay(logged, rate=1e-4)
     log2 = open_session(s.path)
     assert log2.summary.get("/arm/joint_state/commanded", 0) == 0
     assert any("replay refused" in m["text"] for m in log2.messages("/log"))
