@@ -139,7 +139,7 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--throw", type=int, metavar="N", help="which throw (default: the last complete one)")
     rp.add_argument("--backend", choices=["sim", "rtde"], help="where to replay (default: the rig's)")
     rp.add_argument("--host", help="UR controller address for --backend rtde")
-    rp.add_argument("--rate", type=float, default=1.0, help="time scale: 0.5 replays at half speed (≤ 2)")
+    rp.add_argument("--rate", type=float, default=1.0, help="time scale: 0.5 replays at half speed (0.05–2)")
     rp.add_argument("--force", action="store_true", help="replay even if the calibration differs from the "
                     "recording's")
     rp.add_argument("--perception", action="store_true", help="re-run perception on the logged frames; no motion")

@@ -112,9 +112,11 @@ class Console(cmd.Cmd):
             radius = self.target.radius
             if "r" in words:
                 i = words.index("r")
-                radius = float(words[i + 1])
+                if i + 1 == len(words):
+                    raise ValueError("r needs the target's radius in m, e.g. r 0.15")
+                radius = _numbers(words[i + 1:i + 2], "the radius")[0]
                 words = words[:i] + words[i + 2:]
-            nums = [float(w) for w in words]
+            nums = _numbers(words, "X Y Z and NX NY NZ")
             if len(nums) not in (3, 6):
                 raise ValueError("target needs X Y Z, optionally a normal NX NY NZ and r R")
             t = target_from(self.s.rig, nums[:3], nums[3:] if len(nums) == 6 else None)
@@ -127,7 +129,7 @@ class Console(cmd.Cmd):
                  f"r {self.target.radius:.2f} m")
 
     def _target_arg(self, arg: str):
-        nums = [float(w) for w in shlex.split(arg)]
+        nums = _numbers(shlex.split(arg), "X Y Z")
         if not nums:
             return self.target
         if len(nums) != 3:
@@ -172,6 +174,8 @@ class Console(cmd.Cmd):
         if len(words) != 2 or words[0] != "release-delay":
             raise ValueError("usage: calibrate release-delay N")
         from throwctl.calibrate_release import calibrate_in_session, require_calibration
+        if not words[1].isdigit():
+            raise ValueError(f"N must be a whole number of throws, got {words[1]!r}")
         n = int(words[1])
         require_calibration(n, self.s.devices.camera is not None)      # before the progress bar
         with (self.progress("calibration throws", n) if self.progress else nullcontext()) as update:
@@ -221,6 +225,24 @@ class Console(cmd.Cmd):
             readline.write_history_file(HISTORY)
         except (ImportError, OSError):
             pass
+
+
+def _numbers(words: list[str], what: str) -> list[float]:
+    """The words as numbers, or a ValueError that says which word is not one (Python's own says
+    "could not convert string to float")."""
+    try:
+        return [float(w) for w in words]
+    except ValueError:
+        bad = next(w for w in words if not _is_number(w))
+        raise ValueError(f"{what} must be numbers (m); {bad!r} is not one") from None
+
+
+def _is_number(word: str) -> bool:
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return True
 
 
 def _num(x: float) -> str:

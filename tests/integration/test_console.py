@@ -115,6 +115,14 @@ def test_scripted_status_plan_throw_last_quit(tmp_path, env):
     assert "refused: target position (nan, 0, 0) m is not a point" in term.expect(PROMPT)
     term.send("target 1.5 0 0 r -1\n")
     assert "refused: target radius -1 m must be a positive number" in term.expect(PROMPT)
+    # words that are not numbers are named (an IndexError "internal error", or Python's own "could not
+    # convert string to float", before)
+    for command, why in (("target 1.7 0 0 0 0 1 r", "r needs the target's radius in m"),
+                         ("plan 1.7 0 junk", "X Y Z must be numbers (m); 'junk' is not one"),
+                         ("calibrate release-delay abc", "N must be a whole number of throws, got 'abc'")):
+        term.send(command + "\n")
+        out = term.expect(PROMPT)
+        assert f"refused: {why}" in out and "internal error" not in out, out
     term.send("calibrate release-delay 2\n")
     out = term.expect(PROMPT)
     assert "refused: 2 throws: need at least 3" in out and "calibration throws" not in out

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 from collections import Counter
 
@@ -175,6 +177,21 @@ def test_catalogued_topic_never_written_reads_empty(tmp_path):
     log = open_session(path)
     assert log.messages("/projectile/pose") == []
     assert log.messages("/log") == [{"t": 1.0, "level": "info", "text": "hi"}]
+
+
+def test_a_message_that_is_not_a_throwctl_message_is_named(tmp_path):
+    """A /throw/result without its throw (a file written by something else, or edited): view and replay died
+    on KeyError 'throw' / 't'. The reader names the topic and the message instead."""
+    path = tmp_path / "odd.mcap"
+    with Recorder(path, {}) as rec:
+        rec.write("/throw/result", 1.0, {"throw": 0, "result": {}})
+        rec.write("/throw/result", 2.0, {})
+    with pytest.raises(SessionLogError, match=r"odd\.mcap: /throw/result message 1 is not a throwctl message "
+                                              r"\(every one has 't' and 'throw'\): \{'t': 2\.0\}"):
+        open_session(path).messages("/throw/result")
+    p = subprocess.run([sys.executable, "-m", "throwctl", "view", str(path), "--save", str(tmp_path / "o.rrd")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "is not a throwctl message" in p.stderr, p.stderr
 
 
 def test_t_argument_is_authoritative_and_numpy_tolerated(tmp_path):

@@ -395,6 +395,14 @@ def test_missing_file_directory_and_output_over_the_source(complete, tmp_path):
     with pytest.raises(ValueError, match="must not replace the source"):
         repair(path, path)
     assert path.read_bytes() == data
+    folder = tmp_path / "in-the-way.mcap"
+    folder.mkdir()                                   # was an IsADirectoryError traceback from the rename
+    with pytest.raises(SessionLogError, match="cannot write the repaired file: something that is not a file"):
+        repair(path, folder)
+    fifo = tmp_path / "pipe.mcap"
+    os.mkfifo(fifo)                                  # reading it waited for a writer forever
+    with pytest.raises(SessionLogError, match="not a regular file"):
+        open_session(fifo)
 
 
 def test_explicit_output_replaces_an_old_one_atomically(killed, tmp_path):

@@ -23,6 +23,10 @@ from . import codecs
 from .topics import IMAGE_META_TOPIC, IMAGE_TOPIC, TOPICS
 
 _MAGIC = b"\x89MCAP0\r\n"
+# what every message of throwctl's own JSON channels has (a throw's plan and result also say which throw),
+# and readers index by; other fields may be missing in files of earlier formats
+_KEYS = {topic: ("t", "throw") if topic.startswith("/throw/") else ("t",)
+         for topic, (name, _) in TOPICS.items() if name.startswith("throwctl.")}
 # What the mcap package lets through on a damaged file: bad lengths, undecodable chunks, dangling ids.
 _DAMAGE = (McapError, struct.error, ValueError, KeyError, IndexError, OverflowError, MemoryError, EOFError,
            zstandard.ZstdError, RuntimeError)
@@ -81,7 +85,20 @@ class SessionLog:
         except (OSError, *_DAMAGE) as error:
             raise SessionLogError(f"{self.path}: cannot read {topic}: {type(error).__name__}: "
                                   f"{_one_line(error)}") from error
+        check_messages(self.path, topic, (m for _, m in out))
         return out
+
+
+def check_messages(path, topic: str, messages) -> None:
+    """SessionLogError unless every decoded message of one of throwctl's own channels has what readers index
+    by (a file written by something else, or edited, made the view and replay fail on a KeyError)."""
+    keys = _KEYS.get(topic, ())
+    if not keys:
+        return
+    for i, m in enumerate(messages):
+        if not (isinstance(m, dict) and all(k in m for k in keys)):
+            raise SessionLogError(f"{path}: {topic} message {i} is not a throwctl message (every one has "
+                                  f"{' and '.join(map(repr, keys))}): {repr(m)[:120]}")
 
 
 def _one_line(error: BaseException) -> str:
@@ -99,6 +116,8 @@ def open_session(path: str | os.PathLike[str], repair: bool = False) -> SessionL
             return SessionLog(path=log.path, metadata=log.metadata, attachments=log.attachments,
                               summary=log.summary, schema_names=log.schema_names, repaired=report)
     p = Path(path)
+    if p.exists() and not p.is_file() and not p.is_dir():     # reading a pipe would wait for a writer forever
+        raise SessionLogError(f"{p}: not a regular file (a device or a pipe), not an MCAP file")
     try:
         with open(p, "rb") as stream:
             head = stream.read(MAGIC_SIZE)

@@ -137,6 +137,8 @@ def repair(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = No
     dst = Path(out) if out is not None else src.with_name(f"{src.stem}.repaired.mcap")
     if _same_file(src, dst):
         raise ValueError(f"{dst}: the repaired file must not replace the source")
+    if dst.exists() and not dst.is_file():
+        raise SessionLogError(f"{dst}: cannot write the repaired file: something that is not a file is there")
     source_complete = needs_repair(src) is False
     try:
         fd, tmp_name = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".tmp")

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from throwctl.record import codecs
-from throwctl.record.reader import SessionLog, SessionLogError
+from throwctl.record.reader import SessionLog, SessionLogError, check_messages
 from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META_TOPIC, IMAGE_TOPIC, TF_TOPIC
 
 MEASURED, COMMANDED = "/arm/joint_state/measured", "/arm/joint_state/commanded"
@@ -76,6 +76,8 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
         if out is None:
             continue
         kind, data, ns, n = out
+        if kind == "messages":
+            check_messages(path, topic, data)
         (messages if kind == "messages" else columns)[topic] = data
         stamps[topic], counts[topic] = ns, n
     for topic, n in log.summary.items():
