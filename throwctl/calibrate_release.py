@@ -108,12 +108,15 @@ def _report(est: Estimate) -> dict:
 
 
 def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = None, *,
-                            previous: dict | None = None, throws=None) -> dict:
+                            previous: dict | None = None, throws=None, recorded_as=None) -> dict:
     """Estimate from recorded sessions and write a release_delay record for `rig` (the old ones are kept).
     Returns the JSON-ready report: delay_s, std_s, stderr_s, ci95_s, n, n_rejected, rejected, throws (per-throw
     delay, residual, sensitivity), record (the file written), sha256, previous (what was in force)."""
     from calibration.in_force import in_force
     paths = [str(p) for p in paths]
+    # the sessions as the record names them: `recorded_as` when `paths` are copies (a live file read through
+    # a repaired copy in a temporary folder that is gone once the record is written)
+    named = [str(p) for p in recorded_as] if recorded_as is not None else paths
     twice = sorted({p for p in paths if sum(os.path.realpath(q) == os.path.realpath(p) for q in paths) > 1})
     if twice:                          # its throws would count twice, and the interval shrink with them
         raise ReleaseDelayError(f"a session given more than once: {', '.join(twice)}")
@@ -128,7 +131,7 @@ def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = No
         uncertainty={"std_s": est.std_s, "stderr_s": est.stderr_s, "ci95_s": list(est.ci95_s), "n": est.n,
                      "n_rejected": est.n_rejected},
         method={"procedure": "throwctl calibrate release-delay", "estimator": METHOD,
-                "sessions": paths,
+                "sessions": named,
                 "throws": [{"session": f.source, "throw": f.throw, "used": i in used, "delay_s": f.delay_s,
                             "residual_m": f.residual_m, "sensitivity_mm_per_ms": f.sensitivity_mm_per_ms}
                            for i, f in enumerate(est.fits)]})
@@ -245,7 +248,7 @@ def calibrate_in_session(s, throws: int = 10, progress: Callable[[int, int], Non
     with tempfile.TemporaryDirectory(prefix="throwctl-calibrate-") as tmp:
         copy = repair(s.path, Path(tmp) / s.path.name)
         out = calibrate_from_sessions([copy.output], s.rig, previous=previous,
-                                      throws={p["throw"] for p in planned})
+                                      throws={p["throw"] for p in planned}, recorded_as=[s.path])
     out.update({"session": str(s.path), "sessions": [str(s.path)], "planning": planned})
     s.calibration = in_force(s.rig)
     s.planner.settings = dataclasses.replace(s.planner.settings, **s.calibration.values)

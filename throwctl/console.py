@@ -97,7 +97,8 @@ class Console(cmd.Cmd):
         self.say(f"gripper {'holding' if dev.gripper.state().holding else 'open'}; "
                  f"target {_vec(self.target.position)} normal {_vec(self.target.normal)} r {self.target.radius:.2f} m")
         self.say(f"release delay {cal.values['release_delay_s'] * 1e3:.2f} ms "
-                 f"({'record ' + cal.hash[:12] if cal.records else 'rig file'}); throws {len(s.throws)}; "
+                 f"({'record ' + ', '.join(r.path.name for r in cal.records) if cal.records else 'rig file'}, "
+                 f"calibration {cal.hash[:12]}); throws {len(s.throws)}; "
                  f"recording {s.path} ({s.recorder.stats().total} messages)")
 
     def do_home(self, _arg: str) -> None:

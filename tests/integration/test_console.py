@@ -2,6 +2,7 @@
 a scripted status → plan → throw → last → quit, and Ctrl-C during a throw stopping the arm."""
 from __future__ import annotations
 
+import json
 import os
 import pty
 import re
@@ -10,6 +11,7 @@ import shutil
 import signal
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -102,8 +104,14 @@ def test_scripted_status_plan_throw_last_quit(tmp_path, env):
     m = re.search(r"release delay ([\d.]+) ± ([\d.]+) ms \(n = 3", out)
     assert m and abs(float(m.group(1)) - 30.0) < 3.0, out              # the built-in cell's true 30 ms
     assert "calibration throws" in out                                  # the progress bar
+    record = Path(re.search(r"record (\S+\.json)", out).group(1))
     term.send("status\n")
-    assert f"release delay {m.group(1)}" in term.expect(PROMPT)         # in force from now on
+    status = term.expect(PROMPT)
+    assert f"release delay {m.group(1)}" in status                      # in force from now on
+    assert f"(record {record.name}, calibration " in status             # the file, by its name
+    # the record names the console's own session, not the temporary copy it was estimated through
+    (session,) = json.loads(record.read_text())["method"]["sessions"]
+    assert Path(session).parent == tmp_path and Path(session).exists(), session
     term.send("view\n")
     m = re.search(r"saved (\S+\.rrd) \((\d+) messages, 4 throws\)", term.expect(PROMPT, timeout=60))
     assert m and int(m.group(2)) > 1000
