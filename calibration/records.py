@@ -22,6 +22,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from throwctl.folders import make_folder
+
 FORMAT_VERSION = 1
 RECORDS_DIR = Path("calibration/records")
 KINDS = ("release_delay", "camera")
@@ -93,12 +95,9 @@ def write(record: Record, records_dir: Path | str = RECORDS_DIR) -> Record:
     """Write `record` as a new file in `records_dir` (created if needed); never replaces an existing file.
     Returns the record with its path."""
     d = Path(records_dir)
-    if d.exists() and not d.is_dir():
-        raise RecordError(f"cannot write the record to {d}: it is a file, not a folder")
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RecordError(f"cannot write the record to {d}: {e.strerror or e}") from None
+    why = make_folder(d)
+    if why:
+        raise RecordError(f"cannot write the record to {d}: {why}")
     body = record.body()
     digest = content_hash(body)
     if record.sha256 and record.sha256 != digest:

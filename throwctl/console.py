@@ -231,19 +231,13 @@ class Console(cmd.Cmd):
 def _numbers(words: list[str], what: str) -> list[float]:
     """The words as numbers, or a ValueError that says which word is not one (Python's own says
     "could not convert string to float")."""
-    try:
-        return [float(w) for w in words]
-    except ValueError:
-        bad = next(w for w in words if not _is_number(w))
-        raise ValueError(f"{what} must be numbers (m); {bad!r} is not one") from None
-
-
-def _is_number(word: str) -> bool:
-    try:
-        float(word)
-    except ValueError:
-        return False
-    return True
+    out = []
+    for w in words:
+        try:
+            out.append(float(w))
+        except ValueError:
+            raise ValueError(f"{what}: {w!r} is not a number") from None
+    return out
 
 
 def _num(x: float) -> str:

@@ -23,6 +23,7 @@ from drivers.registry import Devices, open_devices
 from throwctl import __version__
 from throwctl.control.loop import Loop, LoopResult
 from throwctl.control.realtime import Realtime
+from throwctl.folders import make_folder
 from throwctl.plan.envelope import Workspace
 from throwctl.plan.flight import Projectile
 from throwctl.plan.kinematics import SerialArm
@@ -159,24 +160,17 @@ class _Holding:
 
 
 def session_path(out_dir: Path, verb: str) -> Path:
-    """A new session file's path, created empty (exclusively: sessions started in the same second, by this
-    process or another, each get their own name)."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise RecordingError(f"cannot create the session folder {out_dir}: it is a file; give --out a folder")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RecordingError(f"cannot create the session folder {out_dir}: {e.strerror or e}") from e
+    """The first free name for a new session file in `out_dir` (made if needed). Only creating the file takes
+    the name: the Recorder does, exclusively, and Session tries the next free name if another session (this
+    process or another, started in the same second) took it first."""
+    why = make_folder(out_dir)
+    if why:
+        raise RecordingError(f"cannot create the session folder {out_dir}: {why}")
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     for n in itertools.count():
         path = out_dir / f"{stamp}-{verb}{f'-{n}' if n else ''}.mcap"
-        try:
-            open(path, "xb").close()
+        if not path.exists():
             return path
-        except FileExistsError:
-            continue
-        except OSError as e:
-            raise RecordingError(f"cannot create a session file in {out_dir}: {e.strerror or e}") from e
     raise AssertionError("unreachable")
 
 
@@ -203,11 +197,6 @@ class Session:
         self.warnings: list[str] = list(self.calibration.warnings)   # for the CLI to print at start
         self.planner = Planner(rig, self.calibration.values)
         self.devices: Devices = open_devices(rig.model_dump())
-        try:
-            self.path = session_path(Path(out_dir), verb)
-        except BaseException:
-            self.devices.close()
-            raise
         meta = {
             "session": {"verb": verb, "rig": rig.name, "started": datetime.now().isoformat(timespec="seconds"),
                         "clock": "sim" if rig.simulated else "robot",
@@ -218,12 +207,8 @@ class Session:
                             for k, v in self.calibration.metadata().items()},
         }
         try:
-            self.recorder = Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()},
-                                     overwrite=True,              # the empty file session_path made for it
-                                     arm={"base_position": list(rig.arm.base_position_m),
-                                          "tool_length": rig.arm.tool_length_m})
+            self.recorder = self._recorder(Path(out_dir), verb, meta)
         except BaseException:
-            self.path.unlink(missing_ok=True)      # no empty file left to look like a broken recording
             self.devices.close()
             raise
         # [arm] realtime: SCHED_FIFO for the loop on a real arm; never for a lock-step sim (CPU-bound, it would
@@ -238,6 +223,20 @@ class Session:
         self.throws: list[ThrowResult] = []
         self._started = 0      # throws begun (their plan recorded): one stopped early keeps its index
         self._closed = False
+
+    def _recorder(self, out_dir: Path, verb: str, meta: dict) -> Recorder:
+        """The session's Recorder on a new file of its own (self.path)."""
+        rig = self.rig
+        while True:
+            self.path = session_path(out_dir, verb)
+            try:
+                return Recorder(self.path, meta, attachments={"rig.toml": rig.to_toml().encode()},
+                                arm={"base_position": list(rig.arm.base_position_m),
+                                     "tool_length": rig.arm.tool_length_m})
+            except FileExistsError:            # another session took the name since: the next free one
+                continue
+            except OSError as e:
+                raise RecordingError(f"cannot create the session file {self.path}: {e.strerror or e}") from e
 
     # ------------------------------------------------------------------ verbs
     @property

@@ -126,7 +126,7 @@ def test_scripted_status_plan_throw_last_quit(tmp_path, env):
     # words that are not numbers are named (an IndexError "internal error", or Python's own "could not
     # convert string to float", before)
     for command, why in (("target 1.7 0 0 0 0 1 r", "r needs the target's radius in m"),
-                         ("plan 1.7 0 junk", "X Y Z must be numbers (m); 'junk' is not one"),
+                         ("plan 1.7 0 junk", "X Y Z: 'junk' is not a number"),
                          ("calibrate release-delay abc", "N must be a whole number of throws, got 'abc'")):
         term.send(command + "\n")
         out = term.expect(PROMPT)

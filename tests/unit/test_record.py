@@ -639,9 +639,6 @@ def test_reader_refuses_missing_foreign_and_truncated_files(tmp_path, session):
 
 def test_session_survives_the_recording_process_being_killed(tmp_path):
     """kill -9 of the controller: the writer process sees its input end and still writes summary and footer."""
-    import os
-    import subprocess
-    import sys
     import textwrap
     path = tmp_path / "killed.mcap"
     script = textwrap.dedent(f"""
@@ -737,15 +734,26 @@ def test_tf_links_compose_back_to_the_forward_kinematics():
             np.testing.assert_allclose(chained, pose, atol=1e-9)
 
 
-def test_sessions_started_in_the_same_second_get_their_own_files(tmp_path):
-    """Two `throwctl throw` runs in the same second, same --out: the second died with FileExistsError (the free
-    name was looked for, then opened later, by two processes at once). The name is now taken by creating it."""
-    from throwctl.session import session_path
+def test_sessions_started_in_the_same_second_get_their_own_files(tmp_path, monkeypatch):
+    """Two `throwctl throw` runs in the same second, same --out: the second died with FileExistsError (both
+    found the same free name; the first to create it won). The loser now takes the next free name."""
+    from throwctl import session as S
     from throwctl.record.writer import RecordingError
-    paths = [session_path(tmp_path, "throw") for _ in range(3)]
-    assert len(set(paths)) == 3 and all(p.exists() and p.stat().st_size == 0 for p in paths)
-    assert paths[1].name == paths[0].name.replace(".mcap", "-1.mcap")
+    from throwctl.rig import Rig
+    real, names = S.session_path, []
+
+    def racing(out_dir, verb):
+        p = real(out_dir, verb)
+        if not names:
+            p.write_bytes(b"another session")     # taken between the look and the open
+        names.append(p)
+        return p
+    monkeypatch.setattr(S, "session_path", racing)
+    with S.Session(Rig(), out_dir=tmp_path, verb="throw") as s:
+        pass
+    assert s.path == names[1] != names[0] and names[0].read_bytes() == b"another session"
+    assert open_session(s.path).metadata["session"]["verb"] == "throw"
     a_file = tmp_path / "afile"
     a_file.write_text("x")
     with pytest.raises(RecordingError, match="cannot create the session folder .*afile: it is a file"):
-        session_path(a_file, "throw")
+        real(a_file, "throw")
