@@ -327,12 +327,19 @@ def _progress(description: str, total: int):
         yield lambda done, n: bar.update(task, completed=done, total=n)
 
 
-def cmd_view(a) -> int:
+def _opened(path: str):
+    """A recorded session, repaired first (into `<stem>.repaired.mcap`, said on stderr) if its writer was
+    killed."""
     from throwctl.record.reader import open_session
-    from throwctl.view import ViewError, view
-    log = open_session(a.session, repair=True)
+    log = open_session(path, repair=True)
     if log.repaired is not None:
-        err.print(f"{a.session}: {log.repaired.summary()} → {log.path}", soft_wrap=True)
+        err.print(f"{path}: {log.repaired.summary()} → {log.path}", soft_wrap=True)
+    return log
+
+
+def cmd_view(a) -> int:
+    from throwctl.view import ViewError, view
+    log = _opened(a.session)
     try:
         r = view(log.path, save=a.save, serve=a.serve, port=a.port, web_port=a.web_port)
     except ViewError as e:
@@ -346,11 +353,8 @@ def cmd_view(a) -> int:
 
 
 def cmd_replay(a) -> int:
-    from throwctl.record.reader import open_session
     from throwctl.replay import logged_throw, recorded_rig, replay_perception
-    log = open_session(a.session, repair=True)
-    if log.repaired is not None:
-        err.print(f"{a.session}: {log.repaired.summary()} → {log.path}", soft_wrap=True)
+    log = _opened(a.session)
     rig = load_rig(a.rig) if a.rig else recorded_rig(log)
     if a.perception:
         out = replay_perception(log, a.throw if a.throw is not None else logged_throw(log).index, rig)
@@ -395,7 +399,7 @@ def _calibrate_release_delay(a, rig) -> int:
     from throwctl.calibrate_release import ReleaseDelayError, calibrate_from_sessions, require_calibration, run_live
     try:
         if a.sessions:
-            out = calibrate_from_sessions(a.sessions, rig)
+            out = calibrate_from_sessions([_opened(p).path for p in a.sessions], rig)
         else:
             require_calibration(a.throws, rig.camera.type != "none")   # before the question, before anything moves
             _confirm_motion(rig, a.yes, f"{a.throws} calibration throws")

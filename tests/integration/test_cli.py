@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 from throwctl.record.reader import open_session
 from throwctl.rig import load_rig
@@ -159,6 +160,14 @@ def test_calibrate_release_delay_live_then_from_the_session(tmp_path):
             Path(live["session"]).parent.name / Path(live["session"]).name), "--records", str(records))
     assert p.returncode == 4 and "a session given more than once" in p.stderr, p.stderr
     assert len(list(records.glob("*.json"))) == 2
+    # a session whose writer was killed is repaired first, as view and replay do (it was "no summary")
+    data = Path(live["session"]).read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 9 // 10])
+    p = run("calibrate", "release-delay", "--from", str(cut), "--json", "--records", str(tmp_path / "r2"))
+    assert "recovered" in p.stderr and "cut.repaired.mcap" in p.stderr and "no summary" not in p.stderr, p.stderr
+    assert p.returncode == 0 and json.loads(p.stdout)["sessions"] == [str(tmp_path / "cut.repaired.mcap")] \
+        or p.returncode == 4 and "need at least 3" in p.stderr, p.stderr
     # later sessions plan with the newest record
     from calibration.in_force import in_force
     rig = load_rig()
@@ -222,14 +231,20 @@ def test_view_saves_a_session_and_repairs_one_whose_writer_died(tmp_path):
     assert p.returncode == 0, p.stderr
     paths = {str(e) for e in rr.chunk.RrdReader(tmp_path / "full.rrd").store().schema().entity_paths()}
     assert {"/world/throws/0/target", "/world/camera/image", "/log"} <= paths
-    # a recording cut where its writer died (no summary, no footer): repaired next to it, then shown
+    # a recording cut where its writer died (no summary, no footer): repaired next to it, then shown. The cut
+    # is past the first complete chunk (a fixed fraction of the file fell inside the only chunk on a fast run,
+    # and then nothing is recoverable)
     data = session.read_bytes()
+    with open(session, "rb") as f:
+        chunks = [(c.chunk_start_offset, c.chunk_start_offset + c.chunk_length)
+                  for c in make_reader(f).get_summary().chunk_indexes]
+    at = (chunks[0][1] + chunks[-1][1]) // 2 if len(chunks) > 1 else chunks[0][1]
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) * 2 // 3])
+    cut.write_bytes(data[:at])
     p = run("view", str(cut), "--save", str(tmp_path / "cut.rrd"))
     assert p.returncode == 0, p.stderr
     assert "recovered" in p.stderr and "cut.repaired.mcap" in p.stderr
-    assert (tmp_path / "cut.rrd").stat().st_size > 10_000 and cut.read_bytes() == data[: len(data) * 2 // 3]
+    assert (tmp_path / "cut.rrd").stat().st_size > 10_000 and cut.read_bytes() == data[:at]
     # nothing recoverable: one clear line, no .rrd
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
     p = run("view", str(tmp_path / "junk.mcap"), "--save", str(tmp_path / "junk.rrd"))
