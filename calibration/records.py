@@ -22,7 +22,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from throwctl.folders import make_folder
+from throwctl.paths import make_folder
 
 FORMAT_VERSION = 1
 RECORDS_DIR = Path("calibration/records")

@@ -117,7 +117,8 @@ def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = No
     # the sessions as the record names them: `recorded_as` when `paths` are copies (a live file read through
     # a repaired copy in a temporary folder that is gone once the record is written)
     named = [str(p) for p in recorded_as] if recorded_as is not None else paths
-    twice = sorted({p for p in paths if sum(os.path.realpath(q) == os.path.realpath(p) for q in paths) > 1})
+    real = [os.path.realpath(p) for p in paths]
+    twice = sorted({p for p, r in zip(paths, real) if real.count(r) > 1})
     if twice:                          # its throws would count twice, and the interval shrink with them
         raise ReleaseDelayError(f"a session given more than once: {', '.join(twice)}")
     d = Path(records_dir if records_dir is not None else rig.calibration.records_dir)

@@ -12,6 +12,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
 
+from throwctl.paths import other_than_a_file
+
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
 # joint limits Ruckig can plan with (0 or negative is an error inside it; a tiny one makes it fail)
@@ -284,8 +286,9 @@ def load_rig(path: str | Path | None = None) -> Rig:
     if path is None:
         return Rig()
     p = Path(path)
-    if p.exists() and not p.is_file():        # a folder, or a pipe or device that reading would block on
-        raise RigError(f"{p}: not a rig file (it is a {'folder' if p.is_dir() else 'device or pipe'})")
+    what = other_than_a_file(p)
+    if what:
+        raise RigError(f"{p}: not a rig file (it is {what})")
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:

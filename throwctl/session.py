@@ -23,7 +23,7 @@ from drivers.registry import Devices, open_devices
 from throwctl import __version__
 from throwctl.control.loop import Loop, LoopResult
 from throwctl.control.realtime import Realtime
-from throwctl.folders import make_folder
+from throwctl.paths import make_folder
 from throwctl.plan.envelope import Workspace
 from throwctl.plan.flight import Projectile
 from throwctl.plan.kinematics import SerialArm

@@ -349,7 +349,7 @@ def test_an_output_that_would_destroy_something_is_refused(tmp_path, session):
     link = tmp_path / "link.rrd"
     link.symlink_to(copy)
     for out, why in ((copy, "it is the session being viewed"), (link, "it is the session being viewed"),
-                     (tmp_path, "it is a folder"), (Path("/dev/null"), "it is not a regular file")):
+                     (tmp_path, "it is a folder"), (Path("/dev/null"), "it is a device or a pipe, not a regular file")):
         with pytest.raises(ViewError, match=f"cannot write {re.escape(str(out))}: {why}"):
             view(copy, save=out)
     assert copy.read_bytes() == session.read_bytes() and Path("/dev/null").is_char_device()

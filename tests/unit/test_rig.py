@@ -62,7 +62,7 @@ def test_unreadable_files(tmp_path):
         load_rig(tmp_path)
     fifo = tmp_path / "rig.fifo"
     os.mkfifo(fifo)                          # reading it would wait for a writer forever
-    with pytest.raises(RigError, match="not a rig file \\(it is a device or pipe\\)"):
+    with pytest.raises(RigError, match="not a rig file \\(it is a device or a pipe\\)"):
         load_rig(fifo)
     latin = tmp_path / "latin.toml"
     latin.write_bytes(b'[arm]\nhost = "caf\xe9"\n')

@@ -80,20 +80,20 @@ def check_samples(ts: np.ndarray, q: np.ndarray, qd: np.ndarray, arm: SerialArm,
     # differences are averages of its speed and acceleration, so they stay within the same limits.
     dt = np.diff(ts)
     step = dt > 0                                  # a plan's samples may repeat an instant at segment ends
-    v = np.diff(q, axis=0)[step] / dt[step, None]
-    k, i = np.unravel_index(np.argmax(np.abs(v) / velocity_limit), v.shape) if v.size else (0, 0)
-    if v.size and abs(v[k, i]) > velocity_limit[i] * (1.0 + 1e-3):
-        t0 = ts[:-1][step][k]
-        return report(f"joint {i + 1} would move {abs(v[k, i]) * dt[step][k]:.3f} rad between the setpoints at "
-                      f"t={t0:.3f} s and {t0 + dt[step][k]:.3f} s: {abs(v[k, i]) / velocity_limit[i]:.0%} of its "
-                      f"speed limit")
+    t0s, dts = ts[:-1][step], dt[step]
+    v = np.diff(q, axis=0)[step] / dts[:, None]
+    moved = np.abs(v) / velocity_limit
+    if moved.size and moved.max() > 1.0 + 1e-3:
+        k, i = np.unravel_index(np.argmax(moved), moved.shape)
+        return report(f"joint {i + 1} would move {abs(v[k, i]) * dts[k]:.3f} rad between the setpoints at "
+                      f"t={t0s[k]:.3f} s and {t0s[k] + dts[k]:.3f} s: {moved[k, i]:.0%} of its speed limit")
     if qdd is not None and acceleration_limit is not None:
         ratio = np.abs(qdd) / acceleration_limit
         if ratio.max() > 1.0 + 1e-6:
             i = int(np.argmax(ratio.max(axis=0)))
             return report(f"joint {i + 1} would accelerate at {ratio.max():.0%} of its limit "
                           f"({acceleration_limit[i]:.1f} rad/s²)")
-        if step.all() and len(v) > 1:              # an evenly timed stream: its positions' own acceleration
+        if step.all() and len(v) > 1:              # a stream, no instant repeated: its positions' acceleration
             a = np.diff(v, axis=0) / (0.5 * (dt[1:] + dt[:-1]))[:, None]
             ratio = np.abs(a) / acceleration_limit
             if ratio.max() > 1.0 + 1e-3:

@@ -19,6 +19,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import MAGIC_SIZE
 
+from ..paths import other_than_a_file
 from . import codecs
 from .topics import IMAGE_META_TOPIC, IMAGE_TOPIC, TOPICS
 
@@ -116,7 +117,7 @@ def open_session(path: str | os.PathLike[str], repair: bool = False) -> SessionL
             return SessionLog(path=log.path, metadata=log.metadata, attachments=log.attachments,
                               summary=log.summary, schema_names=log.schema_names, repaired=report)
     p = Path(path)
-    if p.exists() and not p.is_file() and not p.is_dir():     # reading a pipe would wait for a writer forever
+    if other_than_a_file(p) == "a device or a pipe":        # (a folder has its own message below)
         raise SessionLogError(f"{p}: not a regular file (a device or a pipe), not an MCAP file")
     try:
         with open(p, "rb") as stream:

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from throwctl.paths import other_than_a_file
 from throwctl.record.reader import open_session
 from throwctl.record.topics import IMAGE_META_TOPIC
 from throwctl.view.errors import ViewError
@@ -39,13 +40,11 @@ def _check_output(session: Path, out: Path) -> None:
     fine."""
     if not out.name:
         raise ViewError("--save needs a file name, e.g. session.rrd")
-    if not out.exists():
-        return
-    if out.is_dir():
-        raise ViewError(f"cannot write {out}: it is a folder; name a file in it, e.g. {out / 'session.rrd'}")
-    if not out.is_file():
-        raise ViewError(f"cannot write {out}: it is not a regular file (a device or a pipe)")
-    if session.exists() and out.samefile(session):
+    what = other_than_a_file(out)
+    if what:
+        raise ViewError(f"cannot write {out}: it is {what}, not a regular file"
+                        + (f"; name a file in it, e.g. {out / 'session.rrd'}" if what == "a folder" else ""))
+    if out.exists() and session.exists() and out.samefile(session):
         raise ViewError(f"cannot write {out}: it is the session being viewed, and the recording would be lost; "
                         f"name another file, e.g. {out.with_suffix('.rrd')}")
 
