@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import sys
 import time
@@ -60,8 +61,29 @@ def _count(text: str) -> int:
     return n
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with every float spelling taken as a value: its own test for "a negative number, not an
+    option" knows only -1 and -.5, so `--target 1.7 -1e-1 0` (or -inf) read as an option and failed with
+    "expected 3 arguments". throwctl has no option that starts with a digit, so this cannot hide one."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self._negative_number_matcher = _NEGATIVE_NUMBER     # argparse's own (private) attribute: see above
+
+
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)(e[+-]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+
+class Failed(Exception):
+    """A verb that cannot do what it was asked: one line for the user, and the exit code."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message)
+        self.code = code
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="throwctl", description="Plan, execute, record, replay and calibrate "
+    p = _Parser(prog="throwctl", description="Plan, execute, record, replay and calibrate "
                                 "robot throws. Works on the simulated cell unless --rig names a real one.")
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
 
@@ -153,8 +175,11 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _fail(msg: str, code: int = 2) -> int:
+def _fail(msg: str, code: int, as_json: bool) -> int:
+    """One line on stderr; with --json also the one object on stdout a script reads the failure from."""
     print(f"throwctl: {msg}", file=sys.stderr)
+    if as_json:
+        _emit({"error": msg, "exit_code": code}, True)
     return code
 
 
@@ -185,7 +210,7 @@ def _summary(results, path: Path) -> None:
 def cmd_demo(a) -> int:
     rig = load_rig(a.rig)
     if not rig.simulated:
-        return _fail("demo runs on the simulated cell only; drop --rig or use a rig with a .sim arm")
+        raise Failed("demo runs on the simulated cell only; drop --rig or use a rig with a .sim arm")
     start = time.perf_counter()
     with _session(rig, a.json, out_dir=a.out, verb="demo", seed=a.seed) as s:
         for pos, normal in DEMO_TARGETS:
@@ -272,13 +297,13 @@ def cmd_emulate(a) -> int:
         faults = Faults(drop_at_s=a.drop_at, protective_stop_at_s=a.protective_stop_at,
                         latency_s=a.latency_ms / 1e3, jitter_s=a.jitter_ms / 1e3)
     except ValueError as e:
-        return _fail(str(e))
+        raise Failed(str(e)) from None
     rig = load_rig(a.rig)
     try:
         run(a.host, a.version, rig.model_dump(), faults, gripper_output=rig.gripper.output,
             gripper_open_high=rig.gripper.open_level, realtime_priority=a.realtime, cpu=a.cpu)
     except OSError as e:
-        return _fail(f"cannot listen on {a.host}: {e}")
+        raise Failed(f"cannot listen on {a.host}: {e}") from None
     return 0
 
 
@@ -292,11 +317,11 @@ def cmd_calibrate(a) -> int:
     from throwctl.calibrate_camera import CalibrationError, run_calibration
     cam = open_camera(rig.model_dump())          # the camera only: the arm is not needed
     if cam is None:
-        return _fail("the rig has no camera: add [camera] type = kinect.sim | kinect.k4a | camera.uvc")
+        raise Failed("the rig has no camera: add [camera] type = kinect.sim | kinect.k4a | camera.uvc")
     try:
         out = run_calibration(cam, frames=a.frames, records_dir=rig.calibration.records_dir, rig=rig.name)
     except CalibrationError as e:
-        return _fail(f"camera calibration failed: {e}", 4)
+        raise Failed(f"camera calibration failed: {e}", 4) from None
     finally:
         cam.close()
     if a.json:
@@ -343,7 +368,7 @@ def cmd_view(a) -> int:
     try:
         r = view(log.path, save=a.save, serve=a.serve, port=a.port, web_port=a.web_port)
     except ViewError as e:
-        return _fail(str(e))
+        raise Failed(str(e)) from None
     except KeyboardInterrupt:
         return 0                                   # Ctrl-C is how a served viewer is stopped
     if r.output is not None:
@@ -406,7 +431,7 @@ def _calibrate_release_delay(a, rig) -> int:
             with _progress("calibration throws", a.throws) as update:
                 out = run_live(rig, a.throws, a.out, progress=update, on_warning=lambda t: err.print(t))
     except ReleaseDelayError as e:
-        return _fail(f"release-delay calibration failed: {e}", 4)
+        raise Failed(f"release-delay calibration failed: {e}", 4) from None
     if a.json:
         _emit(out, True)
     else:
@@ -448,27 +473,30 @@ def main(argv: list[str] | None = None) -> int:
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
                "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
                "session": cmd_session, "view": cmd_view}[a.verb]
+    as_json = getattr(a, "json", False)
     try:
         return handler(a)
+    except Failed as e:
+        return _fail(str(e), e.code, as_json)
     except PlanRefused as e:
-        return _fail(f"refused: {e}")
+        return _fail(f"refused: {e}", 2, as_json)
     except RigError as e:
-        return _fail(f"bad rig: {e}")
+        return _fail(f"bad rig: {e}", 2, as_json)
     except ConnectionLost as e:
-        _fail(f"{type(e).__name__}: {e}", 3)
+        _fail(f"{type(e).__name__}: {e}", 3, as_json)
         # The session is closed and recorded. Leave now: ur_rtde's destructors, run at a normal exit, wait on
         # the dead controller and can abort the process.
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(3)
     except (SessionLogError, ReplayError, RecordError) as e:
-        return _fail(str(e))
+        return _fail(str(e), 2, as_json)
     except (DeviceError, RecordingError, DeadlineMissed) as e:
-        return _fail(f"{type(e).__name__}: {e}", 3)
+        return _fail(f"{type(e).__name__}: {e}", 3, as_json)
     except KeyboardInterrupt:
         moves = a.verb in ("demo", "throw", "calibrate", "replay", "session")
-        return _fail("interrupted" + (": the arm was stopped and the session closed" if moves else ""), 130)
-
+        return _fail("interrupted" + (": the arm was stopped and the session closed" if moves else ""), 130,
+                     as_json)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -51,8 +51,13 @@ class LoggedThrow:
 
     @property
     def landing(self) -> np.ndarray | None:
-        p = self.result.get("landing")
-        return None if p is None else np.asarray(p, float)
+        """Where the logged throw landed; None when it was not seen (or the file says something that is not a
+        point: a NaN written as null, a mangled value)."""
+        try:
+            p = np.asarray(self.result.get("landing"), float)
+        except (TypeError, ValueError):
+            return None
+        return p if p.shape == (3,) and np.all(np.isfinite(p)) else None
 
 
 def recorded_rig(log: SessionLog) -> Rig:

@@ -52,11 +52,15 @@ def test_demo_prints_a_summary_and_the_session(tmp_path):
 
 @pytest.mark.parametrize("target,why", [(("10", "0", "0"), "out of reach"),
                                         (("1.5", "0", "-0.5"), "below the floor"),
-                                        (("0.05", "0", "0.2"), "hit the robot itself")])
+                                        (("0.05", "0", "0.2"), "hit the robot itself"),
+                                        (("1e200", "0", "0"), "beyond any throw's reach"),
+                                        (("1.7", "-inf", "0"), "not a point")])
 def test_refused_targets_exit_nonzero_with_one_line(tmp_path, target, why):
     p = run("throw", "--target", *target, "--json", "--out", str(tmp_path))
-    assert p.returncode != 0 and p.stdout == ""
-    assert len(p.stderr.strip().splitlines()) == 1 and why in p.stderr
+    assert p.returncode == 2
+    assert len(p.stderr.strip().splitlines()) == 1 and why in p.stderr      # no numpy warnings either
+    failure = json.loads(p.stdout)            # --json: the failure is the one object a script reads
+    assert failure["exit_code"] == 2 and why in failure["error"] and failure["error"] in p.stderr
     # the session records the refusal, and that nothing moved
     (session,) = tmp_path.glob("*.mcap")
     log = open_session(session)
@@ -70,6 +74,17 @@ def test_plan_json_has_no_motion(tmp_path):
     plan = json.loads(p.stdout)
     assert plan["envelope"]["ok"] and plan["t_release_command"] < plan["t_release_measured"]
     assert not list(tmp_path.rglob("*.mcap"))
+
+
+def test_negative_numbers_in_any_float_spelling_are_values_not_options(tmp_path):
+    # argparse takes only -1 and -.5 for numbers: -1e-1 read as an option ("expected 3 arguments")
+    p = run("plan", "--target", "1.7", "-1e-1", "7.5E-1", "--normal", "-1.", "0", "0", "--json", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["target"]["position"] == [1.7, -0.1, 0.75]
+    p = run("plan", "--target", "1.7", "-inf", "0", "--json", cwd=tmp_path)
+    assert p.returncode == 2 and "not a point" in json.loads(p.stdout)["error"]
+    p = run("plan", "--target", "1.7", "--oops", "0")          # an option is still an option
+    assert p.returncode == 2 and "expected 3 arguments" in p.stderr
 
 
 def test_rig_show_is_a_valid_rig(tmp_path):

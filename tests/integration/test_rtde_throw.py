@@ -77,7 +77,7 @@ def test_cli_throw_over_rtde_needs_yes_without_a_terminal(tmp_path):
     with emulator() as emu:
         p = throw_cli(emu.host, tmp_path, "--json")
         out, err = p.communicate(timeout=60)
-        assert p.returncode == 2 and "pass --yes" in err and out == ""
+        assert p.returncode == 2 and "pass --yes" in err and "pass --yes" in json.loads(out)["error"]
         assert not list(tmp_path.glob("*.mcap")), "nothing was recorded: nothing moved"
         p = throw_cli(emu.host, tmp_path, "--json", "--yes")
         out, err = p.communicate(timeout=120)

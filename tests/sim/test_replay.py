@@ -36,6 +36,15 @@ def recorded(tmp_path_factory):
     return s.path
 
 
+@pytest.mark.parametrize("value", [None, [None, None, None], [1.7, float("nan"), 0.0], "left", [1.7, 0.0],
+                                   {"x": 1}])
+def test_a_logged_landing_that_is_not_a_point_is_no_landing(recorded, value):
+    # a NaN is written as null; anything else that is not three finite numbers was printed as "nan mm"
+    logged = logged_throw(open_session(recorded), 0)
+    assert logged.landing is not None and logged.landing.shape == (3,)
+    assert dataclasses.replace(logged, result=logged.result | {"landing": value}).landing is None
+
+
 def test_replay_with_the_logged_seed_reproduces_every_landing_within_1_mm(recorded, tmp_path):
     log = open_session(recorded)
     rig = recorded_rig(log)

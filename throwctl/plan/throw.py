@@ -20,6 +20,11 @@ from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.trajectory import JointTrajectory, MotionLimits, TrajectoryError, brake, reach
 
 
+# Farther than any arm throws, by orders of magnitude; refused by name here rather than as "out of reach"
+# after numpy's overflow warnings (the flight math squares distances).
+FARTHEST_TARGET_M = 1000.0
+
+
 class PlanRefused(ValueError):
     """The target cannot be thrown at safely; the message says why. Nothing has moved."""
 
@@ -140,6 +145,10 @@ def _check_target(target: Target, ws: Workspace, projectile: Projectile) -> None
     p = target.position
     if p[2] < ws.floor_z - 1e-6:
         raise PlanRefused(f"target z={p[2]:.2f} m is below the floor (z={ws.floor_z:.2f} m)")
+    distance = float(np.max(np.abs(p - ws.base_position)))
+    if distance > FARTHEST_TARGET_M:
+        raise PlanRefused(f"target ({', '.join(f'{x:g}' for x in p)}) m is beyond any throw's reach "
+                          f"(more than {FARTHEST_TARGET_M:g} m from the robot's base)")
     horizontal = float(np.linalg.norm(p[:2] - ws.base_position[:2]))
     if horizontal < ws.base_keepout_radius + target.radius + 0.2:
         raise PlanRefused(f"target is {horizontal:.2f} m from the robot's base axis: the throw would "
