@@ -124,6 +124,38 @@ def test_read_session_decodes_like_the_session_reader(session):
     assert c["rotation"].tolist() == [tf["rotation_xyzw"] for _, tf in flat]
 
 
+def test_read_session_puts_messages_written_out_of_time_order_in_time_order(tmp_path):
+    # the recorder stores what it is given in turn; both readers give each topic in log-time order
+    path = tmp_path / "shuffled.mcap"
+    times = [0.010, 0.002, 0.008, 0.004, 0.006, 0.004]
+    with Recorder(path, {"session": {"verb": "shuffled"}}) as rec:
+        for i, t in enumerate(times):
+            rec.write(MEASURED, t, {"t": t, "q": [i + 0.5 * k for k in range(6)], "qd": [float(i)] * 6})
+            rec.write("/gripper/command", t, {"t": t, "throw": i, "command": "open" if i % 2 else "close"})
+    log = open_session(path)
+    messages, columns = read_session(log)
+    assert messages["/gripper/command"] == log.messages("/gripper/command")
+    assert [m["throw"] for m in messages["/gripper/command"]] == [1, 3, 5, 4, 2, 0]
+    ms = log.messages(MEASURED)
+    assert columns[MEASURED]["t"].tolist() == [m["t"] for m in ms] == sorted(times)
+    assert columns[MEASURED]["q"].tolist() == [m["q"] for m in ms]
+    assert columns[MEASURED]["qd"][:, 0].tolist() == [1, 3, 5, 4, 2, 0]
+
+
+def test_raw_payloads_are_joined_in_the_order_given_across_batches():
+    # Rerun's reader sorts each chunk by time, so the reordering is exercised here on batches made by hand
+    # (the second one sliced, as a chunk's record batch can be)
+    import pyarrow as pa
+    from throwctl.view.read import _payloads
+
+    def batch(payloads):
+        col = pa.array([[list(p)] for p in payloads], pa.list_(pa.list_(pa.uint8())))
+        return pa.RecordBatch.from_arrays([col], ["McapMessage:data"])
+    batches = [batch([b'{"a":0}', b'{"a":11}']), batch([b"skip", b'{"a":222}', b'{"a":3}'])[1:]]
+    assert _payloads(batches, np.arange(4), b",") == (b'{"a":0},{"a":11},{"a":222},{"a":3}', 4)
+    assert _payloads(batches, np.array([3, 1, 2, 0]), b"\n") == (b'{"a":3}\n{"a":11}\n{"a":222}\n{"a":0}', 4)
+
+
 @pytest.mark.timeout(120)
 def test_save_writes_every_stream_with_one_row_per_message(saved):
     report, rrd, log = saved

@@ -114,18 +114,12 @@ def _decode_topic(topic: str, schema_name: str, encoding: str, batches: list):
     ns = ns[order]
     names = batches[0].schema.names
     if "McapMessage:data" in names:
-        datas: list = []
-        for b in batches:
-            col = b.column("McapMessage:data").flatten()          # one list<uint8> per message
-            offs = col.offsets.to_numpy()
-            view = memoryview(col.values.to_numpy(zero_copy_only=False))
-            datas += [view[offs[i]:offs[i + 1]] for i in range(len(offs) - 1)]
-        datas = [datas[i] for i in order]
         if encoding != "json":
             return None                                           # a protobuf schema Rerun could not decode
         if topic in _JOINT_FIELDS:
-            return "columns", _joint_columns(datas, _JOINT_FIELDS[topic]), ns, len(datas)
-        msgs = codecs.loads_json(b"[" + b",".join(datas) + b"]")
+            lines, n = _payloads(batches, order, b"\n")
+            return "columns", _joint_columns(lines, n, _JOINT_FIELDS[topic]), ns, n
+        msgs = codecs.loads_json(b"[" + _payloads(batches, order, b",")[0] + b"]")
         if topic == IMAGE_TOPIC:                                        # format 1 files: JSON frames, base64 data
             return "columns", _image_columns(msgs), ns, len(msgs)
         return "messages", msgs, ns, len(msgs)
@@ -156,6 +150,22 @@ def _decode_topic(topic: str, schema_name: str, encoding: str, batches: list):
     return None
 
 
+def _payloads(batches: list, order: np.ndarray, sep: bytes) -> tuple[bytes, int]:
+    """The raw payloads of a topic's messages in `order`, `sep` between them, and their count: one buffer built
+    with numpy (slicing and joining a bytes object per message took half of a 60 s session's joint decode)."""
+    values, lengths = [], []
+    for b in batches:
+        col = b.column("McapMessage:data").flatten()          # one list<uint8> per message
+        offsets = col.offsets.to_numpy()
+        values.append(col.values.to_numpy(zero_copy_only=False)[offsets[0]:offsets[-1]])
+        lengths.append(np.diff(offsets))
+    data, length = np.concatenate(values), np.concatenate(lengths)
+    if np.any(order != np.arange(len(order))):                   # (sorted already, as the recorder writes)
+        start, length = (np.cumsum(length) - length)[order], length[order]
+        data = data[np.arange(int(length.sum())) + np.repeat(start - (np.cumsum(length) - length), length)]
+    return np.insert(data, np.cumsum(length)[:-1], ord(sep)).tobytes(), len(length)
+
+
 def _image_columns(msgs: list[dict]) -> dict[str, Any]:
     import base64
 
@@ -170,17 +180,20 @@ def _image_columns(msgs: list[dict]) -> dict[str, Any]:
     return out
 
 
-def _joint_columns(datas: list, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """JSON joint states → arrays through Arrow's JSON reader (a fifth of json.loads and the dicts)."""
+def _joint_columns(lines: bytes, count: int, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """`count` JSON joint states, one a line → arrays through Arrow's JSON reader (a fifth of json.loads and
+    the dicts)."""
     import io
 
     import pyarrow as pa
     import pyarrow.json as pj
 
     schema = pa.schema([("t", pa.float64()), ("throw", pa.int64())] + [(k, pa.list_(pa.float64())) for k in keys])
-    table = pj.read_json(io.BytesIO(b"\n".join(datas)), read_options=pj.ReadOptions(block_size=1 << 24),
+    table = pj.read_json(io.BytesIO(lines), read_options=pj.ReadOptions(block_size=1 << 24),
                          parse_options=pj.ParseOptions(explicit_schema=schema, unexpected_field_behavior="ignore"))
     n = table.num_rows
+    if n != count:                                               # (an empty payload is an empty line: skipped)
+        raise ValueError(f"{count - n} of the {count} messages are empty")
     out: dict[str, np.ndarray] = {"t": table.column("t").to_numpy().astype(float),
                                   "throw": table.column("throw").fill_null(-1).to_numpy().astype(np.int64)}
     for k in keys:
