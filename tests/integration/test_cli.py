@@ -2,6 +2,7 @@
 errors, non-zero exit codes, and a session file for every verb that simulates."""
 import json
 import shutil
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,14 @@ EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executabl
 def errors(stderr: str) -> list[str]:
     """The error lines (a person also sees start-up warnings on stderr, each on its own line)."""
     return [line for line in stderr.strip().splitlines() if not line.startswith("warning: ")]
+
+
+def _data_end(mcap: bytes) -> int:
+    """Where an MCAP file's DataEnd record starts: the footer (the last 29 bytes before the closing magic)
+    gives the summary's offset, and DataEnd (opcode, length, CRC: 13 bytes) comes right before it."""
+    summary_start = struct.unpack_from("<Q", mcap, len(mcap) - 8 - 29 + 9)[0]
+    assert mcap[summary_start - 13] == 0x0F, "DataEnd"
+    return summary_start - 13
 
 
 def run(*args, cwd=None):
@@ -178,11 +187,13 @@ def test_calibrate_release_delay_live_then_from_the_session(tmp_path):
     # a session whose writer was killed is repaired first, as view and replay do (it was "no summary")
     data = Path(live["session"]).read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) * 9 // 10])
+    cut.write_bytes(data[:_data_end(data)])            # every chunk, no summary: a writer killed after its last
     p = run("calibrate", "release-delay", "--from", str(cut), "--json", "--records", str(tmp_path / "r2"))
     assert "recovered" in p.stderr and "cut.repaired.mcap" in p.stderr and "no summary" not in p.stderr, p.stderr
-    assert p.returncode == 0 and json.loads(p.stdout)["sessions"] == [str(tmp_path / "cut.repaired.mcap")] \
-        or p.returncode == 4 and "need at least 3" in p.stderr, p.stderr
+    assert p.returncode == 0, p.stderr
+    repaired = json.loads(p.stdout)
+    assert repaired["sessions"] == [str(tmp_path / "cut.repaired.mcap")]
+    assert repaired["n"] == live["n"] and repaired["delay_s"] == pytest.approx(live["delay_s"], abs=1e-12)
     # later sessions plan with the newest record
     from calibration.in_force import in_force
     rig = load_rig()

@@ -107,10 +107,9 @@ def test_mcap_core_json_matches_what_we_wrote(verifier, sessions):
     code, out = verifier(sessions["throw"], "/throw/result", "/gripper/release")
     assert code == 0, out
     ours = open_session(sessions["throw"])
-    if out["channels"]["/throw/result"]["encoding"] == "json":
-        assert out["dump"]["/throw/result"] == ours.messages("/throw/result")
-    if out["channels"]["/gripper/release"]["encoding"] == "json":
-        assert out["dump"]["/gripper/release"] == ours.messages("/gripper/release")
+    for topic in ("/throw/result", "/gripper/release"):
+        assert out["channels"][topic]["encoding"] == "json", topic
+        assert out["dump"][topic] == ours.messages(topic), topic
 
 
 @pytest.mark.timeout(120)

@@ -364,7 +364,7 @@ def test_registry_factory_shares_the_rigs_world():
 def test_session_throw_at_the_board_scored_by_the_camera(tmp_path):
     """What the session will do: reference frame before the throw (target placed, object in the gripper), throw,
     frames after the landing, detection. On the sticky board the camera agrees with the truth to a millimetre."""
-    from throwctl.session import Session, target_from
+    from throwctl.session import Session, plane_error, target_from
     rig = load_rig()
     rig = rig.model_copy(update={"target": rig.target.model_copy(update={"sticky": True})})
     with Session(rig, out_dir=tmp_path, verb="test") as s:
@@ -378,7 +378,7 @@ def test_session_throw_at_the_board_scored_by_the_camera(tmp_path):
         finally:
             cam.close()
     assert det.found, det.reason
-    assert np.linalg.norm(det.point_world - r.landing) < 0.003
-    assert det.hit == r.hit
+    assert np.linalg.norm(det.point_world - r.landing_truth) < 0.001      # the camera against the simulation
+    assert det.hit == (plane_error(r.landing_truth, target) <= target.radius)
     assert len(frames) == 3 and frames[-1].t - frames[0].t == pytest.approx(0.1, abs=0.003)
     assert isinstance(ref, Frame) and cal.reprojection_rms_px < 1.0

@@ -26,11 +26,11 @@ def release_cycle(target) -> int:
     return int(math.ceil(Planner(rig).plan(target_from(rig, *target), q).t_release_command / PERIOD - 1e-9))
 
 
-def stream_throw(target, arrival=lambda j: j + 1) -> float:
+def stream_throw(target, arrival=lambda j: j + 1) -> np.ndarray:
     """Plan a throw on the emulator's world and stream it as servoJ targets: the target of cycle j reaches the
     controller in cycle `arrival(j)` (normally j + 1: one RTDE round trip; never before an earlier target's;
     targets arriving in the same cycle are one bunch of packages); the gripper output is set through the
-    controller's RTDE inputs at the release command. The landing error."""
+    controller's RTDE inputs at the release command. Where the object landed."""
     rig = load_rig()
     world = world_for(rig.model_dump(), {})
     ctl = Controller(world, period_s=PERIOD, tcp_offset=(0, 0, rig.arm.tool_length_m, 0, 0, 0))
@@ -54,13 +54,14 @@ def stream_throw(target, arrival=lambda j: j + 1) -> float:
             ctl.write_inputs({"tool_digital_output_mask": 1, "tool_digital_output": 1})
         t = ctl.tick(t).t
         if world.landing is not None:
-            return plane_error(world.landing.point, tg)
+            return np.array(world.landing.point, float)
     raise AssertionError("the object never landed")
 
 
 @pytest.mark.timeout(120)
 def test_servoj_stream_lands_like_the_in_process_sim():
-    errors = [stream_throw(tg) for tg in TARGETS]
+    rig = load_rig()
+    errors = [plane_error(stream_throw(tg), target_from(rig, *tg)) for tg in TARGETS]
     # measured 3.0–4.8 mm (the in-process sim: 2–10 mm with its release jitter); velocity fed a half period late
     # (backward differences) gave 10–17 mm
     assert max(errors) <= 0.008, errors
@@ -78,7 +79,7 @@ def test_late_servoj_packages_move_the_landing_by_under_a_millimetre(pattern):
     arrival = {"scattered": lambda j: j + 1 + (j in late),
                "sustained_before_release": lambda j: j + 1 + (j >= k - 20),
                "stall": lambda j: k - 19 if k - 30 <= j < k - 20 else j + 1}[pattern]
-    assert abs(stream_throw(target, arrival) - on_time) <= 0.001
+    assert np.linalg.norm(stream_throw(target, arrival) - on_time) <= 0.001   # the spot, not just its distance
 
 
 def test_servo_plays_targets_at_the_stream_cadence_with_central_differences():

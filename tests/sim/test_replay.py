@@ -153,7 +153,9 @@ def test_perception_replay_on_logged_frames_agrees_with_the_logged_detection(rec
     log = open_session(recorded)
     for n in complete_throws(log):
         out = replay_perception(log, n, recorded_rig(log))
-        assert out["agree"] and out["difference_m"] < 1e-3, out
+        # the same frames through the same detector: the same point (raw frames against their JPEGs differ by up to
+        # 1.4 mm, so a tolerance would let a replay that decodes differently pass)
+        assert out["agree"] and out["difference_m"] <= 1e-9, out
 
 
 KILLED_MID_THROW = textwrap.dedent("""

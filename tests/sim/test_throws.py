@@ -59,8 +59,10 @@ def test_release_times_are_consistent(accuracy_session):
     for r in accuracy_session.throws:
         # the command goes out the calibrated delay before the planned release, on the control grid
         assert r.commanded_t == pytest.approx(r.planned_t - 0.030, abs=1e-9)
-        # the true release scatters by the 2 ms jitter around the plan
-        assert abs(r.actual_t - r.planned_t) < 0.008
+    # the true release scatters by the rig's 2 ms jitter (std) around the plan, with no bias: a delay left
+    # uncompensated, or compensated twice, would move the mean by milliseconds
+    off = np.array([r.actual_t - r.planned_t for r in accuracy_session.throws])
+    assert abs(off.mean()) < 1.5e-3 and 1.2e-3 < off.std(ddof=1) < 3e-3, off
 
 
 def test_session_mcap_has_channels_and_500hz_state(accuracy_session):
@@ -76,8 +78,8 @@ def test_session_mcap_has_channels_and_500hz_state(accuracy_session):
     assert log.metadata["backends"] == {"arm": "ur5e.sim", "gripper": "gripper.sim", "camera": "kinect.sim"}
     assert "mujoco" in log.metadata["versions"] and "rig.toml" in log.attachments
     states = log.messages("/arm/joint_state/measured")
-    span = states[-1]["t"] - states[0]["t"]
-    assert len(states) == pytest.approx(span * 500 + 1, rel=0.01)
+    assert np.allclose(np.diff([m["t"] for m in states]), 0.002, rtol=0, atol=1e-9)   # every cycle, once
+    assert accuracy_session.stats.dropped_total == 0
     opens = [m for m in log.messages("/gripper/command") if m["command"] == "open"]
     assert len(opens) == n
 
@@ -89,5 +91,5 @@ def test_same_seed_same_landing(tmp_path):
     for seed in (7, 7, 8):
         with Session(rig, out_dir=tmp_path, verb="seed", seed=seed) as s:
             landings.append(s.throw(target).landing)
-    assert np.linalg.norm(landings[0] - landings[1]) < 1e-3
-    assert np.linalg.norm(landings[0] - landings[2]) > 1e-5, "a different seed draws a different jitter"
+    assert np.array_equal(landings[0], landings[1])               # the simulation is deterministic, bit for bit
+    assert np.linalg.norm(landings[0] - landings[2]) > 1e-3, "a different seed draws a different jitter"

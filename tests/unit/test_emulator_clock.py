@@ -1,46 +1,46 @@
 """The emulator's real-time thread after a stall of its own process: the controller clock pauses, never races.
 
-A stand-in controller (only the tick interface the thread drives; the real one needs a MuJoCo cell) stalls
-one of its cycles by 20 ms. Racing to catch up would publish ~10 samples back to back, a robot clock running
-many times too fast for its client; pausing publishes the next sample one period of robot time later."""
+The real controller over its MuJoCo cell, one of its cycles stalled by 20 ms (its tick wrapped to sleep once).
+Racing to catch up would publish ~10 samples back to back, a robot clock running many times too fast for its
+client; pausing publishes the next sample one period of robot time later."""
 from __future__ import annotations
 
 import time
-from types import SimpleNamespace
 
 import numpy as np
 
+from drivers.sim.factories import world_for
 from drivers.ur5e.emulator.controller import STALL_LOG, Controller
 from drivers.ur5e.emulator.physics import RealtimeLoop
+from throwctl.rig import load_rig
 
 PERIOD = 0.002
 
 
-class StallingController:
-    def __init__(self, stall_at: int, stall_s: float):
-        self.snapshot = SimpleNamespace(t=0.0)
-        self.stall_at, self.stall_s = stall_at, stall_s
-        self.n = 0
-        self.published: list[tuple[float, float]] = []          # (robot t, host time)
-        self.clock_stalls, self.clock_stalled_s, self.clock_stall_log = 0, 0.0, ()
+def stalling_controller(stall_at: int, stall_s: float) -> Controller:
+    """The emulator's controller on the built-in cell, its `stall_at`-th tick `stall_s` late."""
+    rig = load_rig()
+    c = Controller(world_for(rig.model_dump(), {}), period_s=PERIOD, tcp_offset=(0, 0, rig.arm.tool_length_m, 0, 0, 0))
+    tick, n = c.tick, [0]
 
-    clock_stalled = Controller.clock_stalled                    # the real bookkeeping
-
-    def tick(self, t: float):
-        self.n += 1
-        if self.n == self.stall_at:
-            time.sleep(self.stall_s)
-        return SimpleNamespace(t=t + PERIOD)
+    def stalling(t):
+        n[0] += 1
+        if n[0] == stall_at:
+            time.sleep(stall_s)
+        return tick(t)
+    c.tick = stalling
+    return c
 
 
 def test_a_stall_pauses_the_controller_clock_instead_of_racing():
-    c = StallingController(stall_at=100, stall_s=0.02)
-    loop = RealtimeLoop(c, PERIOD, on_cycle=lambda snap: c.published.append((snap.t, time.perf_counter())))
+    c = stalling_controller(stall_at=100, stall_s=0.02)
+    published: list[tuple[float, float]] = []                   # (robot t, host time)
+    loop = RealtimeLoop(c, PERIOD, on_cycle=lambda snap: published.append((snap.t, time.perf_counter())))
     loop.start()
-    while len(c.published) < 250:
+    while len(published) < 250:
         time.sleep(0.01)
     loop.stop()
-    t, wall = np.array(c.published[:250]).T
+    t, wall = np.array(published[:250]).T
     assert np.allclose(np.diff(t), PERIOD)                       # robot time: one period per sample, always
     gaps = np.diff(wall)
     stall = 90 + int(np.argmax(gaps[90:110]))                  # ours (a loaded machine may add its own elsewhere)
@@ -57,7 +57,7 @@ def test_a_stall_pauses_the_controller_clock_instead_of_racing():
 
 
 def test_the_stall_log_keeps_the_latest():
-    c = StallingController(0, 0.0)
+    c = stalling_controller(0, 0.0)
     for k in range(STALL_LOG + 5):
         c.clock_stalled(float(k), 0.003)
     assert c.clock_stalls == STALL_LOG + 5 and len(c.clock_stall_log) == STALL_LOG

@@ -60,7 +60,7 @@ def test_whole_trajectory_within_joint_and_speed_limits(planner):
 
 def test_release_is_chosen_for_low_timing_sensitivity(planner):
     plan = planner.plan(target_from(RIG, (2.0, 0.0, 0.0)), HOME)
-    assert 0 < plan.release.timing_sensitivity_mm_per_ms < 6.0
+    assert 0 < plan.release.timing_sensitivity_mm_per_ms < 2.5     # 1.6 chosen; the most sensitive candidate 10
     assert 0 < plan.release.accel_match <= 1.0
 
 

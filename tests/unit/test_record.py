@@ -301,7 +301,7 @@ def test_accounting_holds_when_writing_faster_than_the_thread_drains(tmp_path):
     for i in range(attempted):
         rec.write("/arm/joint_state/commanded", i * PERIOD, setpoint(i))
     stats = rec.close()
-    assert stats.total + stats.dropped_total == attempted
+    assert stats.total + stats.dropped_total == attempted and stats.total > 0
     assert open_session(tmp_path / "s.mcap").summary.get("/arm/joint_state/commanded", 0) == stats.total
 
 

@@ -12,7 +12,7 @@ import re
 import signal
 import struct
 import zlib
-from collections import defaultdict
+from collections import Counter, defaultdict
 from io import BytesIO
 
 import pytest
@@ -550,9 +550,19 @@ def fuzz_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("fuzz")
 
 
+@pytest.fixture(scope="module")
+def outcomes():
+    """What the fuzz tests saw, by test: each must have met both kinds of file (a fuzz that only ever raised
+    SessionLogError, or never did, would pass without testing half of what it says)."""
+    seen: dict[str, Counter] = defaultdict(Counter)
+    yield seen
+    for test, count in seen.items():
+        assert len(count) == 2 and min(count.values()) >= 10, (test, dict(count))
+
+
 @settings(max_examples=1000, deadline=None, derandomize=True, database=None)
 @given(operations=_mangles)
-def test_fuzz_repair_gives_a_valid_file_or_session_log_error(complete, fuzz_dir, operations):
+def test_fuzz_repair_gives_a_valid_file_or_session_log_error(complete, fuzz_dir, outcomes, operations):
     content = mangle(complete[1], operations)
     src = fuzz_dir / "mangled.mcap"
     src.write_bytes(content)
@@ -562,8 +572,10 @@ def test_fuzz_repair_gives_a_valid_file_or_session_log_error(complete, fuzz_dir,
     except SessionLogError as error:
         assert_one_line(error, src)
         event("SessionLogError")
+        outcomes["repair"]["refused"] += 1
         return
     event("repaired, all messages" if report.messages == sum(counts(complete[2]).values()) else "repaired, some lost")
+    outcomes["repair"]["repaired"] += 1
     assert src.read_bytes() == content
     assert needs_repair(report.output) is False
     log = open_session(report.output)
@@ -575,7 +587,7 @@ def test_fuzz_repair_gives_a_valid_file_or_session_log_error(complete, fuzz_dir,
 @settings(max_examples=1000, deadline=None, derandomize=True, database=None, report_multiple_bugs=False,
           phases=[Phase.generate])   # no shrinking: the reproducers above are the minimal cases
 @given(operations=_mangles)
-def test_fuzz_open_session_raises_only_session_log_error(complete, fuzz_dir, operations):
+def test_fuzz_open_session_raises_only_session_log_error(complete, fuzz_dir, outcomes, operations):
     src = fuzz_dir / "mangled_open.mcap"
     src.write_bytes(mangle(complete[1], operations))
     try:
@@ -583,8 +595,10 @@ def test_fuzz_open_session_raises_only_session_log_error(complete, fuzz_dir, ope
     except SessionLogError as error:
         assert_one_line(error, src)
         event("open_session: SessionLogError")
+        outcomes["open"]["refused"] += 1
         return
     event("opened")
+    outcomes["open"]["opened"] += 1
     for topic in log.topics():
         try:
             assert isinstance(log.messages(topic), list)
