@@ -5,7 +5,6 @@ import argparse
 import json
 import os
 import re
-import signal
 import sys
 import time
 from contextlib import contextmanager
@@ -23,6 +22,7 @@ from throwctl.record.writer import RecordingError
 from calibration.records import RecordError
 from throwctl.replay import ReplayError
 from throwctl.rig import RigError, load_rig
+from throwctl import signals
 from throwctl.session import Planner, Session, target_from
 
 err = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 120)
@@ -285,11 +285,6 @@ def cmd_rig(a) -> int:
     return 0
 
 
-def _terminate(signum, frame):
-    # SIGTERM/SIGHUP unwind like Ctrl-C: the loop stops the arm, the session closes its recording.
-    raise KeyboardInterrupt
-
-
 def cmd_emulate(a) -> int:
     from drivers.ur5e.emulator import Faults, parse_version, run
     try:
@@ -369,8 +364,6 @@ def cmd_view(a) -> int:
         r = view(log.path, save=a.save, serve=a.serve, port=a.port, web_port=a.web_port)
     except ViewError as e:
         raise Failed(str(e)) from None
-    except KeyboardInterrupt:
-        return 0                                   # Ctrl-C is how a served viewer is stopped
     if r.output is not None:
         err.print(f"{r.output}: {r.messages} messages, {r.throws} throws, robot from {r.robot}, "
                   f"{r.seconds:.1f} s")
@@ -468,8 +461,7 @@ def cmd_doctor(a) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
-    signal.signal(signal.SIGTERM, _terminate)
-    signal.signal(signal.SIGHUP, _terminate)       # a closed SSH terminal: stop the arm, close the recording
+    signals.install()                              # SIGTERM, SIGHUP: stop the arm, close the recording, leave
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
                "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
                "session": cmd_session, "view": cmd_view}[a.verb]

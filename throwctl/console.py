@@ -3,7 +3,7 @@
 One Session (one MCAP file) for the whole console. Every command line and its outcome is logged to the
 session's `/log`; throws, plans and results are recorded as in any session. Ctrl-C during motion stops the arm
 (the loop does that on KeyboardInterrupt) and comes back to the prompt; Ctrl-C at the prompt only clears the
-line. History is kept across consoles (readline) and commands and their words complete with Tab.
+line. SIGTERM or SIGHUP stops the arm the same way and ends the console (`throwctl.signals`). History is kept across consoles (readline) and commands and their words complete with Tab.
 """
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from throwctl.control.loop import DeadlineMissed
 from throwctl.plan.throw import PlanRefused, target_problem
 from throwctl.record.reader import SessionLogError
 from throwctl.rig import Rig
+from throwctl.signals import Terminated
 from throwctl.session import Session, target_from
 
 HISTORY = Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) / "throwctl" / "history"
@@ -56,6 +57,9 @@ class Console(cmd.Cmd):
         self._log(f"console> {line}")
         try:
             return super().onecmd(line)
+        except Terminated as e:                         # the process is to end: no further commands
+            self._log(f"console: {e}: the arm was stopped, leaving", "warning")
+            raise
         except KeyboardInterrupt:
             self.say("interrupted: the arm was stopped")
             self._log("console: interrupted, arm stopped", "warning")
@@ -83,6 +87,8 @@ class Console(cmd.Cmd):
             try:
                 super().cmdloop(intro="")
                 return
+            except Terminated:
+                raise
             except KeyboardInterrupt:
                 self.stdout.write("^C\n")
 

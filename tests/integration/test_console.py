@@ -187,3 +187,40 @@ def test_ctrl_c_during_a_throw_stops_the_arm_and_the_prompt_comes_back(tmp_path,
     (plan,) = log.messages("/throw/plan")
     sent = log.summary["/arm/joint_state/commanded"]
     assert sent < plan["plan"]["duration_s"] / 0.002
+
+
+@pytest.mark.timeout(180)
+def test_sigterm_during_a_throw_stops_the_arm_and_runs_no_further_command(tmp_path, env):
+    """Ctrl-C stops the motion and the console goes on; SIGTERM (a service manager, a closed SSH terminal:
+    SIGHUP) stops it the same way and ends the console: the throws typed after it never run."""
+    rig = tmp_path / "paced.toml"
+    rig.write_text(PACED_RIG)
+    term = Terminal(EXE + ["session", "--rig", str(rig), "--out", str(tmp_path)], env)
+    term.expect(PROMPT)
+    term.send("throw 2.0 0 0\nthrow 1.5 0 0\nthrow 1.8 0 0\n")
+    term.expect(r"throw 0 at \(2\.000, 0\.000, 0\.000\) …")
+    (path,) = tmp_path.glob("*-session.mcap")
+    size = path.stat().st_size
+    deadline = time.monotonic() + 30
+    while path.stat().st_size < size + 20_000:  # setpoints on disk: the arm is moving
+        assert time.monotonic() < deadline, "the throw never started"
+        time.sleep(0.02)
+    os.kill(term.pid, signal.SIGTERM)
+    assert term.wait() == 130
+    assert "throw 1 at" not in term.buffer, term.buffer
+    log = open_session(path)                     # closed properly: it opens without a repair
+    assert log.summary.get("/throw/plan", 0) == 1 and log.summary.get("/throw/result", 0) == 0
+    texts = [m["text"] for m in log.messages("/log")]
+    assert any("throw 0 aborted, arm stopped: interrupted" in t for t in texts), texts
+    assert "console: SIGTERM: the arm was stopped, leaving" in texts, texts
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_or_sighup_at_the_prompt_ends_the_console(tmp_path, env, sig):
+    term = Terminal(EXE + ["session", "--out", str(tmp_path)], env)
+    term.expect(PROMPT)
+    os.kill(term.pid, sig)
+    assert term.wait() == 130                    # it printed ^C and waited for the next line, before
+    (path,) = tmp_path.glob("*-session.mcap")
+    assert open_session(path).summary.get("/log", 0) >= 1

@@ -9,11 +9,12 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Callable
 
+from throwctl import signals
+from throwctl.signals import Terminated
 from throwctl.view.errors import ViewError
 
 BIND = "127.0.0.1"
@@ -68,22 +69,6 @@ def _exited(rc: int, log_path: Path) -> str:
     return f"the Rerun viewer exited ({rc}): {_last_line(log_path)}"
 
 
-def _unwind_on_termination() -> dict:
-    """SIGTERM and SIGHUP unwind like Ctrl-C while the viewer runs (so its process group is stopped), unless
-    they are ignored or handled already; main thread only. Returns the handlers to restore."""
-    if threading.current_thread() is not threading.main_thread():
-        return {}
-
-    def _raise(signum, frame):
-        raise KeyboardInterrupt
-
-    restore = {}
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        if signal.getsignal(sig) is signal.SIG_DFL:
-            restore[sig] = signal.signal(sig, _raise)
-    return restore
-
-
 def _stop(proc: subprocess.Popen, timeout: float = 3.0) -> None:
     """SIGTERM the viewer's process group (it ignores SIGINT), SIGKILL if it lingers."""
     for sig in (signal.SIGTERM, signal.SIGKILL):
@@ -115,7 +100,7 @@ def run_viewer(rrd: Path, serve: bool, port: int | None, web_port: int | None,
         args += ["--serve-web", "--web-viewer-port", str(web_port), "--server-memory-limit", f"{limit_gib}GiB"]
         url = (f"http://{BIND}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{BIND}%3A{port}%2Fproxy")
     log_path = tmp / "viewer.log"
-    restore = _unwind_on_termination()
+    restore = signals.install(unless_handled=True)
     try:
         with open(log_path, "wb") as log_file:
             proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log_file, stderr=log_file,
@@ -138,8 +123,10 @@ def run_viewer(rrd: Path, serve: bool, port: int | None, web_port: int | None,
                 time.sleep(0.1)
             if proc.returncode != 0:
                 raise ViewError(_exited(proc.returncode, log_path))
+        except Terminated:
+            raise                                  # the process is to end (after the viewer is stopped)
         except KeyboardInterrupt:
-            pass
+            pass                                   # Ctrl-C: how a served viewer is stopped
         finally:
             _stop(proc)
     finally:
