@@ -194,11 +194,17 @@ class _StateTap:
         self.t, self.q, self.qd = [], [], []
 
 
+MAX_THROWS = 1000          # hours of throwing on a real cell; the plan for every aim point is made up front
+
+
 def require_calibration(throws: int, has_camera: bool) -> None:
     """ReleaseDelayError unless `throws` calibration throws, seen by a camera, can give an estimate: checked before
     anything starts (the CLI and the console call it before their confirmation and progress bar too)."""
     if throws < MIN_THROWS:
         raise ReleaseDelayError(f"{throws} throws: need at least {MIN_THROWS}")
+    if throws > MAX_THROWS:
+        raise ReleaseDelayError(f"{throws} throws: at most {MAX_THROWS} in one run (the interval narrows as "
+                                f"1/√n: 10–30 throws give a fraction of a millisecond)")
     if not has_camera:
         raise ReleaseDelayError(NO_CAMERA)
 

@@ -443,6 +443,9 @@ def _calibrate_release_delay(a, rig) -> int:
 
 def cmd_doctor(a) -> int:
     from throwctl.doctor import diagnose
+    from throwctl.rig import host_problem
+    if why := host_problem(a.host):
+        raise Failed(f"--host: {why}")
     rig = load_rig(a.rig)
     checks = diagnose(a.host, rig.gripper.output, rig.gripper.open_level)
     ok = all(c.ok for c in checks)

@@ -6,9 +6,10 @@ Unknown keys and bad values are errors that name the key and what is allowed.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
 
@@ -25,8 +26,39 @@ class RigError(ValueError):
     """A rig file that cannot be used; the message names the key."""
 
 
+def _numeric(annotation) -> bool:
+    """Whether a field holds numbers (float or int, alone or in tuples); StrictBool and strings do not."""
+    return annotation in (float, int) or any(_numeric(a) for a in get_args(annotation))
+
+
+def _not_a_number(v) -> bool:
+    return isinstance(v, (bool, str)) or isinstance(v, (list, tuple)) and any(map(_not_a_number, v))
+
+
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)   # NaN passes every range check
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _numbers_are_numbers(cls, v, info):
+        # pydantic takes true as 1.0 and "0.9" as 0.9: `release_delay_s = true` would be a 1 s delay
+        if _numeric(cls.model_fields[info.field_name].annotation) and _not_a_number(v):
+            raise ValueError("must be a number (not true/false or text)")
+        return v
+
+
+def host_problem(host: str) -> str | None:
+    """Why `host` cannot be a UR controller's address as written, or None (whether it resolves and answers is
+    `throwctl doctor`'s reach check)."""
+    if not host.strip():
+        return "no address given (the controller's: Settings → System → Network on the pendant)"
+    if host.startswith("[") or re.fullmatch(r"[^:]+:\d+", host):
+        return f"{host!r}: give the address alone, without brackets or a port (the controller's ports are fixed)"
+    try:
+        host.encode("idna")
+    except UnicodeError:
+        return f"{host!r} is not a host name or an IP address"
+    return None
 
 
 class ArmConfig(_Section):
@@ -53,12 +85,19 @@ class ArmConfig(_Section):
                                      "threads) to this CPU while a loop runs (-1: realtime_cpu); best a core "
                                      "other than the loop's")
 
+    @field_validator("host")
+    @classmethod
+    def _an_address(cls, v: str) -> str:
+        if why := host_problem(v):
+            raise ValueError(why)
+        return v
+
 
 class ThrowConfig(_Section):
     """How throws are shaped: where the release happens and which launch angles the planner may pick."""
 
     release_points_m: tuple[tuple[float, float], ...] = Field(
-        ((0.75, -0.15), (0.75, 0.0)), description="candidate (forward, up) from the base")
+        ((0.75, -0.15), (0.75, 0.0)), min_length=1, description="candidate (forward, up) from the base")
     seed_q_rad: Vec6 = Field((0.0, -2.75, -1.4, -0.5, 1.571, 0.0), description="release pose family (IK branch)")
     elevation_range_deg: tuple[float, float] = Field((10.0, 68.0), description="launch angles the planner may pick")
     elevation_step_deg: float = Field(2.0, ge=0.1, le=30.0)
@@ -279,6 +318,8 @@ def parse_rig(data: dict, source: str = "rig") -> Rig:
         return Rig.model_validate(data)
     except ValidationError as e:
         raise RigError(_explain(e, source)) from None
+    except RecursionError:
+        raise RigError(f"{source}: nested too deeply to be a rig") from None
 
 
 def load_rig(path: str | Path | None = None) -> Rig:
@@ -290,7 +331,7 @@ def load_rig(path: str | Path | None = None) -> Rig:
     if what:
         raise RigError(f"{p}: not a rig file (it is {what})")
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = tomllib.loads(p.read_text(encoding="utf-8-sig"))       # (a byte-order mark is no error)
     except FileNotFoundError:
         raise RigError(f"{p}: no such rig file") from None
     except UnicodeDecodeError as e:
@@ -299,4 +340,6 @@ def load_rig(path: str | Path | None = None) -> Rig:
         raise RigError(f"{p}: cannot read the rig file: {e.strerror or e}") from None
     except tomllib.TOMLDecodeError as e:
         raise RigError(f"{p}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise RigError(f"{p}: nested too deeply to be a rig file") from None
     return parse_rig(data, str(p))

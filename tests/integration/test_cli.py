@@ -240,6 +240,9 @@ def test_calibrate_release_delay_refuses_too_few_throws_before_anything_moves(tm
             "--records", str(tmp_path / "r"))
     assert p.returncode == 4 and p.stderr == "throwctl: release-delay calibration failed: 2 throws: need at least 3\n"
     assert not (tmp_path / "logs").exists()                        # no session: nothing was opened, nothing moved
+    p = run("calibrate", "release-delay", "--throws", "99999999999", "--yes", "--out", str(tmp_path / "logs"))
+    assert p.returncode == 4 and "99999999999 throws: at most 1000 in one run" in p.stderr, p.stderr   # (it hung,
+    assert not (tmp_path / "logs").exists()                        # planning every aim point, gigabytes)
     rig = tmp_path / "no-camera.toml"
     rig.write_text('[camera]\ntype = "none"\n')
     p = run("calibrate", "release-delay", "--rig", str(rig), "--throws", "3", "--yes", "--out", str(tmp_path / "logs"))
@@ -286,3 +289,13 @@ def test_python_m_throwctl_in_a_folder_with_calibration_records(tmp_path):
                         "--out", str(tmp_path / "logs")], cwd=tmp_path, capture_output=True, text=True, timeout=150)
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["throw"] == 0
+
+
+@pytest.mark.parametrize("host,why", [("", "no address given"), ("a..b", "is not a host name or an IP address"),
+                                      ("127.0.0.200:30004", "without brackets or a port"),
+                                      ("[::1]", "without brackets or a port")])
+def test_doctor_names_a_host_that_cannot_be_an_address(host, why):
+    # "." or "a..b" was a UnicodeError traceback; a port or brackets "Name or service not known"
+    p = run("doctor", "--host", host, "--json")
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and why in p.stderr, p.stderr
+    assert why in json.loads(p.stdout)["error"]

@@ -131,9 +131,10 @@ def test_scripted_status_plan_throw_last_quit(tmp_path, env):
         term.send(command + "\n")
         out = term.expect(PROMPT)
         assert f"refused: {why}" in out and "internal error" not in out, out
-    term.send("calibrate release-delay 2\n")
-    out = term.expect(PROMPT)
-    assert "refused: 2 throws: need at least 3" in out and "calibration throws" not in out
+    for n, why in ((2, "need at least 3"), (10**20, "at most 1000 in one run")):
+        term.send(f"calibrate release-delay {n}\n")
+        out = term.expect(PROMPT)
+        assert f"refused: {n} throws: {why}" in out and "calibration throws" not in out, out
     term.send("status\n")
     assert "target (1.700, 0.100, 0.750)" in term.expect(PROMPT)        # the last good one stays
     term.send("quit\n")

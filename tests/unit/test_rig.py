@@ -14,6 +14,11 @@ def test_builtin_rig_round_trips_through_toml(tmp_path):
     assert load_rig(None) == Rig()
 
 
+def test_whole_numbers_are_numbers():
+    rig = parse_rig({"arm": {"base_position_m": [0, 0, 1], "speed_fraction": 1}, "sim": {"seed": 4}})
+    assert rig.arm.base_position_m == (0.0, 0.0, 1.0) and rig.arm.speed_fraction == 1.0 and rig.sim.seed == 4
+
+
 def test_required_keys_are_accepted():
     rig = parse_rig({"sim": {"seed": 3, "release_delay_s": 0.05, "release_jitter_s": 0.001},
                      "target": {"position_m": [1.5, 0.2, 0.0], "normal": [0, 0, 2], "radius_m": 0.1},
@@ -28,7 +33,16 @@ def test_required_keys_are_accepted():
     ({"target": {"radius": 0.1}}, "target.radius: unknown key"),
     ({"sim": {"release_delay_s": -1}}, "sim.release_delay_s: Input should be greater than or equal to 0"),
     ({"target": {"normal": [0, 0, 0]}}, "target.normal: normal must be a non-zero vector"),
-    ({"projectile": {"mass_kg": "heavy"}}, "projectile.mass_kg: Input should be a valid number"),
+    ({"projectile": {"mass_kg": "heavy"}}, "projectile.mass_kg: must be a number (not true/false or text)"),
+    # true was read as 1 (a 1 s release delay, full joint speed), "0.9" as 0.9
+    ({"sim": {"release_delay_s": True}}, "sim.release_delay_s: must be a number (not true/false or text) (got True)"),
+    ({"arm": {"speed_fraction": "0.9"}}, "arm.speed_fraction: must be a number"),
+    ({"target": {"position_m": [True, 0, 0]}}, "target.position_m: must be a number"),
+    ({"sim": {"seed": True}}, "sim.seed: must be a number"),
+    ({"throw": {"release_points_m": []}}, "throw.release_points_m: Tuple should have at least 1 item"),
+    # an address the controller cannot have (a traceback from the name encoding, or "Name or service not known")
+    ({"arm": {"host": "a..b"}}, "arm.host: 'a..b' is not a host name or an IP address"),
+    ({"arm": {"host": "10.0.0.5:30004"}}, "arm.host: '10.0.0.5:30004': give the address alone, without brackets or"),
     ({"sim": None}, "a simulated arm needs a [sim] section"),
     ({"colour": "red"}, "colour: unknown key"),
     # TOML has nan and inf; NaN passes every range check, so no number in a rig may be one
@@ -64,6 +78,13 @@ def test_unreadable_files(tmp_path):
     os.mkfifo(fifo)                          # reading it would wait for a writer forever
     with pytest.raises(RigError, match="not a rig file \\(it is a device or a pipe\\)"):
         load_rig(fifo)
+    deep = tmp_path / "deep.toml"
+    deep.write_text("[camera]\ndistortion = " + "[" * 5000 + "]" * 5000 + "\n")      # a RecursionError traceback
+    with pytest.raises(RigError, match="deep.toml: nested too deeply to be a rig file"):
+        load_rig(deep)
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf[sim]\nseed = 3\n")                       # "Invalid statement" at line 1
+    assert load_rig(bom).sim.seed == 3
     latin = tmp_path / "latin.toml"
     latin.write_bytes(b'[arm]\nhost = "caf\xe9"\n')
     with pytest.raises(RigError, match="not a text \\(UTF-8\\) file: byte 17"):
