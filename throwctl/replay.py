@@ -85,6 +85,16 @@ def logged_throw(log: SessionLog, index: int | None = None) -> LoggedThrow:
     if index not in done:
         raise ReplayError(f"{log.path}: throw {index} did not complete in this recording (complete throws: "
                           f"{', '.join(map(str, done)) or 'none'})")
+    try:
+        return _logged_throw(log, index)
+    except ReplayError:
+        raise
+    except (KeyError, TypeError, IndexError, ValueError, AttributeError, StopIteration) as e:
+        raise ReplayError(f"{log.path}: throw {index} is not recorded as throwctl records it ({type(e).__name__}: "
+                          f"{e}); was the file written by something else, or edited?") from e
+
+
+def _logged_throw(log: SessionLog, index: int) -> LoggedThrow:
     plan_msg = next(m for m in log.messages("/throw/plan") if m["throw"] == index)
     result = next(m["result"] for m in log.messages("/throw/result") if m["throw"] == index)
     plan = plan_msg["plan"]

@@ -347,6 +347,30 @@ def test_empty_session_is_an_error_and_leaves_no_file(tmp_path):
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.parametrize("plan,error,why", [
+    (None, SessionLogError, "/throw/plan message 0 is not a throwctl message (every one has 't' and 'throw' and "
+                            "'plan')"),
+    ({"target": "over there"}, None, "is not as throwctl writes it ("),
+])
+def test_messages_throwctl_did_not_write_are_named_not_tracebacks(tmp_path, plan, error, why):
+    # a file with throwctl's topic names and other contents (KeyError: 'plan' / 'result' / 't' tracebacks)
+    from throwctl.replay import ReplayError, logged_throw
+    path = tmp_path / "other.mcap"
+    with Recorder(path, {"session": {"verb": "other"}}) as rec:
+        rec.write("/throw/plan", 0.0, {"t": 0.0, "throw": 0} | ({} if plan is None else {"plan": plan}))
+        for k in range(3):
+            rec.write(COMMANDED, k * 0.002, {"t": k * 0.002, "throw": 0, "q": [0.0] * 6, "qd": [0.0] * 6,
+                                             "qdd": [0.0] * 6})
+        rec.write("/throw/result", 1.0, {"t": 1.0, "throw": 0, "result": {"landing": [1.0, 0.0, 0.0]}})
+    with pytest.raises(error or ViewError, match=re.escape(why)) as e:
+        view(path, save=tmp_path / "other.rrd")
+    assert str(path) in str(e.value) and "\n" not in str(e.value)
+    assert _no_output_left(tmp_path)
+    with pytest.raises(error or ReplayError, match=re.escape("as throwctl records it (" if error is None else why)):
+        logged_throw(open_session(path), 0)
+
+
+@pytest.mark.timeout(60)
 @pytest.mark.parametrize("content,why", [(b"", "not an MCAP file"), (b"hello, not a session", "not an MCAP file"),
                                          (b"\x89MCAP0\r\n" + b"\x01" * 40, "no summary")])
 def test_unreadable_files_are_an_error_and_leave_no_file(tmp_path, content, why):

@@ -187,7 +187,7 @@ def test_a_message_that_is_not_a_throwctl_message_is_named(tmp_path):
         rec.write("/throw/result", 1.0, {"throw": 0, "result": {}})
         rec.write("/throw/result", 2.0, {})
     with pytest.raises(SessionLogError, match=r"odd\.mcap: /throw/result message 1 is not a throwctl message "
-                                              r"\(every one has 't' and 'throw'\): \{'t': 2\.0\}"):
+                                              r"\(every one has 't' and 'throw' and 'result'\): \{'t': 2\.0\}"):
         open_session(path).messages("/throw/result")
     p = subprocess.run([sys.executable, "-m", "throwctl", "view", str(path), "--save", str(tmp_path / "o.rrd")],
                        capture_output=True, text=True, timeout=120)

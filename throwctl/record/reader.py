@@ -21,13 +21,17 @@ from mcap.stream_reader import MAGIC_SIZE
 
 from ..paths import other_than_a_file
 from . import codecs
-from .topics import IMAGE_META_TOPIC, IMAGE_TOPIC, TOPICS
+from .topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META_TOPIC, IMAGE_TOPIC, TOPICS
 
 _MAGIC = b"\x89MCAP0\r\n"
 # what every message of throwctl's own JSON channels has (a throw's plan and result also say which throw),
 # and readers index by; other fields may be missing in files of earlier formats
 _KEYS = {topic: ("t", "throw") if topic.startswith("/throw/") else ("t",)
          for topic, (name, _) in TOPICS.items() if name.startswith("throwctl.")}
+# … and what the view and replay read from each message of the low-rate channels
+_KEYS |= {"/throw/plan": ("t", "throw", "plan"), "/throw/result": ("t", "throw", "result"),
+          "/projectile/pose": ("t", "position"), CALIBRATION_TOPIC: ("t", "calibration"),
+          DETECTION_TOPIC: ("t", "detection")}
 # What the mcap package lets through on a damaged file: bad lengths, undecodable chunks, dangling ids.
 _DAMAGE = (McapError, struct.error, ValueError, KeyError, IndexError, OverflowError, MemoryError, EOFError,
            zstandard.ZstdError, RuntimeError)

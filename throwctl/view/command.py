@@ -59,8 +59,12 @@ def convert(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> ViewRe
     n = sum(log.summary.values())
     if n == 0:
         raise ViewError(f"{p}: the session has no messages; nothing to view")
-    d = session_data(log, messages, columns)
-    rows = write_rrd(d, build(d), Path(out))
+    try:
+        d = session_data(log, messages, columns)
+        rows = write_rrd(d, build(d), Path(out))
+    except (KeyError, TypeError, IndexError, ValueError, AttributeError) as e:   # past the reader's checks
+        raise ViewError(f"{p}: a message is not as throwctl writes it ({type(e).__name__}: {e}); "
+                        "was the file written by something else, or edited?") from e
     skipped = {t: c for t, c in log.summary.items()
                if c and (t not in USED or (t not in messages and t not in columns and t != IMAGE_META_TOPIC))}
     return ViewReport(session=p, output=Path(out), url=None, messages=n, throws=len(d.throws), robot=d.robot,
