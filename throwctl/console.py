@@ -51,7 +51,8 @@ class Console(cmd.Cmd):
         self.s.recorder.write("/log", t, {"t": t, "level": level, "text": text})
 
     def onecmd(self, line: str) -> bool:
-        line = line.strip()
+        # bytes that are not UTF-8 arrive as lone surrogates, which no log message can hold: shown as "?"
+        line = line.strip().encode("utf-8", "replace").decode("utf-8")
         if not line:
             return False
         self._log(f"console> {line}")
@@ -79,6 +80,7 @@ class Console(cmd.Cmd):
 
     def default(self, line: str) -> None:
         self.say(f"unknown command {line.split()[0]!r}; type help")
+        self._log(f"console: unknown command {line.split()[0]!r}", "error")
 
     def cmdloop(self, intro=None) -> None:
         """The loop, with Ctrl-C at the prompt clearing the line instead of leaving."""

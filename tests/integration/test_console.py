@@ -225,3 +225,17 @@ def test_sigterm_or_sighup_at_the_prompt_ends_the_console(tmp_path, env, sig):
     assert term.wait() == 130                    # it printed ^C and waited for the next line, before
     (path,) = tmp_path.glob("*-session.mcap")
     assert open_session(path).summary.get("/log", 0) >= 1
+
+
+@pytest.mark.timeout(120)
+def test_every_command_line_is_logged_even_bytes_that_are_not_utf8(tmp_path, env):
+    # lines with such bytes were lost from /log ("message not written"); unknown commands logged no outcome
+    import subprocess
+    p = subprocess.run(EXE + ["session", "--out", str(tmp_path)], input=b"plan \xc3\x28 0 0\nbogus 1\nquit\n",
+                       capture_output=True, env=env, timeout=100)
+    assert p.returncode == 0, p.stderr
+    (path,) = tmp_path.glob("*-session.mcap")
+    texts = [m["text"] for m in open_session(path).messages("/log")]
+    assert [t for t in texts if t.startswith("console")] == [
+        "console> plan ?( 0 0", "console: refused: X Y Z: '?(' is not a number", "console> bogus 1",
+        "console: unknown command 'bogus'", "console> quit"], texts
