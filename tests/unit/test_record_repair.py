@@ -27,7 +27,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import Writer
 
 from throwctl.record import Recorder, RecordingError, SessionLogError, open_session
-from throwctl.record.repair import RepairReport, needs_repair, repair
+from throwctl.record.repair import REPAIRED_FROM, RepairReport, needs_repair, repair
 
 MAGIC = b"\x89MCAP0\r\n"
 RIG_TOML = b'[arm]\ntype = "ur5e.sim"\n'
@@ -209,7 +209,8 @@ def test_complete_file_is_copied(complete, tmp_path):
     assert report.summary().startswith(f"copied {report.messages} messages (") and "nothing dropped" in report.summary()
     assert open_session(report.output).summary == open_session(path).summary
     assert raw_messages_indexed(report.output) == raw_messages_indexed(path)
-    assert open_session(report.output).metadata == open_session(path).metadata
+    assert open_session(report.output).metadata == open_session(path).metadata | {  # and what it is a copy of
+        REPAIRED_FROM: {"source": path.name, "source_bytes": str(len(data))}}
 
 
 def test_complete_empty_session_is_copied_but_a_killed_empty_one_is_refused(tmp_path):
@@ -604,6 +605,22 @@ def test_fuzz_open_session_raises_only_session_log_error(complete, fuzz_dir, out
             assert isinstance(log.messages(topic), list)
         except SessionLogError as error:
             assert_one_line(error, src)
+
+
+def test_the_default_repaired_name_never_replaces_a_file_that_is_not_a_repair_of_the_source(killed, tmp_path):
+    path, expected = killed
+    src = tmp_path / "killed.mcap"
+    src.write_bytes(path.read_bytes())
+    theirs = tmp_path / "killed.repaired.mcap"
+    theirs.write_bytes(b"PRECIOUS")                      # was replaced without a word
+    first = repair(src)
+    assert first.output == tmp_path / "killed.repaired-1.mcap" and theirs.read_bytes() == b"PRECIOUS"
+    assert repair(src).output == first.output          # a repair of the same source is redone in its place
+    other = tmp_path / "other.mcap"
+    other.write_bytes(path.read_bytes())
+    (tmp_path / "other.repaired.mcap").write_bytes(first.output.read_bytes())   # a repair, of another file
+    assert repair(other).output == tmp_path / "other.repaired-1.mcap"
+    assert open_session(first.output).summary == counts(expected)
 
 
 def test_open_session_repairs_on_request_and_says_what_it_recovered(killed, tmp_path):

@@ -26,6 +26,7 @@ A message whose Channel record (or that channel's Schema) never appeared is coun
 """
 from __future__ import annotations
 
+import itertools
 import os
 import stat
 import struct
@@ -35,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Callable
 
+from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from .reader import SessionLogError
@@ -128,13 +130,38 @@ def needs_repair(path: str | os.PathLike[str]) -> bool:
         raise SessionLogError(f"{p}: cannot read: {error.strerror or error}") from None
 
 
+REPAIRED_FROM = "throwctl.repaired_from"     # metadata record of a repaired file: its source's name and size
+
+
+def _default_output(src: Path) -> Path:
+    """`<stem>.repaired.mcap` next to the source, unless a file there is not a repair of this source (someone's
+    own file of that name is never replaced): then `<stem>.repaired-1.mcap`, -2, …"""
+    for k in itertools.count():
+        dst = src.with_name(f"{src.stem}.repaired{f'-{k}' if k else ''}.mcap")
+        if not dst.exists() or _repaired_from(dst) == src.name:
+            return dst
+    raise AssertionError("unreachable")
+
+
+def _repaired_from(path: Path) -> str | None:
+    """The source name a repaired file records, or None (not one, or unreadable)."""
+    try:
+        with open(path, "rb") as f:
+            for m in make_reader(f).iter_metadata():
+                if m.name == REPAIRED_FROM:
+                    return m.metadata.get("source")
+    except Exception:                     # noqa: BLE001 - anything unreadable is not a repair of ours
+        return None
+    return None
+
+
 def repair(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> RepairReport:
     """Rewrite what can be read of ``path`` as a complete MCAP file at ``out`` (default: ``<stem>.repaired.mcap``
-    next to it, replaced if it exists). The source is never modified. SessionLogError (one line naming the file)
+    next to it, replacing an earlier repair of the same source but no other file). The source is never modified. SessionLogError (one line naming the file)
     if the source cannot be read, is not MCAP, or is damaged and holds no recoverable message (a complete data
     section with no messages is copied); ValueError if ``out`` is the source itself."""
     src = Path(path)
-    dst = Path(out) if out is not None else src.with_name(f"{src.stem}.repaired.mcap")
+    dst = Path(out) if out is not None else _default_output(src)
     if _same_file(src, dst):
         raise ValueError(f"{dst}: the repaired file must not replace the source")
     if dst.exists() and not dst.is_file():
@@ -156,6 +183,8 @@ def repair(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = No
             if scan.messages == 0 and not scan.data_end:    # a complete but empty session is still copied
                 raise SessionLogError(f"{src}: no recoverable message ({scan.reason})")
             try:
+                if scan.output.started:             # says what it was repaired from (_default_output reads it)
+                    scan.output.writer.add_metadata(REPAIRED_FROM, {"source": src.name, "source_bytes": str(scan.size)})
                 scan.output.finish()
                 os.fsync(sink.fileno())
                 os.chmod(tmp, stat.S_IMODE(os.stat(src).st_mode))   # mkstemp made it 0600
