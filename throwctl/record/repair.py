@@ -157,9 +157,10 @@ def _repaired_from(path: Path) -> str | None:
 
 def repair(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> RepairReport:
     """Rewrite what can be read of ``path`` as a complete MCAP file at ``out`` (default: ``<stem>.repaired.mcap``
-    next to it, replacing an earlier repair of the same source but no other file). The source is never modified. SessionLogError (one line naming the file)
-    if the source cannot be read, is not MCAP, or is damaged and holds no recoverable message (a complete data
-    section with no messages is copied); ValueError if ``out`` is the source itself."""
+    next to it, replacing an earlier repair of the same source but no other file). The source is never modified.
+    SessionLogError (one line naming the file) if the source cannot be read, is not MCAP, or is damaged and holds
+    no recoverable message (a complete data section with no messages is copied); ValueError if ``out`` is the
+    source itself."""
     src = Path(path)
     dst = Path(out) if out is not None else _default_output(src)
     if _same_file(src, dst):
