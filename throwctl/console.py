@@ -198,14 +198,18 @@ class Console(cmd.Cmd):
         import tempfile
 
         from throwctl.record.repair import repair
-        from throwctl.view import convert
+        from throwctl.view import ViewError, convert
         self.s.recorder.flush(wait=True)              # everything so far is in complete chunks
         out = self.s.path.with_suffix(".rrd")
         with tempfile.TemporaryDirectory(prefix="throwctl-view-") as tmp:
             # the live file has no summary yet: read its complete chunks through a repaired copy
             copy = repair(self.s.path, Path(tmp) / self.s.path.name)
-            report = convert(copy.output, out)
-        self.say(f"saved {out} ({report.messages} messages, {report.throws} throws); open it with: rerun {out}")
+            try:
+                report = convert(copy.output, out)
+            except ViewError as e:                    # e.g. a folder of that name: said, the console goes on
+                raise ValueError(f"view: {e}") from None
+        self.say(f"saved {out} ({report.messages} messages, {report.throws} throws); open it with: "
+                 f"rerun {shlex.quote(str(out))}")
 
     def do_quit(self, _arg: str) -> bool:
         """quit — stop, close the recording and leave (also Ctrl-D)"""

@@ -117,6 +117,11 @@ def test_scripted_status_plan_throw_last_quit(tmp_path, env):
     assert m and int(m.group(2)) > 1000
     import rerun as rr
     assert "/world/throws/0/target" in {str(p) for p in rr.chunk.RrdReader(m.group(1)).store().schema().entity_paths()}
+    Path(m.group(1)).unlink()
+    Path(m.group(1)).mkdir()                                        # a folder where the .rrd goes
+    term.send("view\n")
+    out = term.expect(PROMPT, timeout=60)
+    assert "refused: view: cannot write" in out and "it is a folder" in out and "internal error" not in out, out
     term.send("frobnicate\n")
     assert "unknown command 'frobnicate'" in term.expect(PROMPT)
     term.send("target nan 0 0\n")                                     # refused when given, not at the next throw
