@@ -111,7 +111,7 @@ def test_read_session_decodes_like_the_session_reader(session):
                 assert c[key].tolist() == [m[key] for m in ms], (topic, key)
         assert c["throw"].tolist() == [-1 if m.get("throw") is None else m["throw"] for m in ms]
     ms, c = log.messages(IMAGE), columns[IMAGE]
-    assert [bytes(b) for b in c["blob"].to_pylist()] == [m["data"] for m in ms]
+    assert [bytes(b) for chunk in c["blob"] for b in chunk.to_pylist()] == [m["data"] for m in ms]
     for key in ("throw", "role", "index", "format", "frame_id"):
         assert c[key] == [m[key] for m in ms], key
     assert c["t"].tolist() == [m["t"] for m in ms]

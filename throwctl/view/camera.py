@@ -41,15 +41,19 @@ def camera(d: SessionData) -> list[Send]:
     if images is not None and len(images["t"]):
         import pyarrow as pa
 
-        img_t, img_k, blob = images["t"], images["throw"], images["blob"]
+        img_t, img_k = images["t"], images["throw"]
         media = [_MEDIA.get(str(f).lower(), "image/jpeg") for f in images["format"]]
+        start = 0
+        for blob in images["blob"]:               # chunk by chunk: a throw's frames never copied into one array
+            end = start + len(blob)
 
-        def frames(r: np.ndarray):
-            contiguous = r[-1] - r[0] + 1 == len(r) and np.all(np.diff(r) == 1)
-            part = blob.slice(int(r[0]), len(r)) if contiguous else blob.take(pa.array(r))    # slice: no copy
-            return rr.EncodedImage.columns(blob=part, media_type=[media[i] for i in r])
+            def frames(r: np.ndarray, blob=blob, start=start):
+                contiguous = r[-1] - r[0] + 1 == len(r) and np.all(np.diff(r) == 1)
+                part = blob.slice(int(r[0]), len(r)) if contiguous else blob.take(pa.array(r))  # slice: no copy
+                return rr.EncodedImage.columns(blob=part, media_type=[media[start + i] for i in r])
 
-        send_rows(d, out, "/world/camera/image", img_t, frames, given=img_k)
+            send_rows(d, out, "/world/camera/image", img_t[start:end], frames, given=img_k[start:end])
+            start = end
     # The detected landing on the image, from the detection until the next throw's first frame.
     for m in d.messages.get(DETECTION_TOPIC, []):
         det = m.get("detection") or {}

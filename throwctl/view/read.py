@@ -29,8 +29,8 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
     * joint states: ``t`` (n,), ``q``/``qd``[/``qdd``] (n, joints), ``throw`` (n,) with −1 where it has none;
     * ``/tf``: ``t`` (messages,), and per transform ``row`` (its message), ``parent``, ``child``,
       ``translation`` (N, 3), ``rotation`` (N, 4, xyzw);
-    * images: ``t``, ``blob`` (Arrow list<uint8>, one JPEG per row), ``format``, ``frame_id``, and the
-      ``image_meta`` fields ``throw``, ``role``, ``index``.
+    * images: ``t``, ``blob`` (Arrow list<uint8> arrays, one JPEG per row, chunk after chunk as the file holds
+      them: no copy), ``format``, ``frame_id``, and the ``image_meta`` fields ``throw``, ``role``, ``index``.
 
     Why not `messages()` per topic: it re-reads the file per topic, and even one pass of the Python MCAP reader
     with a dict per message takes ~2 s for a 60 s session. Here Rerun's reader (`rr.chunk.McapReader`) reads
@@ -126,14 +126,16 @@ def _decode_topic(topic: str, schema_name: str, encoding: str, batches: list):
     field = f"{schema_name}:message"
     if field not in names:
         return None
-    structs = pa.concat_arrays([b.column(field).flatten() for b in batches])
+    parts = [b.column(field).flatten() for b in batches]
     if np.any(order != np.arange(len(order))):                   # (sorted already, as the recorder writes)
-        structs = structs.take(pa.array(order))
+        parts = [pa.concat_arrays(parts).take(pa.array(order))]
     t = ns / 1e9
     if schema_name == "foxglove.CompressedImage" and topic == IMAGE_TOPIC:
-        blob = _blob_array(structs.field("data"))
-        return "columns", {"t": t, "blob": blob, "format": structs.field("format").to_pylist(),
-                           "frame_id": structs.field("frame_id").to_pylist()}, ns, len(structs)
+        # the frames stay in their chunks' buffers: one copy of every JPEG was a quarter of a 60 s session's view
+        return "columns", {"t": t, "blob": [_blob_array(p.field("data")) for p in parts],
+                           "format": [f for p in parts for f in p.field("format").to_pylist()],
+                           "frame_id": [f for p in parts for f in p.field("frame_id").to_pylist()]}, ns, len(t)
+    structs = pa.concat_arrays(parts)
     if schema_name == "foxglove.FrameTransforms" and topic == TF_TOPIC:
         tfs = structs.field("transforms")
         flat = tfs.flatten()
@@ -172,7 +174,7 @@ def _image_columns(msgs: list[dict]) -> dict[str, Any]:
     import pyarrow as pa
 
     data = [m["data"] if isinstance(m["data"], (bytes, bytearray)) else base64.b64decode(m["data"]) for m in msgs]
-    out = {"t": np.asarray([m["t"] for m in msgs], float), "blob": _blob_array(pa.array(data, pa.binary())),
+    out = {"t": np.asarray([m["t"] for m in msgs], float), "blob": [_blob_array(pa.array(data, pa.binary()))],
            "format": [m.get("format", "jpeg") for m in msgs], "frame_id": [m.get("frame_id", "") for m in msgs]}
     for key in ("throw", "role", "index"):
         if any(key in m for m in msgs):
