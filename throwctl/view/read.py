@@ -43,43 +43,48 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
     import rerun as rr
 
     path = str(log.path)
-    try:
-        channels: dict[str, tuple[str, str]] = {}
-        for c in rr.chunk.McapReader(path).info().channels:
-            channels.setdefault(c.topic, (c.schema.name if c.schema is not None else "", c.message_encoding))
-        # two readers on the two cores: Rerun decodes the protobuf channels (the images: most of the bytes)
-        # while the other reader hands over the JSON channels' raw payloads
-        protobuf = [f"^{re.escape(t)}$" for t, (_, enc) in channels.items() if enc == "protobuf"]
-        with ThreadPoolExecutor(1) as pool:
-            decoded = (pool.submit(_read_chunks, path, ["protobuf"], include_topic_regex=protobuf)
-                       if protobuf else None)
-            parts = _read_chunks(path, ["raw"], exclude_topic_regex=protobuf)
-            for entity, batches in (decoded.result() if decoded else {}).items():
-                parts[entity] += batches
-    except Exception as error:                      # the bindings raise plain exceptions (IOError, ValueError)
-        raise SessionLogError(f"{path}: cannot read: {error}") from error
-    by_entity = {"/" + t.lstrip("/"): t for t in channels}
     messages: dict[str, list[dict[str, Any]]] = {}
     columns: dict[str, dict[str, Any]] = {}
     stamps: dict[str, np.ndarray] = {}
     counts: dict[str, int] = {}
-    for entity, batches in parts.items():
-        topic = entity if entity in channels else by_entity.get(entity)
-        batches = [b for b in batches if "message_log_time" in b.schema.names]
-        if topic is None or not batches:
-            continue
-        schema_name, encoding = channels[topic]
-        try:
-            out = _decode_topic(topic, schema_name, encoding, batches)
-        except (ValueError, TypeError, KeyError, IndexError) as error:   # pyarrow's errors are ValueErrors too
-            raise SessionLogError(f"{path}: cannot decode {topic}: {error}") from error
-        if out is None:
-            continue
-        kind, data, ns, n = out
-        if kind == "messages":
-            check_messages(path, topic, data)
-        (messages if kind == "messages" else columns)[topic] = data
-        stamps[topic], counts[topic] = ns, n
+
+    def decode(parts: dict[str, list]) -> None:
+        for entity, batches in parts.items():
+            topic = entity if entity in channels else by_entity.get(entity)
+            batches = [b for b in batches if "message_log_time" in b.schema.names]
+            if topic is None or not batches:
+                continue
+            schema_name, encoding = channels[topic]
+            try:
+                out = _decode_topic(topic, schema_name, encoding, batches)
+            except (ValueError, TypeError, KeyError, IndexError) as error:   # pyarrow's errors are ValueErrors
+                raise SessionLogError(f"{path}: cannot decode {topic}: {error}") from error
+            if out is None:
+                continue
+            kind, data, ns, n = out
+            if kind == "messages":
+                check_messages(path, topic, data)
+            (messages if kind == "messages" else columns)[topic] = data
+            stamps[topic], counts[topic] = ns, n
+
+    try:
+        channels: dict[str, tuple[str, str]] = {}
+        for c in rr.chunk.McapReader(path).info().channels:
+            channels.setdefault(c.topic, (c.schema.name if c.schema is not None else "", c.message_encoding))
+        by_entity = {"/" + t.lstrip("/"): t for t in channels}
+        # two readers on the two cores: Rerun decodes the protobuf channels (the images: most of the bytes)
+        # while the other reader hands over the JSON channels' raw payloads, which are decoded meanwhile
+        protobuf = [f"^{re.escape(t)}$" for t, (_, enc) in channels.items() if enc == "protobuf"]
+        with ThreadPoolExecutor(1) as pool:
+            decoded = (pool.submit(_read_chunks, path, ["protobuf"], include_topic_regex=protobuf)
+                       if protobuf else None)
+            raw = _read_chunks(path, ["raw"], exclude_topic_regex=protobuf)
+            decode(raw)
+            decode(decoded.result() if decoded else {})
+    except SessionLogError:
+        raise
+    except Exception as error:                      # the bindings raise plain exceptions (IOError, ValueError)
+        raise SessionLogError(f"{path}: cannot read: {error}") from error
     for topic, n in log.summary.items():
         if counts.get(topic, 0) != n and (topic in USED or topic in counts):
             raise SessionLogError(f"{path}: {topic}: read {counts.get(topic, 0)} of the {n} messages the "
