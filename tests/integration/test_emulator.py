@@ -316,6 +316,7 @@ def test_servoj_stream_is_tracked_with_the_emulated_lag(emu):
         # and a stream that then catches up jumps further than the arm may move in a cycle
         t0 = r.getTimestamp()
         before = emu.status()
+        sent: list[float] = []
         gc.disable()
         try:
             for k in range(n):
@@ -326,6 +327,7 @@ def test_servoj_stream_is_tracked_with_the_emulated_lag(emu):
                 q[0] += 0.3 * math.sin(2 * math.pi * f * s)
                 q[5] += 0.5 * (1 - math.cos(2 * math.pi * f * s))
                 assert c.servoJ(q.tolist(), 0.5, 0.5, 0.002, 0.03, 1200)
+                sent.append(time.perf_counter())
                 rows.append((r.getTimestamp(), *r.getTargetQ(), *r.getActualQ()))
         finally:
             gc.enable()
@@ -337,7 +339,13 @@ def test_servoj_stream_is_tracked_with_the_emulated_lag(emu):
         # the controller counts the servoJ cycles it ran without a new package: few while streaming on time,
         # every one of them once the stream has stopped
         ran = streamed["servo_cycles"] - before["servo_cycles"]
-        assert ran >= n - 5 and streamed["servo_cycles_without_new_target"] - before["servo_cycles_without_new_target"] < 0.05 * n
+        starved = streamed["servo_cycles_without_new_target"] - before["servo_cycles_without_new_target"]
+        # … except where this process was not running to send: a gap of g periods between two sends leaves up to
+        # g − 1 cycles without a package whatever the protocol does (a loaded host: 70–320 such cycles were seen)
+        gaps = np.round(np.diff(sent) / 0.002)
+        descheduled = int(np.sum(np.maximum(gaps - 1, 0)))
+        assert ran >= n - 5 and descheduled < 0.5 * n, (ran, descheduled)
+        assert starved - descheduled < 0.05 * n, (starved, descheduled, streamed.get("clock_stall_log"))
         assert (idle["servo_cycles_without_new_target"] - streamed["servo_cycles_without_new_target"]
                 >= 0.9 * (idle["servo_cycles"] - streamed["servo_cycles"]) >= 100)
         assert c.servoStop(5.0)
