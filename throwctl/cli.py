@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.table import Table
 
 from drivers.base import ConnectionLost, DeviceError
+from throwctl import signals
 from throwctl.control.loop import DeadlineMissed
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.reader import SessionLogError
@@ -22,7 +23,6 @@ from throwctl.record.writer import RecordingError
 from calibration.records import RecordError
 from throwctl.replay import ReplayError
 from throwctl.rig import RigError, load_rig
-from throwctl import signals
 from throwctl.session import Planner, Session, target_from
 
 err = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 120)
@@ -83,8 +83,8 @@ class Failed(Exception):
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="throwctl", description="Plan, execute, record, replay and calibrate "
-                                "robot throws. Works on the simulated cell unless --rig names a real one.")
+    p = _Parser(prog="throwctl", description="Plan, execute, record, replay and calibrate robot throws. Works "
+                "on the simulated cell unless --rig names a real one.")
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
 
     def verb(name: str, help: str) -> argparse.ArgumentParser:
@@ -492,6 +492,7 @@ def main(argv: list[str] | None = None) -> int:
         moves = a.verb in ("demo", "throw", "calibrate", "replay", "session")
         return _fail("interrupted" + (": the arm was stopped and the session closed" if moves else ""), 130,
                      as_json)
+
 
 if __name__ == "__main__":
     sys.exit(main())

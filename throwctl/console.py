@@ -3,7 +3,8 @@
 One Session (one MCAP file) for the whole console. Every command line and its outcome is logged to the
 session's `/log`; throws, plans and results are recorded as in any session. Ctrl-C during motion stops the arm
 (the loop does that on KeyboardInterrupt) and comes back to the prompt; Ctrl-C at the prompt only clears the
-line. SIGTERM or SIGHUP stops the arm the same way and ends the console (`throwctl.signals`). History is kept across consoles (readline) and commands and their words complete with Tab.
+line. SIGTERM or SIGHUP stops the arm the same way and ends the console (`throwctl.signals`). History is kept
+across consoles (readline) and commands and their words complete with Tab.
 """
 from __future__ import annotations
 

@@ -185,7 +185,8 @@ def repair(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = No
                 raise SessionLogError(f"{src}: no recoverable message ({scan.reason})")
             try:
                 if scan.output.started:             # says what it was repaired from (_default_output reads it)
-                    scan.output.writer.add_metadata(REPAIRED_FROM, {"source": src.name, "source_bytes": str(scan.size)})
+                    scan.output.writer.add_metadata(REPAIRED_FROM, {"source": src.name,
+                                                                    "source_bytes": str(scan.size)})
                 scan.output.finish()
                 os.fsync(sink.fileno())
                 os.chmod(tmp, stat.S_IMODE(os.stat(src).st_mode))   # mkstemp made it 0600
