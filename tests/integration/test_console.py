@@ -163,20 +163,27 @@ paced = true
 """
 
 
-@pytest.mark.timeout(180)
-def test_ctrl_c_during_a_throw_stops_the_arm_and_the_prompt_comes_back(tmp_path, env):
+def throwing(tmp_path, env, commands: str) -> tuple[Terminal, Path]:
+    """A console on the wall-clock paced cell (a throw takes real seconds: time to stop it), `commands` typed,
+    returned once the first throw's setpoints reach the file (flushed every 0.5 s): the arm is moving."""
     rig = tmp_path / "paced.toml"
-    rig.write_text(PACED_RIG)                 # wall-clock paced: the throw takes real seconds, time to ^C it
+    rig.write_text(PACED_RIG)
     term = Terminal(EXE + ["session", "--rig", str(rig), "--out", str(tmp_path)], env)
     term.expect(PROMPT)
-    term.send("throw 2.0 0 0\n")
+    term.send(commands)
     term.expect(r"throw 0 at \(2\.000, 0\.000, 0\.000\) …")
     (path,) = tmp_path.glob("*-session.mcap")
     size = path.stat().st_size
     deadline = time.monotonic() + 30
-    while path.stat().st_size < size + 20_000:  # setpoints on disk (flushed every 0.5 s): the arm is moving
+    while path.stat().st_size < size + 20_000:
         assert time.monotonic() < deadline, "the throw never started"
         time.sleep(0.02)
+    return term, path
+
+
+@pytest.mark.timeout(180)
+def test_ctrl_c_during_a_throw_stops_the_arm_and_the_prompt_comes_back(tmp_path, env):
+    term, path = throwing(tmp_path, env, "throw 2.0 0 0\n")
     term.send("\x03")
     out = term.expect(PROMPT, timeout=30)
     assert "interrupted: the arm was stopped" in out, out
@@ -199,18 +206,7 @@ def test_ctrl_c_during_a_throw_stops_the_arm_and_the_prompt_comes_back(tmp_path,
 def test_sigterm_during_a_throw_stops_the_arm_and_runs_no_further_command(tmp_path, env):
     """Ctrl-C stops the motion and the console goes on; SIGTERM (a service manager, a closed SSH terminal:
     SIGHUP) stops it the same way and ends the console: the throws typed after it never run."""
-    rig = tmp_path / "paced.toml"
-    rig.write_text(PACED_RIG)
-    term = Terminal(EXE + ["session", "--rig", str(rig), "--out", str(tmp_path)], env)
-    term.expect(PROMPT)
-    term.send("throw 2.0 0 0\nthrow 1.5 0 0\nthrow 1.8 0 0\n")
-    term.expect(r"throw 0 at \(2\.000, 0\.000, 0\.000\) …")
-    (path,) = tmp_path.glob("*-session.mcap")
-    size = path.stat().st_size
-    deadline = time.monotonic() + 30
-    while path.stat().st_size < size + 20_000:  # setpoints on disk: the arm is moving
-        assert time.monotonic() < deadline, "the throw never started"
-        time.sleep(0.02)
+    term, path = throwing(tmp_path, env, "throw 2.0 0 0\nthrow 1.5 0 0\nthrow 1.8 0 0\n")
     os.kill(term.pid, signal.SIGTERM)
     assert term.wait() == 130
     assert "throw 1 at" not in term.buffer, term.buffer
