@@ -96,14 +96,18 @@ def _versions() -> dict:
 
 
 def _cpu_snapshot():
-    """(wall, busy CPU seconds of the whole machine, this process's CPU seconds) now."""
+    """(wall, busy CPU seconds of the whole machine but steal, this process's CPU seconds, steal seconds) now.
+    Steal is time the hypervisor gave this VM's CPUs to someone else: on a shared host it makes a whole run
+    slow (or stall for hundreds of ms) with nothing visible inside the machine."""
     try:
         f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-        busy = (sum(f[:8]) - f[3] - f[4]) / os.sysconf("SC_CLK_TCK")   # all but idle and iowait
+        tick = os.sysconf("SC_CLK_TCK")
+        busy = (sum(f[:7]) - f[3] - f[4]) / tick        # all but idle, iowait and steal
+        steal = f[7] / tick if len(f) > 7 else None
     except (OSError, ValueError, IndexError):
-        busy = None
+        busy = steal = None
     t = os.times()
-    return time.monotonic(), busy, t.user + t.system
+    return time.monotonic(), busy, t.user + t.system, steal
 
 
 def _load() -> dict | None:
@@ -111,12 +115,15 @@ def _load() -> dict | None:
     all cores over the run's wall time (0 = the machine was otherwise idle)."""
     if _load0 is None or _load0[1] is None:
         return None
-    w1, b1, o1 = _cpu_snapshot()
+    w1, b1, o1, s1 = _cpu_snapshot()
     wall, busy, ours = w1 - _load0[0], b1 - _load0[1], o1 - _load0[2]
+    steal = None if s1 is None or _load0[3] is None else s1 - _load0[3]
     cores = os.cpu_count() or 1
+    share = (lambda x: round(x / (wall * cores), 3) if wall > 0 else None)
     return {"wall_s": round(wall, 2), "own_cpu_s": round(ours, 2),
-            "other_cpu_s": round(max(busy - ours, 0.0), 2),
-            "other_cpu_share": round(max(busy - ours, 0.0) / (wall * cores), 3) if wall > 0 else None}
+            "other_cpu_s": round(max(busy - ours, 0.0), 2), "other_cpu_share": share(max(busy - ours, 0.0)),
+            "steal_s": None if steal is None else round(steal, 2),
+            "steal_share": None if steal is None else share(steal)}
 
 
 def machine() -> dict:

@@ -229,6 +229,8 @@ def timed_run(dev, recorder, sample, duration: float, limit: int, meter: CpuMete
                              "clock_stalls": d["clock_stalls"],
                              "clock_stalled_ms": round(d["clock_stalled_s"] * 1e3, 2)}
         pauses = [w for w, _ in after["clock_stall_log"] if w > meter.w0]
+        if len(pauses) < d["clock_stalls"]:      # the log keeps the latest STALL_LOG: the grid misses the rest
+            out["controller"]["stalls_not_in_log"] = d["clock_stalls"] - len(pauses)
     out.update(period_stats(stamp.values, period, pauses))
     loop_missed = None if res is None else res.missed_deadlines
     out.update({

@@ -68,8 +68,12 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                          f"{x['missed_cycles']} missed on the wall grid, {x['loop_missed_deadlines']} by the "
                          f"loop (max late {x['loop_max_late_ms']:.1f} ms)"
                          + (f", robot clock re-anchored {x['grid_reanchors']}× "
-                            f"(+{', +'.join(f'{v:.0f}' for v in x['grid_reanchor_shifts_ms'])} ms)"
-                            if x.get("grid_reanchors") else ""))
+                            f"(+{', +'.join(f'{v:.0f}' for v in x['grid_reanchor_shifts_ms'][:8])}"
+                            f"{', …' if len(x['grid_reanchor_shifts_ms']) > 8 else ''} ms)"
+                            if x.get("grid_reanchors") else "")
+                         + (f"; {x['controller']['stalls_not_in_log']} more pauses than the emulator's log keeps: "
+                            "the grid after the first of them is off by their length, not the loop's error"
+                            if (x.get("controller") or {}).get("stalls_not_in_log") else ""))
         return [("rtde_loop", f"period error p50 / p99 / max, RTDE vs emulator ({d['duration_s']:.0f} s, "
                               f"{d['rate_hz']} Hz, {r['cycles']} cycles, recording on)", fmt(r),
                  f"p99 ≤ {d['target_p99_ms']} ms, missed ≤ {d['target_missed_share']:.1%}: "
@@ -123,6 +127,10 @@ def main() -> int:
                       for d in ds if d["machine"].get("other_processes"))
     if loads:
         print(f"CPU used by other processes during each run (share of both cores): {loads}.")
+    steal = ", ".join(f"{d['bench']} {d['machine']['other_processes']['steal_share']:.0%}" for d in ds
+                      if (d["machine"].get("other_processes") or {}).get("steal_share") is not None)
+    if steal:
+        print(f"CPU time the hypervisor gave to other guests (steal, share of both cores): {steal}.")
     return 0
 
 
