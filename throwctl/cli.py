@@ -50,15 +50,17 @@ EXAMPLES = {
 }
 
 
-def _count(text: str) -> int:
-    """An argparse type: a whole number ≥ 1."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
-    return n
+def _whole(least: int):
+    """An argparse type: a whole number ≥ `least`."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if n < least:
+            raise argparse.ArgumentTypeError(f"must be at least {least}, got {n}")
+        return n
+    return parse
 
 
 class _Parser(argparse.ArgumentParser):
@@ -137,7 +139,7 @@ def _parser() -> argparse.ArgumentParser:
              "release-delay (estimate the gripper's delay from throws the camera scores)")
     c.add_argument("what", choices=["camera", "release-delay"])
     common(c)
-    c.add_argument("--frames", type=_count, default=3, help="camera: frames to calibrate on (the best is kept)")
+    c.add_argument("--frames", type=_whole(1), default=3, help="camera: frames to calibrate on (the best is kept)")
     c.add_argument("--throws", type=int, default=10, help="release-delay: calibration throws to make")
     c.add_argument("--from", dest="sessions", nargs="+", metavar="SESSION", help="release-delay: estimate from "
                    "these recorded sessions instead of throwing")
@@ -158,7 +160,8 @@ def _parser() -> argparse.ArgumentParser:
     rp = verb("replay", "re-execute a logged throw's commanded setpoints (no re-planning), or with --perception "
               "re-run the landing detector on its logged frames")
     rp.add_argument("session", metavar="SESSION.mcap")
-    rp.add_argument("--throw", type=int, metavar="N", help="which throw (default: the last complete one)")
+    rp.add_argument("--throw", type=_whole(0), metavar="N", help="which throw, from 0 (default: the last complete "
+                    "one)")
     rp.add_argument("--backend", choices=["sim", "rtde"], help="where to replay (default: the rig's)")
     rp.add_argument("--host", help="UR controller address for --backend rtde")
     rp.add_argument("--rate", type=float, default=1.0, help="time scale: 0.5 replays at half speed (0.05–2)")

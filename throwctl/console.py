@@ -218,6 +218,9 @@ class Console(cmd.Cmd):
 
     do_EOF = do_quit
 
+    def get_names(self) -> list[str]:          # help and Tab list the commands; EOF is Ctrl-D, not one of them
+        return [n for n in super().get_names() if n not in ("do_EOF", "help_EOF")]
+
     def complete_calibrate(self, text, *_):
         return [w for w in ("release-delay",) if w.startswith(text)]
 

@@ -240,3 +240,14 @@ def test_every_command_line_is_logged_even_bytes_that_are_not_utf8(tmp_path, env
     assert [t for t in texts if t.startswith("console")] == [
         "console> plan ?( 0 0", "console: refused: X Y Z: '?(' is not a number", "console> bogus 1",
         "console: unknown command 'bogus'", "console> quit"], texts
+
+
+@pytest.mark.timeout(120)
+def test_help_lists_the_commands_and_end_of_input_leaves(tmp_path, env):
+    import subprocess
+    p = subprocess.run(EXE + ["session", "--out", str(tmp_path)], input=b"help\n", capture_output=True, env=env,
+                       timeout=100)                                   # no quit: Ctrl-D (end of input) leaves
+    assert p.returncode == 0, p.stderr
+    listed = p.stdout.decode().split("=\n", 1)[1].split("\n", 1)[0].split()
+    assert listed == sorted(listed) and {"throw", "plan", "status", "quit", "help"} <= set(listed)
+    assert "EOF" not in listed, listed                                # it was listed as a command

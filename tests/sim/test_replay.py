@@ -205,6 +205,8 @@ def test_cli_replay_errors_are_one_line(tmp_path, recorded):
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "no such file" in r.stderr
     r = run("replay", str(recorded), "--throw", "9")
     assert r.returncode == 2 and "throw 9 did not complete" in r.stderr and "Traceback" not in r.stderr
+    r = run("replay", str(recorded), "--throw", "-1")                 # was "throw -1 did not complete"
+    assert r.returncode == 2 and "argument --throw: must be at least 0, got -1" in r.stderr
     r = run("replay", str(recorded), "--throw", "1", "--rate", "2", "--out", str(tmp_path))
     assert r.returncode == 2 and "refused: replaying throw 1 at rate 2" in r.stderr
 
