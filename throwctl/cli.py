@@ -492,9 +492,17 @@ def main(argv: list[str] | None = None) -> int:
     except (DeviceError, RecordingError, DeadlineMissed) as e:
         return _fail(f"{type(e).__name__}: {e}", 3, as_json)
     except KeyboardInterrupt:
-        moves = a.verb in ("demo", "throw", "calibrate", "replay", "session")
-        return _fail("interrupted" + (": the arm was stopped and the session closed" if moves else ""), 130,
+        return _fail("interrupted" + (": the arm was stopped and the session closed" if _moves(a) else ""), 130,
                      as_json)
+
+
+def _moves(a) -> bool:
+    """Whether the verb as given moves the arm (what an interruption then stopped)."""
+    if a.verb == "calibrate":
+        return a.what == "release-delay" and not a.sessions
+    if a.verb == "replay":
+        return not a.perception
+    return a.verb in ("demo", "throw", "session")
 
 
 if __name__ == "__main__":

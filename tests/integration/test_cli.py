@@ -299,3 +299,14 @@ def test_doctor_names_a_host_that_cannot_be_an_address(host, why):
     p = run("doctor", "--host", host, "--json")
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and why in p.stderr, p.stderr
     assert why in json.loads(p.stdout)["error"]
+
+
+@pytest.mark.parametrize("argv,moves", [
+    (["throw", "--target", "1.7", "0", "0"], True), (["demo"], True), (["session"], True),
+    (["calibrate", "release-delay"], True), (["calibrate", "release-delay", "--from", "a.mcap"], False),
+    (["calibrate", "camera"], False), (["replay", "s.mcap"], True), (["replay", "s.mcap", "--perception"], False),
+    (["view", "s.mcap"], False), (["plan", "--target", "1.7", "0", "0"], False)])
+def test_an_interruption_says_the_arm_was_stopped_only_where_it_moves(argv, moves):
+    # calibrating from recorded sessions, or from the camera alone, said "the arm was stopped"
+    from throwctl.cli import _moves, _parser
+    assert _moves(_parser().parse_args(argv)) is moves
