@@ -296,6 +296,11 @@ def cmd_emulate(a) -> int:
                         latency_s=a.latency_ms / 1e3, jitter_s=a.jitter_ms / 1e3)
     except ValueError as e:
         raise Failed(str(e)) from None
+    if a.realtime is not None and not 1 <= a.realtime <= 99:
+        raise Failed(f"--realtime {a.realtime}: a SCHED_FIFO priority is 1 to 99")
+    if a.cpu is not None and a.cpu not in os.sched_getaffinity(0):
+        raise Failed(f"--cpu {a.cpu}: not one of the CPUs this process may use "
+                     f"({', '.join(map(str, sorted(os.sched_getaffinity(0))))})")
     rig = load_rig(a.rig)
     try:
         run(a.host, a.version, rig.model_dump(), faults, gripper_output=rig.gripper.output,

@@ -310,3 +310,15 @@ def test_an_interruption_says_the_arm_was_stopped_only_where_it_moves(argv, move
     # calibrating from recorded sessions, or from the camera alone, said "the arm was stopped"
     from throwctl.cli import _moves, _parser
     assert _moves(_parser().parse_args(argv)) is moves
+
+
+@pytest.mark.parametrize("flags,why", [
+    (["--cpu", "-1"], "--cpu -1: not one of the CPUs this process may use"),
+    (["--realtime", "0"], "--realtime 0: a SCHED_FIFO priority is 1 to 99"),
+    (["--latency-ms", "inf"], "latency and jitter must be numbers from 0 to 10000 ms (got inf and 0 ms)"),
+    (["--jitter-ms", "nan"], "latency and jitter must be numbers from 0 to 10000 ms (got 0 and nan ms)"),
+    (["--drop-at", "inf"], "drop at: a controller time in seconds, got inf")])
+def test_emulate_refuses_flags_it_cannot_use_before_listening(flags, why):
+    # --cpu -1 (ValueError) and --latency-ms inf (OverflowError) were tracebacks after the servers started
+    p = run("emulate", "ur5e", "--host", "127.0.0.241", *flags)
+    assert p.returncode == 2 and p.stderr.startswith(f"throwctl: {why}") and p.stderr.count("\n") == 1, p.stderr

@@ -159,13 +159,13 @@ def realtime_scheduling(priority: int | None, cpu: int | None = None) -> str:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
             parts.append(f"SCHED_FIFO {int(priority)}")
-        except (AttributeError, OSError) as e:
+        except (AttributeError, OSError, ValueError) as e:
             parts.append(f"SCHED_FIFO not applied ({getattr(e, 'strerror', None) or e}); normal scheduling")
     if cpu is not None:
         try:
             os.sched_setaffinity(0, {int(cpu)})
             parts.append(f"cpu {int(cpu)}")
-        except (AttributeError, OSError) as e:
+        except (AttributeError, OSError, ValueError) as e:             # (ValueError: a negative number)
             parts.append(f"cpu {cpu} refused ({getattr(e, 'strerror', None) or e})")
     return ", ".join(parts) or "normal scheduling"
 

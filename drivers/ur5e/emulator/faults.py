@@ -15,6 +15,9 @@ from collections import deque
 from dataclasses import dataclass
 
 
+MAX_DELAY_S = 10.0          # a link slower than this is a dead one (the driver's stale limit is 80 ms)
+
+
 @dataclass(frozen=True)
 class Faults:
     drop_at_s: float | None = None
@@ -23,8 +26,12 @@ class Faults:
     jitter_s: float = 0.0
 
     def __post_init__(self):
-        if self.latency_s < 0 or self.jitter_s < 0:
-            raise ValueError("latency and jitter must be ≥ 0")
+        if not all(0 <= x <= MAX_DELAY_S for x in (self.latency_s, self.jitter_s)):   # (NaN fails too)
+            raise ValueError(f"latency and jitter must be numbers from 0 to {MAX_DELAY_S * 1e3:g} ms "
+                             f"(got {self.latency_s * 1e3:g} and {self.jitter_s * 1e3:g} ms)")
+        for name, t in (("drop at", self.drop_at_s), ("protective stop at", self.protective_stop_at_s)):
+            if t is not None and not math.isfinite(t):
+                raise ValueError(f"{name}: a controller time in seconds, got {t:g}")
 
     @property
     def delays_packages(self) -> bool:
