@@ -22,7 +22,7 @@ from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
 from calibration.records import RecordError
 from throwctl.replay import ReplayError
-from throwctl.rig import RigError, load_rig
+from throwctl.rig import RigError, host_problem, load_rig
 from throwctl.session import Planner, Session, target_from
 
 err = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 120)
@@ -186,9 +186,23 @@ def _fail(msg: str, code: int, as_json: bool) -> int:
     return code
 
 
+_json_out = sys.stdout
+
+
+def _keep_stdout_for_json() -> None:
+    """With --json, stdout carries the one object only: what libraries print there themselves (ur_rtde's C++
+    "Reconnecting..." on a dropped link) goes to stderr, by moving file descriptor 1 onto it and writing the
+    object to a copy of the original."""
+    global _json_out
+    sys.stdout.flush()
+    _json_out = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
+
+
 def _emit(obj: dict, as_json: bool) -> None:
     if as_json:
-        sys.stdout.write(json.dumps(obj) + "\n")
+        _json_out.write(json.dumps(obj) + "\n")
+        _json_out.flush()
 
 
 def _summary(results, path: Path) -> None:
@@ -296,6 +310,10 @@ def cmd_emulate(a) -> int:
                         latency_s=a.latency_ms / 1e3, jitter_s=a.jitter_ms / 1e3)
     except ValueError as e:
         raise Failed(str(e)) from None
+    if why := host_problem(a.host):
+        raise Failed(f"--host: {why}")               # ("" would listen on every interface)
+    if a.host in ("0.0.0.0", "::"):
+        err.print(f"warning: listening on every interface ({a.host}), not only this machine", soft_wrap=True)
     if a.realtime is not None and not 1 <= a.realtime <= 99:
         raise Failed(f"--realtime {a.realtime}: a SCHED_FIFO priority is 1 to 99")
     if a.cpu is not None and a.cpu not in os.sched_getaffinity(0):
@@ -451,7 +469,6 @@ def _calibrate_release_delay(a, rig) -> int:
 
 def cmd_doctor(a) -> int:
     from throwctl.doctor import diagnose
-    from throwctl.rig import host_problem
     if why := host_problem(a.host):
         raise Failed(f"--host: {why}")
     rig = load_rig(a.rig)
@@ -477,6 +494,8 @@ def main(argv: list[str] | None = None) -> int:
                "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
                "session": cmd_session, "view": cmd_view}[a.verb]
     as_json = getattr(a, "json", False)
+    if as_json:
+        _keep_stdout_for_json()
     try:
         return handler(a)
     except Failed as e:

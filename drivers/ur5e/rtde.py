@@ -165,6 +165,11 @@ class RtdeArm:
         try:
             self.receive = rtde_receive.RTDEReceiveInterface(c.host, 1.0 / c.period_s, [], False,
                                                              c.upper_range_registers)
+        except RuntimeError as e:
+            raise ConnectionLost(f"cannot connect to the UR controller at {c.host}: {e}") from e
+        # a stopped robot is named before the control interface tries (and fails) to start its script on it
+        self._check_safety()
+        try:
             flags = rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT
             if c.upper_range_registers:
                 flags |= rtde_control.RTDEControlInterface.FLAG_UPPER_RANGE_REGISTERS

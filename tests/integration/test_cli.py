@@ -317,8 +317,24 @@ def test_an_interruption_says_the_arm_was_stopped_only_where_it_moves(argv, move
     (["--realtime", "0"], "--realtime 0: a SCHED_FIFO priority is 1 to 99"),
     (["--latency-ms", "inf"], "latency and jitter must be numbers from 0 to 10000 ms (got inf and 0 ms)"),
     (["--jitter-ms", "nan"], "latency and jitter must be numbers from 0 to 10000 ms (got 0 and nan ms)"),
-    (["--drop-at", "inf"], "drop at: a controller time in seconds, got inf")])
+    (["--drop-at", "inf"], "drop at: a controller time in seconds, got inf"),
+    (["--host", ""], "--host: no address given"),                 # it listened on every interface
+    (["--version", "5.99999999999"], "controller version '5.99999999999': a UR5e runs PolyScope 5")])
 def test_emulate_refuses_flags_it_cannot_use_before_listening(flags, why):
     # --cpu -1 (ValueError) and --latency-ms inf (OverflowError) were tracebacks after the servers started
     p = run("emulate", "ur5e", "--host", "127.0.0.241", *flags)
     assert p.returncode == 2 and p.stderr.startswith(f"throwctl: {why}") and p.stderr.count("\n") == 1, p.stderr
+
+
+def test_names_too_long_for_the_file_system_are_one_line_errors(tmp_path):
+    # Path.exists() itself raises for them: OSError tracebacks from --out, view --save and replay
+    long = str(tmp_path / ("a" * 300))
+    for args, why in ((["throw", "--target", "1.7", "0", "0", "--out", long, "--json"],
+                       "cannot create the session folder"),
+                      (["replay", long + ".mcap"], "cannot read: File name too long"),
+                      (["view", long + ".mcap", "--save", "x.rrd"], "cannot read: File name too long")):
+        p = run(*args, cwd=tmp_path)
+        assert p.returncode in (2, 3) and "Traceback" not in p.stderr and why in p.stderr, (args, p.stderr)
+    session = run("throw", "--target", "1.7", "0", "0", "--json", "--out", str(tmp_path))
+    p = run("view", json.loads(session.stdout)["session"], "--save", long + ".rrd")
+    assert p.returncode == 2 and p.stderr.strip().endswith(".rrd: File name too long"), p.stderr

@@ -257,6 +257,28 @@ def test_protective_stop_mid_throw_aborts_cleanly_and_is_recorded(tmp_path):
 
 
 @pytest.mark.timeout(180)
+def test_a_robot_already_in_protective_stop_is_named_before_anything_starts(tmp_path):
+    # it was "ConnectionLost: … Failed to start control script" after 5.9 s
+    with emulator() as emu:
+        assert emu.dashboard("throwctl protective-stop") == ["Protective stop triggered"]
+        start = time.monotonic()
+        p = throw_cli(emu.host, tmp_path, "--yes", "--json")
+        out, err = p.communicate(timeout=60)
+    assert p.returncode == 3 and json.loads(out)["error"].startswith("ProtectiveStop: the robot is in a protective")
+    assert time.monotonic() - start < 4.5, err           # the control interface's 5 s script timeout not waited
+    assert not list(tmp_path.glob("*.mcap"))
+
+
+@pytest.mark.timeout(180)
+def test_json_stdout_stays_one_object_when_the_link_drops(tmp_path):
+    # ur_rtde prints "Reconnecting..." on stdout itself when the link drops: it went before the error object
+    with emulator("--drop-at", "3") as emu:
+        p = throw_cli(emu.host, tmp_path, "--yes", "--json")
+        out, err = p.communicate(timeout=90)
+    assert p.returncode == 3 and json.loads(out)["error"].startswith("ConnectionLost"), (out, err)
+
+
+@pytest.mark.timeout(180)
 def test_latency_shows_up_as_missed_deadlines(tmp_path):
     """20 ± 1.9 ms of added latency (order kept, so samples bunch): the loop counts the cycles it was late for,
     and either reports them with the result or, past its streak limit, stops the arm naming the count.

@@ -19,7 +19,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import MAGIC_SIZE
 
-from ..paths import other_than_a_file
+from ..paths import is_file, other_than_a_file
 from . import codecs
 from .topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META_TOPIC, IMAGE_TOPIC, TOPICS
 
@@ -113,7 +113,7 @@ def _one_line(error: BaseException) -> str:
 def open_session(path: str | os.PathLike[str], repair: bool = False) -> SessionLog:
     """Open a Recorder-written MCAP file; SessionLogError if it is missing, not MCAP, or damaged. With
     `repair`, a file without its summary (a killed writer) is repaired into `<stem>.repaired.mcap` first."""
-    if repair and Path(path).is_file():
+    if repair and is_file(Path(path)):
         from throwctl.record.repair import needs_repair, repair as repair_file
         if needs_repair(path):
             report = repair_file(path)

@@ -44,7 +44,11 @@ def _check_output(session: Path, out: Path) -> None:
     if what:
         raise ViewError(f"cannot write {out}: it is {what}, not a regular file"
                         + (f"; name a file in it, e.g. {out / 'session.rrd'}" if what == "a folder" else ""))
-    if out.exists() and session.exists() and out.samefile(session):
+    try:
+        same = out.exists() and session.exists() and out.samefile(session)
+    except OSError as e:                          # (a name too long for the file system)
+        raise ViewError(f"cannot write {out}: {e.strerror or e}") from None
+    if same:
         raise ViewError(f"cannot write {out}: it is the session being viewed, and the recording would be lost; "
                         f"name another file, e.g. {out.with_suffix('.rrd')}")
 

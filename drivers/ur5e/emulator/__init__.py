@@ -94,7 +94,7 @@ def parse_version(text: str) -> tuple[int, int, int, int]:
         parts = [int(p) for p in str(text).split(".")]
     except ValueError:
         parts = []
-    if not 2 <= len(parts) <= 4 or parts[0] != 5 or min(parts) < 0:
+    if not 2 <= len(parts) <= 4 or parts[0] != 5 or min(parts) < 0 or max(parts[1:]) > 0xFFFF:   # (u32 fields)
         raise ValueError(f"controller version {text!r}: a UR5e runs PolyScope 5; give 5.MINOR[.BUGFIX[.BUILD]], "
                          "e.g. 5.15")
     parts += [0] * (3 - len(parts)) if len(parts) < 3 else []
