@@ -50,17 +50,25 @@ EXAMPLES = {
 }
 
 
-def _whole(least: int):
-    """An argparse type: a whole number ≥ `least`."""
+def _whole(least: int, most: int | None = None):
+    """An argparse type: a whole number from `least` (to `most`)."""
     def parse(text: str) -> int:
         try:
             n = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-        if n < least:
-            raise argparse.ArgumentTypeError(f"must be at least {least}, got {n}")
+        if n < least or (most is not None and n > most):
+            raise argparse.ArgumentTypeError(f"must be at least {least}, got {n}" if most is None else
+                                             f"must be from {least} to {most}, got {n}")
         return n
     return parse
+
+
+def _name(text: str) -> str:
+    """An argparse type for a file or folder name: not empty (Path("") is the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty name (for the current folder, give .)")
+    return text
 
 
 class _Parser(argparse.ArgumentParser):
@@ -93,11 +101,13 @@ def _parser() -> argparse.ArgumentParser:
         return sub.add_parser(name, help=help, description=help, epilog=f"example: {EXAMPLES[name]}")
 
     def common(v: argparse.ArgumentParser, json_flag=True, out=True) -> None:
-        v.add_argument("--rig", metavar="FILE", help="rig file (TOML); default: the built-in simulated cell")
+        v.add_argument("--rig", metavar="FILE", type=_name,
+                       help="rig file (TOML); default: the built-in simulated cell")
         if json_flag:
             v.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
         if out:
-            v.add_argument("--out", metavar="DIR", default="logs", help="where the session's MCAP goes (logs/)")
+            v.add_argument("--out", metavar="DIR", type=_name, default="logs",
+                           help="where the session's MCAP goes (logs/)")
 
     def target(v: argparse.ArgumentParser) -> None:
         v.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"), required=True,
@@ -143,8 +153,8 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--throws", type=int, default=10, help="release-delay: calibration throws to make")
     c.add_argument("--from", dest="sessions", nargs="+", metavar="SESSION", help="release-delay: estimate from "
                    "these recorded sessions instead of throwing")
-    c.add_argument("--records", metavar="DIR", help="where records are read and written (default: the rig's "
-                   "[calibration] records_dir, calibration/records)")
+    c.add_argument("--records", metavar="DIR", type=_name, help="where records are read and written (default: the "
+                   "rig's [calibration] records_dir, calibration/records)")
     c.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
     se = verb("session", "the operator's interactive console: status, home, plan, throw, target, calibrate, "
               "last, view, help, quit (history, Tab completion; Ctrl-C stops motion)")
@@ -153,10 +163,11 @@ def _parser() -> argparse.ArgumentParser:
     v = verb("view", "show a recorded session in Rerun (3D cell, joints, gripper, camera, per-throw timeline); "
              "the viewer listens on 127.0.0.1 only")
     v.add_argument("session", metavar="SESSION.mcap")
-    v.add_argument("--save", metavar="OUT.rrd", help="write the Rerun recording (with its layout) and exit")
+    v.add_argument("--save", metavar="OUT.rrd", type=_name,
+                   help="write the Rerun recording (with its layout) and exit")
     v.add_argument("--serve", action="store_true", help="serve the web viewer on 127.0.0.1 until Ctrl-C")
-    v.add_argument("--port", type=int, help="the viewer's gRPC port (default: a free one)")
-    v.add_argument("--web-port", type=int, help="--serve: the web viewer's port (default: a free one)")
+    v.add_argument("--port", type=_whole(1, 65535), help="the viewer's gRPC port (default: a free one)")
+    v.add_argument("--web-port", type=_whole(1, 65535), help="--serve: the web viewer's port (default: a free one)")
     rp = verb("replay", "re-execute a logged throw's commanded setpoints (no re-planning), or with --perception "
               "re-run the landing detector on its logged frames")
     rp.add_argument("session", metavar="SESSION.mcap")
@@ -169,9 +180,11 @@ def _parser() -> argparse.ArgumentParser:
                     "recording's")
     rp.add_argument("--perception", action="store_true", help="re-run perception on the logged frames; no motion")
     rp.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
-    rp.add_argument("--rig", metavar="FILE", help="rig file (default: the rig recorded in the session)")
+    rp.add_argument("--rig", metavar="FILE", type=_name,
+                    help="rig file (default: the rig recorded in the session)")
     rp.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
-    rp.add_argument("--out", metavar="DIR", default="logs", help="where the replay's session MCAP goes (logs/)")
+    rp.add_argument("--out", metavar="DIR", type=_name, default="logs",
+                    help="where the replay's session MCAP goes (logs/)")
     dr = verb("doctor", "check a UR controller is ready for throwctl and say what to fix")
     dr.add_argument("--host", required=True, help="UR controller address")
     common(dr, out=False)

@@ -6,6 +6,7 @@ import socket
 from dataclasses import asdict, dataclass
 
 from drivers.ur5e.dashboard_client import Dashboard, DashboardError
+from drivers.ur5e.probe import rtde_answers
 
 PORTS = {29999: "dashboard", 30003: "script (real-time)", 30004: "RTDE"}
 MIN_VERSION = (5, 4)
@@ -30,8 +31,9 @@ def _reachable(host: str, port: int, timeout: float) -> str | None:
         return str(e)
 
 
-def _output_level(host: str, output: str) -> bool:
-    import rtde_receive  # only when the controller answers: ur_rtde's constructor blocks on a dead host
+def _output_level(host: str, output: str, timeout: float) -> bool:
+    import rtde_receive
+    rtde_answers(host, timeout)     # ur_rtde's constructor would wait forever on a server that never answers
     bank, pin = output.split(":")
     rcv = rtde_receive.RTDEReceiveInterface(host)
     try:
@@ -76,11 +78,11 @@ def diagnose(host: str, output: str = "tool:0", open_level: bool = True, timeout
         checks.append(Check("dashboard", False, str(e), "restart the controller's dashboard server"))
         return checks
     try:
-        level = _output_level(host, output)
+        level = _output_level(host, output, timeout)
         holding = level != open_level
         checks.append(Check(f"gripper output {output}", True,
                             f"level {'high' if level else 'low'}: gripper {'closed' if holding else 'open'}",
                             "" if holding else "the gripper is open: close it before a throw"))
-    except (RuntimeError, ImportError) as e:
+    except (RuntimeError, ImportError) as e:       # ConnectionLost is a RuntimeError
         checks.append(Check(f"gripper output {output}", False, str(e), "check RTDE is enabled on the controller"))
     return checks

@@ -14,10 +14,11 @@ class DashboardError(ConnectionLost):
 
 class Dashboard:
     def __init__(self, host: str, timeout: float = 2.0):
+        self.where = f"the dashboard server at {host}:{PORT}"
         try:
             self.sock = socket.create_connection((host, PORT), timeout=timeout)
         except OSError as e:
-            raise DashboardError(f"cannot reach the dashboard server at {host}:{PORT} ({e})") from e
+            raise DashboardError(f"cannot reach {self.where} ({e})") from e
         self.file = self.sock.makefile("rb")
         self.welcome = self._line()
 
@@ -25,9 +26,9 @@ class Dashboard:
         try:
             line = self.file.readline()
         except OSError as e:
-            raise DashboardError(f"the dashboard server did not answer ({e})") from e
+            raise DashboardError(f"{self.where} did not answer ({e})") from e
         if not line:
-            raise DashboardError("the dashboard server closed the connection")
+            raise DashboardError(f"{self.where} closed the connection")
         return line.decode(errors="replace").strip()
 
     def ask(self, command: str) -> str:

@@ -17,9 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import (BackendUnavailable, ConnectionLost, EmergencyStop, GripperState, JointLimits,
-                          JointState, ProtectiveStop, SetpointRejected)
+from drivers.base import (BackendUnavailable, ConnectionLost, DeviceError, EmergencyStop, GripperState,
+                          JointLimits, JointState, ProtectiveStop, SetpointRejected)
 from drivers.ur5e import spec
+from drivers.ur5e.probe import controller_answers
 
 
 def _import(name: str):
@@ -144,6 +145,7 @@ class RtdeArm:
     name = "ur5e.rtde"
     dof = spec.DOF
     STOP_ANSWER_S = 0.5      # servoStop/stopJ: milliseconds on a live link; beyond this the link is dead
+    ANSWER_TIMEOUT_S = 2.0   # a controller answers its first RTDE and dashboard requests within milliseconds
 
     def __init__(self, config: RtdeConfig):
         self.config = config
@@ -161,6 +163,8 @@ class RtdeArm:
     def connect(self) -> None:
         rtde_receive, rtde_control = _import("rtde_receive"), _import("rtde_control")
         c = self.config
+        # ur_rtde's constructors would wait forever, deaf to signals, on an address that never answers
+        controller_answers(c.host, self.ANSWER_TIMEOUT_S)
         before = _native_threads()
         try:
             self.receive = rtde_receive.RTDEReceiveInterface(c.host, 1.0 / c.period_s, [], False,
@@ -225,7 +229,7 @@ class RtdeArm:
         `setWatchdog` waits for the controller's answer (4–9 ms against the emulator): here it delays the
         loop's start instead of making its first cycles late. The watchdog watches input_int_register_0,
         which every servoJ package writes, so the stream itself keeps it fed (no kickWatchdog per cycle:
-        that was a second RTDE package, and a second loopback send, every 2 ms)."""
+        that was a second RTDE package, and a second loopback send, every 2 ms). `finish_servo` disarms it."""
         if not self._servoing:
             # setWatchdog on a dead link waits for an answer that never comes: see a fresh sample first
             # (a stale or broken link raises ConnectionLost within stale_after_s)
@@ -252,16 +256,27 @@ class RtdeArm:
         why = self.limits.check(q)
         if why:
             raise SetpointRejected(f"move refused before sending: {why}")
-        self._end_servo()
+        self.finish_servo()
         # ur_rtde refuses speeds above 3.14 rad/s (a hair under π)
         if not self.control.moveJ(list(map(float, q)), min(3.14, float(speed * math.pi)), 1.4, False):
             self._check_safety()
             raise ConnectionLost("moveJ did not complete")
 
-    def _end_servo(self) -> None:
-        if self._servoing:
-            self.control.servoStop(self.config.stop_deceleration)
-            self._servoing = False
+    def finish_servo(self) -> None:
+        """End a servo stream (the loop calls this after its last cycle): servoStop, then disarm the watchdog.
+        Armed between streams it would stop the controller's program 1/watchdog_hz after the last setpoint,
+        and every command after that (the next throw, a move home) would be refused. A minimum rate of 0 Hz
+        disarms it (URScript's rtde_set_watchdog; the emulator does the same)."""
+        if not self._servoing:
+            return
+        self._servoing = False
+        try:
+            done = self.control.servoStop(self.config.stop_deceleration) and self.control.setWatchdog(0.0)
+        except RuntimeError as e:
+            raise self._lost(f"lost the RTDE connection to {self.config.host} (ending the stream: {e})") from None
+        if not done:
+            self._check_safety()
+            raise DeviceError("the controller did not end the servo stream: its program is not running")
 
     def stop(self) -> None:
         """Stop the arm; never raises and never blocks for long. ur_rtde's servoStop/stopJ wait for the
@@ -276,7 +291,7 @@ class RtdeArm:
         def command() -> None:
             try:
                 if self._servoing:
-                    self._end_servo()
+                    self.finish_servo()
                 else:
                     self.control.stopJ(self.config.stop_deceleration, False)
             except RuntimeError:

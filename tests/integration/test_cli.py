@@ -338,3 +338,17 @@ def test_names_too_long_for_the_file_system_are_one_line_errors(tmp_path):
     session = run("throw", "--target", "1.7", "0", "0", "--json", "--out", str(tmp_path))
     p = run("view", json.loads(session.stdout)["session"], "--save", long + ".rrd")
     assert p.returncode == 2 and p.stderr.strip().endswith(".rrd: File name too long"), p.stderr
+
+
+@pytest.mark.parametrize("argv, why", [
+    (["throw", "--target", "1.7", "0", "0", "--out", ""], "argument --out: an empty name"),
+    (["replay", "s.mcap", "--rig", " "], "argument --rig: an empty name"),
+    (["calibrate", "camera", "--records", ""], "argument --records: an empty name"),
+    (["view", "s.mcap", "--save", ""], "argument --save: an empty name"),
+    (["view", "s.mcap", "--serve", "--web-port", "70000"], "argument --web-port: must be from 1 to 65535"),
+    (["view", "s.mcap", "--port", "0"], "argument --port: must be from 1 to 65535"),
+])
+def test_an_empty_name_or_a_port_that_cannot_be_is_refused_before_anything_is_written(tmp_path, argv, why):
+    p = run(*argv, cwd=tmp_path)            # an empty --out was the current folder
+    assert p.returncode == 2 and why in p.stderr, p.stderr
+    assert not list(tmp_path.iterdir())

@@ -346,3 +346,75 @@ def test_emulate_verb_listens_on_the_given_address_and_stops_on_ctrl_c():
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+class _Mute:
+    """Listens on the controller's three ports at `host` and accepts, then says nothing (`reply` None) or
+    answers every connection with `reply` once: a different device on those ports, or a controller that
+    is not answering yet. It runs in this process: the client under test is a child process."""
+
+    def __init__(self, host: str, reply: bytes | None = None):
+        import socket
+        import threading
+        self.socks = [socket.create_server((host, port)) for port in (29999, 30003, 30004)]
+        self.held: list = []
+        self.reply = reply
+        for s in self.socks:
+            threading.Thread(target=self._serve, args=(s,), daemon=True).start()
+
+    def _serve(self, server):
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            self.held.append(conn)                   # kept open: ur_rtde would wait on it forever
+            if self.reply is not None:
+                conn.sendall(self.reply)
+
+    def close(self):
+        for s in self.socks + self.held:
+            s.close()
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("host, reply, says", [
+    ("127.0.0.63", None, "127.0.0.63:30004 accepted the connection but did not answer"),
+    ("127.0.0.64", b"HTTP/1.1 400 Bad Request\r\n\r\n", "did not accept RTDE protocol version 2"),
+])
+def test_an_address_that_does_not_answer_like_a_controller_is_refused_not_waited_on(tmp_path, host, reply, says):
+    mute = _Mute(host, reply)
+    try:
+        t0 = time.monotonic()
+        p = subprocess.run(EXE + ["throw", "--backend", "rtde", "--host", host, "--target", "1.8", "0.2", "0",
+                                  "--out", str(tmp_path), "--yes", "--json"],
+                           capture_output=True, text=True, timeout=30)
+        took = time.monotonic() - t0
+        d = subprocess.run(EXE + ["doctor", "--host", host, "--json"], capture_output=True, text=True, timeout=30)
+    finally:
+        mute.close()
+    assert p.returncode != 0 and says in json.loads(p.stdout)["error"], (p.stdout, p.stderr)
+    assert took < 15, took                     # the probe's 2 s, not ur_rtde's wait (forever)
+    assert "Traceback" not in p.stderr + d.stderr
+    checks = json.loads(d.stdout)["checks"]
+    assert d.returncode == 1 and not checks[-1]["ok"], checks
+
+
+@pytest.mark.timeout(240)
+def test_a_session_waits_between_throws_without_the_watchdog_stopping_the_program(tmp_path):
+    """An operator's console idles between throws. The controller's watchdog is armed only while a stream
+    runs: left armed, it stopped the program 0.1 s after the first throw and the second was refused."""
+    from throwctl.session import Session, target_from
+    with emulator() as emu:
+        rig = rtde_rig(emu.host)
+        with Session(rig, out_dir=tmp_path, verb="console") as s:
+            s.loop.max_missed_streak = 50              # accuracy, not timing, is measured here
+            s.throw(target_from(rig, *TARGETS[1]))
+            armed = emu.status()["watchdog_hz"]
+            time.sleep(0.5)                            # five watchdog periods of an idle console
+            s.throw(target_from(rig, *TARGETS[2]))
+            s.devices.arm.move_to(rig.arm.home_q_rad)   # and a move home after it
+        lines = list(emu.lines)
+    assert armed == 0.0                                # disarmed once the stream ended
+    assert not [x for x in lines if "watchdog" in x], lines
+    assert [t.hit for t in s.throws] == [True, True]

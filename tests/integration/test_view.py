@@ -622,3 +622,16 @@ def test_native_viewer_without_a_display_fails_clearly(session, monkeypatch):
         view(session)
     assert time.monotonic() - t0 < 30
     assert not _processes_with("throwctl-view-")
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("flag", ["port", "web_port"])
+def test_a_taken_port_is_refused_before_the_viewer_starts(session, flag):
+    import socket
+    with socket.create_server(("127.0.0.1", 0)) as taken:           # someone else listens there
+        port = taken.getsockname()[1]
+        ready = []
+        with pytest.raises(ViewError, match=rf"--{flag.replace('_', '-')} {port}: 127.0.0.1:{port} is taken"):
+            view(session, serve=True, on_ready=ready.append, **{flag: port})
+    assert ready == []                                               # no URL to someone else's server
+    assert not _processes_with("throwctl-view-")

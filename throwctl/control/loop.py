@@ -8,7 +8,9 @@ release command's point of the trajectory (throwctl.control.release) → hand th
 non-blocking queue).
 
 Before the first cycle the loop calls the arm's optional `prepare_servo()` (ur5e.rtde arms the controller's
-watchdog there: a blocking round trip of several ms that would otherwise make the first cycles late). With
+watchdog there: a blocking round trip of several ms that would otherwise make the first cycles late), and
+after the last its optional `finish_servo()` (ur5e.rtde ends the stream and disarms the watchdog, which would
+otherwise stop the controller's program between runs); a run that raises stops the arm instead. With
 `realtime` set, each run executes under `throwctl.control.realtime` (SCHED_FIFO when permitted, the arm's
 `helper_threads` above the loop, optional CPU); `LoopResult.realtime` says what was applied. No run has
 garbage-collection pauses (`_no_collections`).
@@ -105,6 +107,9 @@ class Loop:
         with _no_collections(), RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
             res = self._run(sample, duration, t_open, lag_s, until, on_cycle, profile, tag)
         res.realtime = rt.note
+        finish = getattr(self.arm, "finish_servo", None)
+        if finish is not None:
+            finish()
         return res
 
     def _run(self, sample, duration, t_open, lag_s, until, on_cycle, profile, tag) -> LoopResult:

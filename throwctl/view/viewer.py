@@ -41,6 +41,18 @@ def free_port(host: str = BIND) -> int:
         return s.getsockname()[1]
 
 
+def _must_be_free(port: int, flag: str) -> None:
+    """A port given on the command line must be free now: what already listens there is not our viewer (a
+    taken web port would even look ready), and the viewer's own message for it is a WARN line."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)    # as the viewer binds: TIME_WAIT is free
+        try:
+            s.bind((BIND, port))
+        except OSError as e:
+            raise ViewError(f"{flag} {port}: {BIND}:{port} is taken ({e.strerror or e}); give another port, "
+                            f"or leave {flag} out to take a free one") from None
+
+
 def _listening(port: int) -> bool:
     """Whether something accepts connections on 127.0.0.1:`port`: how we know the viewer is up."""
     try:
@@ -91,6 +103,9 @@ def run_viewer(rrd: Path, serve: bool, port: int | None, web_port: int | None,
                on_ready: Callable[[str], None] | None, timeout: float, tmp: Path) -> str | None:
     """Run the viewer on `rrd` until it exits or Ctrl-C/SIGTERM/SIGHUP, then stop its process group; its
     output goes to `tmp`/viewer.log. Returns the web viewer's URL with `serve`, else None."""
+    for given, flag in ((port, "--port"), (web_port if serve else None, "--web-port")):
+        if given:
+            _must_be_free(given, flag)
     port = port or free_port()
     args = [viewer_binary(), str(rrd), "--bind", BIND, "--port", str(port)]
     url = None

@@ -1,0 +1,59 @@
+"""Does the controller at this address answer, before ur_rtde is let near it?
+
+ur_rtde 1.6.5's constructors hold the GIL while they wait on their sockets, and some of those reads have no
+timeout: against an address that accepts connections but never answers (a different device on the port, a
+controller still booting, a firewall that holds connections open) they spin forever, deaf to Ctrl-C and
+SIGTERM. So the driver first asks, with a timeout, the two questions those constructors ask first: the RTDE
+server's protocol version (port 30004), and the dashboard server's greeting (port 29999).
+"""
+from __future__ import annotations
+
+import socket
+import struct
+
+from drivers.base import ConnectionLost
+from drivers.ur5e.dashboard_client import PORT as DASHBOARD_PORT, Dashboard
+
+RTDE_PORT = 30004
+_VERSION_REQUEST = struct.pack(">HBH", 5, ord("V"), 2)   # size (header included), 'V', protocol version 2
+_VERSION_ANSWER = struct.pack(">HBB", 4, ord("V"), 1)
+_GREETING = "Connected: Universal Robots Dashboard Server"
+
+
+def _read(sock: socket.socket, n: int) -> bytes:
+    data = b""
+    while len(data) < n:
+        part = sock.recv(n - len(data))
+        if not part:
+            raise ConnectionError("it closed the connection")
+        data += part
+    return data
+
+
+def rtde_answers(host: str, timeout: float) -> None:
+    where = f"the RTDE server at {host}:{RTDE_PORT}"
+    try:
+        with socket.create_connection((host, RTDE_PORT), timeout=timeout) as s:
+            s.sendall(_VERSION_REQUEST)
+            head = _read(s, 3)
+            # the answer is 4 bytes: size 4, 'V', accepted (1); anything else is not an RTDE server's answer
+            answer = head + _read(s, 1) if head == _VERSION_ANSWER[:3] else head
+    except TimeoutError:
+        raise ConnectionLost(f"{where} accepted the connection but did not answer a protocol-version "
+                             f"request within {timeout:g} s: is that address a UR controller?") from None
+    except OSError as e:
+        raise ConnectionLost(f"cannot reach {where} ({e})") from e
+    if answer != _VERSION_ANSWER:
+        raise ConnectionLost(f"{where} did not accept RTDE protocol version 2 (it answered {answer.hex()}): "
+                             "is that address a UR controller with PolyScope 5?")
+
+
+def controller_answers(host: str, timeout: float = 2.0) -> None:
+    """Raise ConnectionLost, naming the port, unless the RTDE and dashboard servers at `host` answer within
+    `timeout` each."""
+    rtde_answers(host, timeout)
+    with Dashboard(host, timeout) as dash:      # DashboardError (a ConnectionLost) names what went wrong
+        greeting = dash.welcome
+    if not greeting.startswith(_GREETING):
+        raise ConnectionLost(f"the dashboard server at {host}:{DASHBOARD_PORT} greeted with {greeting[:60]!r}, "
+                             "not as a UR dashboard does: is that address a UR controller?")
