@@ -106,6 +106,16 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                                  f"({d['messages']} messages, {d['mcap_mb']:.0f} MB), median of {d['rounds']}",
                  f"{d['view_s']:.2f} s vs {d['native_convert_s']:.2f} s: {d['ratio']:.2f}× "
                  f"(CPU {d['cpu_ratio']:.2f}×)", f"≤ {d['target_ratio']:g}×: {ok(d['meets_target'])}")]
+    if b == "cold_cycle":
+        u, r50, r99 = d["us"], d["ratio_p50"], d["ratio_p99"]
+        f = lambda x: f"{x['p50']:.1f} / {x['p90']:.1f} / {x['p99']:.1f} µs"  # noqa: E731
+        return [("cold_cycle", f"one cycle's trajectory sample + limit check, p50 / p90 / p99 "
+                               f"({d['cycles_per_mode']} cycles each, interleaved): back to back",
+                 f(u["back_to_back"]), "not judged"),
+                ("", "the same once per 2 ms, sleeping between / spinning between",
+                 f"{f(u['period_sleep'])} / {f(u['period_spin'])}",
+                 f"p50 {r50['period_sleep']:g}× / {r50['period_spin']:g}×, p99 {r99['period_sleep']:g}× / "
+                 f"{r99['period_spin']:g}× back to back")]
     return [(b, "?", "?", "?")]
 
 
