@@ -14,7 +14,9 @@ mkdir -p "$out"
 tmp="$(mktemp "$out/.results.XXXXXX")"
 trap 'rm -f "$tmp"' EXIT
 failed=0
-for b in plan_throw cold_cycle loop_work paced_loop sim_throughput landing_detect rtde_loop record_sustained view_convert; do
+benches=(plan_throw cold_cycle loop_work paced_loop sim_throughput landing_detect rtde_loop record_sustained
+         view_convert)
+for b in "${benches[@]}"; do
     echo "== $b $*" >&2
     start=$(date +%s)
     if ! line="$(cd "$repo" && "$py" "$here/$b.py" "$@")"; then

@@ -29,6 +29,10 @@ class ProtectiveStop(DeviceError):
     """The controller stopped the arm (limit exceeded, collision)."""
 
 
+class ProgramStopped(DeviceError):
+    """The controller's program is not running (stopped on the pendant, or by its watchdog); the link is up."""
+
+
 class EmergencyStop(DeviceError):
     """The emergency stop is engaged."""
 

@@ -30,7 +30,7 @@ __all__ = ["ReleaseDelayError", "TooFewThrows", "calibration_targets", "calibrat
 
 MEASURED_TOPIC = "/arm/joint_state/measured"
 NO_CAMERA = ("the release delay is calibrated from the landings the camera sees: the rig has no camera "
-             "(add [camera] type = kinect.sim | kinect.k4a | camera.uvc)")
+             "(add [camera] type = kinect.sim on the simulated cell; kinect.k4a or camera.uvc with ur5e.rtde)")
 WINDOW_S = (-0.02, 0.20)   # measured states kept around each open command (covers the search range)
 METHOD = ("per throw, the release instant (open command + delay, 0-150 ms) whose drag flight from the measured "
           "TCP state (interpolated joint states, planner kinematics) lands nearest the camera's landing; "

@@ -67,7 +67,7 @@ def _whole(least: int, most: int | None = None):
 def _name(text: str) -> str:
     """An argparse type for a file or folder name: not empty (Path("") is the current folder)."""
     if not text.strip():
-        raise argparse.ArgumentTypeError("an empty name (for the current folder, give .)")
+        raise argparse.ArgumentTypeError("an empty name (a folder or file is needed; . is this folder)")
     return text
 
 

@@ -99,10 +99,12 @@ class Console(cmd.Cmd):
     def do_status(self, _arg: str) -> None:
         """status — arm, gripper, target, calibration, recording"""
         dev, s = self.s.devices, self.s
-        st = dev.arm.state()
         cal = s.calibration
-        self.say(f"arm {dev.backends.get('arm')} q = [{', '.join(map(_num, st.q))}] rad, "
-                 f"t = {st.t:.3f} s")
+        try:
+            st = dev.arm.state()
+            self.say(f"arm {dev.backends.get('arm')} q = [{', '.join(map(_num, st.q))}] rad, t = {st.t:.3f} s")
+        except DeviceError as e:            # a stopped or lost arm is part of the status, not the end of it
+            self.say(f"arm {dev.backends.get('arm')}: {type(e).__name__}: {e}")
         self.say(f"gripper {'holding' if dev.gripper.state().holding else 'open'}; "
                  f"target {_vec(self.target.position)} normal {_vec(self.target.normal)} r {self.target.radius:.2f} m")
         self.say(f"release delay {cal.values['release_delay_s'] * 1e3:.2f} ms "

@@ -31,18 +31,25 @@ def _read(sock: socket.socket, n: int) -> bytes:
 
 
 def rtde_answers(host: str, timeout: float) -> None:
+    """Raise ConnectionLost, saying what happened, unless the RTDE server at `host` accepts protocol version 2
+    within `timeout`: it cannot be reached, it says nothing, or it answers what no RTDE server would."""
     where = f"the RTDE server at {host}:{RTDE_PORT}"
     try:
-        with socket.create_connection((host, RTDE_PORT), timeout=timeout) as s:
+        s = socket.create_connection((host, RTDE_PORT), timeout=timeout)
+    except OSError as e:                 # refused, no route, or no answer to the connection (a host that is off)
+        raise ConnectionLost(f"cannot reach {where} ({e})") from e
+    with s:
+        try:
             s.sendall(_VERSION_REQUEST)
             head = _read(s, 3)
             # the answer is 4 bytes: size 4, 'V', accepted (1); anything else is not an RTDE server's answer
             answer = head + _read(s, 1) if head == _VERSION_ANSWER[:3] else head
-    except TimeoutError:
-        raise ConnectionLost(f"{where} accepted the connection but did not answer a protocol-version "
-                             f"request within {timeout:g} s: is that address a UR controller?") from None
-    except OSError as e:
-        raise ConnectionLost(f"cannot reach {where} ({e})") from e
+        except TimeoutError:
+            raise ConnectionLost(f"{where} accepted the connection but did not answer a protocol-version "
+                                 f"request within {timeout:g} s: is that address a UR controller?") from None
+        except OSError as e:
+            raise ConnectionLost(f"{where} accepted the connection, then failed ({e}): is that address a UR "
+                                 "controller?") from e
     if answer != _VERSION_ANSWER:
         raise ConnectionLost(f"{where} did not accept RTDE protocol version 2 (it answered {answer.hex()}): "
                              "is that address a UR controller with PolyScope 5?")

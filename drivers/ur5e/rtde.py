@@ -14,11 +14,12 @@ import os
 import threading
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from drivers.base import (BackendUnavailable, ConnectionLost, DeviceError, EmergencyStop, GripperState,
-                          JointLimits, JointState, ProtectiveStop, SetpointRejected)
+                          JointLimits, JointState, ProgramStopped, ProtectiveStop, SetpointRejected)
 from drivers.ur5e import spec
 from drivers.ur5e.probe import controller_answers
 
@@ -48,7 +49,7 @@ class RtdeConfig:
     lookahead_s: float = 0.1        # servoJ lookahead (0.03–0.2): smoothing against lag
     gain: float = 300.0             # servoJ proportional gain (100–2000)
     stop_deceleration: float = 4.0  # rad/s² for servoStop / stopJ
-    watchdog_hz: float = 10.0       # the program stops the arm if the loop goes silent for 1/f s
+    watchdog_hz: float = 10.0       # during a stream, the program stops the arm if it goes silent for 1/f s
     # no fresh robot sample for this long = connection lost: noticed within 100 ms of the last fresh sample
     # with room for the poll that sees it, yet 40 samples: longer than the emulator's worst stalls (70 ms seen)
     stale_after_s: float = 0.08
@@ -144,8 +145,11 @@ def _native_threads() -> set[int]:
 class RtdeArm:
     name = "ur5e.rtde"
     dof = spec.DOF
-    STOP_ANSWER_S = 0.5      # servoStop/stopJ: milliseconds on a live link; beyond this the link is dead
-    ANSWER_TIMEOUT_S = 2.0   # a controller answers its first RTDE and dashboard requests within milliseconds
+    # servoStop/stopJ answer once the arm has braked: from the fastest joint speed (π rad/s) at the rig's 4 rad/s²,
+    # 0.8 s plus the servo lag; no answer by then and the link is dead
+    STOP_ANSWER_S = 1.5
+    BRAKING_WATCHDOG_HZ = 1.0  # the watchdog while servoStop brakes (nothing feeds the stream's 10 Hz meanwhile)
+    PROBE_TIMEOUT_S = 2.0      # a controller answers its first RTDE and dashboard requests within milliseconds
 
     def __init__(self, config: RtdeConfig):
         self.config = config
@@ -164,7 +168,7 @@ class RtdeArm:
         rtde_receive, rtde_control = _import("rtde_receive"), _import("rtde_control")
         c = self.config
         # ur_rtde's constructors would wait forever, deaf to signals, on an address that never answers
-        controller_answers(c.host, self.ANSWER_TIMEOUT_S)
+        controller_answers(c.host, self.PROBE_TIMEOUT_S)
         before = _native_threads()
         try:
             self.receive = rtde_receive.RTDEReceiveInterface(c.host, 1.0 / c.period_s, [], False,
@@ -184,8 +188,16 @@ class RtdeArm:
         self._check_safety()
 
     def close(self) -> None:
+        # The session's end ends the program it uploaded: left running, nothing feeds it and the pendant shows
+        # a program playing (disconnect() alone leaves it, for a take-over).
         # On a dropped link ur_rtde's disconnect() and its destructors wait on the dead controller: 0.5 s when it
         # is gone, 5 s when it went silent (measured), so the interfaces are left alone, never destroyed.
+        if self.control is not None and not self.lost:
+            try:
+                self.finish_servo()
+                self._bounded(self.control.stopScript, "stopScript")
+            except RuntimeError:
+                pass          # a stopped program or a dead link: nothing left to stop
         for iface in (self.control, self.receive):
             if iface is None:
                 continue
@@ -234,7 +246,8 @@ class RtdeArm:
             # setWatchdog on a dead link waits for an answer that never comes: see a fresh sample first
             # (a stale or broken link raises ConnectionLost within stale_after_s)
             self.clock.wait_until(self.clock.now() + self.period_s)
-            self.control.setWatchdog(self.config.watchdog_hz)
+            if not self.control.setWatchdog(self.config.watchdog_hz):
+                raise self._refused("setWatchdog")
             self._servoing = True
 
     def servo(self, q, qd, qdd) -> None:
@@ -249,8 +262,7 @@ class RtdeArm:
         except RuntimeError as e:     # ur_rtde's own reconnect after a failed send failed too
             raise self._lost(f"lost the RTDE connection to {c.host} (servoJ: {e})") from None
         if not accepted:
-            self._check_safety()
-            raise self._lost("the controller did not accept servoJ")
+            raise self._refused("servoJ")
 
     def move_to(self, q, speed: float = 0.5) -> None:
         why = self.limits.check(q)
@@ -259,48 +271,71 @@ class RtdeArm:
         self.finish_servo()
         # ur_rtde refuses speeds above 3.14 rad/s (a hair under π)
         if not self.control.moveJ(list(map(float, q)), min(3.14, float(speed * math.pi)), 1.4, False):
-            self._check_safety()
-            raise ConnectionLost("moveJ did not complete")
+            raise self._refused("moveJ")
 
     def finish_servo(self) -> None:
-        """End a servo stream (the loop calls this after its last cycle): servoStop, then disarm the watchdog.
+        """End a servo stream (the loop calls this after its last cycle): servoStop, and the watchdog disarmed.
         Armed between streams it would stop the controller's program 1/watchdog_hz after the last setpoint,
-        and every command after that (the next throw, a move home) would be refused. A minimum rate of 0 Hz
-        disarms it (URScript's rtde_set_watchdog; the emulator does the same)."""
-        if not self._servoing:
-            return
-        self._servoing = False
-        try:
-            done = self.control.servoStop(self.config.stop_deceleration) and self.control.setWatchdog(0.0)
-        except RuntimeError as e:
-            raise self._lost(f"lost the RTDE connection to {self.config.host} (ending the stream: {e})") from None
-        if not done:
-            self._check_safety()
-            raise DeviceError("the controller did not end the servo stream: its program is not running")
+        and every command after that (the next throw, a move home) would be refused."""
+        if self._servoing:
+            self._bounded(self._end_stream, "servoStop")
 
-    def stop(self) -> None:
-        """Stop the arm; never raises and never blocks for long. ur_rtde's servoStop/stopJ wait for the
-        controller's answer (milliseconds on a live link) and, on a link that died unnoticed, for minutes,
-        deaf to Ctrl-C: the command runs on a thread of its own (the call releases the GIL) and is given
-        STOP_ANSWER_S. Without an answer the link counts as lost; the stream has ended, so the controller's
-        watchdog stops the arm."""
-        if self.control is None or self.lost or not self.control.isConnected():
-            return           # nothing to tell: the controller's watchdog stops the arm on a dead link
+    def _end_stream(self) -> None:
+        # servoStop answers once the arm has braked (tenths of a second from throw speed), and nothing feeds the
+        # stream's 10 Hz watchdog meanwhile: BRAKING_WATCHDOG_HZ until then, so a link that dies while the arm
+        # brakes still stops the program. A minimum rate of 0 Hz then disarms it (URScript's rtde_set_watchdog;
+        # the emulator does the same).
+        c = self.control
+        if not (c.setWatchdog(self.BRAKING_WATCHDOG_HZ) and c.servoStop(self.config.stop_deceleration)):
+            raise self._refused("servoStop")
+        self._servoing = False
+        if not c.setWatchdog(0.0):
+            raise self._refused("setWatchdog")
+
+    def _refused(self, what: str) -> DeviceError:
+        """Why the controller refused `what`: an engaged protective or emergency stop (raised), its program not
+        running with the link up (ProgramStopped), else the link is taken for lost."""
+        self._check_safety()
+        if not self.control.isProgramRunning():
+            return ProgramStopped(f"the controller refused {what}: its program is not running (stopped on the "
+                                  "pendant, or by a protective stop): start a new session, which uploads it again")
+        return self._lost(f"the controller at {self.config.host} did not accept {what}")
+
+    def _bounded(self, command: Callable[[], object], what: str) -> object:
+        """`command()`, a ur_rtde call that waits for the controller's answer: milliseconds on a live link (a
+        stop: until the arm has braked) and, on a link that died unnoticed, minutes, deaf to Ctrl-C. It runs on
+        a thread of its own (the call releases the GIL) and is given STOP_ANSWER_S; without an answer the link
+        counts as lost (ConnectionLost) and the controller's watchdog stops the program."""
+        result: list = []
         answered = threading.Event()
 
-        def command() -> None:
+        def run() -> None:
             try:
-                if self._servoing:
-                    self.finish_servo()
-                else:
-                    self.control.stopJ(self.config.stop_deceleration, False)
-            except RuntimeError:
-                pass         # the link is gone: the controller's watchdog stops the arm
+                result.append(command())
+            except BaseException as e:       # handed to the caller's thread
+                result.append(e)
             answered.set()
 
-        threading.Thread(target=command, name="throwctl-rtde-stop", daemon=True).start()
+        threading.Thread(target=run, name="throwctl-rtde-" + what, daemon=True).start()
         if not answered.wait(self.STOP_ANSWER_S):
-            self.lost = True
+            raise self._lost(f"the controller at {self.config.host} did not answer {what} within "
+                             f"{self.STOP_ANSWER_S:g} s")
+        if isinstance(result[0], BaseException):
+            raise result[0]
+        return result[0]
+
+    def stop(self) -> None:
+        """Stop the arm; never raises, and waits at most STOP_ANSWER_S (`_bounded`): a stream ends with
+        `_end_stream`, a move with stopJ."""
+        if self.control is None or self.lost or not self.control.isConnected():
+            return           # nothing to tell: the controller's watchdog stops the program on a dead link
+        try:
+            if self._servoing:
+                self._bounded(self._end_stream, "servoStop")
+            else:
+                self._bounded(lambda: self.control.stopJ(self.config.stop_deceleration, False), "stopJ")
+        except RuntimeError:
+            pass             # said by whatever comes next; a link that did not answer counts as lost now
 
 
 class UrIoGripper:

@@ -125,7 +125,10 @@ def test_interrupt_mid_throw_stops_and_keeps_the_recording(tmp_path, sig):
     import signal
     import time
     rig = tmp_path / "paced.toml"
-    rig.write_text(load_rig().to_toml().replace("paced = false", "paced = true"))
+    # the interruption is tested, not timing: a host stall must not end the throw first (DeadlineMissed)
+    rig.write_text(load_rig().to_toml().replace("paced = false", "paced = true")
+                   .replace("missed_deadline_streak = 10", "missed_deadline_streak = 100"))
+    assert "missed_deadline_streak = 100" in rig.read_text()
     proc = subprocess.Popen(EXE + ["throw", "--target", "1.7", "0", "0", "--rig", str(rig), "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60

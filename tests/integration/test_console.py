@@ -158,17 +158,20 @@ def test_scripted_status_plan_throw_last_quit(tmp_path, env):
 
 
 PACED_RIG = """
+[arm]
+missed_deadline_streak = 100
 [sim]
 paced = true
-"""
+"""        # interruptions are tested here, not timing: a host stall must not end a throw first (DeadlineMissed)
 
 
-def throwing(tmp_path, env, commands: str) -> tuple[Terminal, Path]:
-    """A console on the wall-clock paced cell (a throw takes real seconds: time to stop it), `commands` typed,
-    returned once the first throw's setpoints reach the file (flushed every 0.5 s): the arm is moving."""
-    rig = tmp_path / "paced.toml"
-    rig.write_text(PACED_RIG)
-    term = Terminal(EXE + ["session", "--rig", str(rig), "--out", str(tmp_path)], env)
+def throwing(tmp_path, env, commands: str, rig_text: str = PACED_RIG) -> tuple[Terminal, Path]:
+    """A console on a cell that runs in real time (the paced sim by default: a throw takes real seconds, time
+    to stop it), `commands` typed, returned once the first throw's setpoints reach the file (flushed every
+    0.5 s): the arm is moving."""
+    rig = tmp_path / "cell.toml"
+    rig.write_text(rig_text)
+    term = Terminal(EXE + ["session", "--rig", str(rig), "--out", str(tmp_path), "--yes"], env)
     term.expect(PROMPT)
     term.send(commands)
     term.expect(r"throw 0 at \(2\.000, 0\.000, 0\.000\) …")
@@ -200,6 +203,31 @@ def test_ctrl_c_during_a_throw_stops_the_arm_and_the_prompt_comes_back(tmp_path,
     (plan,) = log.messages("/throw/plan")
     sent = log.summary["/arm/joint_state/commanded"]
     assert sent < plan["plan"]["duration_s"] / 0.002
+
+
+@pytest.mark.timeout(240)
+def test_over_rtde_ctrl_c_mid_swing_then_the_next_throw_and_home_work(tmp_path, env):
+    """The same on the RTDE path, against the emulator. Stopping the arm mid-motion takes tenths of a second
+    (servoStop returns once it has braked): with the controller's watchdog still armed meanwhile, the program
+    stopped and every later command was refused until the console was restarted."""
+    from emulators import emulator  # tests/integration/emulators.py
+    with emulator() as emu:
+        rig = (f'[arm]\ntype = "ur5e.rtde"\nhost = "{emu.host}"\nmissed_deadline_streak = 50\n'
+               '[gripper]\ntype = "gripper.ur_io"\n[camera]\ntype = "none"\n')
+        term, path = throwing(tmp_path, env, "throw 2.0 0 0\n", rig)
+        time.sleep(1.0)                                  # well into the motion
+        term.send("\x03")
+        assert "interrupted: the arm was stopped" in term.expect(PROMPT, timeout=30)
+        term.send("throw 1.7 0 0\n")
+        out = term.expect(PROMPT, timeout=90)
+        assert re.search(r"throw 1 .*\bhit\b", out, re.S), out
+        term.send("home\n")
+        assert "at home" in term.expect(PROMPT, timeout=60)
+        term.send("quit\n")
+        assert term.wait() == 0
+        lines = list(emu.lines)
+    assert not [x for x in lines if "watchdog" in x], lines
+    assert [r["throw"] for r in open_session(path).messages("/throw/result")] == [1]
 
 
 @pytest.mark.timeout(180)

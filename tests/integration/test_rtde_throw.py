@@ -414,7 +414,55 @@ def test_a_session_waits_between_throws_without_the_watchdog_stopping_the_progra
             time.sleep(0.5)                            # five watchdog periods of an idle console
             s.throw(target_from(rig, *TARGETS[2]))
             s.devices.arm.move_to(rig.arm.home_q_rad)   # and a move home after it
+        state = emu.dashboard("programState")          # the session's end stops the program it uploaded
         lines = list(emu.lines)
     assert armed == 0.0                                # disarmed once the stream ended
+    assert state == ["STOPPED rtde_control"], state
     assert not [x for x in lines if "watchdog" in x], lines
     assert [t.hit for t in s.throws] == [True, True]
+
+
+@pytest.mark.timeout(240)
+def test_after_a_protective_stop_the_session_names_the_stopped_program_and_a_new_one_throws(tmp_path):
+    """A protective stop pauses the controller's program, with the link up. `status` shows the stop beside the
+    rest; a throw is refused by name while it is engaged and, once unlocked, because the program is not
+    running; a new session (a fresh control interface uploads the program) throws again. Before, the link was
+    taken for dead (`ConnectionLost: the controller did not accept servoJ`) and `status` printed only the
+    error."""
+    import io
+
+    from drivers.base import ProgramStopped, ProtectiveStop
+    from throwctl.console import Console
+    from throwctl.session import Session, target_from
+
+    def wait_for(condition, what: str, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, what
+            time.sleep(0.05)
+
+    with emulator() as emu:
+        rig = rtde_rig(emu.host)
+        with Session(rig, out_dir=tmp_path, verb="console") as s:
+            s.loop.max_missed_streak = 50              # accuracy, not timing, is measured here
+            s.throw(target_from(rig, *TARGETS[1]))
+            arm = s.devices.arm
+            arm.control.triggerProtectiveStop()        # returns False: the program is paused by it
+            wait_for(arm.receive.isProtectiveStopped, "the stop never reached the stream")
+            status = io.StringIO()
+            Console(s, stdout=status).onecmd("status")
+            with pytest.raises(ProtectiveStop):
+                s.throw(target_from(rig, *TARGETS[2]))
+            # PolyScope refuses the unlock for 5 s after the stop (on the emulator's clock)
+            wait_for(lambda: emu.dashboard("unlock protective stop") == ["Protective stop releasing"],
+                     "the unlock was never accepted")
+            wait_for(lambda: not arm.receive.isProtectiveStopped(), "the unlock never reached the stream")
+            with pytest.raises(ProgramStopped, match="its program is not running.*start a new session"):
+                s.throw(target_from(rig, *TARGETS[2]))
+            assert not arm.lost                        # the link is up
+        with Session(rig, out_dir=tmp_path, verb="console") as again:
+            again.loop.max_missed_streak = 50
+            again.throw(target_from(rig, *TARGETS[2]))
+    text = status.getvalue()
+    assert "ProtectiveStop: the robot is in a protective stop" in text and "release delay" in text, text
+    assert [t.hit for t in s.throws + again.throws] == [True, True]

@@ -635,3 +635,11 @@ def test_a_taken_port_is_refused_before_the_viewer_starts(session, flag):
             view(session, serve=True, on_ready=ready.append, **{flag: port})
     assert ready == []                                               # no URL to someone else's server
     assert not _processes_with("throwctl-view-")
+
+
+def test_one_port_for_both_servers_is_refused(session):
+    from throwctl.view import free_port
+    port = free_port()
+    with pytest.raises(ViewError, match=f"--port and --web-port are both {port}"):
+        view(session, serve=True, port=port, web_port=port)
+    assert not _processes_with("throwctl-view-")

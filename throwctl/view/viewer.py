@@ -103,6 +103,8 @@ def run_viewer(rrd: Path, serve: bool, port: int | None, web_port: int | None,
                on_ready: Callable[[str], None] | None, timeout: float, tmp: Path) -> str | None:
     """Run the viewer on `rrd` until it exits or Ctrl-C/SIGTERM/SIGHUP, then stop its process group; its
     output goes to `tmp`/viewer.log. Returns the web viewer's URL with `serve`, else None."""
+    if serve and port and port == web_port:
+        raise ViewError(f"--port and --web-port are both {port}: the viewer needs two ports")
     for given, flag in ((port, "--port"), (web_port if serve else None, "--web-port")):
         if given:
             _must_be_free(given, flag)
