@@ -157,7 +157,7 @@ def _parser() -> argparse.ArgumentParser:
                    "rig's [calibration] records_dir, calibration/records)")
     c.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
     se = verb("session", "the operator's interactive console: status, home, plan, throw, target, calibrate, "
-              "last, view, help, quit (history, Tab completion; Ctrl-C stops motion)")
+              "last, view, resume, help, quit (history, Tab completion; Ctrl-C stops motion)")
     common(se, json_flag=False)
     se.add_argument("--yes", action="store_true", help="do not ask before a console that moves real hardware")
     v = verb("view", "show a recorded session in Rerun (3D cell, joints, gripper, camera, per-throw timeline); "

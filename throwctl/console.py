@@ -117,6 +117,12 @@ class Console(cmd.Cmd):
         self.s.move_to(self.s.rig.arm.home_q_rad, "the move home")
         self.say("at home")
 
+    def do_resume(self, _arg: str) -> None:
+        """resume — after the controller's program stopped (pendant stop, protective stop once unlocked): upload
+        it again; nothing moves"""
+        resume = getattr(self.s.devices.arm, "resume", None)
+        self.say(resume() if resume is not None else "nothing to resume: this arm has no controller program")
+
     def do_target(self, arg: str) -> None:
         """target X Y Z [NX NY NZ] [r R] — set the target for `throw` (and show it)"""
         words = shlex.split(arg)

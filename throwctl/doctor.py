@@ -6,10 +6,13 @@ import socket
 from dataclasses import asdict, dataclass
 
 from drivers.ur5e.dashboard_client import Dashboard, DashboardError
-from drivers.ur5e.probe import rtde_answers
+from drivers.base import ConnectionLost
+from drivers.ur5e.probe import inputs_in_use, rtde_answers
 
 PORTS = {29999: "dashboard", 30003: "script (real-time)", 30004: "RTDE"}
 MIN_VERSION = (5, 4)
+# what a control interface holds while connected: ur_rtde's in the lower register range, or the upper one
+CONTROL_REGISTERS = ("input_int_register_0", "input_int_register_24")
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,13 @@ def diagnose(host: str, output: str = "tool:0", open_level: bool = True, timeout
     except DashboardError as e:
         checks.append(Check("dashboard", False, str(e), "restart the controller's dashboard server"))
         return checks
+    try:
+        held = inputs_in_use(host, CONTROL_REGISTERS, timeout)
+        checks.append(Check("control registers", not held, f"{', '.join(held)} in use" if held else "free",
+                            "" if not held else "another client drives the arm (a throwctl session, ur_rtde, a "
+                            "ROS driver): stop it first"))
+    except ConnectionLost as e:
+        checks.append(Check("control registers", False, str(e), "check RTDE is enabled on the controller"))
     try:
         level = _output_level(host, output, timeout)
         holding = level != open_level

@@ -24,6 +24,10 @@ from drivers.ur5e import spec
 from drivers.ur5e.probe import controller_answers
 
 
+ROBOT_MODE_RUNNING = 7                      # RTDE robot_mode: powered, brakes released
+SAFETY_MODES_OK = (1, 2)                    # RTDE safety_mode: normal, reduced
+
+
 def _import(name: str):
     try:
         return __import__(name)
@@ -149,6 +153,7 @@ class RtdeArm:
     # 0.8 s plus the servo lag; no answer by then and the link is dead
     STOP_ANSWER_S = 1.5
     BRAKING_WATCHDOG_HZ = 1.0  # the watchdog while servoStop brakes (nothing feeds the stream's 10 Hz meanwhile)
+    PROGRAM_START_S = 2.0      # an uploaded program runs within this (tens of ms on the emulator)
     PROBE_TIMEOUT_S = 2.0      # a controller answers its first RTDE and dashboard requests within milliseconds
 
     def __init__(self, config: RtdeConfig):
@@ -298,8 +303,32 @@ class RtdeArm:
         self._check_safety()
         if not self.control.isProgramRunning():
             return ProgramStopped(f"the controller refused {what}: its program is not running (stopped on the "
-                                  "pendant, or by a protective stop): start a new session, which uploads it again")
+                                  "pendant, or by a protective stop): `resume` in the console, or a new session, "
+                                  "uploads it again")
         return self._lost(f"the controller at {self.config.host} did not accept {what}")
+
+    def resume(self) -> str:
+        """Upload the controller's program again after it stopped with the link up: only when the operator asks
+        (the console's `resume`), never by itself. Refused unless the arm is powered and running and its safety
+        is normal or reduced (a safeguard stop, a fault or brakes on are named, as an engaged protective or
+        emergency stop is). Says what it did."""
+        if self.control.isProgramRunning():
+            return "the controller's program is running"
+        self._check_safety()
+        robot, safety = self.receive.getRobotMode(), self.receive.getSafetyMode()
+        if robot != ROBOT_MODE_RUNNING or safety not in SAFETY_MODES_OK:
+            raise ProgramStopped(f"not restarting the controller's program: robot mode {robot}, safety mode "
+                                 f"{safety} (needs {ROBOT_MODE_RUNNING}, running, and {SAFETY_MODES_OK[0]} or "
+                                 f"{SAFETY_MODES_OK[1]}, normal or reduced): see the pendant")
+        if not self.control.reuploadScript():
+            raise ProgramStopped("the controller did not take the program: see the pendant (Remote mode?)")
+        deadline = time.monotonic() + self.PROGRAM_START_S
+        while not self.control.isProgramRunning():
+            if time.monotonic() > deadline:
+                raise ProgramStopped(f"the uploaded program was not running after {self.PROGRAM_START_S:g} s: "
+                                     "see the pendant")
+            time.sleep(0.01)
+        return "uploaded the controller's program again: it is running"
 
     def _bounded(self, command: Callable[[], object], what: str) -> object:
         """`command()`, a ur_rtde call that waits for the controller's answer: milliseconds on a live link (a

@@ -273,9 +273,10 @@ def test_every_command_line_is_logged_even_bytes_that_are_not_utf8(tmp_path, env
 @pytest.mark.timeout(120)
 def test_help_lists_the_commands_and_end_of_input_leaves(tmp_path, env):
     import subprocess
-    p = subprocess.run(EXE + ["session", "--out", str(tmp_path)], input=b"help\n", capture_output=True, env=env,
-                       timeout=100)                                   # no quit: Ctrl-D (end of input) leaves
+    p = subprocess.run(EXE + ["session", "--out", str(tmp_path)], input=b"help\nresume\n", capture_output=True,
+                       env=env, timeout=100)                          # no quit: Ctrl-D (end of input) leaves
     assert p.returncode == 0, p.stderr
     listed = p.stdout.decode().split("=\n", 1)[1].split("\n", 1)[0].split()
-    assert listed == sorted(listed) and {"throw", "plan", "status", "quit", "help"} <= set(listed)
+    assert listed == sorted(listed) and {"throw", "plan", "status", "resume", "quit", "help"} <= set(listed)
+    assert "nothing to resume: this arm has no controller program" in p.stdout.decode()   # the sim arm
     assert "EOF" not in listed, listed                                # it was listed as a command

@@ -319,13 +319,24 @@ def test_setpoint_outside_the_limits_is_refused_before_it_is_sent():
 
 @pytest.mark.timeout(120)
 def test_doctor_passes_on_the_emulator_and_reads_the_gripper_output():
+    def doctor(host):
+        p = subprocess.run(EXE + ["doctor", "--host", host, "--json"], capture_output=True, text=True, timeout=60)
+        return p.returncode, {c["name"]: c for c in json.loads(p.stdout)["checks"]}
+
     with emulator() as emu:
-        p = subprocess.run(EXE + ["doctor", "--host", emu.host, "--json"], capture_output=True, text=True,
-                           timeout=60)
-    assert p.returncode == 0, p.stderr
-    checks = {c["name"]: c for c in json.loads(p.stdout)["checks"]}
+        code, checks = doctor(emu.host)
+        devices = open_devices(rtde_rig(emu.host).model_dump())    # a session drives the arm meanwhile
+        try:
+            busy_code, busy = doctor(emu.host)
+            assert devices.arm.state() is not None                  # the probe took nothing from it
+        finally:
+            devices.close()
+    assert code == 0, checks
     assert "5.15" in checks["controller version"]["detail"]
-    assert checks["gripper output tool:0"]["ok"]
+    assert checks["gripper output tool:0"]["ok"] and checks["control registers"]["detail"] == "free"
+    assert busy_code == 1 and not busy["control registers"]["ok"], busy
+    assert busy["control registers"]["detail"] == "input_int_register_0 in use"
+    assert "another client drives the arm" in busy["control registers"]["fix"]
 
 
 @pytest.mark.timeout(60)
@@ -423,12 +434,12 @@ def test_a_session_waits_between_throws_without_the_watchdog_stopping_the_progra
 
 
 @pytest.mark.timeout(240)
-def test_after_a_protective_stop_the_session_names_the_stopped_program_and_a_new_one_throws(tmp_path):
+def test_after_a_protective_stop_the_console_names_the_stopped_program_and_resume_starts_it(tmp_path):
     """A protective stop pauses the controller's program, with the link up. `status` shows the stop beside the
-    rest; a throw is refused by name while it is engaged and, once unlocked, because the program is not
-    running; a new session (a fresh control interface uploads the program) throws again. Before, the link was
-    taken for dead (`ConnectionLost: the controller did not accept servoJ`) and `status` printed only the
-    error."""
+    rest; a throw is refused by name while it is engaged, and `resume` too; once unlocked, a throw is refused
+    because the program is not running, until `resume` uploads it again; then the same session throws. Before,
+    the link was taken for dead (`ConnectionLost: the controller did not accept servoJ`) for the rest of the
+    session and `status` printed only the error."""
     import io
 
     from drivers.base import ProgramStopped, ProtectiveStop
@@ -450,19 +461,22 @@ def test_after_a_protective_stop_the_session_names_the_stopped_program_and_a_new
             arm.control.triggerProtectiveStop()        # returns False: the program is paused by it
             wait_for(arm.receive.isProtectiveStopped, "the stop never reached the stream")
             status = io.StringIO()
-            Console(s, stdout=status).onecmd("status")
+            console = Console(s, stdout=status)
+            console.onecmd("status")
             with pytest.raises(ProtectiveStop):
                 s.throw(target_from(rig, *TARGETS[2]))
+            with pytest.raises(ProtectiveStop):                 # never restarted over an engaged stop
+                arm.resume()
             # PolyScope refuses the unlock for 5 s after the stop (on the emulator's clock)
             wait_for(lambda: emu.dashboard("unlock protective stop") == ["Protective stop releasing"],
                      "the unlock was never accepted")
             wait_for(lambda: not arm.receive.isProtectiveStopped(), "the unlock never reached the stream")
-            with pytest.raises(ProgramStopped, match="its program is not running.*start a new session"):
+            with pytest.raises(ProgramStopped, match="its program is not running.*`resume` in the console"):
                 s.throw(target_from(rig, *TARGETS[2]))
             assert not arm.lost                        # the link is up
-        with Session(rig, out_dir=tmp_path, verb="console") as again:
-            again.loop.max_missed_streak = 50
-            again.throw(target_from(rig, *TARGETS[2]))
+            console.onecmd("resume")
+            s.throw(target_from(rig, *TARGETS[2]))
     text = status.getvalue()
     assert "ProtectiveStop: the robot is in a protective stop" in text and "release delay" in text, text
-    assert [t.hit for t in s.throws + again.throws] == [True, True]
+    assert "uploaded the controller's program again: it is running" in text, text
+    assert [t.hit for t in s.throws] == [True, True]
