@@ -6,6 +6,7 @@ import socket
 from drivers.base import ConnectionLost
 
 PORT = 29999
+GREETING = "Connected: Universal Robots Dashboard Server"
 
 
 class DashboardError(ConnectionLost):
@@ -21,6 +22,10 @@ class Dashboard:
             raise DashboardError(f"cannot reach {self.where} ({e})") from e
         self.file = self.sock.makefile("rb")
         self.welcome = self._line()
+        if not self.welcome.startswith(GREETING):
+            self.close()
+            raise DashboardError(f"{self.where} greeted with {self.welcome[:60]!r}, not as a UR dashboard does: "
+                                 "is that address a UR controller?")
 
     def _line(self) -> str:
         try:

@@ -12,12 +12,11 @@ import socket
 import struct
 
 from drivers.base import ConnectionLost
-from drivers.ur5e.dashboard_client import PORT as DASHBOARD_PORT, Dashboard
+from drivers.ur5e.dashboard_client import Dashboard
 
 RTDE_PORT = 30004
 _VERSION_REQUEST = struct.pack(">HBH", 5, ord("V"), 2)   # size (header included), 'V', protocol version 2
 _VERSION_ANSWER = struct.pack(">HBB", 4, ord("V"), 1)
-_GREETING = "Connected: Universal Robots Dashboard Server"
 
 
 def _read(sock: socket.socket, n: int) -> bytes:
@@ -33,29 +32,33 @@ def _read(sock: socket.socket, n: int) -> bytes:
 def _rtde(host: str, timeout: float) -> socket.socket:
     """A connection to the RTDE server at `host` that has accepted protocol version 2 (ConnectionLost, saying
     what happened, otherwise: it cannot be reached, it says nothing, or it answers what no RTDE server would)."""
-    where = f"the RTDE server at {host}:{RTDE_PORT}"
     try:
         s = socket.create_connection((host, RTDE_PORT), timeout=timeout)
     except OSError as e:                 # refused, no route, or no answer to the connection (a host that is off)
-        raise ConnectionLost(f"cannot reach {where} ({e})") from e
+        raise ConnectionLost(f"cannot reach the RTDE server at {host}:{RTDE_PORT} ({e})") from e
+    try:
+        _agree_version(s, f"the RTDE server at {host}:{RTDE_PORT}", timeout)
+    except BaseException:
+        s.close()
+        raise
+    return s
+
+
+def _agree_version(s: socket.socket, where: str, timeout: float) -> None:
     try:
         s.sendall(_VERSION_REQUEST)
         head = _read(s, 3)
         # the answer is 4 bytes: size 4, 'V', accepted (1); anything else is not an RTDE server's answer
         answer = head + _read(s, 1) if head == _VERSION_ANSWER[:3] else head
     except TimeoutError:
-        s.close()
         raise ConnectionLost(f"{where} accepted the connection but did not answer a protocol-version "
                              f"request within {timeout:g} s: is that address a UR controller?") from None
     except OSError as e:
-        s.close()
         raise ConnectionLost(f"{where} accepted the connection, then failed ({e}): is that address a UR "
                              "controller?") from e
     if answer != _VERSION_ANSWER:
-        s.close()
         raise ConnectionLost(f"{where} did not accept RTDE protocol version 2 (it answered {answer.hex()}): "
                              "is that address a UR controller with PolyScope 5?")
-    return s
 
 
 def rtde_answers(host: str, timeout: float) -> None:
@@ -85,10 +88,6 @@ def inputs_in_use(host: str, names: tuple[str, ...], timeout: float) -> list[str
 
 def controller_answers(host: str, timeout: float = 2.0) -> None:
     """Raise ConnectionLost, naming the port, unless the RTDE and dashboard servers at `host` answer within
-    `timeout` each."""
+    `timeout` each (the dashboard client checks its greeting: DashboardError is a ConnectionLost)."""
     rtde_answers(host, timeout)
-    with Dashboard(host, timeout) as dash:      # DashboardError (a ConnectionLost) names what went wrong
-        greeting = dash.welcome
-    if not greeting.startswith(_GREETING):
-        raise ConnectionLost(f"the dashboard server at {host}:{DASHBOARD_PORT} greeted with {greeting[:60]!r}, "
-                             "not as a UR dashboard does: is that address a UR controller?")
+    Dashboard(host, timeout).close()

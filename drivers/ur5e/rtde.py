@@ -354,13 +354,13 @@ class RtdeArm:
         return result[0]
 
     def stop(self) -> None:
-        """Stop the arm; never raises, and waits at most STOP_ANSWER_S (`_bounded`): a stream ends with
-        `_end_stream`, a move with stopJ."""
+        """Stop the arm; never raises, and waits at most STOP_ANSWER_S (`_bounded`): a stream ends as
+        `finish_servo` ends it, a move with stopJ."""
         if self.control is None or self.lost or not self.control.isConnected():
             return           # nothing to tell: the controller's watchdog stops the program on a dead link
         try:
             if self._servoing:
-                self._bounded(self._end_stream, "servoStop")
+                self.finish_servo()
             else:
                 self._bounded(lambda: self.control.stopJ(self.config.stop_deceleration, False), "stopJ")
         except RuntimeError:

@@ -328,7 +328,7 @@ def test_doctor_passes_on_the_emulator_and_reads_the_gripper_output():
         devices = open_devices(rtde_rig(emu.host).model_dump())    # a session drives the arm meanwhile
         try:
             busy_code, busy = doctor(emu.host)
-            assert devices.arm.state() is not None                  # the probe took nothing from it
+            devices.arm.state()                       # the probe took nothing from it (a lost link raises)
         finally:
             devices.close()
     assert code == 0, checks
@@ -480,3 +480,14 @@ def test_after_a_protective_stop_the_console_names_the_stopped_program_and_resum
     assert "ProtectiveStop: the robot is in a protective stop" in text and "release delay" in text, text
     assert "uploaded the controller's program again: it is running" in text, text
     assert [t.hit for t in s.throws] == [True, True]
+
+
+@pytest.mark.timeout(30)
+def test_a_dashboard_that_does_not_greet_as_a_ur_dashboard_is_refused():
+    from drivers.ur5e.dashboard_client import Dashboard, DashboardError
+    mute = _Mute("127.0.0.65", b"SSH-2.0-OpenSSH_9.2\r\n")
+    try:
+        with pytest.raises(DashboardError, match="greeted with 'SSH-2.0-OpenSSH_9.2', not as a UR dashboard does"):
+            Dashboard("127.0.0.65", timeout=2)
+    finally:
+        mute.close()
