@@ -286,6 +286,7 @@ def test_latency_shows_up_as_missed_deadlines(tmp_path):
     with emulator("--latency-ms", "20", "--jitter-ms", "1.9") as emu:
         p = throw_cli(emu.host, tmp_path, "--yes", "--json")
         out, err = p.communicate(timeout=120)
+        err += "\n".join(["", "emulator:", *emu.lines])    # why, when it fails (a protective stop was seen once)
     (session,) = tmp_path.glob("*.mcap")
     log = open_session(session)
     if p.returncode == 0:
