@@ -67,6 +67,25 @@ class JointLimits:
                                                       np.asarray(self.upper, float).tolist(),
                                                       np.asarray(self.velocity, float).tolist())))
 
+    def first_broken(self, setpoints) -> tuple[int, str] | None:
+        """The first of many (q, qd, …) setpoints that breaks the limits, as (index, why), or None: one
+        vectorised test, then `check` on the first suspect for its exact reason."""
+        try:
+            q = np.array([s[0] for s in setpoints], float)
+            qd = np.array([s[1] for s in setpoints], float)
+        except (TypeError, ValueError):                 # ragged or not numbers: find the one by hand
+            q = qd = None
+        if q is not None and q.ndim == 2 and q.shape[1:] == qd.shape[1:] == (len(self._bounds),):
+            ok = ((q >= self.lower) & (q <= self.upper)).all(axis=1) & (np.abs(qd) <= self.velocity).all(axis=1)
+            suspects = np.flatnonzero(~ok).tolist()
+        else:
+            suspects = range(len(setpoints))
+        for k in suspects:
+            why = self.check(setpoints[k][0], setpoints[k][1])
+            if why:
+                return k, why
+        return None
+
     def check(self, q, qd=None) -> str | None:
         """Return why (q, qd) breaks the limits, or None when it is inside them. Not one value per joint, or a
         value that is not a number (NaN: it fails no comparison, so it would pass a plain range test), breaks

@@ -226,9 +226,14 @@ def _summary(results, path: Path) -> None:
         d = r.to_dict()
         table.add_row(str(r.index), " ".join(f"{x:.2f}" for x in d["target"]),
                       "—" if r.landing is None else " ".join(f"{x:.3f}" for x in d["landing"]),
-                      "—" if r.error_m is None else f"{r.error_m * 100:.1f}", "yes" if r.hit else "no",
+                      "—" if r.error_m is None else f"{r.error_m * 100:.1f}",
+                      "—" if r.landing is None else "yes" if r.hit else "no",
                       f"{d['release']['speed']:.2f}", f"{d['release']['elevation_deg']:.0f}")
     err.print(table)
+    for r in results:
+        if r.landing is None:
+            err.print(f"throw {r.index}: no landing seen: {r.unseen_reason()}", markup=False, highlight=False,
+                      soft_wrap=True)
     errs = [r.error_m for r in results if r.error_m is not None]
     if errs:
         sources = ", ".join(sorted({r.landing_source for r in results}))

@@ -61,6 +61,16 @@ class ThrowResult:
     camera: dict | None = None                  # the detection: found, reason, confidence, reward, …
     replay: dict | None = None                  # for a replay: the session and throw it re-executed, the rate
 
+    def unseen_reason(self) -> str | None:
+        """Why no landing was seen (None when one was): the camera's reason, or that nothing watched it."""
+        if self.landing is not None:
+            return None
+        if self.camera is not None:
+            return self.camera.get("reason") or "the camera did not find it"
+        if self.landing_source == "none":
+            return "the rig has no landing camera and no simulation to say where it fell"
+        return f"{self.landing_source} saw no landing within {FLIGHT_TIMEOUT_S:g} s of the release"
+
     def to_dict(self) -> dict:
         r = self.plan["release"]
         out = {

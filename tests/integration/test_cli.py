@@ -59,6 +59,21 @@ def test_demo_prints_a_summary_and_the_session(tmp_path):
     assert len(sessions) == 1 and open_session(sessions[0]).summary["/throw/result"] == 4
 
 
+@pytest.mark.timeout(120)
+def test_a_landing_the_camera_could_not_score_says_why_instead_of_a_miss(tmp_path):
+    """A target that does not hold what lands on it: the ball rolls on, the camera sees it still moving, so the
+    table shows no landing and no hit or miss, and a line says why."""
+    rig = tmp_path / "rolling.toml"
+    rig.write_text(load_rig().to_toml().replace("sticky = true", "sticky = false"))
+    assert "sticky = false" in rig.read_text()
+    p = run("throw", "--target", "1.159111", "0.310583", "0", "--rig", str(rig), "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    assert "throw 0: no landing seen: object still moving" in p.stderr, p.stderr
+    row = next(line for line in p.stderr.splitlines() if line.startswith("│ 0 "))
+    cells = [c.strip() for c in row.strip("│").split("│")]
+    assert cells[2:5] == ["—", "—", "—"], row           # landing, error, hit
+
+
 @pytest.mark.parametrize("target,why", [(("10", "0", "0"), "out of reach"),
                                         (("1.5", "0", "-0.5"), "below the floor"),
                                         (("0.05", "0", "0.2"), "hit the robot itself"),

@@ -230,8 +230,10 @@ def test_ctrl_c_mid_motion_stops_the_arm_and_keeps_the_samples(make_cell, monkey
 
 
 @pytest.mark.timeout(60)
-def test_sampler_exception_stops_the_arm_and_propagates(make_cell):
+def test_a_sampler_that_fails_anywhere_is_refused_before_anything_moves(make_cell, monkeypatch):
+    """The loop samples the whole run before its first setpoint: a sampler that breaks 0.15 s in moves nothing."""
     dev = make_cell()
+    pushed = spy_setpoints(monkeypatch, dev.truth)
     records, record = recorder()
     smooth = swing(dev.arm.state().q)
 
@@ -242,6 +244,21 @@ def test_sampler_exception_stops_the_arm_and_propagates(make_cell):
 
     with pytest.raises(RuntimeError, match="sampler broke"):
         Loop(dev.arm, dev.gripper, dev.clock, record=record).run(sample, 1.0)
+    assert pushed == [] and records == []
+
+
+def test_an_exception_mid_run_stops_the_arm_and_propagates(make_cell):
+    dev = make_cell()
+    records, record = recorder()
+    cycles = []
+
+    def on_cycle(t):
+        cycles.append(t)
+        if len(cycles) == 75:
+            raise RuntimeError("the observer broke")
+
+    with pytest.raises(RuntimeError, match="observer broke"):
+        Loop(dev.arm, dev.gripper, dev.clock, record=record).run(swing(dev.arm.state().q), 1.0, on_cycle=on_cycle)
     _, q_stop, qd_stop = dev.truth.arm_state()
     assert np.abs(qd_stop).max() > 0.5
     hold_and_check_at_rest(dev, q_stop)
@@ -313,8 +330,9 @@ def test_paced_clock_reports_wall_lateness(make_cell):
     ("position", float("nan"), "joint 3 position is not a number"),
     ("velocity", float("nan"), "joint 1 speed is not a number"),
 ])
-def test_setpoint_outside_limits_is_refused_before_the_world_and_stops_the_arm(make_cell, monkeypatch, bad, value,
-                                                                                 why):
+def test_a_stream_with_a_setpoint_outside_the_limits_is_refused_before_its_first(make_cell, monkeypatch, bad, value,
+                                                                                   why):
+    """Setpoint 40 of the run breaks a limit: the loop names it and sends none of the run, not the 40 before it."""
     dev = make_cell()
     world, arm = dev.truth, dev.arm
     pushed = spy_setpoints(monkeypatch, world)
@@ -330,25 +348,13 @@ def test_setpoint_outside_limits_is_refused_before_the_world_and_stops_the_arm(m
                 qd[0] = value
         return q, qd, qdd
 
-    buffer_at_stop = []
-    stop = arm.stop
-
-    def spy_stop():
-        buffer_at_stop.append([entry[1].copy() for entry in world._ref])
-        stop()
-
-    monkeypatch.setattr(arm, "stop", spy_stop)
-    with pytest.raises(SetpointRejected, match=why):
+    q_before = world.arm_state()[1]
+    with pytest.raises(SetpointRejected, match=f"setpoint {k_bad} of 501 \\(t = 0.080 s\\) refused before the run: "
+                                               + why):
         Loop(arm, dev.gripper, dev.clock).run(sample, 1.0)
-
-    assert len(buffer_at_stop) == 1, "the loop did not stop the arm exactly once"
-    assert len(pushed) == k_bad
-    assert all(arm.limits.check(q) is None for _, q in pushed)
-    # the world's buffer at the moment of the stop ends with the last *accepted* setpoint
-    np.testing.assert_array_equal(buffer_at_stop[0][-1], pushed[-1][1])
-    _, q_stop, _ = world.arm_state()
-    hold_and_check_at_rest(dev, q_stop)
-    assert world.arm_state()[1][2] < 3.0
+    assert pushed == []
+    dev.clock.wait_until(world.time + 0.1)
+    np.testing.assert_allclose(world.arm_state()[1], q_before, atol=1e-3)     # (it settles a few 1e-5 rad)
 
 
 def test_paced_clock_does_not_race_after_a_pause():
@@ -383,3 +389,16 @@ def test_joint_limits_refuse_what_is_not_one_finite_number_per_joint():
     assert limits.check(zero, [0, 0, -inf, 0, 0, 0]).startswith("joint 3 speed inf rad/s above")
     assert limits.check(zero[:5]) == "5 joint positions for a 6-joint arm"
     assert limits.check(zero, zero + [0.0]) == "6 joint positions and 7 speeds for a 6-joint arm"
+
+
+def test_the_first_broken_of_many_setpoints_is_the_one_check_would_name():
+    from drivers.ur5e import spec
+    limits, zero = spec.limits(), [0.0] * 6
+    good = (zero, zero, zero)
+    assert limits.first_broken([good] * 10) is None
+    fast = (zero, [0, 0, 0, 0, 4.0, 0], zero)
+    assert limits.first_broken([good] * 3 + [fast] + [good] + [fast]) == (3, limits.check(*fast[:2]))
+    assert limits.first_broken([good, good, (zero, [float("-inf")] + zero[1:], zero)])[0] == 2
+    # not the same shape every time (the vectorised test cannot run): still found, one by one
+    assert limits.first_broken([good, (zero[:5], zero, zero), good]) == (1, "5 joint positions and 6 speeds for a "
+                                                                            "6-joint arm")

@@ -1,8 +1,13 @@
 """The real-time loop: one setpoint per control period on an injected clock, the release fired from the
 measured robot clock, and the arm stopped on Ctrl-C, on any exception and on a streak of missed deadlines.
 
+Before anything moves the loop samples the trajectory at every cycle's instant (a sampler is a function of
+time only) and checks each setpoint against the arm's limits: a stream with a bad setpoint anywhere is refused
+before its first one, and a cycle only looks its setpoint up (sampling costs 3 µs back to back, but 5-10 times
+that once every 2 ms, with the caches gone cold between cycles: bench/cold_cycle.py).
+
 Each cycle: wait for the cycle's instant (in lock-step simulation this advances the physics) → read the
-measured state → sample the trajectory → send the setpoint → fire the gripper at the release command time,
+measured state → look up the setpoint → send it → fire the gripper at the release command time,
 on the measured robot clock or, given the arm's tracking lag, when the measured joint state has reached the
 release command's point of the trajectory (throwctl.control.release) → hand the samples to the recorder (a
 non-blocking queue).
@@ -26,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.base import Arm, Clock, Gripper, JointState
+from drivers.base import Arm, Clock, Gripper, JointState, SetpointRejected
 from throwctl.control.realtime import Realtime, RealtimeSection
 from throwctl.control.release import ReleaseTimer, Sampler
 from throwctl.record.writer import cycle_writer
@@ -97,6 +102,7 @@ class Loop:
             profile: bool = False, tag: int = 0) -> LoopResult:
         """Execute `sample` over [0, duration]; open the gripper at start + t_open on the measured clock or, with
         `lag_s` (the arm's tracking lag), when the measured arm has reached trajectory time t_open − lag_s."""
+        setpoints = self._setpoints(sample, duration)
         prepare = getattr(self.arm, "prepare_servo", None)
         if prepare is not None:
             try:
@@ -105,17 +111,29 @@ class Loop:
                 self.arm.stop()
                 raise
         with _no_collections(), RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
-            res = self._run(sample, duration, t_open, lag_s, until, on_cycle, profile, tag)
+            res = self._run(sample, setpoints, t_open, lag_s, until, on_cycle, profile, tag)
         res.realtime = rt.note
         finish = getattr(self.arm, "finish_servo", None)
         if finish is not None:
             finish()
         return res
 
-    def _run(self, sample, duration, t_open, lag_s, until, on_cycle, profile, tag) -> LoopResult:
+    def _setpoints(self, sample: Sampler, duration: float) -> list[tuple]:
+        """Every cycle's setpoint, each checked against the arm's limits: a stream with one bad setpoint is
+        refused before its first one is sent, not stopped where it goes wrong."""
+        period = self.period
+        setpoints = [sample(k * period) for k in range(int(math.ceil(duration / period - 1e-9)) + 1)]
+        broken = self.arm.limits.first_broken(setpoints)
+        if broken is not None:
+            k, why = broken
+            raise SetpointRejected(f"setpoint {k} of {len(setpoints)} (t = {k * period:.3f} s) refused before the "
+                                   f"run: {why}")
+        return setpoints
+
+    def _run(self, sample, setpoints, t_open, lag_s, until, on_cycle, profile, tag) -> LoopResult:
         period, arm, record, record_cycle, clock = self.period, self.arm, self.record, self.record_cycle, self.clock
         wall = time.perf_counter
-        n = int(math.ceil(duration / period - 1e-9)) + 1
+        n = len(setpoints)
         work = np.zeros(n) if profile else None
         begin = getattr(clock, "begin_run", None)     # a paced sim clock re-anchors its wall grid here
         if begin is not None:
@@ -146,7 +164,7 @@ class Loop:
                 else:
                     streak = 0
                 s = arm.state()
-                q, qd, qdd = sample(k * period)
+                q, qd, qdd = setpoints[k]
                 arm.servo(q, qd, qdd)
                 if t_fire is not None and opened is None and (s.t >= t_fire if timer is None
                                                               else timer.due(s.t - t0, s.q)):
