@@ -21,13 +21,19 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                 ("", "mean per stage group (instrumented)", split + " ms" if split else "—", "")]
     if b == "loop_work":
         off = d["recording_off_us"]
-        return [("loop_work", f"loop work p50 / p99 / max, recording on ({d['cycles']['recording_on']} cycles)",
-                 f"{d['p50_us']:.1f} / {d['p99_us']:.1f} / {d['max_us']:.1f} µs",
-                 f"p99 ≤ {d['target_p99_us']:.0f} µs: {ok(d['meets_target'])}"),
-                ("", "same, recording off (nothing recorded)",
-                 f"{off['p50']:.1f} / {off['p99']:.1f} / {off['max']:.1f} µs",
-                 f"p99 ratio on/off {d['p99_ratio_on_over_off']}, target ≤ {d.get('target_ratio', 1.1):g}: "
-                 f"{ok(d['p99_ratio_on_over_off'] is not None and d['p99_ratio_on_over_off'] <= d.get('target_ratio', 1.1))}")]
+        out = [("loop_work", f"loop work p50 / p99 / max, recording on ({d['cycles']['recording_on']} cycles)",
+                f"{d['p50_us']:.1f} / {d['p99_us']:.1f} / {d['max_us']:.1f} µs",
+                f"p99 ≤ {d['target_p99_us']:.0f} µs: {ok(d['meets_target'])}"),
+               ("", "same, recording off (nothing recorded)",
+                f"{off['p50']:.1f} / {off['p99']:.1f} / {off['max']:.1f} µs",
+                f"p99 ratio on/off {d['p99_ratio_on_over_off']}, target ≤ {d.get('target_ratio', 1.1):g}: "
+                f"{ok(d['p99_ratio_on_over_off'] is not None and d['p99_ratio_on_over_off'] <= d.get('target_ratio', 1.1))}")]
+        nj = d.get("recording_on_but_joint_states_us")
+        if nj:
+            out.append(("", "same, everything recorded but the control-rate joint states (diagnostic)",
+                         f"{nj['p50']:.1f} / {nj['p99']:.1f} / {nj['max']:.1f} µs",
+                         f"p99 ratio to off {d['p99_ratio_on_but_joint_states_over_off']}"))
+        return out
     if b == "paced_loop":
         on, off, base = d["recording_on"], d["recording_off"], d.get("platform_sleep_only", {})
         fmt = lambda x: (f"{x['error_ms']['p50']:.3f} / {x['error_ms']['p99']:.3f} / {x['error_ms']['max']:.2f} ms, "  # noqa: E731
