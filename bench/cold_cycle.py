@@ -1,7 +1,9 @@
 """The same per-cycle work run hot and run once per control period: what this machine's caches cost a 500 Hz loop.
 
-The work is one cycle's pure computation from the real loop: `JointTrajectory.sample(t)` of a planned throw and
-`JointLimits.check(q, qd)` on the result (no I/O, no recording). It runs in three ways, interleaved in blocks of
+The work is a cycle-sized pure computation: `JointTrajectory.sample(t)` of a planned throw and
+`JointLimits.check(q, qd)` on the result (no I/O, no recording), which is what each cycle of the loop computed
+until the loop took to sampling and checking a whole run before its first cycle (the driver still checks each
+setpoint). It runs in three ways, interleaved in blocks of
 250 cycles so that a slow phase of the host hits all three alike:
 
 * `back_to_back`: cycle after cycle with no pause (what a micro-benchmark measures);

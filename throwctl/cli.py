@@ -16,7 +16,7 @@ from rich.table import Table
 
 from drivers.base import ConnectionLost, DeviceError
 from throwctl import signals
-from throwctl.control.loop import DeadlineMissed
+from throwctl.control.loop import DeadlineMissed, RunRefused
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
@@ -234,11 +234,14 @@ def _summary(results, path: Path) -> None:
         if r.landing is None:
             err.print(f"throw {r.index}: no landing seen: {r.unseen_reason()}", markup=False, highlight=False,
                       soft_wrap=True)
-    errs = [r.error_m for r in results if r.error_m is not None]
-    if errs:
-        sources = ", ".join(sorted({r.landing_source for r in results}))
+    seen = [r for r in results if r.error_m is not None]
+    if seen:
+        errs = [r.error_m for r in seen]
+        sources = ", ".join(sorted({r.landing_source for r in seen}))
+        unseen = len(results) - len(seen)
         err.print(f"mean error {100 * sum(errs) / len(errs):.1f} cm, worst {100 * max(errs):.1f} cm, "
-                  f"hits {sum(r.hit for r in results)}/{len(results)} (landings seen by {sources})")
+                  f"hits {sum(r.hit for r in seen)}/{len(seen)} (landings seen by {sources}"
+                  + (f"; {unseen} not seen)" if unseen else ")"))
     err.print(f"session: {path}")
 
 
@@ -518,7 +521,7 @@ def main(argv: list[str] | None = None) -> int:
         return handler(a)
     except Failed as e:
         return _fail(str(e), e.code, as_json)
-    except PlanRefused as e:
+    except (PlanRefused, RunRefused) as e:
         return _fail(f"refused: {e}", 2, as_json)
     except RigError as e:
         return _fail(f"bad rig: {e}", 2, as_json)

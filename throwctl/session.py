@@ -21,7 +21,7 @@ from calibration.in_force import in_force
 from drivers.base import DeviceError
 from drivers.registry import Devices, open_devices
 from throwctl import __version__
-from throwctl.control.loop import Loop, LoopResult
+from throwctl.control.loop import Loop, LoopResult, RunRefused
 from throwctl.control.realtime import Realtime
 from throwctl.paths import make_folder
 from throwctl.plan.envelope import Workspace
@@ -66,9 +66,15 @@ class ThrowResult:
         if self.landing is not None:
             return None
         if self.camera is not None:
+            if self.camera.get("found"):
+                rest = ", ".join(f"{x:.3f}" for x in self.camera["point_world"])
+                return (f"the target does not hold what lands on it (sticky = false): the camera saw the object at "
+                        f"rest at ({rest}), not where it landed")
             return self.camera.get("reason") or "the camera did not find it"
         if self.landing_source == "none":
             return "the rig has no landing camera and no simulation to say where it fell"
+        if self.actual_t is None:
+            return f"{self.landing_source} saw no release: the object stayed in the gripper"
         return f"{self.landing_source} saw no landing within {FLIGHT_TIMEOUT_S:g} s of the release"
 
     def to_dict(self) -> dict:
@@ -364,7 +370,9 @@ class Session:
         detection = landing_camera = None
         if cam is not None:
             detection = self._detect_landing(cam, hold, reference, target, index, landing_truth)
-            landing_camera = detection.point_world if detection.found else None
+            # on a target that does not hold what lands on it, what the camera finds is where the object came to
+            # rest, not where it landed: not a landing (the detection keeps the point)
+            landing_camera = detection.point_world if detection.found and self.rig.target.sticky else None
         landing = landing_camera if cam is not None else landing_truth
         err = None if landing is None else plane_error(landing, target)
         result = ThrowResult(
@@ -390,16 +398,19 @@ class Session:
         try:
             yield
         except BaseException as e:
-            why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
-            try:
-                self.devices.arm.stop()                # idempotent; a driver with a dead link does nothing
-            except DeviceError:
-                pass
+            refused = isinstance(e, RunRefused)         # refused before its first setpoint: nothing to stop
+            if not refused:
+                try:
+                    self.devices.arm.stop()            # idempotent; a driver with a dead link does nothing
+                except DeviceError:
+                    pass
             try:
                 t = self.devices.clock.now()           # ur_rtde keeps its last values on a dead link
             except DeviceError:
                 t = 0.0
-            self.recorder.write("/log", t, {"level": "error", "text": f"{what or f'throw {index}'} aborted, arm stopped: {why}"})
+            why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
+            text = f"refused: {e}" if refused else f"aborted, arm stopped: {why}"
+            self.recorder.write("/log", t, {"level": "error", "text": f"{what or f'throw {index}'} {text}"})
             raise
 
     def _detect_landing(self, cam, hold: "_Holding", reference, target: Target, index: int, truth_point):

@@ -1,5 +1,6 @@
 """End-to-end throws on the simulated cell: accuracy, determinism, and what a throw records."""
 import math
+import re
 
 import numpy as np
 import pytest
@@ -93,3 +94,42 @@ def test_same_seed_same_landing(tmp_path):
             landings.append(s.throw(target).landing)
     assert np.array_equal(landings[0], landings[1])               # the simulation is deterministic, bit for bit
     assert np.linalg.norm(landings[0] - landings[2]) > 1e-3, "a different seed draws a different jitter"
+
+
+@pytest.mark.timeout(120)
+def test_a_run_the_arm_cannot_follow_is_refused_before_it_moves_and_logged_as_refused(tmp_path):
+    """The arm's own limits (here, as if its maker's speed limit were 1.5 rad/s) below what the planner allowed:
+    the loop's check of the whole run refuses it, nothing moves, and the log says refused, not aborted."""
+    from drivers.base import JointLimits
+    from throwctl.control.loop import RunRefused
+    rig = load_rig()
+    with Session(rig, out_dir=tmp_path, verb="test") as s:
+        arm = s.devices.arm
+        arm.limits = JointLimits(arm.limits.lower, arm.limits.upper, np.full(6, 1.5), arm.limits.torque)
+        q_before = arm.state().q
+        with pytest.raises(RunRefused, match=r"setpoint \d+ of \d+ .* breaks the arm's limits, nothing sent: "
+                                             r"joint \d speed"):
+            s.throw(target_from(rig, (1.7, 0.0, 0.0), (0.0, 0.0, 1.0)))
+        np.testing.assert_allclose(arm.state().q, q_before, atol=1e-3)
+    logs = [m["text"] for m in open_session(s.path).messages("/log")]
+    assert any(t.startswith("throw 0 refused: setpoint") for t in logs), logs
+    assert not any("aborted" in t for t in logs), logs
+
+
+@pytest.mark.timeout(120)
+def test_the_summary_counts_hits_among_the_landings_seen(tmp_path, capsys):
+    """One throw at a board that holds the ball, one at a floor that does not (the camera sees it rolling, or
+    where it came to rest, which is not where it landed): the summary says 1 of the 1 landing seen, and why the
+    other was not."""
+    from throwctl.cli import _summary
+    rig = load_rig()
+    with Session(rig, out_dir=tmp_path, verb="test") as s:
+        s.throw(target_from(rig, (1.7, 0.0, 0.75), (-1.0, 0.0, 0.0)))
+        s.rig = s.rig.model_copy(update={"target": s.rig.target.model_copy(update={"sticky": False})})
+        s.throw(target_from(rig, (1.159111, 0.310583, 0.0), (0.0, 0.0, 1.0)))
+    assert [r.landing is None for r in s.throws] == [False, True], [r.camera for r in s.throws]
+    _summary(s.throws, s.path)
+    err = capsys.readouterr().err
+    assert "hits 1/1 (landings seen by kinect.sim; 1 not seen)" in err, err
+    assert re.search(r"throw 1: no landing seen: (object still moving|the target does not hold what lands on it "
+                     r"\(sticky = false\): the camera saw the object at rest at \()", err), err

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from drivers.base import SetpointRejected
-from throwctl.control.loop import DeadlineMissed, Loop
+from throwctl.control.loop import DeadlineMissed, Loop, RunRefused
 
 MEASURED, COMMANDED, GRIPPER = "/arm/joint_state/measured", "/arm/joint_state/commanded", "/gripper/command"
 AMPLITUDE = np.array([0.2, 0.15, 0.2, 0.25, 0.25, 0.3])   # rad
@@ -349,12 +349,28 @@ def test_a_stream_with_a_setpoint_outside_the_limits_is_refused_before_its_first
         return q, qd, qdd
 
     q_before = world.arm_state()[1]
-    with pytest.raises(SetpointRejected, match=f"setpoint {k_bad} of 501 \\(t = 0.080 s\\) refused before the run: "
-                                               + why):
+    prepared = []
+    monkeypatch.setattr(arm, "prepare_servo", lambda: prepared.append(True), raising=False)
+    with pytest.raises(RunRefused, match=f"setpoint {k_bad} of 501 \\(t = 0.080 s\\) breaks the arm's limits, "
+                                         "nothing sent: " + why):
         Loop(arm, dev.gripper, dev.clock).run(sample, 1.0)
     assert pushed == []
+    assert prepared == [], "refused after prepare_servo (over RTDE: with the controller's watchdog armed)"
     dev.clock.wait_until(world.time + 0.1)
     np.testing.assert_allclose(world.arm_state()[1], q_before, atol=1e-3)     # (it settles a few 1e-5 rad)
+
+
+def test_the_driver_refuses_a_setpoint_outside_the_limits_itself(make_cell, monkeypatch):
+    """Below the loop's check of a whole run: a setpoint sent to the sim arm directly is checked too."""
+    dev = make_cell()
+    pushed = spy_setpoints(monkeypatch, dev.truth)
+    q = dev.arm.state().q.copy()
+    q[2] = 3.3
+    with pytest.raises(SetpointRejected, match="joint 3 position 3.300 rad outside"):
+        dev.arm.servo(q, np.zeros(6), np.zeros(6))
+    with pytest.raises(SetpointRejected, match="joint 1 speed 4.000 rad/s above"):
+        dev.arm.servo(dev.arm.state().q, np.array([4.0, 0, 0, 0, 0, 0]), np.zeros(6))
+    assert pushed == []
 
 
 def test_paced_clock_does_not_race_after_a_pause():

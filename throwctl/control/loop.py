@@ -1,10 +1,11 @@
 """The real-time loop: one setpoint per control period on an injected clock, the release fired from the
-measured robot clock, and the arm stopped on Ctrl-C, on any exception and on a streak of missed deadlines.
+measured robot clock, and the arm stopped on Ctrl-C, on any exception and on a streak of missed deadlines once
+the stream has started (before it, nothing was sent).
 
-Before anything moves the loop samples the trajectory at every cycle's instant (a sampler is a function of
-time only) and checks each setpoint against the arm's limits: a stream with a bad setpoint anywhere is refused
-before its first one, and a cycle only looks its setpoint up (sampling costs 3 µs back to back, but 5-10 times
-that once every 2 ms, with the caches gone cold between cycles: bench/cold_cycle.py).
+Before anything moves (and before `prepare_servo`) the loop samples the trajectory at every cycle's instant
+(a sampler must be a function of time only) and checks each setpoint against the arm's limits: a stream with a
+bad setpoint anywhere is refused (`RunRefused`) before its first one, and a cycle only looks its setpoint up
+(bench/cold_cycle.py: code run once every 2 ms takes 5-10 times as long as back to back, caches gone cold).
 
 Each cycle: wait for the cycle's instant (in lock-step simulation this advances the physics) → read the
 measured state → look up the setpoint → send it → fire the gripper at the release command time,
@@ -31,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.base import Arm, Clock, Gripper, JointState, SetpointRejected
+from drivers.base import Arm, Clock, Gripper, JointState
 from throwctl.control.realtime import Realtime, RealtimeSection
 from throwctl.control.release import ReleaseTimer, Sampler
 from throwctl.record.writer import cycle_writer
@@ -41,6 +42,10 @@ Record = Callable[[str, float, dict], None]
 
 class DeadlineMissed(RuntimeError):
     """The loop missed too many control periods in a row; the arm was stopped."""
+
+
+class RunRefused(ValueError):
+    """A run's setpoints break the arm's limits: refused before the first one was sent (nothing moved)."""
 
 
 @dataclass
@@ -126,8 +131,8 @@ class Loop:
         broken = self.arm.limits.first_broken(setpoints)
         if broken is not None:
             k, why = broken
-            raise SetpointRejected(f"setpoint {k} of {len(setpoints)} (t = {k * period:.3f} s) refused before the "
-                                   f"run: {why}")
+            raise RunRefused(f"setpoint {k} of {len(setpoints)} (t = {k * period:.3f} s) breaks the arm's limits, "
+                             f"nothing sent: {why}")
         return setpoints
 
     def _run(self, sample, setpoints, t_open, lag_s, until, on_cycle, profile, tag) -> LoopResult:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-Sampler = Callable[[float], tuple]          # trajectory time -> (q, qd, qdd)
+Sampler = Callable[[float], tuple]          # trajectory time -> (q, qd, qdd); a function of time only
 
 MAX_SHIFT_S = 0.012      # 6 cycles at 500 Hz: several missed RTDE cycles, never a stalled arm
 
