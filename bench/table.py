@@ -28,11 +28,11 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                 f"{off['p50']:.1f} / {off['p99']:.1f} / {off['max']:.1f} µs",
                 f"p99 ratio on/off {d['p99_ratio_on_over_off']}, target ≤ {d.get('target_ratio', 1.1):g}: "
                 f"{ok(d['p99_ratio_on_over_off'] is not None and d['p99_ratio_on_over_off'] <= d.get('target_ratio', 1.1))}")]
-        nj = d.get("recording_on_but_joint_states_us")
-        if nj:
+        nj = d.get("recording_on_except_joint_states_us")
+        if nj and nj.get("n"):
             out.append(("", "same, everything recorded but the control-rate joint states (diagnostic)",
                          f"{nj['p50']:.1f} / {nj['p99']:.1f} / {nj['max']:.1f} µs",
-                         f"p99 ratio to off {d['p99_ratio_on_but_joint_states_over_off']}"))
+                         f"p99 ratio to off {d['p99_ratio_on_except_joint_states_over_off']}"))
         return out
     if b == "paced_loop":
         on, off, base = d["recording_on"], d["recording_off"], d.get("platform_sleep_only", {})
@@ -115,7 +115,7 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
     if b == "cold_cycle":
         u, r50, r99 = d["us"], d["ratio_p50"], d["ratio_p99"]
         f = lambda x: f"{x['p50']:.1f} / {x['p90']:.1f} / {x['p99']:.1f} µs"  # noqa: E731
-        return [("cold_cycle", f"one cycle's trajectory sample + limit check, p50 / p90 / p99 "
+        return [("cold_cycle", f"a cycle-sized trajectory sample + limit check, p50 / p90 / p99 "
                                f"({d['cycles_per_mode']} cycles each, interleaved): back to back",
                  f(u["back_to_back"]), "not judged"),
                 ("", "the same once per 2 ms, sleeping between / spinning between",

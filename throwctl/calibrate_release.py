@@ -19,6 +19,7 @@ import numpy as np
 from calibration import records
 from calibration.release_delay import (DELAY_RANGE_S, MAX_RESIDUAL_M, MIN_THROWS, Estimate, ReleaseDelayError,
                                        ThrowObservation, TooFewThrows, aggregate, fit_throw)
+from throwctl.control.loop import RunRefused
 from throwctl.plan.flight import Plane
 from throwctl.plan.throw import PlanRefused, Target
 from throwctl.record.reader import open_session
@@ -292,7 +293,7 @@ def calibration_throws(s, throws: int, progress: Callable[[int, int], None] | No
                     tap.clear()
                     r = s.throw(aim)
                     break
-                except PlanRefused:
+                except (PlanRefused, RunRefused):
                     continue                           # logged by the session; try the next aim point
             else:
                 raise ReleaseDelayError("no calibration aim point can be thrown at (every plan refused)")

@@ -234,7 +234,7 @@ def _summary(results, path: Path) -> None:
         if r.landing is None:
             err.print(f"throw {r.index}: no landing seen: {r.unseen_reason()}", markup=False, highlight=False,
                       soft_wrap=True)
-    seen = [r for r in results if r.error_m is not None]
+    seen = [r for r in results if r.landing is not None]
     if seen:
         errs = [r.error_m for r in seen]
         sources = ", ".join(sorted({r.landing_source for r in seen}))

@@ -279,7 +279,7 @@ def _t(v) -> str:
 
 def _result_line(r) -> str:
     if r.landing is None:
-        return f"throw {r.index}: no landing seen ({r.unseen_reason()})"
+        return f"throw {r.index}: no landing seen: {r.unseen_reason()}"
     return (f"throw {r.index}: landed {_vec(r.landing)}, {r.error_m * 100:.1f} cm from the target "
             f"({'hit' if r.hit else 'miss'}, seen by {r.landing_source})")
 

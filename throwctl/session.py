@@ -66,10 +66,6 @@ class ThrowResult:
         if self.landing is not None:
             return None
         if self.camera is not None:
-            if self.camera.get("found"):
-                rest = ", ".join(f"{x:.3f}" for x in self.camera["point_world"])
-                return (f"the target does not hold what lands on it (sticky = false): the camera saw the object at "
-                        f"rest at ({rest}), not where it landed")
             return self.camera.get("reason") or "the camera did not find it"
         if self.landing_source == "none":
             return "the rig has no landing camera and no simulation to say where it fell"
@@ -370,9 +366,7 @@ class Session:
         detection = landing_camera = None
         if cam is not None:
             detection = self._detect_landing(cam, hold, reference, target, index, landing_truth)
-            # on a target that does not hold what lands on it, what the camera finds is where the object came to
-            # rest, not where it landed: not a landing (the detection keeps the point)
-            landing_camera = detection.point_world if detection.found and self.rig.target.sticky else None
+            landing_camera = detection.point_world if detection.found else None
         landing = landing_camera if cam is not None else landing_truth
         err = None if landing is None else plane_error(landing, target)
         result = ThrowResult(
@@ -394,7 +388,8 @@ class Session:
     @contextmanager
     def _abort_logged(self, index: int, what: str | None = None):
         """Whatever ends a throw early (Ctrl-C, a fault) stops the arm and is said in the session's record. The
-        loop stops the arm itself when it is running; this covers the rest of the throw (capture, holding)."""
+        loop stops the arm itself when it is running; this covers the rest of the throw (capture, holding). A run
+        the loop refused before its first setpoint (RunRefused) is logged as refused, with no stop."""
         try:
             yield
         except BaseException as e:

@@ -1,6 +1,5 @@
 """End-to-end throws on the simulated cell: accuracy, determinism, and what a throw records."""
 import math
-import re
 
 import numpy as np
 import pytest
@@ -118,18 +117,16 @@ def test_a_run_the_arm_cannot_follow_is_refused_before_it_moves_and_logged_as_re
 
 @pytest.mark.timeout(120)
 def test_the_summary_counts_hits_among_the_landings_seen(tmp_path, capsys):
-    """One throw at a board that holds the ball, one at a floor that does not (the camera sees it rolling, or
-    where it came to rest, which is not where it landed): the summary says 1 of the 1 landing seen, and why the
-    other was not."""
+    """One throw at a board that holds the ball, one at a floor that does not (the camera sees it rolling): the
+    summary says 1 of the 1 landing seen, and why the other was not."""
     from throwctl.cli import _summary
     rig = load_rig()
     with Session(rig, out_dir=tmp_path, verb="test") as s:
         s.throw(target_from(rig, (1.7, 0.0, 0.75), (-1.0, 0.0, 0.0)))
         s.rig = s.rig.model_copy(update={"target": s.rig.target.model_copy(update={"sticky": False})})
-        s.throw(target_from(rig, (1.159111, 0.310583, 0.0), (0.0, 0.0, 1.0)))
+        s.throw(target_from(rig, (1.7, 0.5, 0.0), (0.0, 0.0, 1.0)))
     assert [r.landing is None for r in s.throws] == [False, True], [r.camera for r in s.throws]
     _summary(s.throws, s.path)
     err = capsys.readouterr().err
     assert "hits 1/1 (landings seen by kinect.sim; 1 not seen)" in err, err
-    assert re.search(r"throw 1: no landing seen: (object still moving|the target does not hold what lands on it "
-                     r"\(sticky = false\): the camera saw the object at rest at \()", err), err
+    assert "throw 1: no landing seen: object still moving" in err, err

@@ -1,5 +1,4 @@
 """The throw planner: what it produces, and what it refuses before anything moves."""
-import dataclasses
 import math
 
 import numpy as np

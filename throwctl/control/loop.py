@@ -1,11 +1,12 @@
 """The real-time loop: one setpoint per control period on an injected clock, the release fired from the
-measured robot clock, and the arm stopped on Ctrl-C, on any exception and on a streak of missed deadlines once
-the stream has started (before it, nothing was sent).
+measured robot clock, and the arm stopped on Ctrl-C, on any exception and on a streak of missed deadlines from
+`prepare_servo` on (before it, nothing was sent).
 
 Before anything moves (and before `prepare_servo`) the loop samples the trajectory at every cycle's instant
-(a sampler must be a function of time only) and checks each setpoint against the arm's limits: a stream with a
-bad setpoint anywhere is refused (`RunRefused`) before its first one, and a cycle only looks its setpoint up
-(bench/cold_cycle.py: code run once every 2 ms takes 5-10 times as long as back to back, caches gone cold).
+(a sampler must be a function of time only) and checks each setpoint against the arm's limits: a run with a
+bad setpoint anywhere is refused (`RunRefused`) before its first one, and a cycle looks its setpoint up instead
+of sampling it (bench/cold_cycle.py: code run once every 2 ms takes 5-10 times as long as back to back, caches
+gone cold; only the release timer still samples, in the few cycles round the release).
 
 Each cycle: wait for the cycle's instant (in lock-step simulation this advances the physics) → read the
 measured state → look up the setpoint → send it → fire the gripper at the release command time,
@@ -16,7 +17,8 @@ non-blocking queue).
 Before the first cycle the loop calls the arm's optional `prepare_servo()` (ur5e.rtde arms the controller's
 watchdog there: a blocking round trip of several ms that would otherwise make the first cycles late), and
 after the last its optional `finish_servo()` (ur5e.rtde ends the stream and disarms the watchdog, which would
-otherwise stop the controller's program between runs); a run that raises stops the arm instead. With
+otherwise stop the controller's program between runs); a run that raises from `prepare_servo` on stops the
+arm instead. With
 `realtime` set, each run executes under `throwctl.control.realtime` (SCHED_FIFO when permitted, the arm's
 `helper_threads` above the loop, optional CPU); `LoopResult.realtime` says what was applied. No run has
 garbage-collection pauses (`_no_collections`).
@@ -45,7 +47,7 @@ class DeadlineMissed(RuntimeError):
 
 
 class RunRefused(ValueError):
-    """A run's setpoints break the arm's limits: refused before the first one was sent (nothing moved)."""
+    """A run's setpoints break the arm's limits: refused before its first setpoint was sent."""
 
 
 @dataclass
@@ -107,7 +109,7 @@ class Loop:
             profile: bool = False, tag: int = 0) -> LoopResult:
         """Execute `sample` over [0, duration]; open the gripper at start + t_open on the measured clock or, with
         `lag_s` (the arm's tracking lag), when the measured arm has reached trajectory time t_open − lag_s."""
-        setpoints = self._setpoints(sample, duration)
+        setpoints = self._checked_setpoints(sample, duration)
         prepare = getattr(self.arm, "prepare_servo", None)
         if prepare is not None:
             try:
@@ -123,7 +125,7 @@ class Loop:
             finish()
         return res
 
-    def _setpoints(self, sample: Sampler, duration: float) -> list[tuple]:
+    def _checked_setpoints(self, sample: Sampler, duration: float) -> list[tuple]:
         """Every cycle's setpoint, each checked against the arm's limits: a stream with one bad setpoint is
         refused before its first one is sent, not stopped where it goes wrong."""
         period = self.period

@@ -17,7 +17,6 @@ import signal
 import sys
 import time
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any
 
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 

@@ -43,11 +43,7 @@ def events(d: SessionData) -> list[Send]:
     for m in d.messages.get("/throw/result", []):
         r = m.get("result") or {}
         k = m.get("throw")
-        err = r.get("error_m")
-        text = (f"throw {k}: {'hit' if r.get('hit') else 'miss'}, landing {_fmt(r.get('landing'))} "
-                f"({r.get('landing_source', '?')})")
-        if isinstance(err, (int, float)):
-            text += f", {err * 1e3:.1f} mm from the target"
+        text = result_text(k, r)
         s = stats.get(k)
         if s is not None:
             text += f"; loop {s.get('cycles')} cycles, {s.get('missed_deadlines')} missed"
@@ -73,6 +69,19 @@ def events(d: SessionData) -> list[Send]:
                       lambda r, states=states: rr.StateChange.columns(state=[states[i][2] for i in r]),
                       given=[e[1] for e in states], per_throw=True)
     return out
+
+
+def result_text(k, r: dict) -> str:
+    """A throw's result as one line: hit or miss and where, or that no landing was seen and why."""
+    source = r.get("landing_source", "?")
+    if r.get("landing") is None:
+        why = (r.get("camera") or {}).get("reason")
+        return f"throw {k}: no landing seen ({source})" + (f": {why}" if why else "")
+    text = f"throw {k}: {'hit' if r.get('hit') else 'miss'}, landing {_fmt(r.get('landing'))} ({source})"
+    err = r.get("error_m")
+    if isinstance(err, (int, float)):
+        text += f", {err * 1e3:.1f} mm from the target"
+    return text
 
 
 def session_log(d: SessionData) -> list[Send]:
