@@ -21,8 +21,9 @@ Every cycle an `on_cycle` callback stamps `time.perf_counter()`; the cycle's err
 ideal instant on the segment's grid (the paced clock re-anchors its wall grid at each run's first wait:
 grid start + k * period, else the first stamp). The stamp is taken after the cycle's work, so the error is
 "deadline overshoot + loop work"; the loop's own lateness at cycle start (`LoopResult.max_late_s`,
-`missed_deadlines`) is reported too. Also reported: the spacing of consecutive stamps minus the period
-(jitter, within segments). Missed cycles: error > one period.
+`missed_deadlines`) is reported too. Also reported: the spacing of consecutive stamps within segments, the
+loop's cycle time (`cycle_time_ms`, with its p99 ratio on/off: what a late or slow cycle does to the period the
+robot sees), and that spacing minus the period (jitter). Missed cycles: error > one period.
 
 The loops are built with the safety stop on missed deadlines disabled (`max_missed_streak` huge) so that one
 stall does not end the measurement; `longest_miss_streak` and `session_would_stop` (a streak reaching the
@@ -86,7 +87,7 @@ class Mode:
 
     def __init__(self, loop):
         self.loop = loop
-        self.err, self.jitter, self.work = [], [], []
+        self.err, self.jitter, self.work, self.cycle_time = [], [], [], []
         self.missed = 0
         self.max_late = 0.0
         self.anchors = {"clock": 0, "first_stamp": 0}
@@ -107,7 +108,8 @@ class Mode:
             anchor, how = (s[0] if s.size else 0.0), "first_stamp"
         self.anchors[how] += 1
         self.err.append(s - (anchor + np.arange(s.size) * self.loop.period))
-        self.jitter.append(np.abs(np.diff(s) - self.loop.period))
+        self.cycle_time.append(np.diff(s))
+        self.jitter.append(np.abs(self.cycle_time[-1] - self.loop.period))
         self.work.append(res.work_s)
         self.missed += res.missed_deadlines
         self.max_late = max(self.max_late, res.max_late_s)
@@ -117,7 +119,8 @@ class Mode:
         out = stats(cat(self.err), cat(self.jitter), self.loop.period, limit)
         out.update({"segments": len(self.err), "loop_missed_deadlines": self.missed,
                     "loop_max_late_ms": round(self.max_late * 1e3, 4), "deadline_missed_error": self.error,
-                    "grid_anchor": self.anchors, "work_us": C.pct(cat(self.work), 1e6, 2)})
+                    "grid_anchor": self.anchors, "work_us": C.pct(cat(self.work), 1e6, 2),
+                    "cycle_time_ms": C.pct(cat(self.cycle_time), 1e3, 4)})
         return out
 
 
@@ -164,6 +167,7 @@ def main() -> int:
 
     e = on_r["error_ms"]
     w_on, w_off = on_r["work_us"].get("p99"), off_r["work_us"].get("p99")
+    c_on, c_off = on_r["cycle_time_ms"].get("p99"), off_r["cycle_time_ms"].get("p99")
     C.emit(C.result(
         "paced_loop", a.quick,
         duration_s=duration, segment_s=segment, rate_hz=round(1 / period), cycles=on_r["cycles"],
@@ -173,6 +177,7 @@ def main() -> int:
         work_p99_us={"recording_on": w_on, "recording_off": w_off},
         work_p99_ratio_on_over_off=round(w_on / w_off, 3) if w_on and w_off else None,
         target_work_ratio=TARGET_WORK_RATIO,
+        cycle_time_p99_ratio_on_over_off=round(c_on / c_off, 3) if c_on and c_off else None,
         gil_switch_interval_s=sys.getswitchinterval(),
         target_p99_ms=TARGET_P99_MS, meets_target=e["p99"] <= TARGET_P99_MS and not on_r["session_would_stop"],
         trajectory=f"each joint {C.AMPLITUDE_RAD} rad out and back from home, 1-cos, {C.CYCLE_S} s period"))

@@ -49,6 +49,12 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                         f"{w['recording_on']:.1f} / {w['recording_off']:.1f} µs",
                         f"ratio {d['work_p99_ratio_on_over_off']}, target ≤ {d['target_work_ratio']:g}: "
                         f"{ok(d['work_p99_ratio_on_over_off'] <= d['target_work_ratio'])}"))
+        if d.get("cycle_time_p99_ratio_on_over_off") is not None:
+            c_on, c_off = on["cycle_time_ms"], off["cycle_time_ms"]
+            out.append(("", "cycle time (stamp to stamp) p50 / p99 / max, recording on / off",
+                        f"{c_on['p50']:.3f} / {c_on['p99']:.3f} / {c_on['max']:.2f} ms / "
+                        f"{c_off['p50']:.3f} / {c_off['p99']:.3f} / {c_off['max']:.2f} ms",
+                        f"p99 ratio on/off {d['cycle_time_p99_ratio_on_over_off']}"))
         if "error_ms" in base:
             out.append(("", "platform baseline: sleep_until_wall only", fmt(base), ""))
         return out
