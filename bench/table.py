@@ -121,13 +121,20 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
     if b == "cold_cycle":
         u, r50, r99 = d["us"], d["ratio_p50"], d["ratio_p99"]
         f = lambda x: f"{x['p50']:.1f} / {x['p90']:.1f} / {x['p99']:.1f} µs"  # noqa: E731
-        return [("cold_cycle", f"a cycle-sized trajectory sample + limit check, p50 / p90 / p99 "
+        out = [("cold_cycle", f"a cycle-sized trajectory sample + limit check, p50 / p90 / p99 "
                                f"({d['cycles_per_mode']} cycles each, interleaved): back to back",
                  f(u["back_to_back"]), "not judged"),
                 ("", "the same once per 2 ms, sleeping between / spinning between",
                  f"{f(u['period_sleep'])} / {f(u['period_spin'])}",
                  f"p50 {r50['period_sleep']:g}× / {r50['period_spin']:g}×, p99 {r99['period_sleep']:g}× / "
                  f"{r99['period_spin']:g}× back to back")]
+        calls = d.get("record_call_us")
+        if calls:
+            out += [("", f"the loop's recording call, back to back / once per 2 ms sleeping: {what}",
+                     f"{f(calls[w]['back_to_back'])} / {f(calls[w]['period_sleep'])}", "")
+                    for w, what in (("empty_call", "an empty function, the same 8 arguments"),
+                                    ("write_cycle", "Recorder.write_cycle"))]
+        return out
     return [(b, "?", "?", "?")]
 
 
