@@ -63,7 +63,7 @@ class SimWorld:
         self._kp, self._kv = ur5e.KP, ur5e.KV
         self._kv_damping = self._kv + m.dof_damping[:6]
         self._inv_kp = 1.0 / self._kp
-        self._ref: deque = deque()           # (t, q, qd, qdd) setpoints awaiting the tracking lag
+        self._ref: deque = deque()           # (t, [q, qd, qdd]) setpoints awaiting the tracking lag
         self._hold = np.zeros(6)
         self._ff = np.zeros(m.nv)
         self._ff_torque = np.zeros(6)
@@ -148,7 +148,8 @@ class SimWorld:
         t = self.time if t is None else t
         if self._ref and t < self._ref[-1][0]:
             t = self._ref[-1][0]
-        self._ref.append((t, np.asarray(q, float), np.asarray(qd, float), np.asarray(qdd, float)))
+        # one 18-vector: every substep interpolates it in one operation instead of three
+        self._ref.append((t, np.concatenate((q, qd, qdd), dtype=float)))
 
     def hold(self, q) -> None:
         """Drop pending setpoints and hold q (the controller's own stop, no lag)."""
@@ -178,14 +179,14 @@ class SimWorld:
             ref.popleft()
         if not ref or ref[0][0] > t_eff:
             return self._hold, None, None
-        t0, q0, qd0, qdd0 = ref[0]
+        t0, x0 = ref[0]
         if len(ref) == 1:
-            self._hold = q0 + qd0 * (t_eff - t0)
-            return self._hold, qd0, qdd0
-        t1, q1, qd1, qdd1 = ref[1]
-        w = (t_eff - t0) / (t1 - t0)
-        self._hold = q0 + w * (q1 - q0)
-        return self._hold, qd0 + w * (qd1 - qd0), qdd0 + w * (qdd1 - qdd0)
+            self._hold = x0[:6] + x0[6:12] * (t_eff - t0)
+            return self._hold, x0[6:12], x0[12:]
+        t1, x1 = ref[1]
+        x = x0 + (t_eff - t0) / (t1 - t0) * (x1 - x0)
+        self._hold = x[:6]
+        return self._hold, x[6:12], x[12:]
 
     def _apply_servo(self) -> None:
         m, d = self.model, self.data
