@@ -85,6 +85,7 @@ class ThrowResult:
             "camera": self.camera,
             "error_m": self.error_m,
             "hit": self.hit,
+            "unseen_reason": self.unseen_reason(),
             "predicted_landing": self.plan["predicted_landing"],
             "release": {"planned_t": self.planned_t, "commanded_t": self.commanded_t, "actual_t": self.actual_t,
                         "shift_s": self.loop.release_shift_s,     # + : commanded later, the arm ran behind

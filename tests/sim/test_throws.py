@@ -130,3 +130,5 @@ def test_the_summary_counts_hits_among_the_landings_seen(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "hits 1/1 (landings seen by kinect.sim; 1 not seen)" in err, err
     assert "throw 1: no landing seen: object still moving" in err, err
+    reasons = [r.to_dict()["unseen_reason"] for r in s.throws]       # what --json and the viewer show
+    assert reasons[0] is None and reasons[1].startswith("object still moving"), reasons

@@ -13,3 +13,10 @@ def test_a_throw_no_camera_scored_says_no_landing_seen_and_why():
          "camera": {"found": False, "reason": "object still moving"}}
     assert result_text(2, r) == "throw 2: no landing seen (kinect.sim): object still moving"
     assert result_text(3, {"landing": None, "landing_source": "none"}) == "throw 3: no landing seen (none)"
+
+
+def test_the_sessions_own_reason_comes_first():
+    r = {"landing": None, "landing_source": "mujoco", "camera": None,
+         "unseen_reason": "mujoco saw no release: the object stayed in the gripper"}
+    assert result_text(4, r) == ("throw 4: no landing seen (mujoco): mujoco saw no release: the object stayed in "
+                                 "the gripper")

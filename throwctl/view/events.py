@@ -75,7 +75,8 @@ def result_text(k, r: dict) -> str:
     """A throw's result as one line: hit or miss and where, or that no landing was seen and why."""
     source = r.get("landing_source", "?")
     if r.get("landing") is None:
-        why = (r.get("camera") or {}).get("reason")
+        # the session's own reason; a file written before results carried it has the camera's at most
+        why = r.get("unseen_reason") or (r.get("camera") or {}).get("reason")
         return f"throw {k}: no landing seen ({source})" + (f": {why}" if why else "")
     text = f"throw {k}: {'hit' if r.get('hit') else 'miss'}, landing {_fmt(r.get('landing'))} ({source})"
     err = r.get("error_m")
