@@ -71,13 +71,13 @@ def main() -> int:
                     refused.append({"target": p, "recording": True, "reason": str(e)})
                 # recording on except the joint states: the same session throw without the per-cycle write
                 dev.arm.move_to(home)
-                record_cycle, session.loop.record_cycle = session.loop.record_cycle, None
+                journal, session.loop.journal = session.loop.journal, None
                 try:
                     except_joints_work.append(session.throw(tg).loop.work_s)
                 except PlanRefused:
                     pass                                   # (refused in the first kind too: counted there)
                 finally:
-                    session.loop.record_cycle = record_cycle
+                    session.loop.journal = journal
                 # recording off: same devices, nothing recorded
                 dev.arm.move_to(home)
                 try:

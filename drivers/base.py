@@ -151,6 +151,9 @@ class Arm(Protocol):
     def state(self) -> JointState:
         """Latest measured state (device timestamp)."""
 
+    # optional: `state_into(q, qd) -> JointState`, the state read into the given arrays (which the JointState
+    # then holds), so a recording control loop allocates nothing per cycle (throwctl.record.journal)
+
     def servo(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
         """Send one setpoint; called once per control period."""
 

@@ -72,6 +72,9 @@ class SimArm:
         t, q, qd = self.world.arm_state()
         return JointState(t, q, qd)
 
+    def state_into(self, q: np.ndarray, qd: np.ndarray) -> JointState:
+        return JointState(self.world.arm_state_into(q, qd), q, qd)
+
     def servo(self, q, qd, qdd) -> None:
         why = self.limits.check(q, qd)
         if why:

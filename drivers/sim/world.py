@@ -42,6 +42,7 @@ class SimWorld:
         self.truth = truth
         self.model = mujoco.MjModel.from_xml_string(cell_xml(geometry))
         self.data = mujoco.MjData(self.model)
+        self._arm_q, self._arm_qd = self.data.qpos[:6], self.data.qvel[:6]   # views of the arm's joints
         self._throw_index = 0
         m = self.model
         self._dt = m.opt.timestep
@@ -125,6 +126,12 @@ class SimWorld:
     def arm_state(self) -> tuple[float, np.ndarray, np.ndarray]:
         d = self.data
         return float(d.time), d.qpos[:6].copy(), d.qvel[:6].copy()
+
+    def arm_state_into(self, q: np.ndarray, qd: np.ndarray) -> float:
+        """arm_state() read into the given arrays; returns the time."""
+        q[:] = self._arm_q
+        qd[:] = self._arm_qd
+        return float(self.data.time)
 
     def projectile_pose(self) -> tuple[np.ndarray, np.ndarray]:
         return self.data.xpos[self._ball_body].copy(), self.data.xquat[self._ball_body].copy()

@@ -173,7 +173,10 @@ def test_gripper_fires_at_first_cycle_at_or_after_t_open(make_cell, t_open, k_fi
     assert len(opens) == 1, "exactly one open command per run"
     i, t, msg = opens[0]
     assert msg["command"] == "open" and t == msg["t"] == res.t_open_command
-    assert sum(1 for name, _, _ in records[:i] if name == MEASURED) == k_fire, "opened in the wrong cycle"
+    # in the cycle whose measured state first reached t_open (lock-step: the open is stamped with that state)
+    measured = stamps(records, MEASURED)
+    assert measured[k_fire] == pytest.approx(t, abs=1e-9), "opened in the wrong cycle"
+    assert k_fire == 0 or measured[k_fire - 1] < res.t_start + t_open - 1e-9 <= measured[k_fire]
     # the gripper really was told then: the world's release is due one true delay later
     assert dev.gripper.state().t_command == res.t_open_command
     assert dev.truth.release_at == pytest.approx(res.t_open_command + 0.030, abs=1e-12)
@@ -197,9 +200,8 @@ def test_release_follows_the_measured_timestamp_not_the_cycle_grid(make_cell):
     res = loop.run(swing(dev.arm.state().q), 0.1, t_open=0.02)
     assert res.t_open_command == pytest.approx(res.t_start + 11 * 0.002 - lag, abs=1e-9)
     assert res.t_open_command >= res.t_start + 0.02
-    opens = [i for i, (name, _, _) in enumerate(records) if name == GRIPPER]
-    assert len(opens) == 1
-    assert sum(1 for name, _, _ in records[:opens[0]] if name == MEASURED) == 11
+    (opened,) = stamps(records, GRIPPER)
+    assert stamps(records, MEASURED)[11] == opened, "the open goes out in the cycle that first measured t_open"
 
 
 # --------------------------------------------------------------------------------------------- stops

@@ -11,8 +11,10 @@ gone cold; only the release timer still samples, in the few cycles round the rel
 Each cycle: wait for the cycle's instant (in lock-step simulation this advances the physics) → read the
 measured state → look up the setpoint → send it → fire the gripper at the release command time,
 on the measured robot clock or, given the arm's tracking lag, when the measured joint state has reached the
-release command's point of the trajectory (throwctl.control.release) → hand the samples to the recorder (a
-non-blocking queue).
+release command's point of the trajectory (throwctl.control.release). With something recording, the run's
+joint states go through the cycle journal (throwctl.record.journal): its rows hold the run's setpoints from
+before the first cycle, each cycle reads the measured state into its row (`Arm.state_into(q, qd)` when the arm
+has it) and stamps the row once the setpoint was sent; no recording call per cycle.
 
 Before the first cycle the loop calls the arm's optional `prepare_servo()` (ur5e.rtde arms the controller's
 watchdog there: a blocking round trip of several ms that would otherwise make the first cycles late), and
@@ -37,7 +39,8 @@ import numpy as np
 from drivers.base import Arm, Clock, Gripper, JointState
 from throwctl.control.realtime import Realtime, RealtimeSection
 from throwctl.control.release import ReleaseTimer, Sampler
-from throwctl.record.writer import cycle_writer
+from throwctl.record.journal import Run, T_MEASURED
+from throwctl.record.writer import cycle_journal
 
 Record = Callable[[str, float, dict], None]
 
@@ -65,6 +68,16 @@ class LoopResult:
 
 def _noop(topic: str, t: float, msg: dict) -> None:
     pass
+
+
+def _copied_state(arm: Arm) -> Callable[[np.ndarray, np.ndarray], JointState]:
+    """`state_into` for an arm without its own: its state, copied into the given arrays."""
+    def state_into(q_out: np.ndarray, qd_out: np.ndarray) -> JointState:
+        s = arm.state()
+        q_out[:] = s.q
+        qd_out[:] = s.qd
+        return JointState(s.t, q_out, qd_out)
+    return state_into
 
 
 @contextmanager
@@ -99,10 +112,10 @@ class Loop:
 
     @record.setter
     def record(self, record: Record) -> None:
-        # both joint states of a cycle in one call (a Recorder packs them into one ring slot); nothing at all
-        # when nothing records
+        # a run's joint states go through the cycle journal (no recording call per cycle); nothing at all when
+        # nothing records
         self._record = record
-        self.record_cycle = None if record is _noop else cycle_writer(record)
+        self.journal = None if record is _noop else cycle_journal(record)
 
     def run(self, sample: Sampler, duration: float, *, t_open: float | None = None, lag_s: float | None = None,
             until: Callable[[JointState], bool] | None = None, on_cycle: Callable[[float], None] | None = None,
@@ -110,15 +123,20 @@ class Loop:
         """Execute `sample` over [0, duration]; open the gripper at start + t_open on the measured clock or, with
         `lag_s` (the arm's tracking lag), when the measured arm has reached trajectory time t_open − lag_s."""
         setpoints = self._checked_setpoints(sample, duration)
-        prepare = getattr(self.arm, "prepare_servo", None)
-        if prepare is not None:
-            try:
-                prepare()
-            except BaseException:
-                self.arm.stop()
-                raise
-        with _no_collections(), RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
-            res = self._run(sample, setpoints, t_open, lag_s, until, on_cycle, profile, tag)
+        journal = None if self.journal is None else self.journal(setpoints, tag)
+        try:
+            prepare = getattr(self.arm, "prepare_servo", None)
+            if prepare is not None:
+                try:
+                    prepare()
+                except BaseException:
+                    self.arm.stop()
+                    raise
+            with _no_collections(), RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
+                res = self._run(sample, setpoints, journal, t_open, lag_s, until, on_cycle, profile, tag)
+        finally:
+            if journal is not None:
+                journal.close()               # counts the cycles it recorded, also of a run that raised
         res.realtime = rt.note
         finish = getattr(self.arm, "finish_servo", None)
         if finish is not None:
@@ -137,8 +155,9 @@ class Loop:
                              f"nothing sent: {why}")
         return setpoints
 
-    def _run(self, sample, setpoints, t_open, lag_s, until, on_cycle, profile, tag) -> LoopResult:
-        period, arm, record, record_cycle, clock = self.period, self.arm, self.record, self.record_cycle, self.clock
+    def _run(self, sample, setpoints, journal: Run | None, t_open, lag_s, until, on_cycle, profile,
+             tag) -> LoopResult:
+        period, arm, record, clock = self.period, self.arm, self.record, self.clock
         wall = time.perf_counter
         n = len(setpoints)
         work = np.zeros(n) if profile else None
@@ -148,6 +167,11 @@ class Loop:
         # the first cycle is the clock's next instant: the current one was already served (by the cycle that
         # ended the previous run, if any), and two setpoints for one instant would reach the arm as two steps
         t0 = clock.now() + period
+        cells = None
+        if journal is not None:
+            journal.start(t0, period)
+            cells = journal.cells
+            state_into = getattr(arm, "state_into", None) or _copied_state(arm)
         timer = None if t_open is None or lag_s is None else ReleaseTimer(sample, t_open, lag_s, period)
         t_fire = None if t_open is None else t0 + t_open - 1e-9
         missed = streak = 0
@@ -170,15 +194,19 @@ class Loop:
                                              f"(last {late * 1e3:.1f} ms late)")
                 else:
                     streak = 0
-                s = arm.state()
+                if cells is None:
+                    s = arm.state()
+                else:
+                    row, q_row, qd_row = cells[k]
+                    s = state_into(q_row, qd_row)      # the measured state straight into its journal row
                 q, qd, qdd = setpoints[k]
                 arm.servo(q, qd, qdd)
+                if cells is not None:
+                    row[T_MEASURED] = s.t             # the stamp: the cycle's record is complete, its setpoint sent
                 if t_fire is not None and opened is None and (s.t >= t_fire if timer is None
                                                               else timer.due(s.t - t0, s.q)):
                     opened = self.gripper.open()
                     record("/gripper/command", opened, {"t": opened, "throw": tag, "command": "open"})
-                if record_cycle is not None:
-                    record_cycle(s.t, s.q, s.qd, tk, tag, q, qd, qdd)
                 if on_cycle is not None:
                     on_cycle(tk)
                 if work is not None:

@@ -12,9 +12,8 @@ write count; the consumer reads slots up to the write count, then publishes its 
 (the caller counts it). The memory is an anonymous file (memfd) inherited by the writer process, so nothing is
 left behind when either side dies.
 
-A slot holds one message of a topic in LAYOUTS, or one whole control cycle (`put_cycle`: the measured and the
-commanded joint state, one pack on the control thread) that `take` gives back as those two messages, each with
-its own topic's sequence. Every put is one straight-line `pack_into` of exactly the slot's fields; a message
+A slot holds one message of a topic in LAYOUTS (a control loop's own joint states go through the cycle journal,
+journal.py, instead). Every put is one straight-line `pack_into` of exactly the slot's fields; a message
 whose keys or lengths do not match its layout exactly is not packed (the caller sends it the generic way), so
 what the ring carries reads back as written.
 """
@@ -35,20 +34,18 @@ LAYOUTS: dict[str, tuple[int, tuple[tuple[str, int], ...], bool]] = {
     COMMANDED: (1, (("q", JOINTS), ("qd", JOINTS), ("qdd", JOINTS)), True),
     POSE: (2, (("position", 3), ("orientation_wxyz", 4)), True),
 }
-CYCLE = 3                                      # the id of a slot holding one cycle: MEASURED + COMMANDED
 _BY_ID = {ident: (topic, fields, throw) for topic, (ident, fields, throw) in LAYOUTS.items()}
-_HEAD = "=IIIidd"                              # id, sequence, second sequence, throw, t, second t
-VALUES = 5 * JOINTS                            # a cycle's: measured q, qd; commanded q, qd, qdd
+_HEAD = "=IIid"                               # id, sequence, throw, t
+VALUES = 3 * JOINTS                            # the longest record's: commanded q, qd, qdd
 SLOT = struct.Struct(f"{_HEAD}{VALUES}d")      # a shorter record leaves the rest of its slot as it was
 _SIZE = SLOT.size
 _PACK_MEASURED = struct.Struct(f"{_HEAD}{2 * JOINTS}d")
 _PACK_COMMANDED = struct.Struct(f"{_HEAD}{3 * JOINTS}d")
 _PACK_POSE = struct.Struct(f"{_HEAD}7d")
-_PACK_CYCLE = struct.Struct(f"{_HEAD}{5 * JOINTS}d")
 _SEQ = 0xFFFFFFFF
 _FAILED = (KeyError, TypeError, ValueError, struct.error)
 HEADER = 64
-CAPACITY = 32768                              # default slots: ~30 s of 500 Hz cycles + pose
+CAPACITY = 32768                              # default slots: ~65 s of a 500 Hz stream
 
 
 def create(capacity: int = CAPACITY) -> int:
@@ -110,7 +107,7 @@ class Ring:
             offset = self._free_slot()
             if offset is None:
                 return False
-            _PACK_MEASURED.pack_into(self.buf, offset, 0, seq & _SEQ, 0, 0, t, 0.0, *q, *qd)
+            _PACK_MEASURED.pack_into(self.buf, offset, 0, seq & _SEQ, 0, t, *q, *qd)
         except _FAILED:
             return None
         self._publish()
@@ -126,7 +123,7 @@ class Ring:
             offset = self._free_slot()
             if offset is None:
                 return False
-            _PACK_COMMANDED.pack_into(self.buf, offset, 1, seq & _SEQ, 0, throw, t, 0.0, *q, *qd, *qdd)
+            _PACK_COMMANDED.pack_into(self.buf, offset, 1, seq & _SEQ, throw, t, *q, *qd, *qdd)
         except _FAILED:
             return None
         self._publish()
@@ -141,24 +138,7 @@ class Ring:
             offset = self._free_slot()
             if offset is None:
                 return False
-            _PACK_POSE.pack_into(self.buf, offset, 2, seq & _SEQ, 0, throw, t, 0.0, *p, *o)
-        except _FAILED:
-            return None
-        self._publish()
-        return True
-
-    def put_cycle(self, seq_measured: int, t_measured: float, q_measured, qd_measured,
-                  seq_commanded: int, t_commanded: float, throw: int, q, qd, qdd) -> bool | None:
-        """One control cycle: the measured joint state (q, qd) and the commanded one (throw, q, qd, qdd)."""
-        try:
-            if (type(throw) is not int or len(q_measured) != JOINTS or len(qd_measured) != JOINTS
-                    or len(q) != JOINTS or len(qd) != JOINTS or len(qdd) != JOINTS):
-                return None
-            offset = self._free_slot()
-            if offset is None:
-                return False
-            _PACK_CYCLE.pack_into(self.buf, offset, CYCLE, seq_measured & _SEQ, seq_commanded & _SEQ, throw,
-                                  t_measured, t_commanded, *q_measured, *qd_measured, *q, *qd, *qdd)
+            _PACK_POSE.pack_into(self.buf, offset, 2, seq & _SEQ, throw, t, *p, *o)
         except _FAILED:
             return None
         self._publish()
@@ -166,20 +146,13 @@ class Ring:
 
     # ------------------------------------------------------------------ consumer (the writer process)
     def take(self) -> list[tuple[str, float, dict, int]]:
-        """Every message written since the last take, as (topic, t, message, sequence); a cycle slot gives its
-        measured, then its commanded joint state."""
+        """Every message written since the last take, as (topic, t, message, sequence)."""
         end = self._counts[0]
         if not self.read <= end <= self.read + self.capacity:
             raise RuntimeError(f"record ring: write count {end} with {self.read} read (capacity {self.capacity})")
         out = []
         for k in range(self.read, end):
-            ident, seq, seq2, throw, t, t2, *v = SLOT.unpack_from(self.buf, HEADER + (k % self.capacity) * _SIZE)
-            if ident == CYCLE:
-                j = JOINTS
-                out.append((MEASURED, t, {"t": t, "q": v[:j], "qd": v[j:2 * j]}, seq))
-                out.append((COMMANDED, t2, {"t": t2, "throw": throw, "q": v[2 * j:3 * j], "qd": v[3 * j:4 * j],
-                                            "qdd": v[4 * j:5 * j]}, seq2))
-                continue
+            ident, seq, throw, t, *v = SLOT.unpack_from(self.buf, HEADER + (k % self.capacity) * _SIZE)
             layout = _BY_ID.get(ident)
             if layout is None:
                 raise RuntimeError(f"record ring: slot {k} has no known record (id {ident})")

@@ -4,8 +4,8 @@ Control thread               feeder thread (this process)          writer proces
 --------------               ----------------------------          ----------------------------------
 write(topic, t, msg) -append->  bounded deque  --10 ms after-->    pipe  -->  JSON / protobuf, MCAP zstd
    full? count a drop           the first message: one pickled batch         chunks, flush ≤ flush_interval_s,
-write(joint state…),                                                         footer + summary at close
-write_cycle(…)      --pack--> shared-memory ring (ring.py) --read every 10 ms-->
+write(joint state…) --pack--> shared-memory ring (ring.py) ---read-->       footer + summary at close
+cycles(setpoints) -> a run's rows in the cycle journal (journal.py) --read every 10 ms-->
 
 Why a process: JSON encoding and the Python MCAP writer cost ~15 µs a message and a chunk flush holds the
 interpreter for tens of ms; on a writer *thread* that work competes for the GIL with the control loop
@@ -14,9 +14,10 @@ finishes the file even when the controller is killed (it sees its stdin close).
 
 * ``write()`` checks the topic and the time (programming errors) and only appends to a deque — or, for the
   control-rate streams (joint states, the object's pose), packs the message into a shared-memory ring the
-  writer process drains itself, so no thread here spends GIL time on them. ``write_cycle()`` packs a control
-  cycle's two joint states (measured, commanded) into one ring slot: the same two messages for the cost of
-  about one write(). A full deque or ring drops the message and counts it per topic. Every message carries an
+  writer process drains itself, so no thread here spends GIL time on them. ``cycles()`` gives a control loop
+  run its rows in the cycle journal, filled with the run's commanded setpoints in advance: the loop reads each
+  cycle's measured state into its row and stamps it, and makes no recording call per cycle at all (journal.py).
+  A full deque, ring or journal drops the message and counts it per topic. Every message carries an
   MCAP ``sequence`` = earlier writes on its topic (dropped ones included), so gaps in a file show where
   messages were dropped.
 * The feeder thread sleeps while the deque is empty: write() wakes it (the first message queued), and it
@@ -29,6 +30,7 @@ finishes the file even when the controller is killed (it sees its stdin close).
 from __future__ import annotations
 
 import atexit
+import functools
 import itertools
 import logging
 import os
@@ -39,9 +41,11 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
-from throwctl.record import frames, ring
+import numpy as np
+
+from throwctl.record import frames, journal, ring
 from throwctl.record.topics import TOPICS, lookup
 
 log = logging.getLogger(__name__)
@@ -92,8 +96,8 @@ class Recorder:
     :param metadata: MCAP metadata records, name → {key: value} (all str). ``throwctl.recording`` is added.
     :param attachments: file name → bytes (e.g. ``{"rig.toml": …}``); the media type follows the extension.
     :param queue_size: messages waiting before write() starts dropping (in the deque, and in the shared-memory
-        ring that carries the control-rate streams: throwctl.record.ring, whose slots hold one message or one
-        write_cycle(); at most ring.CAPACITY slots).
+        ring that carries the control-rate streams: throwctl.record.ring, at most ring.CAPACITY slots), and the
+        cycle journal's rows (at most journal.CAPACITY).
     :param flush_interval_s: the writer ends the open chunk at least this often while data comes in.
     :param overwrite: an existing file is an error unless this is set.
     :param arm: ``{"base_position": [x, y, z], "tool_length": m}`` of the UR5e: the writer then derives `/tf`
@@ -130,24 +134,24 @@ class Recorder:
         self._wake = threading.Event()       # something is queued for the feeder
         self._urgent = threading.Event()     # … and someone waits for it (flush(wait=True), close())
         self._flush_interval_s = float(flush_interval_s)
-        self._seq_measured = self._sequence[ring.MEASURED]
-        self._seq_commanded = self._sequence[ring.COMMANDED]
         self._error: str | None = None
         self._closed = False
         self._result: RecordStats | RecordingError | None = None
         ring_fd = ring.create(capacity=min(queue_size, ring.CAPACITY))
         self._ring = ring.Ring(ring_fd)
         self._puts = self._ring.puts
-        self._put_cycle = self._ring.put_cycle
-        self._cycles_sent = self._cycles_dropped = 0     # write_cycle()s: one message on each of two topics
+        journal_fd = journal.create(capacity=min(queue_size, journal.CAPACITY))
+        self._journal = journal.Journal(journal_fd)
+        self._cycles_sent = self._cycles_dropped = 0     # journal rows: one message on each of two topics
         self._proc = subprocess.Popen([sys.executable, "-m", "throwctl.record.writer_process"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True,
-                                      pass_fds=(ring_fd,))
-        os.close(ring_fd)                  # both sides hold the mapping; the memory goes when both are gone
+                                      pass_fds=(ring_fd, journal_fd))
+        for fd in (ring_fd, journal_fd):   # both sides hold the mappings; the memory goes when both are gone
+            os.close(fd)
         self._out = self._proc.stdin.fileno()
         self._replies = frames.FrameReader(self._proc.stdout.fileno())
         frames.send(self._out, ("open", str(self.path), meta, atts, chunk_size, float(flush_interval_s),
-                                dict(_faults or {}), None if arm is None else dict(arm), ring_fd))
+                                dict(_faults or {}), None if arm is None else dict(arm), ring_fd, journal_fd))
         self._thread = threading.Thread(target=self._feed, name="throwctl-recorder", daemon=True)
         self._thread.start()
         atexit.register(self._close_at_exit)   # a forgotten close() still writes the summary
@@ -165,34 +169,25 @@ class Recorder:
             raise RecordingError(f"{self.path}: write() after close()")
         self._send(topic, t, message, next(self._sequence[topic]))
 
-    def write_cycle(self, t_measured: float, q_measured: Any, qd_measured: Any, t_commanded: float, throw: int,
-                    q: Any, qd: Any, qdd: Any) -> None:
-        """A control cycle's two joint states in one call (one ring slot). Records exactly what
-        ``write(MEASURED, t_measured, {"t": t_measured, "q": q_measured, "qd": qd_measured})`` and then
-        ``write(COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": q, "qd": qd, "qdd": qdd})``
-        record — the same messages, per-topic sequences, counts, drops and errors — for about the cost of one.
-        The joint vectors: 6 floats each (lists, tuples or numpy arrays; not kept after the call)."""
-        if not (0.0 <= t_measured < _MAX_T_S and 0.0 <= t_commanded < _MAX_T_S) or self._closed or self._error:
-            for topic, t, message in _cycle_messages(t_measured, q_measured, qd_measured, t_commanded, throw,
-                                                     q, qd, qdd):
-                self.write(topic, t, message)          # as write() does: raise, or count the drops
-            return
-        try:
-            q_measured, qd_measured = q_measured.tolist(), qd_measured.tolist()   # numpy arrays: plain floats
-        except AttributeError:
-            pass
-        seq_m, seq_c = next(self._seq_measured), next(self._seq_commanded)
-        done = self._put_cycle(seq_m, t_measured, q_measured, qd_measured, seq_c, t_commanded, throw, q, qd, qdd)
-        if done:                      # counted apart (both topics at once): only this thread touches these
-            self._cycles_sent += 1
-            return
-        if done is False:
-            self._cycles_dropped += 1
-            return
-        # not 6 floats each, or the throw not an int: the two messages the generic way, as write() would
-        for (topic, t, message), seq in zip(_cycle_messages(t_measured, q_measured, qd_measured, t_commanded,
-                                                            throw, q, qd, qdd), (seq_m, seq_c)):
-            self._send(topic, t, message, seq)
+    def cycles(self, setpoints: Sequence, throw: int) -> journal.Run:
+        """A control loop run's rows in the cycle journal (throwctl.record.journal): one per setpoint, each
+        recording the two messages ``write(MEASURED, t, {"t", "q", "qd"})`` and ``write(COMMANDED, t_c, {"t",
+        "throw", "q", "qd", "qdd"})`` would — the same messages, per-topic sequences, counts and drops — once the
+        loop has stamped it. Rows beyond the journal's room, or after the writer failed, are counted as dropped.
+        Nothing else may write those two topics until the run is closed."""
+        if self._closed:
+            raise RecordingError(f"{self.path}: cycles() after close()")
+        seq_m, seq_c = next(self._sequence[journal.MEASURED]), next(self._sequence[journal.COMMANDED])
+
+        def closed(recorded: int, dropped: int) -> None:   # only this (the producer's) thread touches these
+            self._cycles_sent += recorded
+            self._cycles_dropped += dropped
+            n = recorded + dropped                          # sequences count the dropped ones too
+            self._sequence[journal.MEASURED] = itertools.count(seq_m + n)
+            self._sequence[journal.COMMANDED] = itertools.count(seq_c + n)
+
+        book = self._journal if self._error is None else _NO_ROOM
+        return book.reserve(setpoints, throw, seq_m, seq_c, closed)
 
     def _send(self, topic: str, t: float, message: dict, seq: int) -> None:
         """A checked message with its sequence: the ring when it fits (control-rate streams, straight to the
@@ -274,7 +269,7 @@ class Recorder:
         for topic in ring.LAYOUTS:
             sent[topic] += self._ring_sent[topic]
             dropped[topic] += self._ring_dropped[topic]
-        for topic in (ring.MEASURED, ring.COMMANDED):
+        for topic in (journal.MEASURED, journal.COMMANDED):
             sent[topic] += self._cycles_sent
             dropped[topic] += self._cycles_dropped
         return _nonzero(sent), _nonzero(dropped)
@@ -413,29 +408,23 @@ def _check_attachments(attachments: Mapping[str, bytes]) -> dict[str, bytes]:
     return out
 
 
-def _aslist(values: Any) -> list:
-    tolist = getattr(values, "tolist", None)          # numpy arrays: plain floats
-    return tolist() if tolist is not None else list(values)
-
-
-def cycle_writer(record: Callable[[str, float, dict], None]) -> Callable[..., None]:
-    """What a control loop calls once a cycle for its two joint states, given its ``record`` callable:
-    ``f(t_measured, q_measured, qd_measured, t_commanded, throw, q, qd, qdd)``. For a Recorder's own ``write``
-    that is the recorder's ``write_cycle`` (one ring slot); any other callable gets the two calls a loop makes
-    with it, with the same dicts: ``record(MEASURED, t_measured, {"t", "q", "qd"})`` then
-    ``record(COMMANDED, t_commanded, {"t", "throw", "q", "qd", "qdd"})``."""
+def cycle_journal(record: Callable[[str, float, dict], None]) -> Callable[[Sequence, int], journal.Run]:
+    """How a control loop records its runs' joint states, given its ``record`` callable: ``f(setpoints, throw)``
+    → a journal.Run. For a Recorder's own ``write`` that is the recorder's ``cycles`` (shared rows the writer
+    process drains as the run goes); any other callable gets the same messages when each run closes."""
     recorder = getattr(record, "__self__", None)
     if isinstance(recorder, Recorder) and getattr(record, "__func__", None) is Recorder.write:
-        return recorder.write_cycle
-
-    def both(*cycle) -> None:
-        for topic, t, message in _cycle_messages(*cycle):
-            record(topic, t, message)
-    return both
+        return recorder.cycles
+    return functools.partial(journal.local_run, record)
 
 
-def _cycle_messages(t_measured, q_measured, qd_measured, t_commanded, throw, q, qd, qdd):
-    """A control cycle's two joint-state messages, as (topic, t, message)."""
-    return ((ring.MEASURED, t_measured, {"t": t_measured, "q": _aslist(q_measured), "qd": _aslist(qd_measured)}),
-            (ring.COMMANDED, t_commanded, {"t": t_commanded, "throw": throw, "q": _aslist(q), "qd": _aslist(qd),
-                                           "qdd": _aslist(qdd)}))
+class _NoRoom:
+    """A journal with no room: every row of a run is local, counted as dropped (the writer failed)."""
+
+    def reserve(self, setpoints, throw, seq_measured, seq_commanded, on_close) -> journal.Run:
+        rows = np.empty((len(setpoints), journal.WIDTH))
+        journal.fill(rows, setpoints, throw, seq_measured, seq_commanded)
+        return journal.Run(rows, np.arange(0), rows, on_close)
+
+
+_NO_ROOM = _NoRoom()

@@ -20,11 +20,11 @@ from importlib.metadata import PackageNotFoundError, version
 
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from throwctl.record import codecs, frames, ring
+from throwctl.record import codecs, frames, journal, ring
 from throwctl.record.topics import TF_TOPIC
 
 MEASURED_TOPIC = "/arm/joint_state/measured"
-RING_POLL_S = 0.01     # how often the control-rate ring is drained (it holds ~20 s)
+RING_POLL_S = 0.01     # how often the control-rate ring and the cycle journal are drained (each holds ~60 s)
 
 _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json", ".yaml": "application/yaml",
                 ".txt": "text/plain", ".csv": "text/csv", ".xml": "application/xml", ".png": "image/png",
@@ -128,9 +128,9 @@ def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # the controller decides when the recording ends
     reader = frames.FrameReader(sys.stdin.fileno())
     out = sys.stdout.fileno()
-    _, path, metadata, attachments, chunk_size, flush_interval, faults, arm, ring_fd = reader.poll(None)
+    _, path, metadata, attachments, chunk_size, flush_interval, faults, arm, ring_fd, journal_fd = reader.poll(None)
     session = SessionFile(path, metadata, attachments, chunk_size, faults, arm)
-    shared = ring.Ring(ring_fd)
+    shared, cycles = ring.Ring(ring_fd), journal.Journal(journal_fd)
     error: str | None = None
     discarded: dict[str, int] = {}
     dirty, last_flush = False, time.monotonic()
@@ -153,8 +153,9 @@ def main() -> None:
             timeout = min(timeout, max(0.0, last_flush + flush_interval - time.monotonic()))
         frame = reader.poll(timeout)
         try:
-            add_all(shared.take())                     # before the frame: a flush or close covers it
-        except RuntimeError as e:                      # a corrupt ring: say so, never write garbage
+            add_all(shared.take())                     # before the frame: a flush or close covers them
+            add_all(cycles.take())
+        except RuntimeError as e:                      # a corrupt ring or journal: say so, never write garbage
             error = error or f"{type(e).__name__}: {e}"
         if frame is None and reader.eof:
             break                                      # the controller is gone: still close the file

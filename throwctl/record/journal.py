@@ -1,0 +1,174 @@
+"""The cycle journal: a control loop's joint states recorded with no per-cycle recording call.
+
+Why: one recording call per cycle, however small, costs the 500 Hz loop several µs with its caches cold
+(bench/cold_cycle.py: a cycle's `write_cycle` 8.4 µs p50 / 28.8 µs p99 against 0.2 / 1.1 µs for an empty call),
+a third of the cycle's own work. Here nothing is called per cycle: the loop knows a run's setpoints before its
+first cycle, so they are written in bulk beforehand, and each cycle's measured state is read *into* its row
+(`Arm.state_into`, instead of into a fresh array), which is then stamped once the cycle's setpoint was sent.
+
+A run's rows (`Run.rows`, one per cycle, `WIDTH` doubles): the measured time (the stamp, NaN until the
+cycle is done), q, qd; the commanded time, q, qd, qdd; the throw; the two messages' sequences. For a `Recorder`
+they are a stretch of shared memory that the writer process drains itself (`Journal.take`, every 10 ms, and on
+flush, close and the controller's death); for any other `record` callable they are local, and the run's
+messages are handed to it when the run ends (`local_run`). Either way a stamped row is the same two messages
+(measured, then commanded) that two `write()` calls would have recorded, sequences included.
+
+Shared layout (native byte order, one producer, one consumer): a 64-byte header — the end of the rows reserved
+so far, then the count the consumer has read — and `capacity` rows. The producer reserves a run's rows from its
+next row on (NaN stamps, commanded part filled), then publishes the new reserved end; the consumer reads
+stamped rows in order up to the reserved end and stops at the first unstamped one (a run that ended early
+leaves its tail unstamped: the next run starts there). The consumer never writes a row, so a run counts its own
+stamps when it ends. Rows the journal has no room for (the writer stalled) are local: the loop fills them the
+same way and they are counted as dropped.
+"""
+from __future__ import annotations
+
+import mmap
+import os
+from typing import Callable, Sequence
+
+import numpy as np
+
+MEASURED = "/arm/joint_state/measured"
+COMMANDED = "/arm/joint_state/commanded"
+JOINTS = 6
+T_MEASURED, Q_MEASURED, QD_MEASURED = 0, slice(1, 7), slice(7, 13)
+T_COMMANDED, COMMANDED_VALUES = 13, slice(14, 32)            # q, qd, qdd
+THROW, SEQ_MEASURED, SEQ_COMMANDED = 32, 33, 34
+WIDTH = 35
+HEADER = 64
+CAPACITY = 32768                                  # default rows: ~65 s at 500 Hz
+
+
+def create(capacity: int = CAPACITY) -> int:
+    """A file descriptor of shared memory for a journal of `capacity` rows, every stamp NaN (inheritable)."""
+    size = HEADER + capacity * WIDTH * 8
+    fd = os.memfd_create("throwctl-journal", 0) if hasattr(os, "memfd_create") else _tmpfile_fd()
+    os.ftruncate(fd, size)
+    os.set_inheritable(fd, True)
+    Journal(fd).rows[:, T_MEASURED] = np.nan
+    return fd
+
+
+def _tmpfile_fd() -> int:
+    import tempfile
+    fd, path = tempfile.mkstemp(prefix="throwctl-journal-")
+    os.unlink(path)
+    return fd
+
+
+class Run:
+    """One loop run's rows, cycle k's as `cells[k]` = (row, q, qd): the row and the views of its measured q and qd
+    that the arm reads its state into. The first `room` rows are the journal's, the rest local (no room:
+    dropped). `start(t0)` before the first cycle; `close()` once the run has ended counts its stamps."""
+
+    def __init__(self, shared: np.ndarray, index: np.ndarray, local: np.ndarray,
+                 on_close: Callable[[int, int], None]):
+        self._shared, self._index, self._local, self._on_close = shared, index, local, on_close
+        self.room = len(index)
+        rows = [shared[i] for i in index.tolist()] + list(local)
+        self.cells = [(row, row[Q_MEASURED], row[QD_MEASURED]) for row in rows]
+
+    def start(self, t0: float, period: float) -> None:
+        """The commanded times, once the first cycle's instant is known: cycle k's is t0 + k·period."""
+        k = np.arange(len(self.cells))
+        self._shared[self._index, T_COMMANDED] = t0 + k[:self.room] * period
+        self._local[:, T_COMMANDED] = t0 + k[self.room:] * period
+
+    def close(self) -> tuple[int, int]:
+        """(cycles recorded, cycles dropped)."""
+        stamped = sum(1 for row, _, _ in self.cells if row[T_MEASURED] == row[T_MEASURED])    # NaN: not stamped
+        recorded = min(stamped, self.room)
+        self._on_close(recorded, stamped - recorded)
+        return recorded, stamped - recorded
+
+
+def fill(rows: np.ndarray, setpoints: Sequence, throw: int, seq_measured: int, seq_commanded: int) -> None:
+    """A run's rows before it starts: unstamped, each with its commanded setpoint, throw and sequences."""
+    n = len(rows)
+    k = np.arange(n)
+    rows[:, T_MEASURED] = np.nan
+    rows[:, COMMANDED_VALUES] = _setpoint_array(setpoints, n)
+    rows[:, THROW] = throw
+    rows[:, SEQ_MEASURED] = seq_measured + k
+    rows[:, SEQ_COMMANDED] = seq_commanded + k
+
+
+def _setpoint_array(setpoints: Sequence, n: int) -> np.ndarray:
+    a = np.asarray(setpoints, float)
+    if a.shape != (n, 3, JOINTS):
+        raise ValueError(f"the cycle journal records {JOINTS}-joint setpoints (q, qd, qdd), "
+                         f"got an array of shape {a.shape[1:]} per cycle")
+    return a.reshape(n, 3 * JOINTS)
+
+
+def messages(row) -> tuple[tuple[str, float, dict, int], tuple[str, float, dict, int]]:
+    """A stamped row's two messages, as (topic, t, message, sequence): measured, then commanded."""
+    v = row.tolist()
+    j = JOINTS
+    t, t_c = v[T_MEASURED], v[T_COMMANDED]
+    return ((MEASURED, t, {"t": t, "q": v[1:1 + j], "qd": v[1 + j:1 + 2 * j]}, int(v[SEQ_MEASURED])),
+            (COMMANDED, t_c, {"t": t_c, "throw": int(v[THROW]), "q": v[14:14 + j], "qd": v[14 + j:14 + 2 * j],
+                              "qdd": v[14 + 2 * j:14 + 3 * j]}, int(v[SEQ_COMMANDED])))
+
+
+def local_run(record: Callable[[str, float, dict], None], setpoints: Sequence, throw: int) -> Run:
+    """A run for any `record` callable: local rows, whose messages reach `record` when the run closes."""
+    rows = np.empty((len(setpoints), WIDTH))
+    fill(rows, setpoints, throw, 0, 0)
+
+    def deliver(recorded: int, _dropped: int) -> None:
+        for row in rows[:recorded]:                          # the loop stamps its cycles in order
+            for topic, t, message, _ in messages(row):
+                record(topic, t, message)
+    return Run(rows, np.arange(len(rows)), rows[:0], deliver)
+
+
+class Journal:
+    def __init__(self, fd: int):
+        size = os.fstat(fd).st_size
+        self.capacity = (size - HEADER) // (WIDTH * 8)
+        # populate now: a first touch of each page later would be a page fault in the control loop
+        self.buf = mmap.mmap(fd, size, flags=mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0))
+        # the two counts as native aligned 8-byte words: each stored and loaded in one access
+        self._counts = memoryview(self.buf)[:16].cast("Q")
+        self.rows = np.frombuffer(self.buf, dtype=np.float64, count=self.capacity * WIDTH,
+                                  offset=HEADER).reshape(self.capacity, WIDTH)
+        self.next = self.read = 0
+
+    # ------------------------------------------------------------------ producer (the control thread)
+    def reserve(self, setpoints: Sequence, throw: int, seq_measured: int, seq_commanded: int,
+                on_close: Callable[[int, int], None]) -> Run:
+        """A run's rows: as many as the journal has room for, in it; the rest local (dropped)."""
+        n = len(setpoints)
+        m = max(0, min(n, self.capacity - (self.next - self._counts[1])))
+        index = (self.next + np.arange(m)) % self.capacity
+        rows = np.empty((n, WIDTH))
+        fill(rows, setpoints, throw, seq_measured, seq_commanded)
+        self.rows[index] = rows[:m]
+        self._counts[0] = self.next + m                      # after the rows are complete
+        start = self.next
+
+        def closed(recorded: int, dropped: int) -> None:
+            self.next = start + recorded                     # the next run starts at this one's first unstamped row
+            on_close(recorded, dropped)
+
+        return Run(self.rows, index, rows[m:], closed)
+
+    # ------------------------------------------------------------------ consumer (the writer process)
+    def take(self) -> list[tuple[str, float, dict, int]]:
+        """The messages of every row stamped since the last take, in order."""
+        end = self._counts[0]
+        if not self.read <= end <= self.read + self.capacity:
+            raise RuntimeError(f"cycle journal: reserved end {end} with {self.read} read (capacity {self.capacity})")
+        out = []
+        k = self.read
+        while k < end:
+            row = self.rows[k % self.capacity]
+            if row[T_MEASURED] != row[T_MEASURED]:              # not stamped yet: the rest come later
+                break
+            out.extend(messages(row))
+            k += 1
+        self.read = k
+        self._counts[1] = k
+        return out
