@@ -13,11 +13,12 @@ setpoint). It runs in three ways, interleaved in blocks of
 The same code at the same point of the same trajectory: a ratio above 1 is what the time between cycles costs
 (caches and predictors refilled after the core slept, or after another guest ran on its sibling), not the code.
 
-Then two more works, back to back and once every 2 ms sleeping, interleaved with each other, price the loop's one
-per-cycle recording call (`record_cycle`, issue 5's recording on/off ratio): `empty_call`, a Python function with
-the call's eight arguments (a cycle's measured time, q, qd, commanded time, throw, q, qd, qdd) that does nothing,
-the least any call costs; and `write_cycle`, a real `Recorder`'s (writer process running) with the same
-arguments. Compare them with `loop_work`'s p99 with recording off: a 1.10 ratio leaves a tenth of it.
+Then two more works, back to back and once every 2 ms sleeping, interleaved with each other, price what
+recording adds to a cycle (issue 5's recording on/off ratio) on a real simulated arm (`SimArm`): `state`, the
+measured state read the way a loop that records nothing reads it (`arm.state()`: two fresh arrays), and
+`journal_state`, the way a recording loop does (the cycle's row of a real `Recorder`'s cycle journal looked up,
+`arm.state_into` its q and qd views, the row stamped; writer process running). Compare the difference with
+`loop_work`'s p99 with recording off: a 1.10 ratio leaves a tenth of it.
 
 All of it runs under the control loop's scheduling (SCHED_FIFO 50 on the second CPU, when permitted). Not judged
 against a target: it is the yardstick for the per-cycle figures of `loop_work`, `paced_loop` and `rtde_loop`.
@@ -45,8 +46,10 @@ def main() -> int:
     a = C.parser(__doc__.splitlines()[0]).parse_args()
     C.claim_stdout()
     from drivers.sim.backends import sleep_until_wall
+    from drivers.registry import open_devices
     from drivers.ur5e import spec
     from throwctl.control.realtime import Realtime, RealtimeSection
+    from throwctl.record.journal import T_MEASURED
     from throwctl.record.writer import Recorder
     from throwctl.rig import Rig
     from throwctl.session import Planner, target_from
@@ -58,29 +61,15 @@ def main() -> int:
     steps = np.arange(BLOCK) * PERIOD_S % traj.duration
     wall = time.perf_counter
     modes = ("back_to_back", "period_sleep", "period_spin")
-    runs = [("sample_check", m) for m in modes] + [(w, m) for w in ("empty_call", "write_cycle")
+    runs = [("sample_check", m) for m in modes] + [(w, m) for w in ("state", "journal_state")
                                                     for m in modes[:2]]
     times: dict[tuple[str, str], list] = {r: [] for r in runs}
-    samples = [traj.sample(t) for t in steps]                     # the recording calls' commanded setpoints
-    measured_q, measured_qd = np.array(samples[0][0]), np.zeros(6)
 
     def sample_check(k: int) -> float:
         w0 = wall()
         q, qd, _ = traj.sample(steps[k])
         limits.check(q, qd)
         return wall() - w0
-
-    def nothing(t_measured, q_measured, qd_measured, t_commanded, throw, q, qd, qdd) -> None:
-        pass
-
-    def timed_call(f):
-        def one(k: int) -> float:
-            q, qd, qdd = samples[k]
-            t = float(steps[k])
-            w0 = wall()
-            f(t, measured_q, measured_qd, t, 0, q, qd, qdd)
-            return wall() - w0
-        return one
 
     def blocks(works: dict, group: list[tuple[str, str]]) -> None:
         for _ in range(n_blocks):
@@ -97,14 +86,37 @@ def main() -> int:
                     out[k] = work(k)
                 times[(name, mode)].append(out)
 
+    def recording_works(arm, rec) -> dict:
+        def state(k: int) -> float:
+            w0 = wall()
+            arm.state()
+            return wall() - w0
+
+        run = rec.cycles([traj.sample(t) for t in steps] * (2 * n_blocks), 0)     # one row per timed cycle
+        run.start(0.0, PERIOD_S)
+        rows = iter(run.cells)
+
+        def journal_state(k: int) -> float:
+            w0 = wall()
+            row, q, qd = next(rows)
+            row[T_MEASURED] = arm.state_into(q, qd).t
+            return wall() - w0
+        return {"state": state, "journal_state": journal_state, "run": run}
+
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     rt_config = Realtime(cpu=cpus[1] if len(cpus) >= 2 else None)
     with RealtimeSection(rt_config) as rt:
         blocks({"sample_check": sample_check}, runs[:3])
-        # then the recording calls, with a recorder (and its writer process) up only for these
-        with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp, \
-                Recorder(Path(tmp) / "cold.mcap", metadata={}) as rec:
-            blocks({"empty_call": timed_call(nothing), "write_cycle": timed_call(rec.write_cycle)}, runs[3:])
+        # then what recording adds, with a simulated arm and a recorder (its writer process) up only for these
+        dev = open_devices(rig.model_dump())
+        try:
+            with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp, \
+                    Recorder(Path(tmp) / "cold.mcap", metadata={}) as rec:
+                works = recording_works(dev.arm, rec)
+                blocks(works, runs[3:])
+                recorded, dropped = works["run"].close()
+        finally:
+            dev.close()
     pct = {r: C.pct(np.concatenate(times[r]), 1e6, 2) for r in runs}
     stats = {m: pct[("sample_check", m)] for m in modes}
     hot = stats["back_to_back"]
@@ -112,7 +124,8 @@ def main() -> int:
         "cold_cycle", a.quick, cycles_per_mode=n_blocks * BLOCK, period_ms=PERIOD_S * 1e3,
         work="JointTrajectory.sample + JointLimits.check of a planned throw",
         us=stats, realtime=rt.note,
-        record_call_us={w: {m: pct[(w, m)] for m in modes[:2]} for w in ("empty_call", "write_cycle")},
+        state_read_us={w: {m: pct[(w, m)] for m in modes[:2]} for w in ("state", "journal_state")},
+        journal_rows={"recorded": recorded, "dropped": dropped},
         ratio_p50={m: round(stats[m]["p50"] / hot["p50"], 2) for m in modes[1:]},
         ratio_p99={m: round(stats[m]["p99"] / hot["p99"], 2) for m in modes[1:]},
         meets_target=None))

@@ -9,12 +9,13 @@ kinds alternate throw by throw over a fixed target list; before every throw the 
 (`arm.move_to`, not timed), so every kind runs the same trajectories.
 
 A third kind, interleaved the same way, says where the difference lies: the normal session throw with
-everything recorded except the control-rate joint states (the loop's one `record_cycle` call per cycle
-switched off for that throw; gripper events, object poses, plan, camera and result are still recorded).
+everything recorded except the control-rate joint states (the loop's cycle journal switched off for that throw,
+so each cycle reads `arm.state()` as with recording off; gripper events, object poses, plan, camera and
+result are still recorded).
 
 `LoopResult.work_s` is each cycle's wall time from the end of `clock.wait_until` (where lock-step physics runs)
 to the end of the cycle: read state, look the setpoint up (the loop samples a run before it starts), servo,
-release check, record calls and `on_cycle`. Only the throw
+release check, the journal row's stamp, record calls and `on_cycle`. Only the throw
 itself is profiled (not the hold-until-landing that follows it).
 
     /work/venv/bin/python bench/loop_work.py [--quick]

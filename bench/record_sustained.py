@@ -4,8 +4,10 @@ wall clock, through the real Recorder — does anything drop, and what does reco
 The frames are real renders of the simulated landing camera (kinect.sim, 1280×720), JPEG-encoded once before
 the timed run (rendering is not what is measured) and cycled. The loop writes exactly what a session writes
 per 2 ms cycle (measured and commanded joint state; a frame every 33.3 ms) and sleeps to the next cycle.
-Cycles alternate between the two ways a loop can hand over its joint states — two `write()` calls
-(`write_us`) or one `write_cycle()` (`write_cycle_us`, one ring slot) — which record the same messages.
+It runs in 1 s runs (500 cycles) that alternate between the two ways joint states can be handed over: a loop
+run's cycle journal (`Recorder.cycles`, the run's setpoints written in bulk before it, `reserve_ms`; each
+cycle's measured state copied into its row and the row stamped, `journal_us`) or two `write()` calls a cycle
+(`write_us`) — which record the same messages.
 Afterwards the file is read back and every message counted.
 
     /work/venv/bin/python bench/record_sustained.py [--quick]
@@ -47,6 +49,7 @@ def frames(n: int) -> list[bytes]:
 def main() -> int:
     a = C.parser(__doc__.splitlines()[0]).parse_args()
     C.claim_stdout()
+    from throwctl.record.journal import T_MEASURED
     from throwctl.record.reader import open_session
     from throwctl.record.topics import IMAGE_TOPIC
     from throwctl.record.writer import Recorder
@@ -58,21 +61,33 @@ def main() -> int:
     late_s = np.zeros(n)
     q = [0.0, -1.6, 1.2, -1.2, -1.57, 0.0]
     q_measured, zeros = np.array(q), np.zeros(6)          # as a JointState holds them
+    run_cycles = int(1.0 / PERIOD_S)
+    journal_runs = np.arange(n) // run_cycles % 2 == 0
+    reserve_s = []
     with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
         path = Path(tmp) / "sustained.mcap"
         rec = Recorder(path, {"bench": {"name": "record_sustained"}},
                        arm={"base_position": [0.0, 0.0, 0.5], "tool_length": 0.15})
         wall = time.perf_counter
         t0 = wall()
+        run = None
         for k in range(n):
             due = t0 + k * PERIOD_S
             while (now := wall()) < due:
                 time.sleep(max(0.0, due - now - 2e-4) if due - now > 3e-4 else 0)
             late_s[k] = wall() - due
             t = k * PERIOD_S
+            if journal_runs[k] and k % run_cycles == 0:        # a run starts: its setpoints in bulk
+                r0 = wall()
+                run = rec.cycles([(q, zeros, zeros)] * min(run_cycles, n - k), 0)
+                run.start(t, PERIOD_S)
+                reserve_s.append(wall() - r0)
             w0 = wall()
-            if k % 2:
-                rec.write_cycle(t, q_measured, zeros, t, 0, q, [0.0] * 6, [0.0] * 6)
+            if journal_runs[k]:
+                row, q_row, qd_row = run.cells[k % run_cycles]
+                q_row[:] = q_measured
+                qd_row[:] = zeros
+                row[T_MEASURED] = t
             else:
                 rec.write("/arm/joint_state/measured", t, {"t": t, "q": q, "qd": [0.0] * 6})
                 rec.write("/arm/joint_state/commanded", t, {"t": t, "throw": 0, "q": q, "qd": [0.0] * 6,
@@ -81,6 +96,9 @@ def main() -> int:
                 rec.write(IMAGE_TOPIC, t, {"t": t, "frame_id": "landing_cam", "data": jpegs[k // FRAME_EVERY % 4],
                                            "format": "jpeg", "throw": 0, "role": "after", "index": k})
             write_s[k] = wall() - w0
+            if run is not None and ((k + 1) % run_cycles == 0 or k == n - 1):   # the run ends
+                run.close()
+                run = None
         elapsed = wall() - t0
         c0 = time.perf_counter()
         stats = rec.close()
@@ -98,7 +116,8 @@ def main() -> int:
         read_back=counts, all_messages_read_back=all_there, images=images,
         jpeg_kb_mean=round(sum(len(j) for j in jpegs) / len(jpegs) / 1024, 1),
         file_mb=round(size / 1e6, 1), mb_per_s=round(size / 1e6 / elapsed, 2),
-        write_us=C.pct(write_s[0::2], 1e6, 2), write_cycle_us=C.pct(write_s[1::2], 1e6, 2),
+        write_us=C.pct(write_s[~journal_runs], 1e6, 2), journal_us=C.pct(write_s[journal_runs], 1e6, 2),
+        reserve_ms=C.pct(np.array(reserve_s), 1e3, 2),
         cycle_late_us=C.pct(late_s, 1e6, 1), close_s=round(close_s, 2),
         target_dropped=0, meets_target=stats.dropped_total == 0 and all_there))
     return 0

@@ -103,16 +103,18 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                  f"{cpu['emulator']:.2f} / {cpu['client']:.2f} / {cpu['writer']:.2f}; "
                  f"{cpu['sim_client']:.2f} / {cpu['sim_writer']:.2f}", "")]
     if b == "record_sustained":
-        w, wc = d["write_us"], d.get("write_cycle_us")
+        w, j, r = d["write_us"], d.get("journal_us"), d.get("reserve_ms")
         return [("record_sustained", f"{d['duration_s']:.0f} s at 500 Hz state (measured + commanded) + 30 Hz 720p "
                                      f"JPEG ({d['jpeg_kb_mean']:.0f} kB), paced to the wall clock",
                  f"{d['messages_written']} written, {d['dropped']} dropped, all read back: "
                  f"{ok(d['all_messages_read_back'])}; {d['mb_per_s']:.2f} MB/s",
                  f"0 dropped: {ok(d['meets_target'])}"),
-                ("", "write() calls per cycle, control thread: p50 / p99 / max",
+                ("", "two write() calls per cycle, control thread: p50 / p99 / max",
                  f"{w['p50']:.1f} / {w['p99']:.1f} / {w['max']:.0f} µs", ""),
-                *([("", "one write_cycle() per cycle instead (what the loop calls)",
-                    f"{wc['p50']:.1f} / {wc['p99']:.1f} / {wc['max']:.0f} µs", "")] if wc else [])]
+                *([("", "the cycle journal instead (what the loop does): state copied into the row + stamp; "
+                        "a 500-cycle run's reserve p50 / max",
+                    f"{j['p50']:.1f} / {j['p99']:.1f} / {j['max']:.0f} µs; {r['p50']:.2f} / {r['max']:.2f} ms", "")]
+                  if j else [])]
     if b == "view_convert":
         return [("view_convert", f"`view --save` vs `rerun mcap convert`, {d['duration_s']:.0f} s session "
                                  f"({d['messages']} messages, {d['mcap_mb']:.0f} MB), median of {d['rounds']}",
@@ -128,12 +130,12 @@ def rows(d: dict) -> list[tuple[str, str, str, str]]:
                  f"{f(u['period_sleep'])} / {f(u['period_spin'])}",
                  f"p50 {r50['period_sleep']:g}× / {r50['period_spin']:g}×, p99 {r99['period_sleep']:g}× / "
                  f"{r99['period_spin']:g}× back to back")]
-        calls = d.get("record_call_us")
-        if calls:
-            out += [("", f"the loop's recording call, back to back / once per 2 ms sleeping: {what}",
-                     f"{f(calls[w]['back_to_back'])} / {f(calls[w]['period_sleep'])}", "")
-                    for w, what in (("empty_call", "an empty function, the same 8 arguments"),
-                                    ("write_cycle", "Recorder.write_cycle"))]
+        reads = d.get("state_read_us")
+        if reads:
+            out += [("", f"the measured state read, back to back / once per 2 ms sleeping: {what}",
+                     f"{f(reads[w]['back_to_back'])} / {f(reads[w]['period_sleep'])}", "")
+                    for w, what in (("state", "arm.state() (recording off)"),
+                                    ("journal_state", "into its cycle-journal row + stamp (recording on)"))]
         return out
     return [(b, "?", "?", "?")]
 

@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -359,21 +360,41 @@ def test_control_rate_messages_that_do_not_fit_their_slot_read_back_as_written(t
     assert sum(log.summary.values()) == len(odd) + len(fits)
 
 
-# ---------------------------------------------------------------- one call per control cycle
+# ---------------------------------------------------------------- the cycle journal (a control loop's runs)
 
 
-def cycle(i: int) -> tuple:
-    """The arguments of write_cycle for cycle i: measured as numpy (as a JointState has them), commanded lists."""
-    t = i * PERIOD
-    return (t + 0.0005, np.array(joint(i)["q"]), np.array(joint(i)["qd"]), t, i // 100,
-            setpoint(i)["q"], setpoint(i)["qd"], setpoint(i)["qdd"])
+def setpoints(start: int, n: int) -> list:
+    return [(setpoint(i)["q"], setpoint(i)["qd"], setpoint(i)["qdd"]) for i in range(start, start + n)]
 
 
-def as_two_writes(rec: Recorder, i: int) -> None:
-    """What write_cycle(*cycle(i)) stands for."""
-    t_m, q_m, qd_m, t_c, throw, q, qd, qdd = cycle(i)
-    rec.write("/arm/joint_state/measured", t_m, {"t": t_m, "q": q_m.tolist(), "qd": qd_m.tolist()})
-    rec.write("/arm/joint_state/commanded", t_c, {"t": t_c, "throw": throw, "q": q, "qd": qd, "qdd": qdd})
+def measured_t(i: int) -> float:
+    return i * PERIOD + 0.0005
+
+
+def run_cycles(cycles, start: int, n: int, *, stop: int | None = None, between=None) -> tuple[int, int]:
+    """What Loop.run does with a journal run: cycles start … start+n−1 of throw start // 100, the measured state
+    read into each row and the row stamped, up to `stop` cycles (a run that ended early); `between(i)` after
+    each cycle. Returns the run's (recorded, dropped)."""
+    from throwctl.record.journal import T_MEASURED
+    run = cycles(setpoints(start, n), start // 100)
+    run.start(start * PERIOD, PERIOD)
+    for k, (row, q, qd) in enumerate(run.cells[:stop]):
+        i = start + k
+        q[:], qd[:] = joint(i)["q"], joint(i)["qd"]
+        row[T_MEASURED] = measured_t(i)
+        if between is not None:
+            between(i)
+    return run.close()
+
+
+def as_two_writes(rec: Recorder, start: int, n: int, *, stop: int | None = None, between=None) -> None:
+    """What run_cycles stands for: each cycle's two write() calls (the commanded time as the loop computes it)."""
+    for k in range(n if stop is None else stop):
+        i, t = start + k, start * PERIOD + k * PERIOD
+        rec.write("/arm/joint_state/measured", measured_t(i), {"t": measured_t(i), **joint(i)})
+        rec.write("/arm/joint_state/commanded", t, {"t": t, "throw": start // 100, **setpoint(i)})
+        if between is not None:
+            between(i)
 
 
 def mcap_messages(path) -> dict[str, list[tuple[int, int, bytes]]]:
@@ -385,109 +406,164 @@ def mcap_messages(path) -> dict[str, list[tuple[int, int, bytes]]]:
     return out
 
 
-def test_write_cycle_records_exactly_the_two_writes_it_stands_for(tmp_path):
-    """One call (one ring slot) per control cycle gives the same file content as the two write() calls: the same
-    messages, bytes, log times, per-topic sequences and counts — also mixed with write() on the same topics, the
-    object's pose and the derived /tf."""
+def test_cycle_journal_records_exactly_the_two_writes_a_cycle_stands_for(tmp_path):
+    """A run through the cycle journal gives the same file content as two write() calls per cycle: the same
+    messages, bytes, log times, per-topic sequences and counts — also mixed with write() on the same topics
+    between runs, a run that ended early (its unstamped tail not recorded, the next run's sequences right after
+    it), the object's pose written during a run and the derived /tf."""
     arm = {"base_position": [0.0, 0.0, 0.5], "tool_length": 0.15}
-    paths = {"cycle": tmp_path / "cycle.mcap", "writes": tmp_path / "writes.mcap"}
+    paths = {"journal": tmp_path / "journal.mcap", "writes": tmp_path / "writes.mcap"}
     stats = {}
     for how, path in paths.items():
         with Recorder(path, METADATA, arm=arm) as rec:
-            rec.write("/log", 0.0, {"level": "info", "text": "start"})
-            for i in range(600):
-                if how == "cycle" and i % 50 != 7:             # now and then the two writes in the same file
-                    rec.write_cycle(*cycle(i))
-                else:
-                    as_two_writes(rec, i)
-                if i >= 550:
+            def pose(i):
+                if i % 2:
                     rec.write("/projectile/pose", i * PERIOD, {"t": i * PERIOD, "throw": 5,
                                                                "position": [0.1 * i, 0.0, 1.0],
                                                                "orientation_wxyz": [1.0, 0.0, 0.0, 0.0]})
+            rec.write("/log", 0.0, {"level": "info", "text": "start"})
+            for start, stop, between in ((0, None, None), (100, 40, None), (200, None, None), (300, None, pose)):
+                if how == "journal" and start != 200:            # one run as plain writes in the same file
+                    assert run_cycles(rec.cycles, start, 100, stop=stop, between=between) == (stop or 100, 0)
+                else:
+                    as_two_writes(rec, start, 100, stop=stop, between=between)
             live = rec.stats()
         stats[how] = rec.close()
         for topic in ("/arm/joint_state/measured", "/arm/joint_state/commanded"):
-            assert live.messages[topic] == 600            # the live counts already include the cycles
-    assert stats["cycle"].messages == stats["writes"].messages == {
-        "/log": 1, "/arm/joint_state/measured": 600, "/arm/joint_state/commanded": 600, "/projectile/pose": 50,
-        "/tf": 60}
-    assert stats["cycle"].dropped_total == 0
-    got, want = mcap_messages(paths["cycle"]), mcap_messages(paths["writes"])
+            assert live.messages[topic] == 340            # the live counts already include the journal's
+    assert stats["journal"].messages == stats["writes"].messages == {
+        "/log": 1, "/arm/joint_state/measured": 340, "/arm/joint_state/commanded": 340, "/projectile/pose": 50,
+        "/tf": 34}
+    assert stats["journal"].dropped_total == 0
+    got, want = mcap_messages(paths["journal"]), mcap_messages(paths["writes"])
     assert got == want
-    assert [s for s, _, _ in got["/arm/joint_state/commanded"]] == list(range(600))
-    log = open_session(paths["cycle"])
+    assert [s for s, _, _ in got["/arm/joint_state/commanded"]] == list(range(340))
+    log = open_session(paths["journal"])
     measured, commanded = log.messages("/arm/joint_state/measured"), log.messages("/arm/joint_state/commanded")
-    assert measured[123] == {"t": 123 * PERIOD + 0.0005, **joint(123)}
-    assert commanded[456] == {"t": 456 * PERIOD, "throw": 4, **setpoint(456)}
+    assert measured[150] == {"t": measured_t(210), **joint(210)}        # after the first 100 and the 40 of 100
+    assert commanded[339] == {"t": pytest.approx(399 * PERIOD), "throw": 3, **setpoint(399)}
 
 
-def test_write_cycle_drops_both_messages_and_counts_them_when_the_ring_is_full(tmp_path):
-    """A full ring drops the cycle: both its messages counted per topic, both sequences skipped, so the file's
-    gaps show where; what was written reads back whole, each message its own cycle's."""
+def test_cycle_journal_drops_what_it_has_no_room_for_and_counts_it(tmp_path):
+    """Rows beyond the journal's room are dropped: both messages counted per topic, both sequences skipped, so
+    the file's gaps show where; what was recorded reads back whole, each message its own cycle's."""
     path = tmp_path / "s.mcap"
-    # test hook: the writer process stalls 1.5 s at its first message, so the 16-slot ring fills
-    rec = Recorder(path, {}, queue_size=16, _faults={"stall_at": 0, "stall_s": 1.5})
-    attempted = 200
-    for i in range(attempted):
-        rec.write_cycle(*cycle(i))
+    rec = Recorder(path, {}, queue_size=16)                     # a 16-row journal
+    assert run_cycles(rec.cycles, 0, 200) == (16, 184)
     live = rec.stats()
-    assert live.dropped["/arm/joint_state/measured"] == live.dropped["/arm/joint_state/commanded"] > 100
-    rec.flush(wait=True)
-    for i in range(attempted, attempted + 5):                 # room again
-        rec.write_cycle(*cycle(i))
-    attempted += 5
+    assert live.dropped == {"/arm/joint_state/measured": 184, "/arm/joint_state/commanded": 184}
+    rec.flush(wait=True)                                        # the writer has drained it: room again
+    assert run_cycles(rec.cycles, 200, 5) == (5, 0)
     stats = rec.close()
-    n_written = stats.messages["/arm/joint_state/measured"]
-    assert stats.messages == {"/arm/joint_state/measured": n_written, "/arm/joint_state/commanded": n_written}
-    assert stats.dropped == {"/arm/joint_state/measured": attempted - n_written,
-                             "/arm/joint_state/commanded": attempted - n_written}
-    assert 16 <= n_written < attempted
+    assert stats.messages == {"/arm/joint_state/measured": 21, "/arm/joint_state/commanded": 21}
+    assert stats.dropped == {"/arm/joint_state/measured": 184, "/arm/joint_state/commanded": 184}
     msgs = mcap_messages(path)
+    expected = list(range(16)) + list(range(200, 205))
     for topic in ("/arm/joint_state/measured", "/arm/joint_state/commanded"):
-        seqs = [s for s, _, _ in msgs[topic]]
-        assert len(seqs) == n_written and seqs == sorted(seqs) and seqs[-1] == attempted - 1
+        assert [s for s, _, _ in msgs[topic]] == expected
     log = open_session(path)
-    for (seq, _, _), m in zip(msgs["/arm/joint_state/measured"], log.messages("/arm/joint_state/measured")):
-        assert m == {"t": seq * PERIOD + 0.0005, **joint(seq)}
-    for (seq, _, _), m in zip(msgs["/arm/joint_state/commanded"], log.messages("/arm/joint_state/commanded")):
-        assert m == {"t": seq * PERIOD, "throw": seq // 100, **setpoint(seq)}
+    assert log.messages("/arm/joint_state/measured") == [{"t": measured_t(i), **joint(i)} for i in expected]
+    assert [m["throw"] for m in log.messages("/arm/joint_state/commanded")] == [0] * 16 + [2] * 5
 
 
-def test_write_cycle_checks_like_write_and_sends_odd_shapes_the_generic_way(tmp_path):
-    path = tmp_path / "s.mcap"
-    rec = Recorder(path, {})
-    rec.write_cycle(0.002, [0.1] * 7, [0.0] * 7, 0.002, 1, [0.2] * 7, [0.0] * 7, [0.0] * 7)   # a 7-joint arm
-    rec.write_cycle(0.004, (0.1,) * 6, (0.0,) * 6, 0.004, np.int64(1), [0.2] * 6, [0.0] * 6, [0.0] * 6)
-    with pytest.raises(ValueError, match="measured: t must be"):
-        rec.write_cycle(-1.0, [0.0] * 6, [0.0] * 6, 0.006, 1, [0.0] * 6, [0.0] * 6, [0.0] * 6)
-    with pytest.raises(ValueError, match="commanded: t must be"):
-        rec.write_cycle(0.006, [0.0] * 6, [0.0] * 6, float("nan"), 1, [0.0] * 6, [0.0] * 6, [0.0] * 6)
+def test_live_stats_count_the_cycles_of_a_run_still_going(tmp_path):
+    """stats() in the middle of a run (e.g. at its release) already counts the rows stamped so far, recorded
+    and dropped, as the file will have them."""
+    rec = Recorder(tmp_path / "s.mcap", {}, queue_size=16)
+    seen = []
+    run_cycles(rec.cycles, 0, 40, stop=30, between=lambda i: seen.append(rec.stats()) if i in (9, 24) else None)
+    assert [(s.messages.get("/arm/joint_state/measured"), s.dropped.get("/arm/joint_state/commanded"))
+            for s in seen] == [(10, None), (16, 9)]
     stats = rec.close()
+    assert stats.messages == {"/arm/joint_state/measured": 16, "/arm/joint_state/commanded": 16}
+    assert stats.dropped == {"/arm/joint_state/measured": 14, "/arm/joint_state/commanded": 14}
+
+
+def test_cycle_journal_wraps_round_its_rows_run_after_run(tmp_path):
+    """Runs longer in total than the journal reuse its rows as the writer drains them: nothing lost, in order."""
+    path = tmp_path / "s.mcap"
+    rec = Recorder(path, {}, queue_size=64)
+    for start in range(0, 1000, 50):
+        assert run_cycles(rec.cycles, start, 50, stop=45) == (45, 0)   # each run's tail unstamped, reused
+        rec.flush(wait=True)
+    stats = rec.close()
+    assert stats.messages == {"/arm/joint_state/measured": 900, "/arm/joint_state/commanded": 900}
+    expected = [i for i in range(1000) if i % 50 < 45]
+    assert open_session(path).messages("/arm/joint_state/measured") == [
+        {"t": measured_t(i), **joint(i)} for i in expected]
+
+
+def test_cycle_journal_after_the_writer_failed_drops_every_row_and_raises_after_close(tmp_path):
+    rec = Recorder(tmp_path / "s.mcap", {}, _faults={"fail_at": 0})    # test hook: a full disk at message one
+    rec.write("/log", 0.0, {"level": "info", "text": "a"})
+    with pytest.raises(RecordingError, match="No space left on device"):
+        rec.flush(wait=True)
+    assert run_cycles(rec.cycles, 0, 30) == (0, 30)
+    with pytest.raises(RecordingError, match="No space left on device") as failed:
+        rec.close()
+    assert failed.value.stats.dropped == {"/log": 1, "/arm/joint_state/measured": 30,
+                                          "/arm/joint_state/commanded": 30}
     with pytest.raises(RecordingError, match="after close"):
-        rec.write_cycle(0.008, [0.0] * 6, [0.0] * 6, 0.008, 1, [0.0] * 6, [0.0] * 6, [0.0] * 6)
-    # the bad-time cycles count on the topic whose write raised first, as two write()s would
-    assert stats.messages == {"/arm/joint_state/measured": 3, "/arm/joint_state/commanded": 2}
-    log = open_session(path)
-    assert log.messages("/arm/joint_state/measured")[0] == {"t": 0.002, "q": [0.1] * 7, "qd": [0.0] * 7}
-    assert log.messages("/arm/joint_state/commanded")[1] == {"t": 0.004, "throw": 1, "q": [0.2] * 6,
-                                                              "qd": [0.0] * 6, "qdd": [0.0] * 6}
-    with open(path, "rb") as f:
+        rec.cycles(setpoints(30, 1), 0)
+
+
+def test_cycle_journal_refuses_setpoints_that_are_not_six_joints(tmp_path):
+    with Recorder(tmp_path / "s.mcap", {}) as rec:
+        with pytest.raises(ValueError, match=r"6-joint setpoints \(q, qd, qdd\), got an array of shape \(3, 7\)"):
+            rec.cycles([([0.0] * 7, [0.0] * 7, [0.0] * 7)] * 3, 0)
+        assert run_cycles(rec.cycles, 0, 3) == (3, 0)              # nothing reserved by the refused run
+    with open(tmp_path / "s.mcap", "rb") as f:
         seqs = [m.sequence for _, c, m in make_reader(f).iter_messages() if c.topic == "/arm/joint_state/measured"]
     assert seqs == [0, 1, 2]
 
 
-def test_cycle_writer_is_write_cycle_for_a_recorder_and_two_calls_otherwise(tmp_path):
-    from throwctl.record.writer import cycle_writer
+def test_cycle_journal_of_any_other_record_callable_hands_it_the_run_at_close(tmp_path):
+    """Without a Recorder (a test's list, a user's callable) a run's stamped cycles reach `record` as the two
+    messages a cycle stands for, plain floats, when the run closes; an unstamped tail reaches it not at all."""
+    from throwctl.record.writer import cycle_journal
     with Recorder(tmp_path / "s.mcap", {}) as rec:
-        assert cycle_writer(rec.write) == rec.write_cycle
+        assert cycle_journal(rec.write) == rec.cycles
     calls = []
-    f = cycle_writer(lambda topic, t, msg: calls.append((topic, t, msg)))
-    t_m, q_m, qd_m, t_c, throw, q, qd, qdd = cycle(3)
-    f(t_m, q_m, qd_m, t_c, throw, q, qd, qdd)
-    assert calls == [("/arm/joint_state/measured", t_m, {"t": t_m, "q": q_m.tolist(), "qd": qd_m.tolist()}),
-                     ("/arm/joint_state/commanded", t_c, {"t": t_c, "throw": throw, "q": q, "qd": qd, "qdd": qdd})]
-    assert type(calls[0][2]["q"]) is list and type(calls[1][2]["q"]) is list and calls[1][2]["q"] is not q
+    assert run_cycles(cycle_journal(lambda topic, t, msg: calls.append((topic, t, msg))), 300, 10, stop=4) == (4, 0)
+    want = []
+    for i in range(300, 304):
+        t = 300 * PERIOD + (i - 300) * PERIOD
+        want += [("/arm/joint_state/measured", measured_t(i), {"t": measured_t(i), **joint(i)}),
+                 ("/arm/joint_state/commanded", t, {"t": t, "throw": 3, **setpoint(i)})]
+    assert calls == want
+    assert all(type(x) is float for _, _, m in calls for x in m["q"])
 
+
+def test_controller_killed_mid_run_keeps_every_stamped_cycle(tmp_path):
+    """kill -9 of the controller in the middle of a run: the writer process drains the journal's stamped rows
+    (not the unstamped rest of the run) and still writes summary and footer."""
+    import textwrap
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(f"""
+        import os, signal, sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_record import run_cycles
+        from throwctl.record import Recorder
+        rec = Recorder({str(path)!r}, {{}})
+        def maybe_die(i):
+            if i == 699:
+                os.kill(os.getpid(), signal.SIGKILL)
+        run_cycles(rec.cycles, 0, 300)
+        run_cycles(rec.cycles, 300, 1000, between=maybe_die)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], timeout=60)
+    assert proc.returncode == -9
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            log = open_session(path)
+            break
+        except SessionLogError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+    assert log.summary == {"/arm/joint_state/measured": 700, "/arm/joint_state/commanded": 700}
+    assert log.messages("/arm/joint_state/measured")[-1] == {"t": measured_t(699), **joint(699)}
 
 # ---------------------------------------------------------------- flush
 
@@ -533,8 +609,8 @@ def test_writer_thread_flushes_by_itself(tmp_path):
     rec.close()
 
 
-def test_feeder_sleeps_while_only_the_ring_is_written_and_wakes_for_a_queued_message(tmp_path):
-    """While the loop writes only the control-rate streams (the ring), nothing in this process wakes up to take
+def test_feeder_sleeps_through_a_loop_run_and_wakes_for_a_queued_message(tmp_path):
+    """While a loop run writes only the control-rate streams (the cycle journal, the ring), nothing in this process wakes up to take
     the GIL from it: the feeder waits for write() to queue something (or, as a backstop, the flush interval).
     A message queued after a long quiet spell is still shipped and flushed within the flush interval."""
     import threading
@@ -552,18 +628,19 @@ def test_feeder_sleeps_while_only_the_ring_is_written_and_wakes_for_a_queued_mes
     rec._wake = CountingEvent()
     time.sleep(0.3)                                   # the feeder is now waiting on the counting event
     CountingEvent.waits = 0
-    start = time.monotonic()
-    i = 0
-    while time.monotonic() - start < 0.5:             # 0.5 s of joint states at ~500 Hz: ring only
-        rec.write_cycle(*cycle(i))
-        i += 1
+
+    def pose_and_wait(i):                             # the object's pose (the ring) each cycle, at ~500 Hz
+        rec.write("/projectile/pose", i * PERIOD, {"t": i * PERIOD, "throw": 0, "position": [0.0, 0.0, 1.0],
+                                                   "orientation_wxyz": [1.0, 0.0, 0.0, 0.0]})
         time.sleep(PERIOD)
+    i = 250                                           # ~0.5 s of a loop run: the journal and the ring only
+    assert run_cycles(rec.cycles, 0, i, between=pose_and_wait) == (i, 0)
     assert CountingEvent.waits <= 5, CountingEvent.waits   # ~ every 0.2 s, not every 10 ms (50)
     rec.write("/log", i * PERIOD, {"level": "info", "text": "after a quiet spell"})
     deadline = time.monotonic() + 2.0
-    while count_readable_messages(path) < 2 * i + 1 and time.monotonic() < deadline:
+    while count_readable_messages(path) < 3 * i + 1 and time.monotonic() < deadline:
         time.sleep(0.02)
-    assert count_readable_messages(path) == 2 * i + 1
+    assert count_readable_messages(path) == 3 * i + 1
     assert time.monotonic() - deadline < -1.0          # well within the flush interval (+ a batch), not 2 s
     rec.close()
     (line,) = open_session(path).messages("/log")    # foxglove.Log: t read back from its nanoseconds

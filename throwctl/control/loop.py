@@ -121,7 +121,9 @@ class Loop:
             until: Callable[[JointState], bool] | None = None, on_cycle: Callable[[float], None] | None = None,
             profile: bool = False, tag: int = 0) -> LoopResult:
         """Execute `sample` over [0, duration]; open the gripper at start + t_open on the measured clock or, with
-        `lag_s` (the arm's tracking lag), when the measured arm has reached trajectory time t_open − lag_s."""
+        `lag_s` (the arm's tracking lag), when the measured arm has reached trajectory time t_open − lag_s.
+        `until(state)` ends the run early; the state it is given may be a view of the journal's row: copy what
+        is to be kept beyond the call."""
         setpoints = self._checked_setpoints(sample, duration)
         journal = None if self.journal is None else self.journal(setpoints, tag)
         try:

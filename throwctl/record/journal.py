@@ -1,10 +1,10 @@
 """The cycle journal: a control loop's joint states recorded with no per-cycle recording call.
 
-Why: one recording call per cycle, however small, costs the 500 Hz loop several µs with its caches cold
-(bench/cold_cycle.py: a cycle's `write_cycle` 8.4 µs p50 / 28.8 µs p99 against 0.2 / 1.1 µs for an empty call),
-a third of the cycle's own work. Here nothing is called per cycle: the loop knows a run's setpoints before its
-first cycle, so they are written in bulk beforehand, and each cycle's measured state is read *into* its row
-(`Arm.state_into`, instead of into a fresh array), which is then stamped once the cycle's setpoint was sent.
+Why: one recording call per cycle, however small, costs the 500 Hz loop several µs with its caches cold (the
+one-ring-slot call this replaced: 8.4 µs p50 / 28.8 µs p99 once every 2 ms, bench/README.md run J), a third
+of the cycle's own work. Here nothing is called per cycle: the loop knows a run's setpoints before its first
+cycle, so they are written in bulk beforehand, and each cycle's measured state is read *into* its row's q and
+qd (`Arm.state_into(q, qd)`, instead of into fresh arrays), which is then stamped once the setpoint was sent.
 
 A run's rows (`Run.rows`, one per cycle, `WIDTH` doubles): the measured time (the stamp, NaN until the
 cycle is done), q, qd; the commanded time, q, qd, qdd; the throw; the two messages' sequences. For a `Recorder`
@@ -23,14 +23,15 @@ same way and they are counted as dropped.
 """
 from __future__ import annotations
 
-import mmap
-import os
 from typing import Callable, Sequence
 
 import numpy as np
 
+from throwctl.record import shm
+
 MEASURED = "/arm/joint_state/measured"
 COMMANDED = "/arm/joint_state/commanded"
+TOPICS = (MEASURED, COMMANDED)
 JOINTS = 6
 T_MEASURED, Q_MEASURED, QD_MEASURED = 0, slice(1, 7), slice(7, 13)
 T_COMMANDED, COMMANDED_VALUES = 13, slice(14, 32)            # q, qd, qdd
@@ -42,18 +43,8 @@ CAPACITY = 32768                                  # default rows: ~65 s at 500 H
 
 def create(capacity: int = CAPACITY) -> int:
     """A file descriptor of shared memory for a journal of `capacity` rows, every stamp NaN (inheritable)."""
-    size = HEADER + capacity * WIDTH * 8
-    fd = os.memfd_create("throwctl-journal", 0) if hasattr(os, "memfd_create") else _tmpfile_fd()
-    os.ftruncate(fd, size)
-    os.set_inheritable(fd, True)
+    fd = shm.create("throwctl-journal", HEADER + capacity * WIDTH * 8)
     Journal(fd).rows[:, T_MEASURED] = np.nan
-    return fd
-
-
-def _tmpfile_fd() -> int:
-    import tempfile
-    fd, path = tempfile.mkstemp(prefix="throwctl-journal-")
-    os.unlink(path)
     return fd
 
 
@@ -75,12 +66,17 @@ class Run:
         self._shared[self._index, T_COMMANDED] = t0 + k[:self.room] * period
         self._local[:, T_COMMANDED] = t0 + k[self.room:] * period
 
-    def close(self) -> tuple[int, int]:
-        """(cycles recorded, cycles dropped)."""
+    def counts(self) -> tuple[int, int]:
+        """(cycles recorded, cycles dropped) so far: the stamped rows in the journal, and the stamped local ones."""
         stamped = sum(1 for row, _, _ in self.cells if row[T_MEASURED] == row[T_MEASURED])    # NaN: not stamped
         recorded = min(stamped, self.room)
-        self._on_close(recorded, stamped - recorded)
         return recorded, stamped - recorded
+
+    def close(self) -> tuple[int, int]:
+        """(cycles recorded, cycles dropped)."""
+        recorded, dropped = self.counts()
+        self._on_close(recorded, dropped)
+        return recorded, dropped
 
 
 def fill(rows: np.ndarray, setpoints: Sequence, throw: int, seq_measured: int, seq_commanded: int) -> None:
@@ -126,10 +122,8 @@ def local_run(record: Callable[[str, float, dict], None], setpoints: Sequence, t
 
 class Journal:
     def __init__(self, fd: int):
-        size = os.fstat(fd).st_size
+        self.buf, size = shm.mapping(fd)
         self.capacity = (size - HEADER) // (WIDTH * 8)
-        # populate now: a first touch of each page later would be a page fault in the control loop
-        self.buf = mmap.mmap(fd, size, flags=mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0))
         # the two counts as native aligned 8-byte words: each stored and loaded in one access
         self._counts = memoryview(self.buf)[:16].cast("Q")
         self.rows = np.frombuffer(self.buf, dtype=np.float64, count=self.capacity * WIDTH,

@@ -19,14 +19,12 @@ what the ring carries reads back as written.
 """
 from __future__ import annotations
 
-import mmap
-import os
 import struct
 
-MEASURED = "/arm/joint_state/measured"
-COMMANDED = "/arm/joint_state/commanded"
+from throwctl.record import shm
+from throwctl.record.journal import COMMANDED, JOINTS, MEASURED
+
 POSE = "/projectile/pose"
-JOINTS = 6
 
 # topic → (id, fields: (name, number of doubles)…, whether the slot's integer is the message's "throw")
 LAYOUTS: dict[str, tuple[int, tuple[tuple[str, int], ...], bool]] = {
@@ -50,27 +48,13 @@ CAPACITY = 32768                              # default slots: ~65 s of a 500 Hz
 
 def create(capacity: int = CAPACITY) -> int:
     """A file descriptor of zeroed shared memory for a ring of `capacity` slots (inheritable)."""
-    size = HEADER + capacity * SLOT.size
-    fd = os.memfd_create("throwctl-record-ring", 0) if hasattr(os, "memfd_create") else _tmpfile_fd()
-    os.ftruncate(fd, size)
-    os.set_inheritable(fd, True)
-    return fd
-
-
-def _tmpfile_fd() -> int:
-    import tempfile
-    fd, path = tempfile.mkstemp(prefix="throwctl-ring-")
-    os.unlink(path)
-    return fd
+    return shm.create("throwctl-record-ring", HEADER + capacity * SLOT.size)
 
 
 class Ring:
     def __init__(self, fd: int):
-        size = os.fstat(fd).st_size
+        self.buf, size = shm.mapping(fd)
         self.capacity = (size - HEADER) // SLOT.size
-        # populate now: a first touch of each page later would be a page fault in the control loop
-        flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
-        self.buf = mmap.mmap(fd, size, flags=flags)
         # The two counts as native, aligned 8-byte words: each is stored and loaded in one access, so the
         # other process never sees half an update (struct's "=Q" packs byte by byte).
         self._counts = memoryview(self.buf)[:16].cast("Q")

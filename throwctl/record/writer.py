@@ -142,7 +142,8 @@ class Recorder:
         self._puts = self._ring.puts
         journal_fd = journal.create(capacity=min(queue_size, journal.CAPACITY))
         self._journal = journal.Journal(journal_fd)
-        self._cycles_sent = self._cycles_dropped = 0     # journal rows: one message on each of two topics
+        self._cycles_sent = self._cycles_dropped = 0     # closed runs' journal rows: a message on each of two topics
+        self._open_runs: set[journal.Run] = set()       # … and the runs still going, counted as they stand
         self._proc = subprocess.Popen([sys.executable, "-m", "throwctl.record.writer_process"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True,
                                       pass_fds=(ring_fd, journal_fd))
@@ -179,15 +180,24 @@ class Recorder:
             raise RecordingError(f"{self.path}: cycles() after close()")
         seq_m, seq_c = next(self._sequence[journal.MEASURED]), next(self._sequence[journal.COMMANDED])
 
-        def closed(recorded: int, dropped: int) -> None:   # only this (the producer's) thread touches these
-            self._cycles_sent += recorded
-            self._cycles_dropped += dropped
-            n = recorded + dropped                          # sequences count the dropped ones too
+        def advance(n: int) -> None:                        # sequences count the dropped ones too
             self._sequence[journal.MEASURED] = itertools.count(seq_m + n)
             self._sequence[journal.COMMANDED] = itertools.count(seq_c + n)
 
+        def closed(recorded: int, dropped: int) -> None:   # only this (the producer's) thread touches these
+            self._open_runs.discard(run)
+            self._cycles_sent += recorded
+            self._cycles_dropped += dropped
+            advance(recorded + dropped)
+
         book = self._journal if self._error is None else _NO_ROOM
-        return book.reserve(setpoints, throw, seq_m, seq_c, closed)
+        try:
+            run = book.reserve(setpoints, throw, seq_m, seq_c, closed)
+        except BaseException:
+            advance(0)                                      # a refused run took no sequences
+            raise
+        self._open_runs.add(run)
+        return run
 
     def _send(self, topic: str, t: float, message: dict, seq: int) -> None:
         """A checked message with its sequence: the ring when it fits (control-rate streams, straight to the
@@ -269,9 +279,13 @@ class Recorder:
         for topic in ring.LAYOUTS:
             sent[topic] += self._ring_sent[topic]
             dropped[topic] += self._ring_dropped[topic]
-        for topic in (journal.MEASURED, journal.COMMANDED):
-            sent[topic] += self._cycles_sent
-            dropped[topic] += self._cycles_dropped
+        cycles_sent, cycles_dropped = self._cycles_sent, self._cycles_dropped
+        for run in list(self._open_runs):
+            r, d = run.counts()
+            cycles_sent, cycles_dropped = cycles_sent + r, cycles_dropped + d
+        for topic in journal.TOPICS:
+            sent[topic] += cycles_sent
+            dropped[topic] += cycles_dropped
         return _nonzero(sent), _nonzero(dropped)
 
     def _size(self) -> int:

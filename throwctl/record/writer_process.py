@@ -23,7 +23,6 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from throwctl.record import codecs, frames, journal, ring
 from throwctl.record.topics import TF_TOPIC
 
-MEASURED_TOPIC = "/arm/joint_state/measured"
 RING_POLL_S = 0.01     # how often the control-rate ring and the cycle journal are drained (each holds ~60 s)
 
 _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json", ".yaml": "application/yaml",
@@ -76,7 +75,7 @@ class SessionFile:
         for part, body in codecs.split(topic, message):
             self._add(part, t, body, seq)
         # one /tf per 20 ms slot of device time (a slot count, so the rate does not drift)
-        if topic == MEASURED_TOPIC and self.arm is not None and (slot := math.floor(t / codecs.TF_PERIOD_S)) > self.tf_slot:
+        if topic == journal.MEASURED and self.arm is not None and (slot := math.floor(t / codecs.TF_PERIOD_S)) > self.tf_slot:
             self.tf_slot = slot
             self._add(TF_TOPIC, t, codecs.tf_message(self.arm.poses(message["q"])), self.tf_sequence)
             self.tf_sequence += 1
@@ -124,6 +123,18 @@ class SessionFile:
         self.file.close()
 
 
+def in_sequence(ring_items: list, journal_items: list) -> list:
+    """One poll's messages of the ring and of the cycle journal, each topic's in its write order: joint states
+    written after a loop run (through the ring) may arrive in the same poll as the run's last rows."""
+    if not journal_items:
+        return ring_items
+    mixed = [m for m in ring_items if m[0] in journal.TOPICS]
+    if not mixed:
+        return ring_items + journal_items
+    rest = [m for m in ring_items if m[0] not in journal.TOPICS]
+    return rest + sorted(mixed + journal_items, key=lambda m: m[3])     # stable: each topic's by its sequence
+
+
 def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # the controller decides when the recording ends
     reader = frames.FrameReader(sys.stdin.fileno())
@@ -153,8 +164,7 @@ def main() -> None:
             timeout = min(timeout, max(0.0, last_flush + flush_interval - time.monotonic()))
         frame = reader.poll(timeout)
         try:
-            add_all(shared.take())                     # before the frame: a flush or close covers them
-            add_all(cycles.take())
+            add_all(in_sequence(shared.take(), cycles.take()))   # before the frame: a flush or close covers them
         except RuntimeError as e:                      # a corrupt ring or journal: say so, never write garbage
             error = error or f"{type(e).__name__}: {e}"
         if frame is None and reader.eof:
