@@ -26,9 +26,18 @@ def _address_free(host: str) -> bool:
     return True
 
 
+# The emulator stands in for a controller, which is separate hardware: its cycle never waits for the client's
+# machine. Here it shares two cores with the client, its writer process and pytest, and under normal
+# scheduling its physics thread was seen preempted for 84–102 ms (its clock_stall_log), long enough for the
+# client to see no fresh sample for 80 ms (ConnectionLost) or for the controller's 10 Hz watchdog to stop the
+# program: 3 of 18 CLI throws here, 0 of 18 with SCHED_FIFO. So it runs under SCHED_FIFO where permitted (as in
+# bench/rtde_loop.py); faults the tests want come from the emulator's own flags (--latency-ms, --drop-at, …).
+REALTIME = ("--realtime", "60")
+
+
 class EmulatorProcess:
-    """`python -m drivers.ur5e.emulator --host HOST …` as a child process on the first free address of
-    127.0.0.20–60 (so parallel runs of this file do not collide); stderr is collected."""
+    """`python -m drivers.ur5e.emulator --host HOST --realtime 60 …` as a child process on the first free
+    address of 127.0.0.20–60 (so parallel runs of this file do not collide); stderr is collected."""
 
     def __init__(self, *args: str, version: str = "5.15"):
         self.version = version
@@ -42,7 +51,7 @@ class EmulatorProcess:
         self.lines: list[str] = []
         self._ready: queue.Queue = queue.Queue()
         self.proc = subprocess.Popen([sys.executable, "-m", "drivers.ur5e.emulator", "--host", host,
-                                      "--version", self.version, *args],
+                                      "--version", self.version, *REALTIME, *args],
                                      cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         self._drainer = threading.Thread(target=self._drain, daemon=True)
         self._drainer.start()
