@@ -41,6 +41,10 @@ class SetpointRejected(DeviceError):
     """A setpoint outside the arm's limits was refused before it was sent."""
 
 
+class BadMeasurement(DeviceError):
+    """The device reported a state that cannot be true (e.g. a time that is not a finite, non-negative number)."""
+
+
 # --------------------------------------------------------------------------------------------- data
 @dataclass(frozen=True)
 class JointState:

@@ -267,6 +267,57 @@ def test_an_exception_mid_run_stops_the_arm_and_propagates(make_cell):
     assert len(stamps(records, COMMANDED)) == 75
 
 
+@pytest.mark.parametrize("bad_t", [float("nan"), -0.5, float("inf")])
+def test_a_measured_time_that_cannot_be_true_stops_the_arm(make_cell, monkeypatch, bad_t):
+    """The release timing and the record both need the measured time: a device that reports NaN, a negative or
+    an infinite one is stopped at that cycle, and the cycles before it are recorded."""
+    from drivers.base import BadMeasurement
+    dev = make_cell()
+    records, record = recorder()
+    calls = []
+    original = dev.arm.state_into
+
+    def state_into(q, qd):
+        s = original(q, qd)
+        calls.append(s.t)
+        return type(s)(bad_t, s.q, s.qd) if len(calls) == 60 else s
+
+    monkeypatch.setattr(dev.arm, "state_into", state_into)
+    with pytest.raises(BadMeasurement, match=r"measured state has time .* \(cycle 59\): the arm was stopped"):
+        Loop(dev.arm, dev.gripper, dev.clock, record=record).run(swing(dev.arm.state().q), 1.0)
+    _, q_stop, qd_stop = dev.truth.arm_state()
+    hold_and_check_at_rest(dev, q_stop)
+    assert stamps(records, MEASURED) == calls[:59]
+    assert len(stamps(records, COMMANDED)) == 59
+
+
+def test_a_record_callable_gets_the_run_after_the_stream_has_ended(make_cell, monkeypatch):
+    """A record callable that is not a Recorder gets a run's joint states when the run closes: after the arm's
+    finish_servo, so that delivering thousands of messages never delays the end of the stream; an error in it
+    never hides the run's own."""
+    dev = make_cell()
+    events = []
+    monkeypatch.setattr(dev.arm, "finish_servo", lambda: events.append("finish_servo"), raising=False)
+
+    def record(topic, t, msg):
+        if topic == MEASURED and (not events or events[-1] != MEASURED):
+            events.append(MEASURED)
+    loop = Loop(dev.arm, dev.gripper, dev.clock, record=record)
+    loop.run(swing(dev.arm.state().q), 0.2)
+    assert events == ["finish_servo", MEASURED]
+
+    def broken(topic, t, msg):
+        raise OSError("the record is broken")
+    cycles = []
+
+    def on_cycle(t):
+        cycles.append(t)
+        if len(cycles) == 20:
+            raise RuntimeError("the observer broke")
+    with pytest.raises(RuntimeError, match="observer broke"):
+        Loop(dev.arm, dev.gripper, dev.clock, record=broken).run(swing(dev.arm.state().q), 0.5, on_cycle=on_cycle)
+
+
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("max_streak", [3, 5])
 def test_streak_of_missed_deadlines_raises_and_stops_the_arm(make_cell, monkeypatch, max_streak):

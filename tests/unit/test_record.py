@@ -479,6 +479,52 @@ def test_live_stats_count_the_cycles_of_a_run_still_going(tmp_path):
     assert stats.dropped == {"/arm/joint_state/measured": 14, "/arm/joint_state/commanded": 14}
 
 
+def test_one_run_at_a_time_and_a_close_ends_the_run_still_going(tmp_path):
+    """A second run while one is open would share its rows and sequences: refused. close() while a run is
+    still going (from another thread) records it up to there; the run's own close later changes nothing."""
+    from throwctl.record.journal import T_MEASURED
+    path = tmp_path / "s.mcap"
+    rec = Recorder(path, {})
+    run = rec.cycles(setpoints(0, 50), 0)
+    with pytest.raises(RecordingError, match=r"cycles\(\) while a run is still open"):
+        rec.cycles(setpoints(50, 5), 0)
+    run.start(0.0, PERIOD)
+    for k, (row, q, qd) in enumerate(run.cells[:30]):
+        q[:], qd[:] = joint(k)["q"], joint(k)["qd"]
+        row[T_MEASURED] = measured_t(k)
+    stats = rec.close()
+    row, _, _ = run.cells[30]
+    row[T_MEASURED] = measured_t(30)                           # the loop went on a cycle: not recorded
+    assert run.close() == (30, 0)
+    assert stats.messages == {"/arm/joint_state/measured": 30, "/arm/joint_state/commanded": 30}
+    assert open_session(path).summary == stats.messages
+
+
+def test_commanded_times_that_mcap_cannot_hold_are_refused_before_the_run(tmp_path):
+    with Recorder(tmp_path / "s.mcap", {}) as rec:
+        for t0 in (float("nan"), -1.0, 1e11):
+            run = rec.cycles(setpoints(0, 10), 0)
+            with pytest.raises(ValueError, match="cannot record commanded times from"):
+                run.start(t0, PERIOD)
+            assert run.close() == (0, 0)
+
+
+def test_a_poll_that_holds_ring_and_journal_messages_keeps_each_topic_in_write_order():
+    """The writer's merge of one poll: joint states written through the ring around a run come out in
+    sequence order with the run's rows; other topics keep their place."""
+    from throwctl.record.writer_process import in_sequence
+    m, c, p = "/arm/joint_state/measured", "/arm/joint_state/commanded", "/projectile/pose"
+    ring_items = [(p, 0.1, {}, 7), (m, 0.5, {}, 12), (c, 0.5, {}, 12), (p, 0.2, {}, 8)]
+    run = [(m, 0.3, {}, 10), (c, 0.3, {}, 10), (m, 0.4, {}, 11), (c, 0.4, {}, 11)]
+    out = in_sequence(ring_items, run)
+    assert sorted(out) == sorted(ring_items + run)
+    for topic in (m, c, p):
+        assert [seq for name, _, _, seq in out if name == topic] == sorted(
+            seq for name, _, _, seq in ring_items + run if name == topic)
+    assert in_sequence(ring_items, []) is ring_items
+    assert in_sequence([(p, 0.1, {}, 7)], run) == [(p, 0.1, {}, 7), *run]
+
+
 def test_cycle_journal_wraps_round_its_rows_run_after_run(tmp_path):
     """Runs longer in total than the journal reuse its rows as the writer drains them: nothing lost, in order."""
     path = tmp_path / "s.mcap"

@@ -28,6 +28,7 @@ garbage-collection pauses (`_no_collections`).
 from __future__ import annotations
 
 import gc
+import logging
 import math
 import time
 from contextlib import contextmanager
@@ -36,13 +37,14 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.base import Arm, Clock, Gripper, JointState
+from drivers.base import Arm, BadMeasurement, Clock, Gripper, JointState
 from throwctl.control.realtime import Realtime, RealtimeSection
 from throwctl.control.release import ReleaseTimer, Sampler
-from throwctl.record.journal import Run, T_MEASURED
+from throwctl.record.journal import MAX_T_S, T_MEASURED, Run
 from throwctl.record.writer import cycle_journal
 
 Record = Callable[[str, float, dict], None]
+log = logging.getLogger(__name__)
 
 
 class DeadlineMissed(RuntimeError):
@@ -136,13 +138,19 @@ class Loop:
                     raise
             with _no_collections(), RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
                 res = self._run(sample, setpoints, journal, t_open, lag_s, until, on_cycle, profile, tag)
-        finally:
-            if journal is not None:
-                journal.close()               # counts the cycles it recorded, also of a run that raised
-        res.realtime = rt.note
-        finish = getattr(self.arm, "finish_servo", None)
-        if finish is not None:
-            finish()
+            res.realtime = rt.note
+            finish = getattr(self.arm, "finish_servo", None)
+            if finish is not None:
+                finish()
+        except BaseException:
+            if journal is not None:           # counts what a run that raised recorded; its own error comes first
+                try:
+                    journal.close()
+                except Exception:             # noqa: BLE001
+                    log.exception("recording the joint states of a run that failed")
+            raise
+        if journal is not None:
+            journal.close()                   # after finish_servo: a local record gets its messages here
         return res
 
     def _checked_setpoints(self, sample: Sampler, duration: float) -> list[tuple]:
@@ -159,7 +167,7 @@ class Loop:
 
     def _run(self, sample, setpoints, journal: Run | None, t_open, lag_s, until, on_cycle, profile,
              tag) -> LoopResult:
-        period, arm, record, clock = self.period, self.arm, self.record, self.clock
+        period, arm, record, clock, max_t = self.period, self.arm, self.record, self.clock, MAX_T_S
         wall = time.perf_counter
         n = len(setpoints)
         work = np.zeros(n) if profile else None
@@ -201,6 +209,9 @@ class Loop:
                 else:
                     row, q_row, qd_row = cells[k]
                     s = state_into(q_row, qd_row)      # the measured state straight into its journal row
+                if not 0.0 <= s.t < max_t:            # (NaN too) the release timing and the record need a time
+                    raise BadMeasurement(f"the arm's measured state has time {s.t!r} (cycle {k}): the arm was "
+                                         f"stopped")
                 q, qd, qdd = setpoints[k]
                 arm.servo(q, qd, qdd)
                 if cells is not None:

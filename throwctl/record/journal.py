@@ -38,6 +38,7 @@ T_COMMANDED, COMMANDED_VALUES = 13, slice(14, 32)            # q, qd, qdd
 THROW, SEQ_MEASURED, SEQ_COMMANDED = 32, 33, 34
 WIDTH = 35
 HEADER = 64
+MAX_T_S = 18_446_744_073.0             # largest t whose nanoseconds fit MCAP's uint64 times
 CAPACITY = 32768                                  # default rows: ~65 s at 500 Hz
 
 
@@ -57,12 +58,15 @@ class Run:
                  on_close: Callable[[int, int], None]):
         self._shared, self._index, self._local, self._on_close = shared, index, local, on_close
         self.room = len(index)
+        self._closed: tuple[int, int] | None = None
         rows = [shared[i] for i in index.tolist()] + list(local)
         self.cells = [(row, row[Q_MEASURED], row[QD_MEASURED]) for row in rows]
 
     def start(self, t0: float, period: float) -> None:
         """The commanded times, once the first cycle's instant is known: cycle k's is t0 + k·period."""
         k = np.arange(len(self.cells))
+        if not 0.0 <= t0 <= t0 + k[-1] * period < MAX_T_S:
+            raise ValueError(f"the cycle journal cannot record commanded times from {t0!r} s by {period!r} s")
         self._shared[self._index, T_COMMANDED] = t0 + k[:self.room] * period
         self._local[:, T_COMMANDED] = t0 + k[self.room:] * period
 
@@ -73,10 +77,11 @@ class Run:
         return recorded, stamped - recorded
 
     def close(self) -> tuple[int, int]:
-        """(cycles recorded, cycles dropped)."""
-        recorded, dropped = self.counts()
-        self._on_close(recorded, dropped)
-        return recorded, dropped
+        """(cycles recorded, cycles dropped); the first call counts them (rows stamped later are not recorded)."""
+        if self._closed is None:
+            self._closed = self.counts()
+            self._on_close(*self._closed)
+        return self._closed
 
 
 def fill(rows: np.ndarray, setpoints: Sequence, throw: int, seq_measured: int, seq_commanded: int) -> None:

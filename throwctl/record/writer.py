@@ -51,7 +51,7 @@ from throwctl.record.topics import TOPICS, lookup
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = "2"   # 2: /log, images and /tf in Foxglove protobuf
-_MAX_T_S = 18_446_744_073.0       # largest t whose nanoseconds fit MCAP's uint64 times
+_MAX_T_S = journal.MAX_T_S        # (a module global: write() runs on the control thread)
 BATCH_INTERVAL_S = 0.01
 
 
@@ -178,6 +178,8 @@ class Recorder:
         Nothing else may write those two topics until the run is closed."""
         if self._closed:
             raise RecordingError(f"{self.path}: cycles() after close()")
+        if self._open_runs:
+            raise RecordingError(f"{self.path}: cycles() while a run is still open (close it first)")
         seq_m, seq_c = next(self._sequence[journal.MEASURED]), next(self._sequence[journal.COMMANDED])
 
         def advance(n: int) -> None:                        # sequences count the dropped ones too
@@ -295,6 +297,8 @@ class Recorder:
             return 0
 
     def _close(self) -> RecordStats | RecordingError:
+        for run in list(self._open_runs):   # a run still going (closed from another thread): recorded up to here
+            run.close()
         self._pending.append(_CLOSE)
         self._urgent.set()
         self._wake.set()

@@ -125,7 +125,7 @@ class SessionFile:
 
 def in_sequence(ring_items: list, journal_items: list) -> list:
     """One poll's messages of the ring and of the cycle journal, each topic's in its write order: joint states
-    written after a loop run (through the ring) may arrive in the same poll as the run's last rows."""
+    written through the ring just before or after a loop run may arrive in the same poll as the run's rows."""
     if not journal_items:
         return ring_items
     mixed = [m for m in ring_items if m[0] in journal.TOPICS]
@@ -164,7 +164,10 @@ def main() -> None:
             timeout = min(timeout, max(0.0, last_flush + flush_interval - time.monotonic()))
         frame = reader.poll(timeout)
         try:
-            add_all(in_sequence(shared.take(), cycles.take()))   # before the frame: a flush or close covers them
+            # before the frame: a flush or close covers them. The journal first: a joint state written (ring)
+            # before a run is then always in this take or an earlier one when the run's rows are
+            runs = cycles.take()
+            add_all(in_sequence(shared.take(), runs))
         except RuntimeError as e:                      # a corrupt ring or journal: say so, never write garbage
             error = error or f"{type(e).__name__}: {e}"
         if frame is None and reader.eof:
