@@ -30,13 +30,16 @@ def _address_free(host: str) -> bool:
 # machine. Here it shares two cores with the client, its writer process and pytest, and under normal
 # scheduling its physics thread was seen preempted for 84–102 ms (its clock_stall_log), long enough for the
 # client to see no fresh sample for 80 ms (ConnectionLost) or for the controller's 10 Hz watchdog to stop the
-# program: 3 of 18 CLI throws here, 0 of 18 with SCHED_FIFO. So it runs under SCHED_FIFO where permitted (as in
-# bench/rtde_loop.py); faults the tests want come from the emulator's own flags (--latency-ms, --drop-at, …).
-REALTIME = ("--realtime", "60")
+# program: 3 of 18 CLI throws here, 0 of 18 with SCHED_FIFO. So it runs under SCHED_FIFO where permitted, on
+# the first CPU (as in bench/rtde_loop.py), which leaves the client a core it never takes: unpinned, one
+# clean-clone run still had the watchdog stop the program mid-throw (cause not pinned down); pinned, the two
+# most exposed tests passed 10 runs of 10 and the four RTDE files 56 of 56. Faults the tests want come from the
+# emulator's own flags (--latency-ms, --drop-at, …).
+REALTIME = ("--realtime", "60", "--cpu", "0")
 
 
 class EmulatorProcess:
-    """`python -m drivers.ur5e.emulator --host HOST --realtime 60 …` as a child process on the first free
+    """`python -m drivers.ur5e.emulator --host HOST --realtime 60 --cpu 0 …` as a child process on the first free
     address of 127.0.0.20–60 (so parallel runs of this file do not collide); stderr is collected."""
 
     def __init__(self, *args: str, version: str = "5.15"):
