@@ -249,18 +249,23 @@ def test_a_sampler_that_fails_anywhere_is_refused_before_anything_moves(make_cel
     assert pushed == [] and records == []
 
 
-def test_an_exception_mid_run_stops_the_arm_and_propagates(make_cell):
-    dev = make_cell()
-    records, record = recorder()
+def breaks_at(n: int):
+    """An on_cycle observer that raises at the n-th cycle."""
     cycles = []
 
     def on_cycle(t):
         cycles.append(t)
-        if len(cycles) == 75:
+        if len(cycles) == n:
             raise RuntimeError("the observer broke")
+    return on_cycle
 
+
+def test_an_exception_mid_run_stops_the_arm_and_propagates(make_cell):
+    dev = make_cell()
+    records, record = recorder()
     with pytest.raises(RuntimeError, match="observer broke"):
-        Loop(dev.arm, dev.gripper, dev.clock, record=record).run(swing(dev.arm.state().q), 1.0, on_cycle=on_cycle)
+        Loop(dev.arm, dev.gripper, dev.clock, record=record).run(swing(dev.arm.state().q), 1.0,
+                                                                 on_cycle=breaks_at(75))
     _, q_stop, qd_stop = dev.truth.arm_state()
     assert np.abs(qd_stop).max() > 0.5
     hold_and_check_at_rest(dev, q_stop)
@@ -308,14 +313,9 @@ def test_a_record_callable_gets_the_run_after_the_stream_has_ended(make_cell, mo
 
     def broken(topic, t, msg):
         raise OSError("the record is broken")
-    cycles = []
-
-    def on_cycle(t):
-        cycles.append(t)
-        if len(cycles) == 20:
-            raise RuntimeError("the observer broke")
     with pytest.raises(RuntimeError, match="observer broke"):
-        Loop(dev.arm, dev.gripper, dev.clock, record=broken).run(swing(dev.arm.state().q), 0.5, on_cycle=on_cycle)
+        Loop(dev.arm, dev.gripper, dev.clock, record=broken).run(swing(dev.arm.state().q), 0.5,
+                                                                 on_cycle=breaks_at(20))
 
 
 @pytest.mark.timeout(60)

@@ -557,7 +557,7 @@ def test_cycle_journal_refuses_setpoints_that_are_not_six_joints(tmp_path):
     with Recorder(tmp_path / "s.mcap", {}) as rec:
         with pytest.raises(ValueError, match=r"6-joint setpoints \(q, qd, qdd\), got an array of shape \(3, 7\)"):
             rec.cycles([([0.0] * 7, [0.0] * 7, [0.0] * 7)] * 3, 0)
-        assert run_cycles(rec.cycles, 0, 3) == (3, 0)              # nothing reserved by the refused run
+        assert run_cycles(rec.cycles, 0, 3) == (3, 0)              # the refused run was not left open
     with open(tmp_path / "s.mcap", "rb") as f:
         seqs = [m.sequence for _, c, m in make_reader(f).iter_messages() if c.topic == "/arm/joint_state/measured"]
     assert seqs == [0, 1, 2]

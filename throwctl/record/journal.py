@@ -84,15 +84,17 @@ class Run:
         return self._closed
 
 
-def fill(rows: np.ndarray, setpoints: Sequence, throw: int, seq_measured: int, seq_commanded: int) -> None:
+def filled(setpoints: Sequence, throw: int, seq_measured: int, seq_commanded: int) -> np.ndarray:
     """A run's rows before it starts: unstamped, each with its commanded setpoint, throw and sequences."""
-    n = len(rows)
+    n = len(setpoints)
     k = np.arange(n)
+    rows = np.empty((n, WIDTH))
     rows[:, T_MEASURED] = np.nan
     rows[:, COMMANDED_VALUES] = _setpoint_array(setpoints, n)
     rows[:, THROW] = throw
     rows[:, SEQ_MEASURED] = seq_measured + k
     rows[:, SEQ_COMMANDED] = seq_commanded + k
+    return rows
 
 
 def _setpoint_array(setpoints: Sequence, n: int) -> np.ndarray:
@@ -106,23 +108,29 @@ def _setpoint_array(setpoints: Sequence, n: int) -> np.ndarray:
 def messages(row) -> tuple[tuple[str, float, dict, int], tuple[str, float, dict, int]]:
     """A stamped row's two messages, as (topic, t, message, sequence): measured, then commanded."""
     v = row.tolist()
-    j = JOINTS
+    j, c = JOINTS, COMMANDED_VALUES.start
     t, t_c = v[T_MEASURED], v[T_COMMANDED]
-    return ((MEASURED, t, {"t": t, "q": v[1:1 + j], "qd": v[1 + j:1 + 2 * j]}, int(v[SEQ_MEASURED])),
-            (COMMANDED, t_c, {"t": t_c, "throw": int(v[THROW]), "q": v[14:14 + j], "qd": v[14 + j:14 + 2 * j],
-                              "qdd": v[14 + 2 * j:14 + 3 * j]}, int(v[SEQ_COMMANDED])))
+    return ((MEASURED, t, {"t": t, "q": v[Q_MEASURED], "qd": v[QD_MEASURED]}, int(v[SEQ_MEASURED])),
+            (COMMANDED, t_c, {"t": t_c, "throw": int(v[THROW]), "q": v[c:c + j], "qd": v[c + j:c + 2 * j],
+                              "qdd": v[c + 2 * j:c + 3 * j]}, int(v[SEQ_COMMANDED])))
 
 
 def local_run(record: Callable[[str, float, dict], None], setpoints: Sequence, throw: int) -> Run:
     """A run for any `record` callable: local rows, whose messages reach `record` when the run closes."""
-    rows = np.empty((len(setpoints), WIDTH))
-    fill(rows, setpoints, throw, 0, 0)
+    rows = filled(setpoints, throw, 0, 0)
 
     def deliver(recorded: int, _dropped: int) -> None:
         for row in rows[:recorded]:                          # the loop stamps its cycles in order
             for topic, t, message, _ in messages(row):
                 record(topic, t, message)
     return Run(rows, np.arange(len(rows)), rows[:0], deliver)
+
+
+def dropped_run(setpoints: Sequence, throw: int, seq_measured: int, seq_commanded: int,
+                on_close: Callable[[int, int], None]) -> Run:
+    """A run with no room anywhere (the writer failed): every row local, every stamped one counted as dropped."""
+    rows = filled(setpoints, throw, seq_measured, seq_commanded)
+    return Run(rows, np.arange(0), rows, on_close)
 
 
 class Journal:
@@ -142,8 +150,7 @@ class Journal:
         n = len(setpoints)
         m = max(0, min(n, self.capacity - (self.next - self._counts[1])))
         index = (self.next + np.arange(m)) % self.capacity
-        rows = np.empty((n, WIDTH))
-        fill(rows, setpoints, throw, seq_measured, seq_commanded)
+        rows = filled(setpoints, throw, seq_measured, seq_commanded)
         self.rows[index] = rows[:m]
         self._counts[0] = self.next + m                      # after the rows are complete
         start = self.next

@@ -43,8 +43,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-import numpy as np
-
 from throwctl.record import frames, journal, ring
 from throwctl.record.topics import TOPICS, lookup
 
@@ -192,9 +190,9 @@ class Recorder:
             self._cycles_dropped += dropped
             advance(recorded + dropped)
 
-        book = self._journal if self._error is None else _NO_ROOM
+        reserve = self._journal.reserve if self._error is None else journal.dropped_run
         try:
-            run = book.reserve(setpoints, throw, seq_m, seq_c, closed)
+            run = reserve(setpoints, throw, seq_m, seq_c, closed)
         except BaseException:
             advance(0)                                      # a refused run took no sequences
             raise
@@ -434,15 +432,3 @@ def cycle_journal(record: Callable[[str, float, dict], None]) -> Callable[[Seque
     if isinstance(recorder, Recorder) and getattr(record, "__func__", None) is Recorder.write:
         return recorder.cycles
     return functools.partial(journal.local_run, record)
-
-
-class _NoRoom:
-    """A journal with no room: every row of a run is local, counted as dropped (the writer failed)."""
-
-    def reserve(self, setpoints, throw, seq_measured, seq_commanded, on_close) -> journal.Run:
-        rows = np.empty((len(setpoints), journal.WIDTH))
-        journal.fill(rows, setpoints, throw, seq_measured, seq_commanded)
-        return journal.Run(rows, np.arange(0), rows, on_close)
-
-
-_NO_ROOM = _NoRoom()
