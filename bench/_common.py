@@ -7,7 +7,6 @@ private handle on the real stdout for `emit()`.
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import os
@@ -174,42 +173,19 @@ def throw_targets(n: int) -> list:
 
 
 # --------------------------------------------------------------------------------------------- unrecorded throw
-def throw_unrecorded(session, loop, target, sticky: bool):
-    """What `Session.throw` does (plan from the current state, place the board, close the gripper, run the throw
-    with the release timed the same way, hold until landing), on the session's devices but through `loop`,
-    recording nothing.
+def quiet_executor(session):
+    """An executor on the session's devices that records nothing (not even the loop's joint states) and has no
+    landing camera: what `Session.throw` does with recording off."""
+    from throwctl.execute import Executor
+    return Executor(session.devices, session.rig, profile=True)
 
-    Returns the throw's LoopResult (profiled) and the landing (or None)."""
-    from throwctl import session as S
-    flight_timeout = getattr(S, "FLIGHT_TIMEOUT_S", 3.0)
-    after_landing = getattr(S, "AFTER_LANDING_S", 0.1)
-    dev, world = session.devices, session.devices.truth
-    plan = session.planner.plan(target, dev.arm.state().q)
-    world.set_target(target.position, target.normal, target.radius, sticky)
-    if not dev.gripper.state().holding:
-        dev.gripper.close()
 
-    def observe(_t: float) -> None:                  # same device reads as the session's observer
-        if world.holding:
-            return
-        world.projectile_pose()
-
-    traj = plan.trajectory
-    # the release timed as the session times it: on the measured arm, given its tracking lag, where the loop can
-    timing = {"lag_s": plan.tracking_lag_s} if "lag_s" in inspect.signature(loop.run).parameters else {}
-    res = loop.run(traj.sample, traj.duration, t_open=plan.t_release_command, on_cycle=observe, profile=True,
-                   **timing)
-    q_end = list(traj.sample(traj.duration)[0])
-    zero = [0.0] * len(q_end)
-
-    def landed(_s) -> bool:
-        if world.landing is not None:
-            return dev.clock.now() >= world.landing.t + after_landing
-        return world.released_t is not None and dev.clock.now() > world.released_t + flight_timeout
-
-    if not landed(None):
-        loop.run(lambda _t: (q_end, zero, zero), flight_timeout + 1.0, until=landed, on_cycle=observe)
-    return res, world.landing
+def throw_unrecorded(session, executor, target):
+    """A throw planned as `Session.throw` plans it, through `executor` (quiet_executor): its LoopResult
+    (profiled) and the simulation's landing (or None)."""
+    plan = session.planner.plan(target, session.devices.arm.state().q)
+    r = executor.throw(0, target, plan)
+    return r.loop, session.devices.truth.landing
 
 
 # --------------------------------------------------------------------------------------------- stats

@@ -52,10 +52,11 @@ def main() -> int:
     from throwctl.record.journal import T_MEASURED
     from throwctl.record.writer import Recorder
     from throwctl.rig import Rig
-    from throwctl.session import Planner, target_from
+    from throwctl.execute import target_from
+    from throwctl.plan.planner import planner_for
 
     rig = Rig()
-    plan = Planner(rig).plan(target_from(rig, (1.7, 0.0, 0.0)), list(rig.arm.home_q_rad))
+    plan = planner_for(rig).plan(target_from(rig, (1.7, 0.0, 0.0)), list(rig.arm.home_q_rad))
     traj, limits = plan.trajectory, spec.limits()       # the limits every arm checks each setpoint against
     n_blocks = 4 if a.quick else 24
     steps = np.arange(BLOCK) * PERIOD_S % traj.duration
@@ -108,7 +109,7 @@ def main() -> int:
     with RealtimeSection(rt_config) as rt:
         blocks({"sample_check": sample_check}, runs[:3])
         # then what recording adds, with a simulated arm and a recorder (its writer process) up only for these
-        dev = open_devices(rig.model_dump())
+        dev = open_devices(rig.device_set())
         try:
             with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp, \
                     Recorder(Path(tmp) / "cold.mcap", metadata={}) as rec:

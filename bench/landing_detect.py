@@ -63,7 +63,7 @@ def main() -> int:
     landings = 2 if a.quick else 6
     rounds = 3 if a.quick else 15
     rng = np.random.default_rng(0)
-    dev = open_devices(rig.model_dump())
+    dev = open_devices(rig.device_set())
     world = dev.truth
     cam = SimCamera(world, depth=True)
     cam.capture()                                       # GL context and first-render warm-up, not counted
@@ -107,7 +107,7 @@ def main() -> int:
         t0 = time.perf_counter()
         cam.capture()
         no_depth.append(time.perf_counter() - t0)
-    cam.close()
+    cam.disconnect()
     dev.close()
 
     # accuracy (once) and calibration timing

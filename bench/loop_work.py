@@ -1,10 +1,10 @@
 """The control loop's own work per cycle (excluding the physics step), recording on vs recording off.
 
 Lock-step simulated cell (built-in rig). Recording on: `Session(rig, profile=True).throw(...)`, the normal
-session, whose Loop writes joint states to the MCAP recorder (its writer process running). Recording off: a
-`Loop` built here on the *same* session's devices with no `record` (it builds nothing), executing the same
-steps as `Session.throw` (plan from the current joint state, place the board, close the gripper, run the throw
-with `profile=True` and the release timed the same way, hold until landing) but recording nothing. The
+session, whose Loop writes joint states to the MCAP recorder (its writer process running). Recording off: an
+`Executor` built here on the *same* session's devices with no `record` and no camera (it builds nothing to
+record), running the same plan the same way as `Session.throw` (throwctl.execute: place the board, grasp, run
+the throw with `profile=True` and the release timed the same way, hold until landing) but recording nothing. The
 kinds alternate throw by throw over a fixed target list; before every throw the arm is moved home
 (`arm.move_to`, not timed), so every kind runs the same trajectories.
 
@@ -39,10 +39,10 @@ TARGET_RATIO = 1.10        # issue 5: loop p99 with recording on ≤ 1.10 × rec
 def main() -> int:
     a = C.parser(__doc__.splitlines()[0]).parse_args()
     C.claim_stdout()
-    from throwctl.control.loop import Loop
     from throwctl.plan.throw import PlanRefused
     from throwctl.rig import Rig
-    from throwctl.session import Session, target_from
+    from throwctl.execute import target_from
+    from throwctl.session import Session
 
     n = 3 if a.quick else 16
     rig = Rig()
@@ -54,14 +54,12 @@ def main() -> int:
         session = Session(rig, out_dir=tmp, verb="bench", profile=True)
         try:
             dev = session.devices
-            quiet = Loop(dev.arm, dev.gripper, dev.clock)        # records nothing, builds nothing to record
+            quiet = C.quiet_executor(session)                    # records nothing, builds nothing to record
             home = list(rig.arm.home_q_rad)
             gc.collect()
             for i, (p, nrm, sticky) in enumerate(C.throw_targets(n)):
-                tg = target_from(rig, p, nrm)
+                tg = target_from(rig, p, nrm, sticky)
                 # recording on: the normal session throw
-                session.rig = session.rig.model_copy(
-                    update={"target": session.rig.target.model_copy(update={"sticky": sticky})})
                 dev.arm.move_to(home)
                 try:
                     r = session.throw(tg)
@@ -72,17 +70,18 @@ def main() -> int:
                     refused.append({"target": p, "recording": True, "reason": str(e)})
                 # recording on except the joint states: the same session throw without the per-cycle write
                 dev.arm.move_to(home)
-                journal, session.loop.journal = session.loop.journal, None
+                loop = session.executor.loop               # (a bench's look inside: what the journal costs)
+                journal, loop.journal = loop.journal, None
                 try:
                     except_joints_work.append(session.throw(tg).loop.work_s)
                 except PlanRefused:
                     pass                                   # (refused in the first kind too: counted there)
                 finally:
-                    session.loop.journal = journal
+                    loop.journal = journal
                 # recording off: same devices, nothing recorded
                 dev.arm.move_to(home)
                 try:
-                    res, landing = C.throw_unrecorded(session, quiet, tg, sticky)
+                    res, landing = C.throw_unrecorded(session, quiet, tg)
                     off_work.append(res.work_s)
                     off_cycles += res.cycles
                     off_landed += landing is not None

@@ -143,7 +143,7 @@ def main() -> int:
         session = Session(rig, out_dir=tmp, verb="bench")
         try:
             dev = session.devices
-            on = Mode(session.loop)
+            on = Mode(session.executor.loop)              # (a bench's look inside: the session's own loop)
             off = Mode(Loop(dev.arm, dev.gripper, dev.clock))       # nothing recorded, nothing built to record
             for mode in (on, off):
                 mode.loop.max_missed_streak = 10 ** 9                # measure through stalls: see session_would_stop

@@ -1,4 +1,4 @@
-"""Planning a throw end to end: `Planner(rig).plan(target, home_q)` over fixed reachable targets.
+"""Planning a throw end to end: `planner_for(rig).plan(target, home_q)` over fixed reachable targets.
 
 End to end (flight solve + release state + IK + Ruckig + envelope check): each call timed on its own with
 perf_counter_ns, after warm-up, garbage collector on (collected once before timing).
@@ -162,10 +162,11 @@ def main() -> int:
     C.claim_stdout()
     from throwctl.plan.throw import PlanRefused
     from throwctl.rig import Rig
-    from throwctl.session import Planner, target_from
+    from throwctl.execute import target_from
+    from throwctl.plan.planner import planner_for
 
     rig = Rig()
-    planner = Planner(rig)
+    planner = planner_for(rig)
     home = np.array(rig.arm.home_q_rad)
     ok, refused = [], []
     for p, n, _ in C.plan_targets():

@@ -34,7 +34,7 @@ def frames(n: int) -> list[bytes]:
 
     from drivers.registry import open_devices
     from throwctl.rig import Rig
-    dev = open_devices(Rig().model_dump())
+    dev = open_devices(Rig().device_set())
     out = []
     try:
         for k in range(n):
@@ -52,6 +52,7 @@ def main() -> int:
     from throwctl.record.journal import T_MEASURED
     from throwctl.record.reader import open_session
     from throwctl.record.topics import IMAGE_TOPIC
+    from drivers.ur5e.model import ur5e
     from throwctl.record.writer import Recorder
 
     duration = 10.0 if a.quick else 60.0
@@ -67,7 +68,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
         path = Path(tmp) / "sustained.mcap"
         rec = Recorder(path, {"bench": {"name": "record_sustained"}},
-                       arm={"base_position": [0.0, 0.0, 0.5], "tool_length": 0.15})
+                       robot=ur5e(base_position=[0.0, 0.0, 0.5], tool_length=0.15))
         wall = time.perf_counter
         t0 = wall()
         run = None

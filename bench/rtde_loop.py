@@ -291,7 +291,7 @@ def run_rtde(tmp: str, duration: float, realtime: bool, helpers_apart: bool) -> 
         C.log(f"rtde_loop: emulator {EMULATOR_VERSION} on {emu.host} (pid {emu.proc.pid})")
         rig = rtde_rig(emu.host)
         home = list(rig.arm.home_q_rad)
-        dev = open_devices(rig.model_dump())
+        dev = open_devices(rig.device_set())
         try:
             q0 = dev.arm.state().q
             if np.max(np.abs(q0 - home)) > 1e-3:
@@ -323,7 +323,7 @@ def run_sim(tmp: str, duration: float, realtime: bool) -> dict:
     from throwctl.rig import Rig
     base = Rig()
     rig = base.model_copy(update={"sim": base.sim.model_copy(update={"paced": True})})
-    dev = open_devices(rig.model_dump())
+    dev = open_devices(rig.device_set())
     try:
         recorder = recorder_for(tmp, "sim", dev.backends)
         try:

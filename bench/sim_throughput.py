@@ -7,8 +7,8 @@ time per throw. Session set-up and close (MuJoCo model build, recorder start, MC
 separately and are not in the rates; so is waiting for the recorder to drain its queue after the last throw
 (`recorder_drain_s`; `real_time_factor_incl_drain` counts it).
 
-For comparison (`recording_off`): the same throws again, from home, on the same devices through a Loop whose
-`record` is a no-op (the steps of `Session.throw`, nothing recorded).
+For comparison (`recording_off`): the same throws again, from home, on the same devices through an Executor
+with no `record` and no camera (what `Session.throw` executes, nothing recorded).
 
     /work/venv/bin/python bench/sim_throughput.py [--quick]
 """
@@ -39,10 +39,10 @@ def rates(wall, sim) -> dict:
 def main() -> int:
     a = C.parser(__doc__.splitlines()[0]).parse_args()
     C.claim_stdout()
-    from throwctl.control.loop import Loop
     from throwctl.plan.throw import PlanRefused
     from throwctl.rig import Rig
-    from throwctl.session import Session, target_from
+    from throwctl.execute import target_from
+    from throwctl.session import Session
 
     n = 4 if a.quick else 20
     # The throw simulation itself: the landing camera's 720p renders (~0.13 s wall each, 4 per throw) are left
@@ -61,9 +61,7 @@ def main() -> int:
             clock = dev.clock
             gc.collect()
             for i, (p, nrm, sticky) in enumerate(targets):
-                session.rig = session.rig.model_copy(
-                    update={"target": session.rig.target.model_copy(update={"sticky": sticky})})
-                tg = target_from(rig, p, nrm)
+                tg = target_from(rig, p, nrm, sticky)
                 s0, w0 = clock.now(), time.perf_counter()
                 try:
                     session.throw(tg)
@@ -74,20 +72,20 @@ def main() -> int:
                 sim.append(clock.now() - s0)
                 C.log(f"throw {i}: {wall[-1] * 1e3:.0f} ms wall, {sim[-1]:.2f} s sim")
             t1 = time.perf_counter()
-            session.recorder.flush(wait=True, timeout=60.0)
+            session.flush()
             drain_s = time.perf_counter() - t1
             hits = sum(t.hit for t in session.throws)
             errs = [t.error_m for t in session.throws if t.error_m is not None]
 
             # recording off: same targets from home on the same devices
-            quiet = Loop(dev.arm, dev.gripper, dev.clock, record=lambda *_: None)
+            quiet = C.quiet_executor(session)
             dev.arm.move_to(home)
             gc.collect()
             for p, nrm, sticky in targets:
-                tg = target_from(rig, p, nrm)
+                tg = target_from(rig, p, nrm, sticky)
                 s0, w0 = clock.now(), time.perf_counter()
                 try:
-                    C.throw_unrecorded(session, quiet, tg, sticky)
+                    C.throw_unrecorded(session, quiet, tg)
                 except PlanRefused as e:
                     refused.append({"target": p, "recording": False, "reason": str(e)})
                     continue

@@ -70,12 +70,14 @@ def make_session(path: Path, duration_s: float = 60.0) -> dict:
     from throwctl.perception.messages import IMAGE_TOPIC
     from throwctl.plan.throw import PlanRefused
     from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC
+    from drivers.ur5e.model import ur5e
     from throwctl.record.writer import Recorder
     from throwctl.rig import Rig
-    from throwctl.session import Planner, target_from
+    from throwctl.execute import target_from
+    from throwctl.plan.planner import planner_for
 
     rig = Rig()
-    planner = Planner(rig)
+    planner = planner_for(rig)
     home = np.array(rig.arm.home_q_rad)
     targets = [t for t in C.throw_targets(40) if not t[2]]                   # floor bins
     rng = np.random.default_rng(0)
@@ -88,7 +90,7 @@ def make_session(path: Path, duration_s: float = 60.0) -> dict:
     n_throw = int(duration_s // THROW_PERIOD_S)
     rec = Recorder(path, {"session": {"verb": "bench", "rig": rig.name, "clock": "sim"}},
                    attachments={"rig.toml": rig.to_toml().encode()},
-                   arm={"base_position": list(rig.arm.base_position_m), "tool_length": rig.arm.tool_length_m})
+                   robot=ur5e(rig.arm.base_position_m, rig.arm.tool_length_m))
     # the commanded joint trajectory of the whole session, and the throw events on it
     cmd_q = np.tile(home, (n_cycles, 1))
     cmd_qd = np.zeros_like(cmd_q)

@@ -1,11 +1,15 @@
 """Calibration records: one versioned JSON format for every kind of calibration (release_delay, camera, …).
 
 A record says what was measured and for which cell: `kind`, `format` (this file's version), `rig` (the rig's
-name), `gripper` (its type and output, e.g. "gripper.ur_io tool:0"), `created` (ISO 8601, local time),
-`values` (what the planner or perception uses), `uncertainty` (how well they are known), and `method` (how
-they were obtained: the procedure, the sessions and throws used). `sha256` is the hash of the canonical JSON
-of all of that (sorted keys, no whitespace), so a session can name exactly what it used and a record edited
-by hand or damaged is refused.
+name), `gripper` (its type and output, e.g. "gripper.ur_io tool:0"), `devices` (the identity of the devices it
+was measured on, "section.key" → value: calibration/identity.py), `created` (ISO 8601, local time), `values`
+(what the planner or perception uses), `uncertainty` (how well they are known), and `method` (how they were
+obtained: the procedure, the sessions and throws used). `sha256` is the hash of the canonical JSON of all of that
+(sorted keys, no whitespace), so a session can name exactly what it used and a record edited by hand or damaged
+is refused.
+
+Format 2 added `devices` (null when the writer did not know them). Format 1 records, written before, have no
+`devices` key and still load (with `devices` None): their hash is over their body as written, without the key.
 
 `write` never overwrites: every record is a new file `<kind>-<rig>-<stamp>-<hash12>.json`, the old ones stay.
 `latest(kind, rig, dir)` is the newest intact record of that kind for that rig; `scan` also says which files
@@ -24,7 +28,8 @@ from typing import Any
 
 from throwctl.paths import make_folder
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_FORMATS = (1, 2)          # 1: before `devices`
 RECORDS_DIR = Path("calibration/records")
 KINDS = ("release_delay", "camera")
 
@@ -43,11 +48,12 @@ def content_hash(body: dict) -> str:
 
 
 def gripper_id(gripper) -> str:
-    """How a record names the gripper: "<type> <output>" from a rig's [gripper] section (or a dict of it)."""
+    """How a record names the gripper: "<type> <output>" from a rig's [gripper] section (or a dict of it); the
+    type alone for a gripper that is not wired to an output."""
     if isinstance(gripper, str):
         return gripper
     d = gripper if isinstance(gripper, dict) else gripper.model_dump()
-    return f"{d['type']} {d['output']}"
+    return f"{d['type']} {d['output']}" if "output" in d else d["type"]
 
 
 @dataclass(frozen=True)
@@ -59,15 +65,19 @@ class Record:
     values: dict
     uncertainty: dict = field(default_factory=dict)
     method: dict = field(default_factory=dict)
+    devices: dict | None = None   # "section.key" → value of the devices measured on; None: not known
     format: int = FORMAT_VERSION
     sha256: str = ""
     path: Path | None = None
 
     def body(self) -> dict:
         """The hashed content (everything but the hash and the file it sits in)."""
-        return {"kind": self.kind, "format": self.format, "rig": self.rig, "gripper": self.gripper,
+        body = {"kind": self.kind, "format": self.format, "rig": self.rig, "gripper": self.gripper,
                 "created": self.created, "values": self.values, "uncertainty": self.uncertainty,
                 "method": self.method}
+        if self.format >= 2:                       # a format 1 record's hash was taken without the key
+            body["devices"] = self.devices
+        return body
 
     def summary(self) -> dict:
         """What a session's metadata names: kind, file, hash, when."""
@@ -76,13 +86,15 @@ class Record:
 
 
 def make(kind: str, *, rig: str | None, gripper, values: dict, uncertainty: dict | None = None,
-         method: dict | None = None, created: str | None = None) -> Record:
-    """A new record (not yet written), its hash computed."""
+         method: dict | None = None, created: str | None = None, devices: dict | None = None) -> Record:
+    """A new record (not yet written), its hash computed. `devices`: the identity of the devices it was measured
+    on (calibration.identity.device_identity); without it the record binds to its rig name and gripper only."""
     if kind not in KINDS:
         raise RecordError(f"unknown record kind {kind!r} (known: {', '.join(KINDS)})")
     r = Record(kind=kind, rig=rig, gripper=None if gripper is None else gripper_id(gripper),
                created=created or datetime.now().isoformat(timespec="milliseconds"),
-               values=dict(values), uncertainty=dict(uncertainty or {}), method=dict(method or {}))
+               values=dict(values), uncertainty=dict(uncertainty or {}), method=dict(method or {}),
+               devices=None if devices is None else dict(devices))
     body = json.loads(canonical(r.body()))          # exactly what will be read back (tuples → lists, …)
     return Record(**{**body, "sha256": content_hash(body), "path": None})
 
@@ -136,8 +148,14 @@ def load(path: Path | str, kind: str | None = None) -> Record:
     digest = data.pop("sha256", None)
     if digest != content_hash(data):
         raise RecordError(f"{p}: content does not match its sha256 (edited or damaged)")
-    if data.get("format") != FORMAT_VERSION:
-        raise RecordError(f"{p}: record format {data.get('format')!r}, this throwctl reads {FORMAT_VERSION}")
+    if data.get("format") not in READABLE_FORMATS:
+        raise RecordError(f"{p}: record format {data.get('format')!r}, this throwctl reads "
+                          f"{', '.join(map(str, READABLE_FORMATS))}")
+    if ("devices" in data) != (data["format"] >= 2):     # body() must give back exactly what was hashed
+        raise RecordError(f"{p}: not a format {data['format']} record: format 2 has a devices key, format 1 has "
+                          f"none")
+    if not isinstance(data.get("devices"), (dict, type(None))):
+        raise RecordError(f"{p}: devices must be an object or null, not {data['devices']!r}")
     try:
         return Record(**data, sha256=digest, path=p)
     except TypeError as e:

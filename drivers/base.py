@@ -7,7 +7,7 @@ robot's own measurement stamps.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Callable, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -110,6 +110,35 @@ class JointLimits:
         return None
 
 
+@dataclass(frozen=True, eq=False)
+class RobotModel:
+    """What an arm declares about itself, for everything that records, draws or sizes by it: its joints and their
+    limits, and the frames `/tf` and the viewer show, with the forward kinematics that places them.
+
+    `spec` builds the same model again where the arm is not open (the recorder's writer process, the viewer): a
+    "module:function" and its keyword arguments, all plain data."""
+
+    kind: str                          # the robot kind, e.g. "ur5e"; planners are chosen by it
+    joint_names: tuple[str, ...]
+    limits: JointLimits
+    frames: tuple[str, ...]            # the /tf frames, e.g. base … tcp
+    parents: tuple[int, ...]           # each frame's parent (an index into `frames`), -1 for the world
+    poses: Callable[[Sequence[float]], np.ndarray] = field(repr=False)   # q → world ← frame, (len(frames), 4, 4)
+    spec: tuple[str, dict] = ("", {})
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+
+def build_model(spec: tuple[str, dict] | list) -> RobotModel:
+    """The RobotModel a `spec` names (RobotModel.spec)."""
+    import importlib
+    target, kwargs = spec
+    module, func = target.split(":")
+    return getattr(importlib.import_module(module), func)(**kwargs)
+
+
 @dataclass(frozen=True)
 class Landing:
     point: np.ndarray      # the object's centre at first touch-down, projected onto the surface it touched
@@ -125,64 +154,102 @@ class GripperState:
 
 
 # --------------------------------------------------------------------------------------------- interfaces
-@runtime_checkable
-class Clock(Protocol):
-    """The loop's clock. In lock-step simulation waiting advances the physics; on hardware it sleeps.
+# The interfaces are base classes: a backend subclasses one and inherits the lifecycle's no-op defaults, so the
+# loop and the session call every hook unconditionally instead of asking whether a backend has it.
+class Device:
+    """What every device shares: connected is not armed. `connect` opens the link (a device that is connected
+    does not move); `disconnect` closes it and frees what it holds. Both are idempotent."""
 
-    A clock may also have `begin_run()`, which the loop calls before a run's first wait: a paced simulation
-    re-anchors its wall grid there (the simulation stood still since the last run)."""
+    name: str                      # the backend's type name, e.g. "ur5e.sim"
 
-    def now(self) -> float: ...
+    def connect(self) -> None:
+        pass
 
-    def wait_until(self, t: float) -> None: ...
+    def disconnect(self) -> None:
+        pass
+
+
+class Clock:
+    """The loop's clock. In lock-step simulation waiting advances the physics; on hardware it sleeps."""
+
+    def now(self) -> float:
+        raise NotImplementedError
+
+    def wait_until(self, t: float) -> None:
+        raise NotImplementedError
 
     def lateness(self, t: float) -> float:
         """How far behind the instant t the caller is now (s): 0 in lock-step simulation, where nothing runs
         ahead; against the wall clock when paced; against the robot's own clock on hardware."""
+        return 0.0
+
+    def begin_run(self) -> None:
+        """A control run is about to start its first wait (a paced simulation re-anchors its wall grid: the
+        simulation stood still since the last run)."""
 
 
-@runtime_checkable
-class Arm(Protocol):
-    name: str
-    dof: int
+class Arm(Device):
+    """A joint-space arm streamed one setpoint per control period.
+
+    A run's lifecycle, as the control loop drives it: `prepare_servo()` before the first setpoint (arm the
+    stream), `servo()` once per period, `finish_servo()` after the last (disarm); `stop()` on any fault."""
+
     period_s: float
     limits: JointLimits
+    model: RobotModel              # what it is: joints, frames, forward kinematics (sizes the record, the viewer)
+    clock: Clock                   # the arm's own clock: the loop's, and the release timer's
+    helper_threads: tuple[int, ...] = ()   # native threads the driver's link needs above the loop's priority
 
-    def connect(self) -> None: ...
-
-    def close(self) -> None: ...
+    @property
+    def dof(self) -> int:
+        return self.model.dof
 
     def state(self) -> JointState:
         """Latest measured state (device timestamp)."""
+        raise NotImplementedError
 
-    # optional: `state_into(q, qd) -> JointState`, the state read into the given arrays (which the JointState
-    # then holds), so a recording control loop allocates nothing per cycle (throwctl.record.journal)
+    def state_into(self, q: np.ndarray, qd: np.ndarray) -> JointState:
+        """The state read into the given arrays (which the JointState then holds), so a recording control loop
+        allocates nothing per cycle (throwctl.record.journal). This default copies `state()`."""
+        s = self.state()
+        q[:] = s.q
+        qd[:] = s.qd
+        return JointState(s.t, q, qd)
+
+    def prepare_servo(self) -> None:
+        """Before a run's first setpoint: arm the stream (e.g. a controller watchdog)."""
 
     def servo(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
         """Send one setpoint; called once per control period."""
+        raise NotImplementedError
+
+    def finish_servo(self) -> None:
+        """After a run's last setpoint: end the stream and disarm what `prepare_servo` armed."""
 
     def move_to(self, q: np.ndarray, speed: float = 0.5) -> None:
         """Blocking point-to-point move to q at `speed` (fraction of the joint speed limits)."""
+        raise NotImplementedError
 
     def stop(self) -> None:
         """Bring the arm to rest now."""
+        raise NotImplementedError
+
+    def resume(self) -> str:
+        """Bring the controller back to where it takes commands after a stop (nothing moves); what was done."""
+        return "nothing to resume: this arm has no controller program"
 
 
-@runtime_checkable
-class Gripper(Protocol):
-    name: str
+class Gripper(Device):
+    def grasp(self) -> float:
+        """Take hold of the object; returns the command's device time."""
+        raise NotImplementedError
 
-    def connect(self) -> None: ...
+    def release(self) -> float:
+        """Let go; returns the command's device time (the object leaves after the gripper's delay)."""
+        raise NotImplementedError
 
-    def disconnect(self) -> None: ...
-
-    def close(self) -> float:
-        """Grasp; returns the command's device time."""
-
-    def open(self) -> float:
-        """Release; returns the command's device time (the object leaves after the gripper's delay)."""
-
-    def state(self) -> GripperState: ...
+    def state(self) -> GripperState:
+        raise NotImplementedError
 
 
 @runtime_checkable
@@ -209,6 +276,9 @@ class GroundTruth(Protocol):
 
     def projectile_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Position and orientation (w, x, y, z) of the object."""
+
+    def close(self) -> None:
+        """Let go of what it holds (an emulator's link); a simulation's world has nothing to free."""
 
 
 # --------------------------------------------------------------------------------------------- cameras
@@ -294,22 +364,29 @@ class Frame:
         return self.color.shape[:2]
 
 
-@runtime_checkable
-class Camera(Protocol):
-    """A camera that captures only when asked (no free-running stream the caller has to drain)."""
+class Sensor(Device):
+    """A device that measures when asked: a landing camera, a tactile sensor. The rig names each one; `kind`
+    says what it produces."""
 
-    name: str                  # backend type name, e.g. "kinect.sim"
+    kind: str = "sensor"
+
+    def capture(self) -> Frame:
+        """One fresh measurement, stamped with the device's clock."""
+        raise NotImplementedError
+
+
+class Camera(Sensor):
+    """A camera that captures only when asked (no free-running stream the caller has to drain). `connect`
+    starts the device; `capture()` connects on first use."""
+
+    kind = "camera"
     intrinsics: Intrinsics
     has_depth: bool
 
-    def open(self) -> None:
-        """Start the device (idempotent). `capture()` opens it on first use."""
-
-    def close(self) -> None:
-        """Stop the device and free its resources (idempotent)."""
-
     def capture(self) -> Frame:
         """One fresh frame: colour, depth when the camera has it, device timestamp, pose when known."""
+        raise NotImplementedError
 
     def pose(self) -> CameraPose | None:
         """World ← camera now (OpenCV axes), or None when the camera is not located in the world."""
+        return None

@@ -14,7 +14,7 @@ def make_cell():
         rig = rig or load_rig()
         if sim:
             rig = rig.model_copy(update={"sim": rig.sim.model_copy(update=sim)})
-        devices = open_devices(rig.model_dump())
+        devices = open_devices(rig.device_set())
         opened.append(devices)
         return devices
 

@@ -14,16 +14,19 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from calibration.identity import device_identity
+from calibration.records import RecordError
 from drivers.base import ConnectionLost, DeviceError
 from throwctl import signals
 from throwctl.control.loop import DeadlineMissed, RunRefused
+from throwctl.execute import target_from
+from throwctl.plan.planner import planner_for
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
-from calibration.records import RecordError
 from throwctl.replay import ReplayError
 from throwctl.rig import RigError, host_problem, load_rig
-from throwctl.session import Planner, Session, target_from
+from throwctl.session import Session
 
 err = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 120)
 
@@ -115,8 +118,14 @@ def _parser() -> argparse.ArgumentParser:
         v.add_argument("--normal", nargs=3, type=float, metavar=("NX", "NY", "NZ"),
                        help="target plane normal (default: the rig's, +z for a floor bin)")
 
+    def use_calibration(v: argparse.ArgumentParser) -> None:
+        v.add_argument("--use-calibration", metavar="FILE", type=_name,
+                       help="plan with this release-delay record even if it was made on other devices or another "
+                            "rig (said in the start-up warnings and the session's metadata)")
+
     d = verb("demo", "a few throws on the simulated cell at preset targets, with a summary table")
     common(d)
+    use_calibration(d)
     d.add_argument("--seed", type=int, help="simulation seed")
     t = verb("throw", "plan, check and execute one throw at a target; records the session")
     common(t)
@@ -126,6 +135,7 @@ def _parser() -> argparse.ArgumentParser:
                    "(real, or `throwctl emulate`) over RTDE (default: the rig's)")
     t.add_argument("--host", help="UR controller address for --backend rtde (default: the rig's)")
     t.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
+    use_calibration(t)
     pl = verb("plan", "plan and check a throw without moving anything")
     common(pl, out=False)
     target(pl)
@@ -156,9 +166,11 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--records", metavar="DIR", type=_name, help="where records are read and written (default: the "
                    "rig's [calibration] records_dir, calibration/records)")
     c.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
+    use_calibration(c)
     se = verb("session", "the operator's interactive console: status, home, plan, throw, target, calibrate, "
               "last, view, resume, help, quit (history, Tab completion; Ctrl-C stops motion)")
     common(se, json_flag=False)
+    use_calibration(se)
     se.add_argument("--yes", action="store_true", help="do not ask before a console that moves real hardware")
     v = verb("view", "show a recorded session in Rerun (3D cell, joints, gripper, camera, per-throw timeline); "
              "the viewer listens on 127.0.0.1 only")
@@ -180,6 +192,7 @@ def _parser() -> argparse.ArgumentParser:
                     "recording's")
     rp.add_argument("--perception", action="store_true", help="re-run perception on the logged frames; no motion")
     rp.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
+    use_calibration(rp)
     rp.add_argument("--rig", metavar="FILE", type=_name,
                     help="rig file (default: the rig recorded in the session)")
     rp.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
@@ -250,7 +263,7 @@ def cmd_demo(a) -> int:
     if not rig.simulated:
         raise Failed("demo runs on the simulated cell only; drop --rig or use a rig with a .sim arm")
     start = time.perf_counter()
-    with _session(rig, a.json, out_dir=a.out, verb="demo", seed=a.seed) as s:
+    with _session(rig, a.json, out_dir=a.out, verb="demo", seed=a.seed, use_calibration=a.use_calibration) as s:
         for pos, normal in DEMO_TARGETS:
             s.throw(target_from(rig, pos, normal))
     stats = s.stats
@@ -288,9 +301,9 @@ def cmd_throw(a) -> int:
     rig = load_rig(a.rig).with_backend(a.backend, a.host)
     target = target_from(rig, a.target, a.normal)
     if not rig.simulated:
-        Planner(rig).plan(target, rig.arm.home_q_rad)  # refuse an impossible target before asking anyone
+        planner_for(rig).plan(target, rig.arm.home_q_rad)  # refuse an impossible target before asking anyone
         _confirm_motion(rig, a.yes, f"throw at {list(a.target)}")
-    with _session(rig, a.json, out_dir=a.out, verb="throw", seed=a.seed) as s:
+    with _session(rig, a.json, out_dir=a.out, verb="throw", seed=a.seed, use_calibration=a.use_calibration) as s:
         r = s.throw(target)
     out = r.to_dict() | {"session": str(s.path), "warnings": s.warnings}
     if a.json:
@@ -303,7 +316,7 @@ def cmd_throw(a) -> int:
 def cmd_plan(a) -> int:
     from drivers.ur5e import spec
     rig = load_rig(a.rig)
-    plan = Planner(rig).plan(target_from(rig, a.target, a.normal), rig.arm.home_q_rad)
+    plan = planner_for(rig).plan(target_from(rig, a.target, a.normal), rig.arm.home_q_rad)
     d = plan.to_dict()
     if a.json:
         _emit(d, True)
@@ -341,8 +354,9 @@ def cmd_emulate(a) -> int:
         raise Failed(f"--cpu {a.cpu}: not one of the CPUs this process may use "
                      f"({', '.join(map(str, sorted(os.sched_getaffinity(0))))})")
     rig = load_rig(a.rig)
+    sim = rig.with_backend("sim")                    # the cell it emulates, simulated
     try:
-        run(a.host, a.version, rig.model_dump(), faults, gripper_output=rig.gripper.output,
+        run(a.host, a.version, sim.cell(), sim.arm, faults, gripper_output=rig.gripper.output,
             gripper_open_high=rig.gripper.open_level, realtime_priority=a.realtime, cpu=a.cpu)
     except OSError as e:
         raise Failed(f"cannot listen on {a.host}: {e}") from None
@@ -353,19 +367,22 @@ def cmd_calibrate(a) -> int:
     rig = load_rig(a.rig)
     if a.records:
         rig = rig.model_copy(update={"calibration": rig.calibration.model_copy(update={"records_dir": a.records})})
+    if a.use_calibration is not None and (a.what != "release-delay" or a.sessions):
+        raise Failed("--use-calibration: only for live calibrate release-delay (the one that plans throws)")
     if a.what == "release-delay":
         return _calibrate_release_delay(a, rig)
-    from drivers.registry import open_camera
-    from throwctl.calibrate_camera import CalibrationError, run_calibration
-    cam = open_camera(rig.model_dump())          # the camera only: the arm is not needed
+    from drivers.registry import Context, open_sensor
+    from throwctl.app.calibrate_camera import CalibrationError, run_calibration
+    cam = open_sensor(rig.camera, Context(rig.device_set().cell))    # the camera only: the arm is not needed
     if cam is None:
         raise Failed("the rig has no camera: add [camera] type = kinect.sim | kinect.k4a | camera.uvc")
     try:
-        out = run_calibration(cam, frames=a.frames, records_dir=rig.calibration.records_dir, rig=rig.name)
+        out = run_calibration(cam, frames=a.frames, records_dir=rig.calibration.records_dir, rig=rig.name,
+                              devices=device_identity(rig, "camera"))
     except CalibrationError as e:
         raise Failed(f"camera calibration failed: {e}", 4) from None
     finally:
-        cam.close()
+        cam.disconnect()
     if a.json:
         _emit(out, True)
     else:
@@ -376,10 +393,10 @@ def cmd_calibrate(a) -> int:
 
 
 def cmd_session(a) -> int:
-    from throwctl.console import run_console
+    from throwctl.app.console import run_console
     rig = load_rig(a.rig)
     _confirm_motion(rig, a.yes, "this console")
-    path = run_console(rig, out_dir=a.out, progress=_progress)
+    path = run_console(rig, out_dir=a.out, progress=_progress, use_calibration=a.use_calibration)
     err.print(f"session: {path}")
     return 0
 
@@ -421,6 +438,8 @@ def cmd_replay(a) -> int:
     from throwctl.replay import logged_throw, recorded_rig, replay_perception
     log = _opened(a.session)
     rig = load_rig(a.rig) if a.rig else recorded_rig(log)
+    if a.perception and a.use_calibration is not None:
+        raise Failed("--use-calibration: not with --perception (nothing is planned or moved)")
     if a.perception:
         out = replay_perception(log, a.throw if a.throw is not None else logged_throw(log).index, rig)
         if a.json:
@@ -432,9 +451,9 @@ def cmd_replay(a) -> int:
         return 0 if out["agree"] else 1
     logged = logged_throw(log, a.throw)
     rig = rig.with_backend(a.backend, a.host)
-    _check_calibration(log, rig, a.force)
+    _check_calibration(log, rig, a.force, a.use_calibration)
     _confirm_motion(rig, a.yes, f"replaying throw {logged.index} of {Path(a.session).name}")
-    with _session(rig, a.json, out_dir=a.out, verb="replay") as s:
+    with _session(rig, a.json, out_dir=a.out, verb="replay", use_calibration=a.use_calibration) as s:
         r = s.replay(logged, rate=a.rate)
     d = r.to_dict()
     was = logged.landing
@@ -450,18 +469,18 @@ def cmd_replay(a) -> int:
     return 0
 
 
-def _check_calibration(log, rig, force: bool) -> None:
+def _check_calibration(log, rig, force: bool, use_calibration: str | None = None) -> None:
     """A replay assumes the cell is calibrated as it was when recorded."""
     from calibration.in_force import in_force
     recorded = log.metadata.get("calibration", {}).get("hash")
-    now = in_force(rig).hash
+    now = in_force(rig, use_calibration=use_calibration).hash
     if recorded != now and not force:
         raise PlanRefused(f"the rig's calibration ({now[:12]}) differs from the recording's "
                           f"({(recorded or 'none')[:12]}); pass --force to replay anyway")
 
 
 def _calibrate_release_delay(a, rig) -> int:
-    from throwctl.calibrate_release import ReleaseDelayError, calibrate_from_sessions, require_calibration, run_live
+    from throwctl.app.calibrate_release import ReleaseDelayError, calibrate_from_sessions, require_calibration, run_live
     try:
         if a.sessions:
             out = calibrate_from_sessions([_opened(p).path for p in a.sessions], rig)
@@ -469,7 +488,8 @@ def _calibrate_release_delay(a, rig) -> int:
             require_calibration(a.throws, rig.camera.type != "none")   # before the question, before anything moves
             _confirm_motion(rig, a.yes, f"{a.throws} calibration throws")
             with _progress("calibration throws", a.throws) as update:
-                out = run_live(rig, a.throws, a.out, progress=update, on_warning=lambda t: err.print(t))
+                out = run_live(rig, a.throws, a.out, progress=update, on_warning=lambda t: err.print(t),
+                               use_calibration=a.use_calibration)
     except ReleaseDelayError as e:
         raise Failed(f"release-delay calibration failed: {e}", 4) from None
     if a.json:
@@ -489,7 +509,7 @@ def _calibrate_release_delay(a, rig) -> int:
 
 
 def cmd_doctor(a) -> int:
-    from throwctl.doctor import diagnose
+    from throwctl.app.doctor import diagnose
     if why := host_problem(a.host):
         raise Failed(f"--host: {why}")
     rig = load_rig(a.rig)

@@ -18,12 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from throwctl.plan import envelope
-from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.throw import PlanRefused, Target
-from throwctl.plan.trajectory import MotionLimits
 from throwctl.record.reader import SessionLog
-from throwctl.record.ring import JOINTS
 from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
 from throwctl.rig import Rig, RigError, parse_rig
 
@@ -114,12 +110,13 @@ def _logged_throw(log: SessionLog, index: int) -> LoggedThrow:
                           f"({len(cmds)} of {n} control periods recorded)")
     tgt = plan["target"]
     target = Target(position=np.array(tgt["position"]), normal=np.array(tgt["normal"]), radius=tgt["radius"])
-    q, qd, qdd = (_setpoints(log, index, cmds[:n], key) for key in ("q", "qd", "qdd"))
+    joints = len(plan["release"]["q"])                  # the arm's, as it planned the throw
+    q, qd, qdd = (_setpoints(log, index, cmds[:n], key, joints) for key in ("q", "qd", "qdd"))
     return LoggedThrow(source=log.path, index=index, period_s=period, q=q, qd=qd, qdd=qdd, plan=plan, target=target,
                        result=result)
 
 
-def _setpoints(log: SessionLog, index: int, cmds: list[dict], key: str) -> np.ndarray:
+def _setpoints(log: SessionLog, index: int, cmds: list[dict], key: str, joints: int) -> np.ndarray:
     """One field of the logged setpoints as an (n, joints) array. A JSON null (how a NaN is written) reads as
     NaN, which the envelope check then refuses with the joint and the time; a ragged or missing field is a
     ReplayError here."""
@@ -129,9 +126,9 @@ def _setpoints(log: SessionLog, index: int, cmds: list[dict], key: str) -> np.nd
         raise ReplayError(f"{log.path}: throw {index}'s commanded {key!r} cannot be read as joint values: {e}") from e
     if values.ndim != 2:
         raise ReplayError(f"{log.path}: throw {index}'s commanded {key!r} is not one list of joint values per cycle")
-    if values.shape[1] != JOINTS:
+    if values.shape[1] != joints:
         raise ReplayError(f"{log.path}: throw {index}'s commanded {key!r} has {values.shape[1]} joint values per "
-                          f"cycle; the arm has {JOINTS}")
+                          f"cycle; the arm that planned it has {joints}")
     return values
 
 
@@ -147,12 +144,25 @@ class ReplayMotion:
         return (len(self.logged.q) - 1) * self.logged.period_s / self.rate
 
     @property
-    def t_open(self) -> float:
+    def t_release_command(self) -> float:
         return self.logged.plan["t_release_command"] / self.rate
 
     @property
     def t_release_measured(self) -> float:
         return self.logged.plan["t_release_measured"] / self.rate
+
+    @property
+    def tracking_lag_s(self) -> float:
+        # the arm's lag is its own, whatever the rate: the logged value, unscaled
+        return self.logged.plan["tracking_lag_s"]
+
+    @property
+    def flight_time_s(self) -> float:
+        return self.logged.plan["flight_time_s"]
+
+    def to_dict(self) -> dict:
+        """The plan the logged throw was executed with (a replay re-executes it; nothing is re-planned)."""
+        return self.logged.plan
 
     def sample(self, t: float) -> tuple[list, list, list]:
         lg, r = self.logged, self.rate
@@ -166,15 +176,17 @@ class ReplayMotion:
         return mix(lg.q).tolist(), (mix(lg.qd) * r).tolist(), (mix(lg.qdd) * r * r).tolist()
 
 
-def replayed(logged: LoggedThrow, rate: float, arm: SerialArm, velocity_limit: np.ndarray, motion: MotionLimits,
-             workspace: envelope.Workspace) -> ReplayMotion:
-    """The replay's motion, refused (PlanRefused, before anything moves) unless it is inside the envelope."""
+def replayed(logged: LoggedThrow, rate: float, planner) -> ReplayMotion:
+    """The replay's motion, refused (PlanRefused, before anything moves) unless it is inside the envelope of the
+    arm `planner` (a throwctl.plan.planner.Planner) plans for."""
     if not MIN_RATE <= rate <= 2.0:            # (slower than 1/20 would take hours and fill the disk)
         raise PlanRefused(f"--rate must be in [{MIN_RATE}, 2], got {rate}")
+    if logged.q.shape[1] != planner.dof:
+        raise PlanRefused(f"the logged throw is of a {logged.q.shape[1]}-joint arm; this arm has "
+                          f"{planner.dof} joints")
     r = ReplayMotion(logged, rate)
     ts = np.arange(len(logged.q)) * logged.period_s / rate
-    report = envelope.check_samples(ts, logged.q, logged.qd * rate, arm, velocity_limit, workspace,
-                                    qdd=logged.qdd * rate * rate, acceleration_limit=motion.acceleration)
+    report = planner.check_samples(ts, logged.q, logged.qd * rate, logged.qdd * rate * rate)
     if not report.ok:
         raise PlanRefused(f"replaying throw {logged.index} at rate {rate:g}: {report.reason}")
     return r

@@ -9,88 +9,30 @@ import math
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal, get_args
+from functools import partial
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, BeforeValidator, Field, SerializeAsAny, StrictBool, ValidationError, create_model, field_validator,
+                      model_validator)
 
+from drivers import registry
+from drivers.camera.config import CameraConfig
+from drivers.config import ArmConfig, DeviceConfig, GripperConfig, Section, SensorConfig, host_problem
+from drivers.registry import DeviceSet
+from drivers.sim.config import Cell, SimConfig
+from drivers.sim.models.cell import CellGeometry
+from drivers.ur5e.config import OutputGripperConfig, UR5eArmConfig
 from throwctl.paths import other_than_a_file
+
+__all__ = ["Rig", "RigError", "host_problem", "load_rig", "parse_rig"]
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
-# joint limits Ruckig can plan with (0 or negative is an error inside it; a tiny one makes it fail)
-_Accel = Annotated[float, Field(ge=0.1, le=100.0)]
-_Jerk = Annotated[float, Field(ge=1.0, le=20000.0)]
+_Section = Section
 
 
 class RigError(ValueError):
     """A rig file that cannot be used; the message names the key."""
-
-
-def _numeric(annotation) -> bool:
-    """Whether a field holds numbers (float or int, alone or in tuples); StrictBool and strings do not."""
-    return annotation in (float, int) or any(_numeric(a) for a in get_args(annotation))
-
-
-def _not_a_number(v) -> bool:
-    return isinstance(v, (bool, str)) or isinstance(v, (list, tuple)) and any(map(_not_a_number, v))
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)   # NaN passes every range check
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _numbers_are_numbers(cls, v, info):
-        # pydantic takes true as 1.0 and "0.9" as 0.9: `release_delay_s = true` would be a 1 s delay
-        if _numeric(cls.model_fields[info.field_name].annotation) and _not_a_number(v):
-            raise ValueError("must be a number (not true/false or text)")
-        return v
-
-
-def host_problem(host: str) -> str | None:
-    """Why `host` cannot be a UR controller's address as written, or None (whether it resolves and answers is
-    `throwctl doctor`'s reach check)."""
-    if not host.strip():
-        return "no address given (the controller's: Settings → System → Network on the pendant)"
-    if host.startswith("[") or re.fullmatch(r"[^:]+:\d+", host):
-        return f"{host!r}: give the address alone, without brackets or a port (the controller's ports are fixed)"
-    try:
-        host.encode("idna")
-    except UnicodeError:
-        return f"{host!r} is not a host name or an IP address"
-    return None
-
-
-class ArmConfig(_Section):
-    type: Literal["ur5e.sim", "ur5e.rtde"] = "ur5e.sim"
-    host: str = Field("127.0.0.1", description="controller address (ur5e.rtde)")
-    base_position_m: Vec3 = (0.0, 0.0, 0.75)
-    home_q_rad: Vec6 = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)
-    tool_length_m: float = Field(0.15, ge=0.0, le=0.5, description="flange → grasp point along tool z")
-    period_s: float = Field(0.002, gt=0.0, le=0.02)
-    speed_fraction: float = Field(0.9, gt=0.0, le=1.0, description="share of the joint speed limits plans may use")
-    max_acceleration_rad_s2: tuple[_Accel, _Accel, _Accel, _Accel, _Accel, _Accel] = (12.0, 12.0, 14.0, 20.0, 20.0,
-                                                                                      20.0)
-    max_jerk_rad_s3: tuple[_Jerk, _Jerk, _Jerk, _Jerk, _Jerk, _Jerk] = (300.0, 300.0, 300.0, 500.0, 500.0, 500.0)
-    missed_deadline_streak: int = Field(10, ge=1, le=100, description="stop the arm after this many control "
-                                        "periods in a row were missed (10 = 20 ms without a timely setpoint)")
-    servo_lookahead_s: float = Field(0.1, ge=0.03, le=0.2, description="servoJ lookahead (ur5e.rtde)")
-    servo_gain: float = Field(300.0, ge=100.0, le=2000.0, description="servoJ gain (ur5e.rtde)")
-    upper_range_registers: StrictBool = Field(False, description="use RTDE registers 24-47 (ur5e.rtde)")
-    realtime: StrictBool = Field(False, description="run each control loop under SCHED_FIFO when the host permits it "
-                           "(throwctl.control.realtime); for a real robot, not a lock-step sim")
-    realtime_priority: int = Field(50, ge=2, le=97, description="SCHED_FIFO priority of the control loop")
-    realtime_cpu: int = Field(-1, ge=-1, description="pin the control loop to this CPU while it runs (-1: any)")
-    realtime_helper_cpu: int = Field(-1, ge=-1, description="pin the driver's I/O threads (ur_rtde's receive "
-                                     "threads) to this CPU while a loop runs (-1: realtime_cpu); best a core "
-                                     "other than the loop's")
-
-    @field_validator("host")
-    @classmethod
-    def _an_address(cls, v: str) -> str:
-        if why := host_problem(v):
-            raise ValueError(why)
-        return v
 
 
 class ThrowConfig(_Section):
@@ -117,21 +59,6 @@ class ThrowConfig(_Section):
         lo, hi = self.elevation_range_deg
         n = int((hi - lo) / self.elevation_step_deg + 1e-9)
         return [lo + i * self.elevation_step_deg for i in range(n + 1)]
-
-
-class GripperConfig(_Section):
-    type: Literal["gripper.sim", "gripper.ur_io"] = "gripper.sim"
-    output: str = Field("tool:0", description='digital output wired to the gripper: "tool:0", "tool:1" or '
-                                              '"standard:0" … "standard:7"')
-    open_level: StrictBool = Field(True, description="output level that opens the gripper")
-
-    @field_validator("output")
-    @classmethod
-    def _known_output(cls, v: str) -> str:
-        allowed = [f"tool:{i}" for i in range(2)] + [f"standard:{i}" for i in range(8)]
-        if v not in allowed:
-            raise ValueError(f"must be one of {', '.join(allowed)}")
-        return v
 
 
 class WorkspaceConfig(_Section):
@@ -186,49 +113,51 @@ class CalibrationConfig(_Section):
     use_records: StrictBool = Field(True, description="false: plan with the values above, ignore the records")
 
 
-class CameraConfig(_Section):
-    """The landing camera; the target carries the ArUco layout of drivers.camera.markers."""
-
-    type: Literal["none", "kinect.sim", "kinect.k4a", "camera.uvc"] = "kinect.sim"
-    device: str = Field("0", description="camera.uvc: index, /dev/videoN, video file or URL; kinect.k4a: index")
-    width: int = Field(1280, ge=64, le=4096)
-    height: int = Field(720, ge=48, le=3072)
-    fps: float = Field(0.0, ge=0.0, le=240.0, description="0 = the device's default")
-    depth: StrictBool = Field(True, description="capture depth too (kinect.*)")
-    fovy_deg: float = Field(45.0, gt=1.0, lt=179.0, description="camera.uvc without fx_px: nominal field of view")
-    fx_px: float = Field(0.0, ge=0.0, description="camera.uvc intrinsics, px (0 = nominal from fovy_deg)")
-    fy_px: float = Field(0.0, ge=0.0)
-    cx_px: float = Field(0.0, ge=0.0)
-    cy_px: float = Field(0.0, ge=0.0)
-    distortion: tuple[float, ...] = Field((0.0, 0.0, 0.0, 0.0, 0.0), description="OpenCV k1 k2 p1 p2 k3")
-    frames_after: int = Field(3, ge=2, le=10, description="frames captured after landing")
-    frame_gap_s: float = Field(0.05, gt=0.0, le=1.0)
-    settle_s: float = Field(0.1, ge=0.0, le=3.0, description="after touch-down (sim) / predicted landing")
-    jpeg_quality: int = Field(90, ge=10, le=100)
+DEVICE_SECTIONS = {"arm": "arm", "gripper": "gripper", "camera": "sensor"}   # rig section → registry kind
+DEFAULT_TYPE = {"arm": "ur5e.sim", "gripper": "gripper.sim", "sensor": "kinect.sim"}   # the built-in cell's
 
 
-class SimConfig(_Section):
-    """Ground truth of the simulated cell. The planner never reads it."""
-
-    seed: int = Field(0, ge=0, description="the simulation's random seed")
-    release_delay_s: float = Field(0.030, ge=0.0, le=1.0)
-    release_jitter_s: float = Field(0.002, ge=0.0, le=0.1, description="std of the per-throw release delay")
-    servo_lag_s: float = Field(0.034, ge=0.0, le=0.5)
-    timestep_s: float = Field(0.0005, gt=0.0, le=0.002)
-    paced: StrictBool = Field(False, description="pace the simulation to the wall clock instead of lock-step")
+def _device(kind: str, v):
+    """A device section validated into its backend's config class (the registry's, by its `type`)."""
+    if isinstance(v, DeviceConfig) or not isinstance(v, dict):
+        return v                      # a config already, or not a table: the field's own type says what is wrong
+    name = v.get("type", DEFAULT_TYPE.get(kind))
+    if name not in registry.types(kind):
+        # validated as a type that must be one of the known ones, so the error names the key and the choices
+        known = create_model("Type", type=(Literal[tuple(registry.types(kind))], ...))
+        known.model_validate({"type": name})
+    return registry.config_class(kind, name).model_validate(v)
 
 
 class Rig(_Section):
     name: str = "sim-ur5e"
-    arm: ArmConfig = ArmConfig()
-    gripper: GripperConfig = GripperConfig()
+    arm: SerializeAsAny[ArmConfig] = UR5eArmConfig()
+    gripper: SerializeAsAny[GripperConfig] = OutputGripperConfig()
     throw: ThrowConfig = ThrowConfig()
     workspace: WorkspaceConfig = WorkspaceConfig()
     target: TargetConfig = TargetConfig()
     projectile: ProjectileConfig = ProjectileConfig()
     calibration: CalibrationConfig = CalibrationConfig()
-    camera: CameraConfig = CameraConfig()
+    camera: SerializeAsAny[SensorConfig] = CameraConfig()       # the landing camera (the sensor named "camera")
+    sensors: dict[str, Annotated[SerializeAsAny[SensorConfig], BeforeValidator(partial(_device, "sensor"))]] = Field(
+        {}, description="more sensors, by name: [sensors.NAME] type = …")
     sim: SimConfig | None = SimConfig()
+
+    @field_validator("arm", "gripper", "camera", mode="before")
+    @classmethod
+    def _by_type(cls, v, info):
+        return _device(DEVICE_SECTIONS[info.field_name], v)
+
+    @field_validator("sensors", mode="before")
+    @classmethod
+    def _sensors_by_type(cls, v):
+        if not isinstance(v, dict):
+            return v
+        for name in v:
+            if name == "camera" or not re.fullmatch(r"[a-z][a-z0-9_]{0,31}", str(name)):
+                raise ValueError(f"{name!r}: a sensor's name is lower case letters, digits and _ (up to 32), "
+                                 f"and not 'camera' (that is the [camera] section)")
+        return v
 
     @model_validator(mode="before")
     @classmethod
@@ -236,51 +165,86 @@ class Rig(_Section):
         # the built-in camera is simulated: a hardware rig that names no camera has none
         if isinstance(data, dict) and "camera" not in data:
             arm = data.get("arm") or {}
-            if isinstance(arm, dict) and not str(arm.get("type", "ur5e.sim")).endswith(".sim"):
+            arm_type = arm.type if isinstance(arm, ArmConfig) else arm.get("type") if isinstance(arm, dict) else None
+            if arm_type in registry.types("arm") and not registry.backend("arm", arm_type).simulated:
                 data = {**data, "camera": {"type": "none"}}
         return data
 
     @model_validator(mode="after")
-    def _sim_needs_sim_section(self) -> "Rig":
-        if self.arm.type.endswith(".sim") and self.sim is None:
+    def _devices_fit_together(self) -> "Rig":
+        if self.simulated and self.sim is None:
             raise ValueError("a simulated arm needs a [sim] section")
-        if self.camera.type == "kinect.sim" and not self.arm.type.endswith(".sim"):
-            raise ValueError("camera.type 'kinect.sim' needs a simulated arm (use camera.uvc, kinect.k4a or none)")
-        pairs = {"ur5e.sim": "gripper.sim", "ur5e.rtde": "gripper.ur_io"}
-        if pairs[self.arm.type] != self.gripper.type:
-            raise ValueError(f"gripper.type {self.gripper.type!r} does not work with arm.type {self.arm.type!r} "
-                             f"(use {pairs[self.arm.type]!r})")
+        arm = self.arm.type
+        if not registry.works_with(self.gripper.type, arm):
+            fits = [g for g in registry.types("gripper") if registry.works_with(g, arm)]
+            raise ValueError(f"gripper.type {self.gripper.type!r} does not work with arm.type {arm!r} "
+                             f"(use {' or '.join(map(repr, fits))})")
+        for where, sensor in [("camera", self.camera)] + [(f"sensors.{n}", c) for n, c in self.sensors.items()]:
+            if registry.backend("sensor", sensor.type).simulated and not self.simulated:
+                real = [t for t in registry.types("sensor") if not registry.backend("sensor", t).simulated]
+                raise ValueError(f"{where}.type {sensor.type!r} needs a simulated arm (use {', '.join(real)})")
+        if len(self.arm.home_q_rad) != self.arm.model().dof:
+            raise ValueError(f"arm.home_q_rad: {len(self.arm.home_q_rad)} values for a "
+                             f"{self.arm.model().dof}-joint arm")
         return self
 
     @property
     def simulated(self) -> bool:
-        return self.arm.type.endswith(".sim")
+        return registry.backend("arm", self.arm.type).simulated
 
     def with_backend(self, backend: str | None, host: str | None = None) -> "Rig":
-        """This rig driving the arm through `backend` ("sim" in-process, "rtde" a UR controller at `host`).
+        """This rig driving the same robot through `backend` ("sim" in-process, "rtde" a UR controller at
+        `host`): its arm's type of that transport, a gripper that works with it.
 
-        On a UR the simulated camera goes: it would render this process's MuJoCo, not the robot's cell."""
-        if backend == "sim":
-            arm, gripper = "ur5e.sim", "gripper.sim"
-        elif backend == "rtde" or host:
-            arm, gripper = "ur5e.rtde", "gripper.ur_io"
-        else:
+        On a real robot the simulated sensors go: they would render this process's MuJoCo, not the robot's
+        cell."""
+        if backend is None and host:
+            backend = "rtde"
+        if backend is None:
             return self
-        camera = self.camera.model_dump()
-        if arm != "ur5e.sim" and camera["type"] == "kinect.sim":
-            camera["type"] = "none"
+        robot = self.arm.type.split(".", 1)[0]
+        arms = [t for t in registry.types("arm")
+                if t.split(".", 1)[0] == robot and registry.backend("arm", t).transport == backend]
+        if not arms:
+            raise RigError(f"--backend {backend}: arm {self.arm.type!r} has no such backend")
+        arm = arms[0]
         data = self.model_dump()
         data["arm"] |= {"type": arm} | ({"host": host} if host else {})
-        data["gripper"]["type"] = gripper
-        data["camera"] = camera
+        if not registry.works_with(self.gripper.type, arm):
+            data["gripper"]["type"] = next(g for g in registry.types("gripper") if registry.works_with(g, arm))
+        if registry.backend("arm", arm).simulated and data.get("sim") is None:
+            data["sim"] = SimConfig().model_dump()       # a real cell, simulated: the default simulated truth
+        if not registry.backend("arm", arm).simulated:
+            if registry.backend("sensor", self.camera.type).simulated:
+                data["camera"] = {**data["camera"], "type": "none"}
+            data["sensors"] = {n: c for n, c in data["sensors"].items()
+                               if not registry.backend("sensor", c["type"]).simulated}
         return parse_rig(data, "command line")
+
+    def cell(self) -> Cell | None:
+        """The simulated cell this rig describes (what its simulated devices share), None on hardware."""
+        if not self.simulated:
+            return None
+        a, w, p, t = self.arm, self.workspace, self.projectile, self.target
+        geometry = CellGeometry(base_position=tuple(a.base_position_m), tool_length=a.tool_length_m,
+                                floor_z=w.floor_z_m, projectile_radius=p.radius_m, projectile_mass=p.mass_kg,
+                                timestep=self.sim.timestep_s, projectile_shape=p.shape,
+                                projectile_size=tuple(p.size_m))
+        return Cell(geometry=geometry, sim=self.sim, drag_coefficient=p.drag_coefficient,
+                    air_density=w.air_density_kg_m3, home_q=tuple(a.home_q_rad),
+                    target=(t.position_m, t.normal, t.radius_m, t.sticky))
+
+    def device_set(self) -> DeviceSet:
+        """What to open for this rig: its devices' configs and, simulated, the cell they share."""
+        return DeviceSet(arm=self.arm, gripper=self.gripper, sensors={"camera": self.camera, **self.sensors},
+                         cell=self.cell())
 
     def to_toml(self) -> str:
         """The rig as TOML, each key preceded by what it means (where the schema says)."""
         lines = [f"name = {_toml_value(self.name)}"]
-        for section, value in self:
-            if not isinstance(value, BaseModel):
-                continue
+        tables = [(name, value) for name, value in self if isinstance(value, BaseModel)]
+        tables += [(f"sensors.{name}", value) for name, value in self.sensors.items()]
+        for section, value in tables:
             lines += ["", f"[{section}]"]
             for key, info in type(value).model_fields.items():
                 if info.description:

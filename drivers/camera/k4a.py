@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from drivers.base import BackendUnavailable, ConnectionLost, DeviceError
-from drivers.base import CameraPose, Frame, Intrinsics
+from drivers.base import Camera, CameraPose, Frame, Intrinsics
 
 INSTALL = ("kinect.k4a needs the pyk4a package on top of Microsoft's Azure Kinect Sensor SDK: install libk4a1.4 "
            "and libk4a1.4-dev from packages.microsoft.com (Ubuntu 18.04/20.04 packages; the depth engine is "
@@ -39,7 +39,7 @@ def _pyk4a():
     return pyk4a
 
 
-class K4ACamera:
+class K4ACamera(Camera):
     name = "kinect.k4a"
 
     def __init__(self, device_id: int = 0, *, color_resolution: str = "720P", depth_mode: str = "NFOV_UNBINNED",
@@ -56,7 +56,7 @@ class K4ACamera:
         self._dev = None
         self._count = 0
 
-    def open(self) -> None:
+    def connect(self) -> None:
         if self._dev is not None:
             return
         k = self._k4a
@@ -85,7 +85,7 @@ class K4ACamera:
         self.intrinsics = Intrinsics(fx=float(kmat[0, 0]), fy=float(kmat[1, 1]), cx=float(kmat[0, 2]),
                                      cy=float(kmat[1, 2]), width=w, height=h, distortion=tuple(dist.tolist()))
 
-    def close(self) -> None:
+    def disconnect(self) -> None:
         if self._dev is not None:
             try:
                 (self._dev.close if self.playback else self._dev.stop)()
@@ -117,7 +117,7 @@ class K4ACamera:
 
     def capture(self) -> Frame:
         import cv2
-        self.open()
+        self.connect()
         cap = self._next()
         host = time.monotonic()
         color = cap.color
@@ -136,18 +136,14 @@ class K4ACamera:
                      index=self._count, pose=self._pose, meta={"clock": "device", "host_monotonic": host})
 
     def __enter__(self) -> "K4ACamera":
-        self.open()
+        self.connect()
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        self.disconnect()
 
 
-def open_camera(section: dict, rig: dict, shared: dict) -> K4ACamera:
-    """Registry factory for `[camera] type = "kinect.k4a"`."""
-    pose = section.get("pose")
-    return K4ACamera(int(section.get("device", 0) or 0), color_resolution=section.get("color_resolution", "720P"),
-                     depth_mode=section.get("depth_mode", "NFOV_UNBINNED" if section.get("depth", True) else "OFF"),
-                     fps=int(section.get("fps", 30) or 30), playback=section.get("playback"),
-                     pose=None if not pose else CameraPose(np.array(pose["rotation"], float),
-                                                           np.array(pose["translation"], float)))
+def open_camera(config, context) -> K4ACamera:
+    """Registry factory for `kinect.k4a` (drivers.camera.config.CameraConfig)."""
+    return K4ACamera(int(config.device or 0), depth_mode="NFOV_UNBINNED" if config.depth else "OFF",
+                     fps=int(config.fps or 30))

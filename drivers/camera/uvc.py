@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from drivers.base import ConnectionLost, DeviceError
-from drivers.base import CameraPose, Frame, Intrinsics
+from drivers.base import Camera, CameraPose, Frame, Intrinsics
 
 NOMINAL_FOVY_DEG = 45.0
 
@@ -38,7 +38,7 @@ def _source(source):
     return s, False
 
 
-class UVCCamera:
+class UVCCamera(Camera):
     name = "camera.uvc"
     has_depth = False
 
@@ -55,7 +55,7 @@ class UVCCamera:
         self._count = 0
         self.intrinsics: Intrinsics | None = intrinsics
 
-    def open(self) -> None:
+    def connect(self) -> None:
         if self._cap is not None:
             return
         import cv2
@@ -88,7 +88,7 @@ class UVCCamera:
         elif w and h:
             self.intrinsics = Intrinsics.from_fov(w, h, self._fovy)
 
-    def close(self) -> None:
+    def disconnect(self) -> None:
         if self._cap is not None:
             self._cap.release()
             self._cap = None
@@ -98,7 +98,7 @@ class UVCCamera:
 
     def capture(self) -> Frame:
         import cv2
-        self.open()
+        self.connect()
         cap = self._cap
         for _ in range(self.drain):
             cap.grab()
@@ -126,11 +126,11 @@ class UVCCamera:
                      meta={"clock": clock, "host_monotonic": host, "source": str(self.source)})
 
     def __enter__(self) -> "UVCCamera":
-        self.open()
+        self.connect()
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        self.disconnect()
 
 
 def _intrinsics(section: dict) -> Intrinsics | None:
@@ -147,12 +147,8 @@ def _intrinsics(section: dict) -> Intrinsics | None:
                       distortion=tuple(float(x) for x in section.get("distortion") or (0.0,) * 5))
 
 
-def open_camera(section: dict, rig: dict, shared: dict) -> UVCCamera:
-    """Registry factory for `[camera] type = "camera.uvc"`."""
-    pose = section.get("pose")
-    return UVCCamera(section.get("device", 0), width=section.get("width") or None,
-                     height=section.get("height") or None, fps=section.get("fps") or None,
-                     fourcc=section.get("fourcc") or None, intrinsics=_intrinsics(section),
-                     fovy_deg=float(section.get("fovy_deg") or NOMINAL_FOVY_DEG),
-                     pose=None if not pose else CameraPose(np.array(pose["rotation"], float),
-                                                           np.array(pose["translation"], float)))
+def open_camera(config, context) -> UVCCamera:
+    """Registry factory for `camera.uvc` (drivers.camera.config.CameraConfig)."""
+    return UVCCamera(config.device, width=config.width or None, height=config.height or None,
+                     fps=config.fps or None, intrinsics=_intrinsics(config.model_dump()),
+                     fovy_deg=float(config.fovy_deg or NOMINAL_FOVY_DEG))

@@ -6,12 +6,12 @@ import time
 import numpy as np
 import ruckig
 
-from drivers.base import GripperState, JointLimits, JointState, SetpointRejected
+from drivers.base import Arm, Clock, Gripper, GripperState, JointLimits, JointState, SetpointRejected
 from drivers.sim.world import SimWorld
-from drivers.ur5e import spec
+from drivers.ur5e.model import ur5e
 
 
-class SimClock:
+class SimClock(Clock):
     """Simulation time. Lock-step: waiting steps the physics. Paced: the same, then sleeps to the wall clock."""
 
     def __init__(self, world: SimWorld, paced: bool = False):
@@ -51,21 +51,22 @@ def sleep_until_wall(deadline: float) -> None:
         pass
 
 
-class SimArm:
+class SimArm(Arm):
     name = "ur5e.sim"
-    dof = spec.DOF
 
     def __init__(self, world: SimWorld, period_s: float = 0.002, paced: bool = False):
         self.world = world
         self.period_s = period_s
-        self.limits: JointLimits = spec.limits()
+        g = world.geometry
+        self.model = ur5e(base_position=g.base_position, tool_length=g.tool_length)
+        self.limits: JointLimits = self.model.limits
         self.clock = SimClock(world, paced)
         self.connected = False
 
     def connect(self) -> None:
         self.connected = True
 
-    def close(self) -> None:
+    def disconnect(self) -> None:
         self.connected = False
 
     def state(self) -> JointState:
@@ -122,25 +123,19 @@ class SimArm:
         self.world.hold(s.q + stopping)
 
 
-class SimGripper:
+class SimGripper(Gripper):
     name = "gripper.sim"
 
     def __init__(self, world: SimWorld):
         self.world = world
         self._t_command: float | None = None
 
-    def connect(self) -> None:
-        pass
-
-    def disconnect(self) -> None:
-        pass
-
-    def close(self) -> float:
+    def grasp(self) -> float:
         self.world.attach_projectile()
         self._t_command = self.world.time
         return self._t_command
 
-    def open(self) -> float:
+    def release(self) -> float:
         self._t_command = self.world.time
         self.world.schedule_release(self._t_command)
         return self._t_command

@@ -23,7 +23,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from drivers.base import BackendUnavailable, DeviceError  # noqa: E402
-from drivers.base import CameraPose, Frame, Intrinsics  # noqa: E402
+from drivers.base import Camera, CameraPose, Frame, Intrinsics  # noqa: E402
 
 # MuJoCo camera axes (x right, y up, looking along -z) → OpenCV's (x right, y down, z forward)
 MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
@@ -127,7 +127,7 @@ def mujoco_camera_pose(model: mujoco.MjModel, data: mujoco.MjData, camera_id: in
     return CameraPose(rotation=r.copy(), translation=data.cam_xpos[camera_id].copy())
 
 
-class SimCamera:
+class SimCamera(Camera):
     """The `landing_cam` of the simulated cell (or any fixed model camera), as a `Camera`."""
 
     name = "kinect.sim"
@@ -147,12 +147,12 @@ class SimCamera:
         self._count = 0
         self.render_s: list[float] = []        # wall time of each render, for the benchmark
 
-    def open(self) -> None:
+    def connect(self) -> None:
         if self._renderer is None:
             self._renderer = OffscreenRenderer(self.world.model, self.camera_id, self.intrinsics.width,
                                                self.intrinsics.height)
 
-    def close(self) -> None:
+    def disconnect(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
@@ -169,7 +169,7 @@ class SimCamera:
         return mujoco_camera_pose(self.world.model, self.world.data, self.camera_id)
 
     def capture(self) -> Frame:
-        self.open()
+        self.connect()
         self._kinematics()
         d = self.world.data
         t0 = time.perf_counter()
@@ -189,12 +189,10 @@ class SimCamera:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        self.disconnect()
 
 
-def open_camera(section: dict, rig: dict, shared: dict) -> SimCamera:
-    """Registry factory for `[camera] type = "kinect.sim"` (shares the rig's one SimWorld)."""
-    from drivers.sim.factories import world_for
-    return SimCamera(world_for(rig, shared), camera=section.get("sim_camera", "landing_cam"),
-                     width=int(section.get("width", 1280)), height=int(section.get("height", 720)),
-                     depth=bool(section.get("depth", True)))
+def open_camera(config, context) -> SimCamera:
+    """Registry factory for `kinect.sim` (drivers.camera.config.CameraConfig; shares the rig's one SimWorld)."""
+    from drivers.sim.factories import world_of
+    return SimCamera(world_of(context), width=config.width, height=config.height, depth=config.depth)

@@ -1,30 +1,36 @@
-"""Registry factories for the simulated cell: every sim device of a rig shares one `SimWorld`."""
+"""Registry factories for the simulated cell: every sim device of a rig shares one `SimWorld`, built from the
+rig's cell (drivers.sim.config.Cell) by the first device that needs it."""
 from __future__ import annotations
 
+from drivers.config import ArmConfig
+from drivers.sim.config import Cell
 from drivers.sim.backends import SimArm, SimGripper
-from drivers.sim.models.cell import CellGeometry
 from drivers.sim.world import SimWorld, Truth
 
 
-def world_for(rig: dict, shared: dict) -> SimWorld:
-    if "world" not in shared:
-        arm, sim, proj, ws, tgt = rig["arm"], rig["sim"], rig["projectile"], rig["workspace"], rig["target"]
-        geometry = CellGeometry(base_position=tuple(arm["base_position_m"]), tool_length=arm["tool_length_m"],
-                                floor_z=ws["floor_z_m"], projectile_radius=proj["radius_m"],
-                                projectile_mass=proj["mass_kg"], timestep=sim["timestep_s"],
-                                projectile_shape=proj["shape"], projectile_size=tuple(proj["size_m"]))
-        truth = Truth(seed=sim["seed"], release_delay_s=sim["release_delay_s"],
-                      release_jitter_s=sim["release_jitter_s"], servo_lag_s=sim["servo_lag_s"])
-        world = SimWorld(geometry, truth, drag_coefficient=proj["drag_coefficient"],
-                         air_density=ws["air_density_kg_m3"], home_q=arm["home_q_rad"])
-        world.set_target(tgt["position_m"], tgt["normal"], tgt["radius_m"], tgt["sticky"])
-        shared["world"] = world
-    return shared["world"]
+def new_world(cell: Cell) -> SimWorld:
+    """A SimWorld of the cell, the target placed, the arm at home."""
+    sim = cell.sim
+    truth = Truth(seed=sim.seed, release_delay_s=sim.release_delay_s, release_jitter_s=sim.release_jitter_s,
+                  servo_lag_s=sim.servo_lag_s)
+    world = SimWorld(cell.geometry, truth, drag_coefficient=cell.drag_coefficient, air_density=cell.air_density,
+                     home_q=cell.home_q)
+    world.set_target(*cell.target)
+    return world
 
 
-def open_arm(section: dict, rig: dict, shared: dict) -> SimArm:
-    return SimArm(world_for(rig, shared), period_s=section["period_s"], paced=rig["sim"]["paced"])
+def world_of(context) -> SimWorld:
+    """The context's one SimWorld (drivers.registry.Context), made from its cell on first use."""
+    if context.world is None:
+        if context.cell is None:
+            raise ValueError("a simulated device needs the rig's simulated cell (a simulated arm and [sim])")
+        context.world = new_world(context.cell)
+    return context.world
 
 
-def open_gripper(section: dict, rig: dict, shared: dict) -> SimGripper:
-    return SimGripper(world_for(rig, shared))
+def open_arm(config: ArmConfig, context) -> SimArm:
+    return SimArm(world_of(context), period_s=config.period_s, paced=context.cell.sim.paced)
+
+
+def open_gripper(config, context) -> SimGripper:
+    return SimGripper(world_of(context))

@@ -167,6 +167,9 @@ class SimWorld:
         """The next release belongs to throw ``index`` of the session."""
         self._throw_index = int(index)
 
+    def close(self) -> None:
+        """Nothing to free: the model and data go with the world."""
+
     def schedule_release(self, t_command: float) -> float:
         """The gripper was told to open at t_command; the object is free after the true delay plus jitter."""
         # Each throw's draw comes from (seed, throw index), so a replay of throw N sees the same release.

@@ -18,9 +18,9 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.base import (BackendUnavailable, ConnectionLost, DeviceError, EmergencyStop, GripperState,
-                          JointLimits, JointState, ProgramStopped, ProtectiveStop, SetpointRejected)
-from drivers.ur5e import spec
+from drivers.base import (Arm, BackendUnavailable, Clock, ConnectionLost, DeviceError, EmergencyStop, Gripper,
+                          GripperState, JointLimits, JointState, ProgramStopped, ProtectiveStop, RobotModel,
+                          SetpointRejected)
 from drivers.ur5e.probe import controller_answers
 
 
@@ -60,7 +60,7 @@ class RtdeConfig:
     upper_range_registers: bool = False
 
 
-class RobotClock:
+class RobotClock(Clock):
     """The controller's `timestamp`. Waiting polls until the robot has published the sample for `t`.
 
     How it polls. ur_rtde offers no way to block until a sample arrives, so `wait_until` polls
@@ -146,9 +146,8 @@ def _native_threads() -> set[int]:
     return tids - {t.native_id for t in threading.enumerate()}
 
 
-class RtdeArm:
+class RtdeArm(Arm):
     name = "ur5e.rtde"
-    dof = spec.DOF
     # servoStop/stopJ answer once the arm has braked: from the fastest joint speed (π rad/s) at the rig's 4 rad/s²,
     # 0.8 s plus the servo lag; no answer by then and the link is dead
     STOP_ANSWER_S = 1.5
@@ -156,10 +155,11 @@ class RtdeArm:
     PROGRAM_START_S = 2.0      # an uploaded program runs within this (tens of ms on the emulator)
     PROBE_TIMEOUT_S = 2.0      # a controller answers its first RTDE and dashboard requests within milliseconds
 
-    def __init__(self, config: RtdeConfig):
+    def __init__(self, config: RtdeConfig, model: RobotModel):
         self.config = config
         self.period_s = config.period_s
-        self.limits: JointLimits = spec.limits()
+        self.model = model
+        self.limits: JointLimits = model.limits
         self.clock = RobotClock(self)
         self.receive = self.control = None
         self._servoing = False
@@ -192,7 +192,7 @@ class RtdeArm:
         self.helper_threads = tuple(sorted(_native_threads() - before))
         self._check_safety()
 
-    def close(self) -> None:
+    def disconnect(self) -> None:
         # The session's end ends the program it uploaded: left running, nothing feeds it and the pendant shows
         # a program playing (disconnect() alone leaves it, for a take-over).
         # On a dropped link ur_rtde's disconnect() and its destructors wait on the dead controller: 0.5 s when it
@@ -367,7 +367,7 @@ class RtdeArm:
             pass             # said by whatever comes next; a link that did not answer counts as lost now
 
 
-class UrIoGripper:
+class UrIoGripper(Gripper):
     """A gripper wired to one of the controller's digital outputs (tool or standard), opened by a level."""
 
     name = "gripper.ur_io"
@@ -407,11 +407,11 @@ class UrIoGripper:
         self._t_command = self.arm.clock.now()
         return self._t_command
 
-    def open(self) -> float:
+    def release(self) -> float:
         self._holding = False
         return self._set(self.open_level)
 
-    def close(self) -> float:
+    def grasp(self) -> float:
         self._holding = True
         return self._set(not self.open_level)
 

@@ -170,10 +170,10 @@ def test_delay_line_keeps_order_and_bounds_the_queue():
 @pytest.mark.timeout(60)
 def test_command_loop_handshake_in_controller_time():
     """The controller alone (no sockets, no pacing): moveJ's done flag comes exactly after profile + lag."""
-    from drivers.sim.factories import world_for
+    from drivers.sim.factories import new_world
     from drivers.ur5e.emulator.controller import Controller
 
-    world = world_for(RIG.model_dump(), {})
+    world = new_world(RIG.cell())
     c = Controller(world, tcp_offset=(0, 0, RIG.arm.tool_length_m, 0, 0, 0), log=lambda m: None)
     t = c.snapshot.t
     c.load_program("def rtde_control():\n    global reg_offset_float = # float register offset\n24"

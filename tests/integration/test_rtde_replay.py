@@ -9,7 +9,8 @@ from emulators import emulator  # tests/integration/emulators.py
 from throwctl.record.reader import open_session
 from throwctl.replay import complete_throws, logged_throw, recorded_rig
 from throwctl.rig import load_rig
-from throwctl.session import Session, target_from
+from throwctl.execute import target_from
+from throwctl.session import Session
 
 # the normal bar is over at least 5 targets (mean ≤ 2 cm, max ≤ 4 cm): the same five as test_rtde_throw
 TARGETS = [((1.3, -0.4, 0.0), (0, 0, 1)), ((1.7, 0.0, 0.0), (0, 0, 1)), ((2.0, 0.5, 0.0), (0, 0, 1)),
@@ -25,8 +26,9 @@ def test_sim_throws_replayed_over_rtde_meet_the_landing_bar(tmp_path):
     log = open_session(s.path)
     with emulator() as emu:
         rtde = recorded_rig(log).with_backend("rtde", emu.host)
+        # accuracy, not timing, is measured here (see test_rtde_throw): stop only after 50 missed periods
+        rtde = rtde.model_copy(update={"arm": rtde.arm.model_copy(update={"missed_deadline_streak": 50})})
         with Session(rtde, out_dir=tmp_path, verb="replay") as r:
-            r.loop.max_missed_streak = 50     # accuracy, not timing, is measured here (see test_rtde_throw)
             for n in complete_throws(log):
                 r.replay(logged_throw(log, n))
     errors = [t.error_m for t in r.throws]

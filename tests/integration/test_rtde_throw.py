@@ -28,6 +28,11 @@ def rtde_rig(host: str):
     return load_rig().with_backend("rtde", host)
 
 
+def patient(rig):
+    """The rig with the loop stopping only after 50 missed periods in a row (not the rig's 10)."""
+    return rig.model_copy(update={"arm": rig.arm.model_copy(update={"missed_deadline_streak": 50})})
+
+
 def throw_cli(host: str, out, *extra):
     return subprocess.Popen(EXE + ["throw", "--backend", "rtde", "--host", host, "--target", "1.8", "0.2", "0",
                                    "--out", str(out), *extra],
@@ -143,8 +148,9 @@ def test_robot_gone_mid_throw_is_noticed_and_the_samples_kept(tmp_path, fault):
 DRIVER_OUTLIVES_ROBOT = """
 import gc, sys, time
 from drivers.base import ConnectionLost
+from drivers.ur5e.model import ur5e
 from drivers.ur5e.rtde import RtdeArm, RtdeConfig, UrIoGripper
-arm = RtdeArm(RtdeConfig(sys.argv[1]))
+arm = RtdeArm(RtdeConfig(sys.argv[1]), ur5e())
 arm.connect()
 gripper = UrIoGripper(sys.argv[1], "tool:0", True, arm)
 gripper.connect()
@@ -158,7 +164,7 @@ if sys.argv[2] == "servo":                               # a stream starting now
 if sys.argv[2] == "closed":                              # the way a session ends on a lost link
     try:
         for _ in range(1000):                            # once the socket has seen the reset, ur_rtde
-            gripper.open()                               # raises "write: Broken pipe" here
+            gripper.release()                            # raises "write: Broken pipe" here
             time.sleep(0.002)
     except ConnectionLost as e:
         print("gripper:", e, flush=True)
@@ -168,7 +174,7 @@ if sys.argv[2] == "closed":                              # the way a session end
     except ConnectionLost:
         pass
     gripper.disconnect()
-    arm.close()
+    arm.disconnect()
 del arm, gripper                                         # "dropped": as a traceback or a test would
 gc.collect()
 print("survived", flush=True)
@@ -203,8 +209,9 @@ def test_the_driver_outliving_its_controller_does_not_abort_the_process(ending):
 
 STOP_ON_A_SILENT_LINK = """
 import sys, time
+from drivers.ur5e.model import ur5e
 from drivers.ur5e.rtde import RtdeArm, RtdeConfig
-arm = RtdeArm(RtdeConfig(sys.argv[1]))
+arm = RtdeArm(RtdeConfig(sys.argv[1]), ur5e())
 arm.connect()
 q = arm.state().q
 for _ in range(50):
@@ -215,7 +222,7 @@ sys.stdin.readline()                                     # the controller is fro
 t = time.perf_counter()
 arm.stop()
 print("stopped", time.perf_counter() - t, arm.lost, flush=True)
-arm.close()
+arm.disconnect()
 """
 
 
@@ -301,7 +308,7 @@ def test_latency_shows_up_as_missed_deadlines(tmp_path):
 @pytest.mark.timeout(120)
 def test_setpoint_outside_the_limits_is_refused_before_it_is_sent():
     with emulator() as emu:
-        dev = open_devices(rtde_rig(emu.host).model_dump())
+        dev = open_devices(rtde_rig(emu.host).device_set())
         try:
             s = dev.arm.state()
             q = s.q.copy()
@@ -326,7 +333,7 @@ def test_doctor_passes_on_the_emulator_and_reads_the_gripper_output():
 
     with emulator() as emu:
         code, checks = doctor(emu.host)
-        devices = open_devices(rtde_rig(emu.host).model_dump())    # a session drives the arm meanwhile
+        devices = open_devices(rtde_rig(emu.host).device_set())    # a session drives the arm meanwhile
         try:
             busy_code, busy = doctor(emu.host)
             devices.arm.state()                       # the probe took nothing from it (a lost link raises)
@@ -416,11 +423,11 @@ def test_an_address_that_does_not_answer_like_a_controller_is_refused_not_waited
 def test_a_session_waits_between_throws_without_the_watchdog_stopping_the_program(tmp_path):
     """An operator's console idles between throws. The controller's watchdog is armed only while a stream
     runs: left armed, it stopped the program 0.1 s after the first throw and the second was refused."""
-    from throwctl.session import Session, target_from
+    from throwctl.execute import target_from
+    from throwctl.session import Session
     with emulator() as emu:
-        rig = rtde_rig(emu.host)
+        rig = patient(rtde_rig(emu.host))              # accuracy, not timing, is measured here
         with Session(rig, out_dir=tmp_path, verb="console") as s:
-            s.loop.max_missed_streak = 50              # accuracy, not timing, is measured here
             s.throw(target_from(rig, *TARGETS[1]))
             armed = emu.status()["watchdog_hz"]
             time.sleep(0.5)                            # five watchdog periods of an idle console
@@ -444,8 +451,9 @@ def test_after_a_protective_stop_the_console_names_the_stopped_program_and_resum
     import io
 
     from drivers.base import ProgramStopped, ProtectiveStop
-    from throwctl.console import Console
-    from throwctl.session import Session, target_from
+    from throwctl.app.console import Console
+    from throwctl.execute import target_from
+    from throwctl.session import Session
 
     def wait_for(condition, what: str, timeout: float = 20.0) -> None:
         deadline = time.monotonic() + timeout
@@ -454,9 +462,8 @@ def test_after_a_protective_stop_the_console_names_the_stopped_program_and_resum
             time.sleep(0.05)
 
     with emulator() as emu:
-        rig = rtde_rig(emu.host)
+        rig = patient(rtde_rig(emu.host))              # accuracy, not timing, is measured here
         with Session(rig, out_dir=tmp_path, verb="console") as s:
-            s.loop.max_missed_streak = 50              # accuracy, not timing, is measured here
             s.throw(target_from(rig, *TARGETS[1]))
             arm = s.devices.arm
             arm.control.triggerProtectiveStop()        # returns False: the program is paused by it

@@ -21,7 +21,8 @@ from throwctl.plan.kinematics import SerialArm
 from throwctl.record.reader import SessionLogError, open_session
 from throwctl.record.writer import Recorder
 from throwctl.rig import load_rig
-from throwctl.session import Session, target_from
+from throwctl.execute import target_from
+from throwctl.session import Session
 from throwctl.view import JOINTS, ViewError, read_session, view, viewer_binary
 
 MEASURED, COMMANDED = "/arm/joint_state/measured", "/arm/joint_state/commanded"
@@ -83,8 +84,7 @@ def session(tmp_path_factory):
     with Session(rig, out_dir=out, verb="view") as s:
         s.throw(target_from(rig, (1.7, 0.0, 0.0), (0.0, 0.0, 1.0)))
         s.throw(target_from(rig, (1.45, 0.3, 0.0), (0.0, 0.0, 1.0)))
-        t = s.devices.clock.now()
-        s.recorder.write("/log", t, {"t": t, "level": "warning", "text": "a line for the viewer"})
+        s.log("a line for the viewer", "warning")
     return s.path
 
 
@@ -429,15 +429,16 @@ def test_an_existing_output_is_replaced_only_when_the_new_one_is_complete(tmp_pa
 CHILD = textwrap.dedent("""
     import json, sys, time
     from throwctl.rig import load_rig
-    from throwctl.session import Session, target_from
+    from throwctl.execute import target_from
+    from throwctl.session import Session
     rig = load_rig(None)
     s = Session(rig, out_dir=sys.argv[1], verb="killed")
     print(s.path, flush=True)
     s.throw(target_from(rig, (1.7, 0.0, 0.0), (0.0, 0.0, 1.0)))
     def stuck_open():                     # the second throw never gets past its release command
-        print("RELEASE", json.dumps(s.recorder.stats().messages), flush=True)   # what was written so far
+        print("RELEASE", json.dumps(s.recorded().messages), flush=True)   # what was written so far
         time.sleep(600)
-    s.devices.gripper.open = stuck_open
+    s.devices.gripper.release = stuck_open
     s.throw(target_from(rig, (1.45, 0.3, 0.0), (0.0, 0.0, 1.0)))
 """)
 

@@ -10,12 +10,14 @@ import math
 import numpy as np
 import pytest
 
-import throwctl.session as session_module
+import throwctl.execute as execute_module
 from calibration import records
-from throwctl.calibrate_release import calibrate_from_sessions, estimate_from_sessions, run_live
+from calibration.identity import device_identity
+from throwctl.app.calibrate_release import calibrate_from_sessions, estimate_from_sessions, run_live
 from throwctl.record.reader import open_session
 from throwctl.rig import load_rig
-from throwctl.session import Session, target_from
+from throwctl.execute import target_from
+from throwctl.session import Session
 
 RIG = load_rig()
 TRUE_DELAYS = (0.012, 0.045, 0.078)
@@ -31,7 +33,7 @@ def cell(true_delay: float, records_dir, **calibration):
 
 def bad_detections(throws: dict):
     """observe_landing as the session calls it, with the detections of the given throws replaced."""
-    real = session_module.observe_landing
+    real = execute_module.observe_landing
     calls = {"n": 0}
 
     def observe(*a, **kw):
@@ -60,7 +62,7 @@ def runs(tmp_path_factory):
         seen = []
         with pytest.MonkeyPatch.context() as mp:
             if true == 0.078:
-                mp.setattr(session_module, "observe_landing", bad_detections({MISSED: missed, WRONG: elsewhere}))
+                mp.setattr(execute_module, "observe_landing", bad_detections({MISSED: missed, WRONG: elsewhere}))
             res = run_live(cell(true, d / "records"), THROWS, d / "logs", d / "records",
                            progress=lambda i, n: seen.append((i, n)))
         out[true] = (res, seen, d)
@@ -101,6 +103,7 @@ def test_recovers_the_true_delay_with_an_honest_uncertainty(runs, true):
     # the record: kept next to nothing older, hashed, naming how it was made
     rec = records.load(res["record"])
     assert rec.kind == "release_delay" and rec.rig == RIG.name and rec.gripper == "gripper.sim tool:0"
+    assert rec.devices == device_identity(cell(true, d)) and rec.devices["sim.release_delay_s"] == true
     assert rec.values["release_delay_s"] == res["delay_s"] and rec.sha256 == res["sha256"]
     assert rec.uncertainty["n"] == res["n"] and rec.method["sessions"] == [res["session"]]
     assert res["previous"]["record"] is None and res["previous"]["release_delay_s"] == RIG.calibration.release_delay_s
@@ -153,9 +156,10 @@ def mean_error(rig, out_dir) -> tuple[float, Session]:
     return float(np.mean(errors)), s
 
 
-def record_in(d, delay):
-    return records.write(records.make("release_delay", rig=RIG.name, gripper=RIG.gripper,
-                                      values={"release_delay_s": delay}, method={"procedure": "test"}), d)
+def record_in(d, delay, made_on):
+    return records.write(records.make("release_delay", rig=made_on.name, gripper=made_on.gripper,
+                                      devices=device_identity(made_on), values={"release_delay_s": delay},
+                                      method={"procedure": "test"}), d)
 
 
 @pytest.mark.timeout(400)
@@ -171,7 +175,7 @@ def test_throws_with_the_new_record_land_as_with_the_true_delay_and_better_than_
     off = {}
     for sign in (+1, -1):
         r = tmp_path / f"off{sign}"
-        record_in(r, res["delay_s"] + sign * 0.020)
+        record_in(r, res["delay_s"] + sign * 0.020, cell(0.045, r))
         off[sign], _ = mean_error(cell(0.045, r), tmp_path)
     print(f"mean landing error: new record {with_record * 1e3:.1f} mm, true delay {perfect * 1e3:.1f} mm, "
           f"record 20 ms long {off[1] * 1e3:.1f} mm, 20 ms short {off[-1] * 1e3:.1f} mm")

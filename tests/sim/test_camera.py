@@ -16,11 +16,12 @@ from drivers.base import BackendUnavailable
 from drivers.base import Frame, Intrinsics
 from drivers.camera.markers import DEFAULT_LAYOUT
 from drivers.camera.uvc import EndOfStream, UVCCamera
-from drivers.registry import open_devices
+from drivers.camera.config import CameraConfig
+from drivers.registry import Context, open_devices
 from drivers.sim.camera import OverlayBox, SimCamera
-from throwctl.calibrate_camera import load_record, run_calibration
+from throwctl.app.calibrate_camera import load_record, run_calibration
 from throwctl.perception.calibration import CalibrationError, calibrate
-from throwctl.perception.capture import observe_landing
+from throwctl.perception.capture import observe_landing, waiting_on
 from throwctl.perception.landing import TargetPlane, detect_landing, detect_landing_for_throw, plane_axes
 from throwctl.rig import load_rig
 
@@ -32,10 +33,10 @@ BOARD = (-1.0, 0.0, 0.0)
 @pytest.fixture(scope="module")
 def cell():
     rig = load_rig()
-    dev = open_devices(rig.model_dump())
+    dev = open_devices(rig.device_set())
     cam = SimCamera(dev.truth)
     yield dev.truth, cam
-    cam.close()
+    cam.disconnect()
     dev.close()
 
 
@@ -337,7 +338,7 @@ def test_kinect_backend_with_a_stand_in_pyk4a(monkeypatch):
     fake.Config = lambda **kw: kw
     fake.PyK4A = PyK4A
     monkeypatch.setitem(sys.modules, "pyk4a", fake)
-    cam = k4a.open_camera({"type": "kinect.k4a"}, {}, {})
+    cam = k4a.open_camera(CameraConfig(type="kinect.k4a"), Context())
     f = cam.capture()
     assert calls[0][1]["color_resolution"] == "720p" and calls[0][1]["synchronized_images_only"]
     assert f.color.shape == (720, 1280, 3) and tuple(f.color[0, 0]) == (10, 0, 200)
@@ -345,17 +346,16 @@ def test_kinect_backend_with_a_stand_in_pyk4a(monkeypatch):
     assert cam.intrinsics.fx == 605.0 and cam.intrinsics.distortion[0] == 0.1 and cam.has_depth
     cam._dev.queue = [Capture(7), Capture(8)]            # queued captures: the newest one is returned
     assert cam.capture().depth[0, 0] == 1508
-    cam.close()
+    cam.disconnect()
     assert calls[-1] == "stop"
 
 
 def test_registry_factory_shares_the_rigs_world():
     from drivers.sim import camera as simcam
-    from drivers.sim.factories import world_for
-    rig = load_rig().model_dump()
-    shared: dict = {}
-    world = world_for(rig, shared)
-    cam = simcam.open_camera({"type": "kinect.sim", "depth": False}, rig, shared)
+    from drivers.sim.factories import world_of
+    context = Context(load_rig().cell())
+    world = world_of(context)
+    cam = simcam.open_camera(CameraConfig(type="kinect.sim", depth=False), context)
     assert cam.world is world and not cam.has_depth and cam.name == "kinect.sim"
     assert isinstance(cam.intrinsics, Intrinsics)
 
@@ -364,7 +364,8 @@ def test_registry_factory_shares_the_rigs_world():
 def test_session_throw_at_the_board_scored_by_the_camera(tmp_path):
     """What the session will do: reference frame before the throw (target placed, object in the gripper), throw,
     frames after the landing, detection. On the sticky board the camera agrees with the truth to a millimetre."""
-    from throwctl.session import Session, plane_error, target_from
+    from throwctl.execute import plane_error, target_from
+    from throwctl.session import Session
     rig = load_rig()
     rig = rig.model_copy(update={"target": rig.target.model_copy(update={"sticky": True})})
     with Session(rig, out_dir=tmp_path, verb="test") as s:
@@ -374,9 +375,9 @@ def test_session_throw_at_the_board_scored_by_the_camera(tmp_path):
             s.devices.truth.set_target(target.position, target.normal, target.radius, True)
             ref = cam.capture()
             r = s.throw(target)
-            det, cal, frames = observe_landing(cam, s.devices.clock, ref, target, rig.projectile.radius_m)
+            det, cal, frames = observe_landing(cam, waiting_on(s.devices.clock), ref, target, rig.projectile.radius_m)
         finally:
-            cam.close()
+            cam.disconnect()
     assert det.found, det.reason
     assert np.linalg.norm(det.point_world - r.landing_truth) < 0.001      # the camera against the simulation
     assert det.hit == (plane_error(r.landing_truth, target) <= target.radius)

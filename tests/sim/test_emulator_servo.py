@@ -9,11 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from drivers.sim.factories import world_for
+from drivers.sim.factories import new_world
 from drivers.ur5e.emulator.controller import Controller
 from drivers.ur5e.emulator.motion import Servo
 from throwctl.rig import load_rig
-from throwctl.session import Planner, plane_error, target_from
+from throwctl.execute import plane_error, target_from
+from throwctl.plan.planner import planner_for
 
 PERIOD = 0.002
 TARGETS = [((1.3, -0.4, 0.0), (0, 0, 1)), ((1.7, 0.0, 0.0), (0, 0, 1)), ((2.0, 0.5, 0.0), (0, 0, 1)),
@@ -22,8 +23,8 @@ TARGETS = [((1.3, -0.4, 0.0), (0, 0, 1)), ((1.7, 0.0, 0.0), (0, 0, 1)), ((2.0, 0
 
 def release_cycle(target) -> int:
     rig = load_rig()
-    q = world_for(rig.model_dump(), {}).arm_state()[1]
-    return int(math.ceil(Planner(rig).plan(target_from(rig, *target), q).t_release_command / PERIOD - 1e-9))
+    q = new_world(rig.cell()).arm_state()[1]
+    return int(math.ceil(planner_for(rig).plan(target_from(rig, *target), q).t_release_command / PERIOD - 1e-9))
 
 
 def stream_throw(target, arrival=lambda j: j + 1) -> np.ndarray:
@@ -32,12 +33,12 @@ def stream_throw(target, arrival=lambda j: j + 1) -> np.ndarray:
     targets arriving in the same cycle are one bunch of packages); the gripper output is set through the
     controller's RTDE inputs at the release command. Where the object landed."""
     rig = load_rig()
-    world = world_for(rig.model_dump(), {})
+    world = new_world(rig.cell())
     ctl = Controller(world, period_s=PERIOD, tcp_offset=(0, 0, rig.arm.tool_length_m, 0, 0, 0))
     tg = target_from(rig, *target)
     world.set_target(tg.position, tg.normal, tg.radius, True)
     t, q, _ = world.arm_state()
-    plan = Planner(rig).plan(tg, q)
+    plan = planner_for(rig).plan(tg, q)
     traj = plan.trajectory
     n = int(math.ceil(traj.duration / PERIOD - 1e-9)) + 1
     open_at = int(math.ceil(plan.t_release_command / PERIOD - 1e-9)) + 1

@@ -12,7 +12,8 @@ import pytest
 from drivers.registry import open_devices
 from throwctl.plan.flight import G, Projectile
 from throwctl.rig import load_rig
-from throwctl.session import Session, plane_error, target_from
+from throwctl.execute import plane_error, target_from
+from throwctl.session import Session
 
 BOX = {"shape": "box", "size_m": (0.07, 0.045, 0.012), "mass_kg": 0.05, "drag_coefficient": 1.0}
 FLOOR = (0.0, 0.0, 1.0)
@@ -102,7 +103,7 @@ def test_boxes_land_within_the_same_bar_as_balls(sessions):
 # --------------------------------------------------------------------------------------------- the box in the cell
 @pytest.fixture
 def box_cell():
-    dev = open_devices(rig_with(BOX).model_dump())
+    dev = open_devices(rig_with(BOX).device_set())
     yield dev.truth
     dev.close()
 

@@ -19,7 +19,8 @@ from throwctl.record.reader import open_session
 from throwctl.replay import (ReplayError, _setpoints, complete_throws, logged_throw, recorded_rig,
                              replay_perception)
 from throwctl.rig import load_rig
-from throwctl.session import Session, target_from
+from throwctl.execute import target_from
+from throwctl.session import Session
 
 EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executable, "-m", "throwctl"]
 TARGETS = [((1.3, 0.3, 0.0), (0, 0, 1)), ((2.1, -0.5, 0.0), (0, 0, 1)), ((1.7, 0.1, 0.7), (-1, 0, 0))]
@@ -122,15 +123,16 @@ def test_logged_positions_that_jump_are_refused_before_anything_moves(recorded, 
 def test_logged_setpoints_that_are_not_joint_vectors_are_a_replay_error():
     log = SimpleNamespace(path="doctored.mcap")
     good = {"q": [0.0] * 6}
-    assert np.isnan(_setpoints(log, 3, [good, {"q": [0.1, None, 0, 0, 0, 0]}], "q")[1, 1])   # refused by the envelope
+    assert np.isnan(_setpoints(log, 3, [good, {"q": [0.1, None, 0, 0, 0, 0]}], "q", 6)[1, 1])   # refused by the envelope
     with pytest.raises(ReplayError, match="doctored.mcap: throw 3's commanded 'q' cannot be read as joint values"):
-        _setpoints(log, 3, [good, {"q": [0.0] * 5}], "q")
+        _setpoints(log, 3, [good, {"q": [0.0] * 5}], "q", 6)
     with pytest.raises(ReplayError, match="throw 3's commanded 'qd' cannot be read"):
-        _setpoints(log, 3, [good], "qd")
+        _setpoints(log, 3, [good], "qd", 6)
     with pytest.raises(ReplayError, match="not one list of joint values per cycle"):
-        _setpoints(log, 3, [{"q": 0.5}, {"q": 0.6}], "q")
-    with pytest.raises(ReplayError, match="throw 3's commanded 'q' has 3 joint values per cycle; the arm has 6"):
-        _setpoints(log, 3, [{"q": [0.0] * 3}, {"q": [0.1] * 3}], "q")          # was a ValueError traceback
+        _setpoints(log, 3, [{"q": 0.5}, {"q": 0.6}], "q", 6)
+    with pytest.raises(ReplayError, match="throw 3's commanded 'q' has 3 joint values per cycle; the arm that "
+                                          "planned it has 6"):
+        _setpoints(log, 3, [{"q": [0.0] * 3}, {"q": [0.1] * 3}], "q", 6)          # was a ValueError traceback
 
 
 def test_a_slow_replay_is_checked_and_runs(recorded, tmp_path):
@@ -161,7 +163,8 @@ def test_perception_replay_on_logged_frames_agrees_with_the_logged_detection(rec
 KILLED_MID_THROW = textwrap.dedent("""
     import os, signal, sys
     from throwctl.rig import load_rig
-    from throwctl.session import Session, target_from
+    from throwctl.execute import target_from
+    from throwctl.session import Session
     rig = load_rig()
     s = Session(rig, out_dir=sys.argv[1], verb="killed", seed=5)
     s.throw(target_from(rig, (1.6, 0.2, 0.0), (0, 0, 1)))
@@ -240,11 +243,12 @@ def test_a_throw_after_a_move_and_an_aborted_throw_replays_its_own_setpoints(tmp
             stop["after"] -= 1
             if stop["after"] == 0:
                 raise KeyboardInterrupt
-        run = s.loop.run
-        s.loop.run = lambda *a, **k: run(*a, **{**k, "on_cycle": interrupt})
+        loop = s.executor.loop                         # (the test's hook into the loop: Ctrl-C mid-run)
+        run = loop.run
+        loop.run = lambda *a, **k: run(*a, **{**k, "on_cycle": interrupt})
         with pytest.raises(KeyboardInterrupt):
             s.throw(target)
-        s.loop.run = run
+        loop.run = run
         s.move_to(rig.arm.home_q_rad)
         plan = s.plan(target)                              # what the next throw plans, from the same state
         r = s.throw(target)

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from drivers.base import BackendUnavailable
-from drivers.registry import open_devices
 from drivers.sim.world import SimWorld
 from drivers.ur5e import spec
 from throwctl.plan.flight import Plane, Projectile, fly
@@ -51,7 +50,7 @@ def test_weld_releases_exactly_one_true_delay_after_open(make_cell, delay):
     dev = make_cell(release_jitter_s=0.0, release_delay_s=delay)
     world, clock = dev.truth, dev.clock
     clock.wait_until(0.1231)                          # command off the physics-step grid
-    t = dev.gripper.open()
+    t = dev.gripper.release()
     assert t == pytest.approx(0.1231, abs=1e-12) and dev.gripper.state().t_command == t
     assert world.release_at == pytest.approx(t + delay, abs=1e-12)
 
@@ -352,10 +351,9 @@ def test_landing_velocity_is_the_arrival_velocity(make_cell):
 # --------------------------------------------------------------------------------------------- registry
 @pytest.mark.parametrize("kind, bad, allowed", [("arm", "ur10.sim", "ur5e.rtde, ur5e.sim"), ("gripper", "robotiq", "gripper.sim")])
 def test_unknown_backend_type_is_refused_with_the_allowed_types(kind, bad, allowed):
-    rig = load_rig().model_dump()
-    rig[kind]["type"] = bad
+    from drivers import registry
     with pytest.raises(BackendUnavailable) as info:
-        open_devices(rig)
+        registry.config_class(kind, bad)
     msg = str(info.value)
     assert repr(bad) in msg and f"[{kind}]" in msg
     assert f"allowed: {allowed}" in msg

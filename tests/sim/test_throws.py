@@ -6,7 +6,8 @@ import pytest
 
 from throwctl.record.reader import open_session
 from throwctl.rig import load_rig
-from throwctl.session import Session, target_from
+from throwctl.execute import target_from
+from throwctl.session import Session
 
 
 def floor_targets():
@@ -123,8 +124,7 @@ def test_the_summary_counts_hits_among_the_landings_seen(tmp_path, capsys):
     rig = load_rig()
     with Session(rig, out_dir=tmp_path, verb="test") as s:
         s.throw(target_from(rig, (1.7, 0.0, 0.75), (-1.0, 0.0, 0.0)))
-        s.rig = s.rig.model_copy(update={"target": s.rig.target.model_copy(update={"sticky": False})})
-        s.throw(target_from(rig, (1.7, 0.5, 0.0), (0.0, 0.0, 1.0)))
+        s.throw(target_from(rig, (1.7, 0.5, 0.0), (0.0, 0.0, 1.0), sticky=False))
     assert [r.landing is None for r in s.throws] == [False, True], [r.camera for r in s.throws]
     _summary(s.throws, s.path)
     err = capsys.readouterr().err

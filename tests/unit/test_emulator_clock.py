@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from drivers.sim.factories import world_for
+from drivers.sim.factories import new_world
 from drivers.ur5e.emulator.controller import STALL_LOG, Controller
 from drivers.ur5e.emulator.physics import RealtimeLoop
 from throwctl.rig import load_rig
@@ -20,7 +20,7 @@ PERIOD = 0.002
 def stalling_controller(stall_at: int, stall_s: float) -> Controller:
     """The emulator's controller on the built-in cell, its `stall_at`-th tick `stall_s` late."""
     rig = load_rig()
-    c = Controller(world_for(rig.model_dump(), {}), period_s=PERIOD, tcp_offset=(0, 0, rig.arm.tool_length_m, 0, 0, 0))
+    c = Controller(new_world(rig.cell()), period_s=PERIOD, tcp_offset=(0, 0, rig.arm.tool_length_m, 0, 0, 0))
     tick, n = c.tick, [0]
 
     def stalling(t):

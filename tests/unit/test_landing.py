@@ -8,7 +8,7 @@ import pytest
 
 from drivers.base import Frame, Intrinsics
 from drivers.camera.markers import DEFAULT_LAYOUT, plate_texture
-from throwctl.calibrate_camera import load_record, write_record
+from throwctl.app.calibrate_camera import load_record, write_record
 from throwctl.perception.calibration import CalibrationError, calibrate, detect_markers
 from throwctl.perception.landing import (DetectorParams, LandingDetector, TargetPlane, dartbot_reward,
                                          detect_landing, plane_axes)

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from drivers.base import SetpointRejected
+from drivers.base import Clock, SetpointRejected
 from throwctl.control.loop import DeadlineMissed, Loop, RunRefused
 
 MEASURED, COMMANDED, GRIPPER = "/arm/joint_state/measured", "/arm/joint_state/commanded", "/gripper/command"
@@ -63,7 +63,7 @@ def hold_and_check_at_rest(dev, q_stop, settle_s=0.5):
     assert np.abs(q2 - q_stop).max() < 0.25
 
 
-class LateClock:
+class LateClock(Clock):
     """The simulation clock, reporting an injected lateness per cycle index (as a loaded host would)."""
 
     def __init__(self, clock, period, late):
@@ -80,7 +80,7 @@ class LateClock:
         return self.late(round((t - self.t0) / self.period))
 
 
-class StaleClock:
+class StaleClock(Clock):
     """A device clock whose measurements lag the cycle grid: waiting for t only brings samples up to t − lag."""
 
     def __init__(self, world, lag):
@@ -302,7 +302,7 @@ def test_a_record_callable_gets_the_run_after_the_stream_has_ended(make_cell, mo
     never hides the run's own."""
     dev = make_cell()
     events = []
-    monkeypatch.setattr(dev.arm, "finish_servo", lambda: events.append("finish_servo"), raising=False)
+    monkeypatch.setattr(dev.arm, "finish_servo", lambda: events.append("finish_servo"))
 
     def record(topic, t, msg):
         if topic == MEASURED and (not events or events[-1] != MEASURED):
@@ -403,7 +403,7 @@ def test_a_stream_with_a_setpoint_outside_the_limits_is_refused_before_its_first
 
     q_before = world.arm_state()[1]
     prepared = []
-    monkeypatch.setattr(arm, "prepare_servo", lambda: prepared.append(True), raising=False)
+    monkeypatch.setattr(arm, "prepare_servo", lambda: prepared.append(True))
     with pytest.raises(RunRefused, match=f"setpoint {k_bad} of 501 \\(t = 0.080 s\\) breaks the arm's limits, "
                                          "nothing sent: " + why):
         Loop(arm, dev.gripper, dev.clock).run(sample, 1.0)
@@ -433,7 +433,7 @@ def test_paced_clock_does_not_race_after_a_pause():
     from throwctl.rig import load_rig
     rig = load_rig()
     rig = rig.model_copy(update={"sim": rig.sim.model_copy(update={"paced": True})})
-    clock = open_devices(rig.model_dump()).clock
+    clock = open_devices(rig.device_set()).clock
     t = clock.now()
     for _ in range(10):
         t += 0.002

@@ -329,10 +329,12 @@ def test_the_control_rate_ring_never_duplicates_or_reorders_under_pressure(tmp_p
 
 def test_control_rate_messages_that_do_not_fit_their_slot_read_back_as_written(tmp_path):
     """The ring packs a message only when its keys and lengths are exactly its layout's; anything else (an extra
-    key, 7 joints, a numpy throw) goes the generic way — and every message reads back as written."""
+    key, more joints than a slot holds, a numpy throw) goes the generic way — and every message reads back as
+    written. An arm of any size up to the slot's room fits (3 joints, 7 joints)."""
     path = tmp_path / "s.mcap"
     odd = [
-        ("/arm/joint_state/measured", 0.002, {"q": [0.5] * 7, "qd": [0.0] * 7}),
+        ("/arm/joint_state/measured", 0.002, {"q": [0.5] * 10, "qd": [0.0] * 10}),
+        ("/arm/joint_state/measured", 0.003, {"q": [0.5] * 3, "qd": [0.0] * 4}),
         ("/arm/joint_state/measured", 0.004, {"t": 0.004, "q": [0.5] * 6, "qd": [0.0] * 6, "note": "extra"}),
         ("/arm/joint_state/commanded", 0.006, {"throw": np.int64(2), "q": [1.0] * 6, "qd": [0.0] * 6,
                                                 "qdd": [0.0] * 6}),
@@ -346,6 +348,9 @@ def test_control_rate_messages_that_do_not_fit_their_slot_read_back_as_written(t
         ("/arm/joint_state/commanded", 0.016, {"t": 0.016, "throw": 4, "q": [1.5] * 6, "qd": [0.5] * 6,
                                                 "qdd": [-2.0] * 6}),
         ("/projectile/pose", 0.018, {"throw": 4, "position": [1.0, 2.0, 3.0], "orientation_wxyz": [0.5] * 4}),
+        ("/arm/joint_state/measured", 0.020, {"t": 0.020, "q": [0.25] * 3, "qd": [0.5] * 3}),
+        ("/arm/joint_state/commanded", 0.022, {"t": 0.022, "throw": 5, "q": [1.5] * 7, "qd": [0.5] * 7,
+                                                "qdd": [-2.0] * 7}),
     ]
     with Recorder(path, {}) as rec:
         for topic, t, msg in odd + fits:
@@ -411,11 +416,12 @@ def test_cycle_journal_records_exactly_the_two_writes_a_cycle_stands_for(tmp_pat
     messages, bytes, log times, per-topic sequences and counts — also mixed with write() on the same topics
     between runs, a run that ended early (its unstamped tail not recorded, the next run's sequences right after
     it), the object's pose written during a run and the derived /tf."""
-    arm = {"base_position": [0.0, 0.0, 0.5], "tool_length": 0.15}
+    from drivers.ur5e.model import ur5e
+    arm = ur5e(base_position=[0.0, 0.0, 0.5], tool_length=0.15)
     paths = {"journal": tmp_path / "journal.mcap", "writes": tmp_path / "writes.mcap"}
     stats = {}
     for how, path in paths.items():
-        with Recorder(path, METADATA, arm=arm) as rec:
+        with Recorder(path, METADATA, robot=arm) as rec:
             def pose(i):
                 if i % 2:
                     rec.write("/projectile/pose", i * PERIOD, {"t": i * PERIOD, "throw": 5,
@@ -553,11 +559,14 @@ def test_cycle_journal_after_the_writer_failed_drops_every_row_and_raises_after_
         rec.cycles(setpoints(30, 1), 0)
 
 
-def test_cycle_journal_refuses_setpoints_that_are_not_six_joints(tmp_path):
+def test_cycle_journal_refuses_setpoints_it_has_no_room_for_or_of_changing_size(tmp_path):
     with Recorder(tmp_path / "s.mcap", {}) as rec:
-        with pytest.raises(ValueError, match=r"6-joint setpoints \(q, qd, qdd\), got an array of shape \(3, 7\)"):
-            rec.cycles([([0.0] * 7, [0.0] * 7, [0.0] * 7)] * 3, 0)
-        assert run_cycles(rec.cycles, 0, 3) == (3, 0)              # the refused run was not left open
+        with pytest.raises(ValueError, match=r"of 1 to 9 joints, the same for every cycle; got an array of shape "
+                                             r"\(3, 10\) per cycle"):
+            rec.cycles([([0.0] * 10, [0.0] * 10, [0.0] * 10)] * 3, 0)
+        with pytest.raises(ValueError, match=r"got ragged ones per cycle"):
+            rec.cycles([([0.0] * 6, [0.0] * 6, [0.0] * 6), ([0.0] * 3, [0.0] * 3, [0.0] * 3)], 0)
+        assert run_cycles(rec.cycles, 0, 3) == (3, 0)              # the refused runs were not left open
     with open(tmp_path / "s.mcap", "rb") as f:
         seqs = [m.sequence for _, c, m in make_reader(f).iter_messages() if c.topic == "/arm/joint_state/measured"]
     assert seqs == [0, 1, 2]
@@ -795,11 +804,12 @@ def test_standard_data_is_foxglove_protobuf_and_reads_back_as_written(tmp_path):
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
     from foxglove_schemas_protobuf.Log_pb2 import Log
 
+    from drivers.ur5e.model import ur5e
     from throwctl.plan.kinematics import SerialArm
     path = tmp_path / "fox.mcap"
     base, tool = [0.1, -0.2, 0.5], 0.15
     jpeg = b"\xff\xd8 jpeg bytes \xff\xd9"
-    with Recorder(path, METADATA, arm={"base_position": base, "tool_length": tool}) as rec:
+    with Recorder(path, METADATA, robot=ur5e(base_position=base, tool_length=tool)) as rec:
         rec.write("/log", 0.25, {"level": "warning", "text": "no release-delay record"})
         for i in range(500):                       # 1 s at 500 Hz → /tf at 50 Hz
             rec.write("/arm/joint_state/measured", i * PERIOD, joint(i))
@@ -837,14 +847,17 @@ def test_standard_data_is_foxglove_protobuf_and_reads_back_as_written(tmp_path):
 
 def test_tf_links_compose_back_to_the_forward_kinematics():
     """Each /tf transform is a link relative to the one before: chained from world they give every pose."""
+    from drivers.ur5e.model import FRAMES, ur5e
     from throwctl.plan.kinematics import SerialArm
-    from throwctl.record.codecs import LINK_FRAMES, tf_message
+    from throwctl.record.codecs import tf_message
 
+    model = ur5e(base_position=(0.1, -0.2, 0.8), tool_length=0.15)
     arm = SerialArm.ur5e(base_position=(0.1, -0.2, 0.8), tool_length=0.15)
     for q in np.random.default_rng(7).uniform(-3.0, 3.0, size=(20, 6)):
-        poses = arm.poses(q)
-        transforms = tf_message(poses)["transforms"]
-        assert [(t["parent"], t["child"]) for t in transforms] == list(zip(("world",) + LINK_FRAMES, LINK_FRAMES))
+        poses = model.poses(q)
+        np.testing.assert_allclose(poses, arm.poses(q), atol=1e-12)    # the driver's model is the planner's arm
+        transforms = tf_message(poses, model.frames, model.parents)["transforms"]
+        assert [(t["parent"], t["child"]) for t in transforms] == list(zip(("world",) + FRAMES, FRAMES))
         chained = np.eye(4)
         for tf, pose in zip(transforms, poses):
             x, y, z, w = tf["rotation_xyzw"]

@@ -7,12 +7,14 @@ import numpy as np
 import pytest
 
 from calibration import records
+from calibration.identity import device_identity
 from calibration.in_force import in_force
 from calibration.release_delay import (ThrowFit, ThrowObservation, TooFewThrows, aggregate, estimate, fit_throw,
                                        t975)
 from throwctl.plan.flight import fly
 from throwctl.rig import load_rig
-from throwctl.session import Planner, target_from
+from throwctl.execute import target_from
+from throwctl.plan.planner import planner_for
 
 RIG = load_rig()
 HOME = np.array(RIG.arm.home_q_rad)
@@ -22,8 +24,8 @@ AIMS = [(1.25, 0.0, 0.0), (1.7, 0.2, 0.0), (2.15, 0.0, 0.0), (1.475, -0.2, 0.0),
 
 @pytest.fixture(scope="module")
 def planners():
-    robust = Planner(RIG)
-    sensitive = Planner(RIG)
+    robust = planner_for(RIG)
+    sensitive = planner_for(RIG)
     sensitive.settings = dataclasses.replace(sensitive.settings, prefer="sensitive")
     return robust, sensitive
 
@@ -148,10 +150,11 @@ def test_t_quantiles():
 
 
 # --------------------------------------------------------------------------------------------- records
-def _record(rig="cell-a", gripper="gripper.ur_io tool:0", delay=0.041, created=None):
+def _record(rig="cell-a", gripper="gripper.ur_io tool:0", delay=0.041, created=None, devices=None):
     return records.make("release_delay", rig=rig, gripper=gripper, values={"release_delay_s": delay},
                         uncertainty={"std_s": 0.002, "stderr_s": 0.0007, "ci95_s": [0.0394, 0.0426], "n": 10},
-                        method={"procedure": "test", "sessions": ["a.mcap"], "throws": [0, 1, 2]}, created=created)
+                        method={"procedure": "test", "sessions": ["a.mcap"], "throws": [0, 1, 2]}, created=created,
+                        devices=devices)
 
 
 def test_record_round_trip_hash_and_tamper(tmp_path):
@@ -207,8 +210,9 @@ def test_without_a_record_the_rig_file_is_in_force_and_said(tmp_path):
 def test_latest_matching_record_is_in_force_with_its_hash(tmp_path):
     rig = _rig(tmp_path)
     before = in_force(rig).hash
-    old = records.write(_record(rig="sim-ur5e", gripper="gripper.sim tool:0", delay=0.044), tmp_path)
-    new = records.write(_record(rig="sim-ur5e", gripper="gripper.sim tool:0", delay=0.046), tmp_path)
+    here = device_identity(RIG)                      # made on this rig's devices
+    old = records.write(_record(rig="sim-ur5e", gripper="gripper.sim tool:0", delay=0.044, devices=here), tmp_path)
+    new = records.write(_record(rig="sim-ur5e", gripper="gripper.sim tool:0", delay=0.046, devices=here), tmp_path)
     f = in_force(rig)
     assert f.values["release_delay_s"] == 0.046 and f.values["tracking_lag_s"] == 0.034
     assert f.records[0].path == new.path and f.warnings == () and f.hash != before
@@ -216,7 +220,8 @@ def test_latest_matching_record_is_in_force_with_its_hash(tmp_path):
     meta = f.metadata()
     assert meta["hash"] == f.hash and meta["records"][0]["sha256"] == new.sha256
     json.dumps(meta)
-    # another gripper's newer record is said and not used; a damaged one is said and skipped
+    # another gripper's newer record (one without device identity: compared by gripper) is said and not used; a
+    # damaged one is said and skipped
     other = records.write(_record(rig="sim-ur5e", gripper="gripper.ur_io tool:1", delay=0.090), tmp_path)
     new.path.write_text(new.path.read_text().replace("0.046", "0.036"))
     f = in_force(rig)
@@ -227,8 +232,8 @@ def test_latest_matching_record_is_in_force_with_its_hash(tmp_path):
 
 
 def test_planner_plans_with_the_values_in_force():
-    p = Planner(RIG, {"release_delay_s": 0.050, "tracking_lag_s": 0.034})
+    p = planner_for(RIG, {"release_delay_s": 0.050, "tracking_lag_s": 0.034})
     plan = p.plan(target_from(RIG, (1.7, 0.0, 0.0)), HOME)
     assert plan.release_delay_s == 0.050
     assert plan.t_release_command == pytest.approx(plan.t_release_measured - 0.050)
-    assert Planner(RIG).settings.release_delay_s == RIG.calibration.release_delay_s
+    assert planner_for(RIG).settings.release_delay_s == RIG.calibration.release_delay_s

@@ -13,15 +13,14 @@ measured state → look up the setpoint → send it → fire the gripper at the 
 on the measured robot clock or, given the arm's tracking lag, when the measured joint state has reached the
 release command's point of the trajectory (throwctl.control.release). With something recording, the run's
 joint states go through the cycle journal (throwctl.record.journal): its rows hold the run's setpoints from
-before the first cycle, each cycle reads the measured state into its row (`Arm.state_into(q, qd)` when the arm
-has it) and stamps the row once the setpoint was sent; no recording call per cycle.
+before the first cycle, each cycle reads the measured state into its row (`Arm.state_into(q, qd)`) and stamps
+the row once the setpoint was sent; no recording call per cycle.
 
-Before the first cycle the loop calls the arm's optional `prepare_servo()` (ur5e.rtde arms the controller's
-watchdog there: a blocking round trip of several ms that would otherwise make the first cycles late), and
-after the last its optional `finish_servo()` (ur5e.rtde ends the stream and disarms the watchdog, which would
+The arm's run hooks (drivers.base.Arm, no-ops by default): `prepare_servo()` before the first cycle (ur5e.rtde
+arms the controller's watchdog there: a blocking round trip of several ms that would otherwise make the first
+cycles late), `finish_servo()` after the last (ur5e.rtde ends the stream and disarms the watchdog, which would
 otherwise stop the controller's program between runs); a run that raises from `prepare_servo` on stops the
-arm instead. With
-`realtime` set, each run executes under `throwctl.control.realtime` (SCHED_FIFO when permitted, the arm's
+arm instead. With `realtime` set, each run executes under `throwctl.control.realtime` (SCHED_FIFO when permitted, the arm's
 `helper_threads` above the loop, optional CPU); `LoopResult.realtime` says what was applied. No run has
 garbage-collection pauses (`_no_collections`).
 """
@@ -40,7 +39,7 @@ import numpy as np
 from drivers.base import Arm, BadMeasurement, Clock, Gripper, JointState
 from throwctl.control.realtime import Realtime, RealtimeSection
 from throwctl.control.release import ReleaseTimer, Sampler
-from throwctl.record.journal import MAX_T_S, T_MEASURED, Run
+from throwctl.record.journal import MAX_T_S, T_MEASURED, Run, local_run
 from throwctl.record.writer import cycle_journal
 
 Record = Callable[[str, float, dict], None]
@@ -55,6 +54,22 @@ class RunRefused(ValueError):
     """A run's setpoints break the arm's limits: refused before its first setpoint was sent."""
 
 
+class SetpointRefused(RuntimeError):
+    """A streaming run's controller gave a setpoint that breaks the arm's limits: not sent; the arm was stopped."""
+
+
+Controller = Callable[[float, JointState], tuple]   # (run time, measured state) -> (q, qd, qdd), decided live
+
+
+@dataclass(frozen=True)
+class MeasuredStates:
+    """The measured joint states of a run's cycles, one row each (kept when asked: calibration fits them)."""
+
+    t: np.ndarray                  # (n,) device time
+    q: np.ndarray                  # (n, dof)
+    qd: np.ndarray
+
+
 @dataclass
 class LoopResult:
     t_start: float                 # device time of the first cycle
@@ -66,20 +81,11 @@ class LoopResult:
     stopped_early: bool            # `until` ended the run before the trajectory did
     work_s: np.ndarray | None      # per-cycle loop work (wall seconds), when profiling
     realtime: str = "off"          # what real-time scheduling the run had (RealtimeSection.note)
+    measured: MeasuredStates | None = None   # every cycle's measured state, when the run was asked to keep them
 
 
-def _noop(topic: str, t: float, msg: dict) -> None:
-    pass
-
-
-def _copied_state(arm: Arm) -> Callable[[np.ndarray, np.ndarray], JointState]:
-    """`state_into` for an arm without its own: its state, copied into the given arrays."""
-    def state_into(q_out: np.ndarray, qd_out: np.ndarray) -> JointState:
-        s = arm.state()
-        q_out[:] = s.q
-        qd_out[:] = s.qd
-        return JointState(s.t, q_out, qd_out)
-    return state_into
+def discard(topic: str, t: float, msg: dict) -> None:
+    """The `record` of a loop that records nothing (not even its runs' joint states)."""
 
 
 @contextmanager
@@ -100,7 +106,7 @@ def _no_collections():
 
 
 class Loop:
-    def __init__(self, arm: Arm, gripper: Gripper, clock: Clock, *, record: Record = _noop,
+    def __init__(self, arm: Arm, gripper: Gripper, clock: Clock, *, record: Record = discard,
                  max_missed_streak: int = 5, realtime: Realtime | None = None):
         self.arm, self.gripper, self.clock = arm, gripper, clock
         self.period = arm.period_s
@@ -117,31 +123,47 @@ class Loop:
         # a run's joint states go through the cycle journal (no recording call per cycle); nothing at all when
         # nothing records
         self._record = record
-        self.journal = None if record is _noop else cycle_journal(record)
+        self.journal = None if record is discard else cycle_journal(record)
 
     def run(self, sample: Sampler, duration: float, *, t_open: float | None = None, lag_s: float | None = None,
             until: Callable[[JointState], bool] | None = None, on_cycle: Callable[[float], None] | None = None,
-            profile: bool = False, tag: int = 0) -> LoopResult:
+            profile: bool = False, tag: int = 0, keep_states: bool = False) -> LoopResult:
         """Execute `sample` over [0, duration]; open the gripper at start + t_open on the measured clock or, with
         `lag_s` (the arm's tracking lag), when the measured arm has reached trajectory time t_open − lag_s.
         `until(state)` ends the run early; the state it is given may be a view of the journal's row: copy what
-        is to be kept beyond the call."""
+        is to be kept beyond the call. `keep_states`: the result holds every cycle's measured state."""
         setpoints = self._checked_setpoints(sample, duration)
-        journal = None if self.journal is None else self.journal(setpoints, tag)
+        timer = None if t_open is None or lag_s is None else ReleaseTimer(sample, t_open, lag_s, self.period)
+        return self._execute(setpoints, None, timer, t_open, until, on_cycle, profile, tag, keep_states)
+
+    def stream(self, controller: Controller, duration: float, *, t_open: float | None = None,
+               until: Callable[[JointState], bool] | None = None, on_cycle: Callable[[float], None] | None = None,
+               profile: bool = False, tag: int = 0, keep_states: bool = False) -> LoopResult:
+        """A run whose setpoints are decided as it goes (a policy, a reactive correction): each cycle
+        `controller(t, measured state)` gives the setpoint for run time t, which is checked against the arm's
+        limits before it is sent; a bad one is never sent, the arm is stopped and SetpointRefused raised. At most
+        `duration` long; the gripper opens once the measured clock passes start + t_open. Recorded like a
+        planned run (the commanded values written into each cycle's row before it is stamped)."""
+        n = int(math.ceil(duration / self.period - 1e-9)) + 1
+        blank = np.zeros((n, 3, self.arm.dof))          # the rows' commanded part, filled in cycle by cycle
+        return self._execute(blank, controller, None, t_open, until, on_cycle, profile, tag, keep_states)
+
+    def _execute(self, setpoints, controller, timer, t_open, until, on_cycle, profile, tag,
+                 keep_states) -> LoopResult:
+        journal = (self.journal(setpoints, tag) if self.journal is not None
+                   else local_run(discard, setpoints, tag) if keep_states else None)
         try:
-            prepare = getattr(self.arm, "prepare_servo", None)
-            if prepare is not None:
-                try:
-                    prepare()
-                except BaseException:
-                    self.arm.stop()
-                    raise
-            with _no_collections(), RealtimeSection(self.realtime, getattr(self.arm, "helper_threads", ())) as rt:
-                res = self._run(sample, setpoints, journal, t_open, lag_s, until, on_cycle, profile, tag)
+            try:
+                self.arm.prepare_servo()
+            except BaseException:
+                self.arm.stop()
+                raise
+            with _no_collections(), RealtimeSection(self.realtime, self.arm.helper_threads) as rt:
+                res = self._run(setpoints, controller, journal, timer, t_open, until, on_cycle, profile, tag)
             res.realtime = rt.note
-            finish = getattr(self.arm, "finish_servo", None)
-            if finish is not None:
-                finish()
+            self.arm.finish_servo()
+            if keep_states:
+                res.measured = MeasuredStates(*journal.measured(res.cycles))
         except BaseException:
             if journal is not None:           # counts what a run that raised recorded; its own error comes first
                 try:
@@ -165,15 +187,14 @@ class Loop:
                              f"nothing sent: {why}")
         return setpoints
 
-    def _run(self, sample, setpoints, journal: Run | None, t_open, lag_s, until, on_cycle, profile,
-             tag) -> LoopResult:
+    def _run(self, setpoints, controller: Controller | None, journal: Run | None, timer: ReleaseTimer | None,
+             t_open, until, on_cycle, profile, tag) -> LoopResult:
         period, arm, record, clock, max_t = self.period, self.arm, self.record, self.clock, MAX_T_S
+        check = arm.limits.check
         wall = time.perf_counter
         n = len(setpoints)
         work = np.zeros(n) if profile else None
-        begin = getattr(clock, "begin_run", None)     # a paced sim clock re-anchors its wall grid here
-        if begin is not None:
-            begin()
+        clock.begin_run()                             # a paced sim clock re-anchors its wall grid here
         # the first cycle is the clock's next instant: the current one was already served (by the cycle that
         # ended the previous run, if any), and two setpoints for one instant would reach the arm as two steps
         t0 = clock.now() + period
@@ -181,8 +202,7 @@ class Loop:
         if journal is not None:
             journal.start(t0, period)
             cells = journal.cells
-            state_into = getattr(arm, "state_into", None) or _copied_state(arm)
-        timer = None if t_open is None or lag_s is None else ReleaseTimer(sample, t_open, lag_s, period)
+            state_into = arm.state_into
         t_fire = None if t_open is None else t0 + t_open - 1e-9
         missed = streak = 0
         max_late = 0.0
@@ -212,13 +232,22 @@ class Loop:
                 if not 0.0 <= s.t < max_t:            # (NaN too) the release timing and the record need a time
                     raise BadMeasurement(f"the arm's measured state has time {s.t!r} (cycle {k}): the arm was "
                                          f"stopped")
-                q, qd, qdd = setpoints[k]
+                if controller is None:
+                    q, qd, qdd = setpoints[k]
+                else:
+                    q, qd, qdd = controller(k * period, s)
+                    why = check(q, qd)
+                    if why:
+                        raise SetpointRefused(f"the controller's setpoint for cycle {k} (t = {k * period:.3f} s) "
+                                              f"breaks the arm's limits, not sent; the arm was stopped: {why}")
+                    if cells is not None:
+                        journal.command(k, q, qd, qdd)
                 arm.servo(q, qd, qdd)
                 if cells is not None:
                     row[T_MEASURED] = s.t             # the stamp: the cycle's record is complete, its setpoint sent
                 if t_fire is not None and opened is None and (s.t >= t_fire if timer is None
                                                               else timer.due(s.t - t0, s.q)):
-                    opened = self.gripper.open()
+                    opened = self.gripper.release()
                     record("/gripper/command", opened, {"t": opened, "throw": tag, "command": "open"})
                 if on_cycle is not None:
                     on_cycle(tk)

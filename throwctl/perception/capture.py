@@ -1,10 +1,12 @@
 """Frames for one throw: the few captures landing detection needs, timed on the device clock.
 
-In simulation `clock.wait_until` advances the physics (lock-step), so "50 ms apart" is 50 ms of sim time and
-the arm holds its last setpoint meanwhile. Call these when the arm is at rest and the loop is not running
-(each simulated capture renders for ~0.1 s of wall time).
+Perception says which frames and how far apart; the caller says how the time between them passes (the throw
+executor holds the arm at rest through the control loop, recorded; `waiting_on(clock)` waits on a clock, which in
+lock-step simulation advances the physics). Each simulated capture renders for ~0.1 s of wall time.
 """
 from __future__ import annotations
+
+from typing import Callable
 
 from drivers.base import Camera, Frame
 from throwctl.perception.calibration import CameraCalibration
@@ -15,35 +17,39 @@ FRAME_GAP_S = 0.05         # between them, device time
 MAX_EXTRA_FRAMES = 3       # more frames while the object is still moving
 
 
-def capture_after(camera: Camera, clock, n: int = FRAMES_AFTER, gap_s: float = FRAME_GAP_S) -> list[Frame]:
-    """`n` frames `gap_s` apart on the device clock, the first one now."""
-    frames = []
-    for k in range(n):
-        if k:
-            clock.wait_until(clock.now() + gap_s)
-        frames.append(camera.capture())
-    return frames
-
-
-def observe_landing(camera: Camera, clock, reference: Frame, target, object_radius: float | ObjectShape, *,
-                    calibration: CameraCalibration | None = None, n: int = FRAMES_AFTER,
-                    gap_s: float = FRAME_GAP_S, max_extra: int = MAX_EXTRA_FRAMES,
+def observe_landing(camera: Camera, wait: Callable[[float], None], reference: Frame, target,
+                    object_radius: float | ObjectShape, *, calibration: CameraCalibration | None = None,
+                    n: int = FRAMES_AFTER, gap_s: float = FRAME_GAP_S, max_extra: int = MAX_EXTRA_FRAMES,
                     object_height: float | None = None, params: DetectorParams = DetectorParams()
                     ) -> tuple[LandingDetection, CameraCalibration | None, list[Frame]]:
-    """Capture `n` frames, detect; while the object is still moving capture up to `max_extra` more (one at a time,
-    `gap_s` apart) and detect again on all of them. Returns (detection, calibration used, frames captured).
+    """Capture `n` frames `gap_s` apart, detect; while the object is still moving capture up to `max_extra` more
+    (one at a time, `gap_s` apart) and detect again on all of them. Returns (detection, calibration used,
+    frames captured). `wait(s)` lets s device seconds pass between captures: the caller's choice of how.
 
     `object_radius`: a ball's radius, or the object's shape (an `ObjectShape`, or the rig's [projectile] section:
     a box's resting height and image size come from its edges)."""
-    object_radius = ObjectShape.of(object_radius)
-    frames = capture_after(camera, clock, n, gap_s)
-    det, cal = detect_landing_for_throw(camera, reference, frames, calibration, target, object_radius,
+    shape = ObjectShape.of(object_radius)
+
+    def detect(frames, cal):
+        return detect_landing_for_throw(camera, reference, frames, cal, target, shape,
                                         object_height=object_height, params=params)
+
+    frames = []
+    for k in range(n):
+        if k:
+            wait(gap_s)
+        frames.append(camera.capture())
+    det, cal = detect(frames, calibration)
     extra = 0
     while not det.found and det.reason and det.reason.startswith("object still moving") and extra < max_extra:
-        clock.wait_until(clock.now() + gap_s)
+        wait(gap_s)
         frames.append(camera.capture())
         extra += 1
-        det, cal = detect_landing_for_throw(camera, reference, frames, cal, target, object_radius,
-                                            object_height=object_height, params=params)
+        det, cal = detect(frames, cal)
     return det, cal, frames
+
+
+def waiting_on(clock) -> Callable[[float], None]:
+    """`wait` for observe_landing that lets time pass on `clock` (in lock-step simulation: steps the physics
+    with the arm holding its last setpoint)."""
+    return lambda s: clock.wait_until(clock.now() + s)

@@ -3,13 +3,18 @@
 The release is made robust to release-time error: besides the ballistic position and velocity, the TCP is
 given the projectile's own acceleration (−g) at the release instant, so an object leaving a little early or
 late starts on nearly the same parabola. The joint acceleration that does this is the limit-weighted
-minimum-norm solution, which puts the work on the light wrist joints; when the limits do not allow all of it,
-the largest feasible share is used and reported as `accel_match`.
+minimum-norm solution, which puts the work on the light wrist joints; when the limits do not allow all of it
+(the acceleration limits, or the speed limit a joint decelerating into the release passes just before it), the
+largest feasible share is used and reported as `accel_match`.
+
+The preferred release is planned first; only when its trajectory cannot be had inside the envelope are the other
+release candidates tried, so that a target some release reaches is thrown, and one none reaches is refused.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Iterator
 
 import numpy as np
 
@@ -34,6 +39,7 @@ class Target:
     position: np.ndarray
     normal: np.ndarray
     radius: float
+    sticky: bool = True           # a board that holds what hits it (False: a bin or floor, the object rolls on)
 
     @property
     def plane(self) -> Plane:
@@ -80,6 +86,14 @@ class ThrowPlan:
     tracking_lag_s: float
     release_delay_s: float
     envelope: EnvelopeReport
+
+    @property
+    def duration(self) -> float:
+        return self.trajectory.duration
+
+    def sample(self, t: float) -> tuple:
+        """(q, qd, qdd) at trajectory time t: what the loop streams."""
+        return self.trajectory.sample(t)
 
     @property
     def t_release_measured(self) -> float:
@@ -131,7 +145,7 @@ def target_problem(target: Target) -> str | None:
     p, n = target.position, target.normal
     if not np.all(np.isfinite(p)):
         return f"target position ({', '.join(f'{x:g}' for x in p)}) m is not a point (finite numbers)"
-    if not (np.all(np.isfinite(n)) and abs(float(np.linalg.norm(n)) - 1.0) < 1e-6):
+    if not (np.all(np.isfinite(n)) and abs(math.hypot(*n) - 1.0) < 1e-6):   # hypot: no overflow on huge parts
         return f"target normal ({', '.join(f'{x:g}' for x in n)}) is not a direction (finite numbers, not all zero)"
     if not (math.isfinite(target.radius) and target.radius > 0):
         return f"target radius {target.radius:g} m must be a positive number"
@@ -187,8 +201,9 @@ class _Candidate:
 
 
 def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius: float,
-                keep: int) -> list[_Candidate]:
-    """The `keep` best (release point, elevation) pairs, ranked by the joint speed their drag-free throw needs.
+                keep: int | None) -> list[_Candidate]:
+    """The `keep` (None: all) best (release point, elevation) pairs, ranked by the joint speed their drag-free
+    throw needs.
 
     Drag-free speeds are closed-form, so ranking every pair is cheap; only the best few get the drag solve."""
     vmax = settings.motion.velocity
@@ -202,7 +217,10 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
             continue
         q, p = pose
         J = arm.jacobian(q)[:3]
-        vmap = weighted_min_norm_map(J, vmax)
+        try:
+            vmap = weighted_min_norm_map(J, vmax)
+        except np.linalg.LinAlgError:                    # a singular pose: the TCP cannot move every way
+            continue
         dxy = aim[:2] - p[:2]
         dist = float(np.linalg.norm(dxy))
         if dist < 1e-6:
@@ -230,6 +248,7 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
 
 CANDIDATES_SOLVED = 2     # how many of the best-ranked releases get the full drag solve
 SPEED_MARGIN = 0.9        # releases below this share of the joint speed limit count as comfortable
+SPEED_MAX = 0.98          # no release may need more of the joint speed limit than this
 TIMING_PROBE_S = 0.002    # release-time error used to measure a release's sensitivity
 # prefer="sensitive" (calibration throws, which must *show* the release delay in the landing). A robust release
 # is a stationary point of landing(release time): the swing accelerates up to it and the brake decelerates
@@ -254,16 +273,34 @@ class _Option:
     sensitivity: float    # landing shift per ms of release-time error (mm/ms), first order
 
 
-def _release_state(arm: SerialArm, c: _Candidate, rv: ReleaseVelocity, vmax, amax, target: Target,
+# Slack under the jerk-limited arrival bound (arrival_share), so that rounding cannot put the state Ruckig gets
+# just past it.
+ARRIVAL_SLACK = 1e-6
+
+
+def arrival_share(qd: np.ndarray, qdd: np.ndarray, limits: MotionLimits) -> float:
+    """The largest share s ≤ 1 of `qdd` the swing can arrive with at `qd`. A joint arriving with acceleration a
+    was moving at qd − a·|a| / 2·jerk an instant before (trajectory.arrival_problem); within the speed limit
+    that needs (s·a)² / 2·jerk ≤ limit + sign(a)·qd, the speed it may still lose or gain before the release."""
+    worst = 0.0                                   # plain floats: numpy's per-call overhead would dominate
+    for v, a, v_max, j_max in zip(qd.tolist(), qdd.tolist(), limits.velocity.tolist(), limits.jerk.tolist()):
+        room = v_max + (v if a > 0 else -v)
+        worst = max(worst, a * a / (2.0 * j_max * max(room, 1e-12)))
+    return 1.0 if worst <= 1.0 else (1.0 - ARRIVAL_SLACK) / math.sqrt(worst)
+
+
+def _release_state(arm: SerialArm, c: _Candidate, rv: ReleaseVelocity, motion: MotionLimits, target: Target,
                    projectile: Projectile, prefer: str = "robust") -> _Option:
     """Joint velocity for the release velocity, and the joint acceleration that gives the TCP the projectile's
     own acceleration (−g) as far as the limits allow (prefer="sensitive": a proportional deceleration instead,
-    see SENSITIVE_DECEL); then how far the landing moves when the object leaves `TIMING_PROBE_S` late from that
-    TCP motion."""
+    see SENSITIVE_DECEL), in both cases no more than the swing can arrive with (arrival_share); then how far
+    the landing moves when the object leaves `TIMING_PROBE_S` late from that TCP motion."""
+    vmax, amax = motion.velocity, motion.acceleration
     qd = c.map @ rv.velocity
     gravity = np.array([0.0, 0.0, -G])
     if prefer == "sensitive":
         qdd = -SENSITIVE_DECEL / max(float(np.max(np.abs(qd) / amax)), 1e-9) * qd
+        qdd = qdd * arrival_share(qd, qdd, motion)
         a_tcp = c.J @ qdd + arm.jdot_qd(c.q, qd)[:3]
         dt = TIMING_PROBE_S
         late = fly(c.p + rv.velocity * dt + 0.5 * a_tcp * dt * dt, rv.velocity + a_tcp * dt, projectile,
@@ -272,7 +309,7 @@ def _release_state(arm: SerialArm, c: _Candidate, rv: ReleaseVelocity, vmax, ama
         return _Option(c, rv, qd, qdd, float(np.max(np.abs(qd) / vmax)), 0.0, sensitivity)
     need = gravity - arm.jdot_qd(c.q, qd)[:3]
     qdd_full = weighted_min_norm_map(c.J, amax) @ need
-    share = min(1.0, 0.9 / max(float(np.max(np.abs(qdd_full) / amax)), 1e-9))
+    share = min(1.0, 0.9 / max(float(np.max(np.abs(qdd_full) / amax)), 1e-9), arrival_share(qd, qdd_full, motion))
     a_tcp = gravity - (1.0 - share) * need
     dt = TIMING_PROBE_S
     late = fly(c.p + rv.velocity * dt + 0.5 * a_tcp * dt * dt, rv.velocity + a_tcp * dt, projectile, target.plane)
@@ -280,44 +317,86 @@ def _release_state(arm: SerialArm, c: _Candidate, rv: ReleaseVelocity, vmax, ama
     return _Option(c, rv, qd, qdd_full * share, float(np.max(np.abs(qd) / vmax)), share, sensitivity)
 
 
+def _preference(prefer: str):
+    """Sort key of options, preferred first: among releases with speed margin the one least sensitive to
+    release-time error (the seed's release-robust configuration; prefer="sensitive": the most sensitive one);
+    then, without margin, the one that needs the least joint speed."""
+    sign = -1.0 if prefer == "sensitive" else 1.0
+
+    def key(o: _Option) -> tuple[bool, float]:
+        relaxed = o.ratio <= SPEED_MARGIN
+        return (not relaxed, sign * o.sensitivity if relaxed else o.ratio)
+    return key
+
+
+def _options(arm: SerialArm, settings: ThrowSettings, target: Target, projectile: Projectile,
+             ranked: list[_Candidate]) -> Iterator[_Option]:
+    """Releases to try, in order: the drag-solved best-ranked candidates, preferred first; then, only asked for
+    when none of those can be planned, every other candidate in rank order while its drag-free joint speed (a
+    lower bound: drag only costs range) is within SPEED_MAX."""
+    def solved(c: _Candidate) -> _Option | None:
+        rv = solve_velocity(c.p, target.position, target.plane, projectile, c.elevation)
+        return None if rv is None else _release_state(arm, c, rv, settings.motion, target, projectile,
+                                                       settings.prefer)
+    yield from sorted((o for o in map(solved, ranked) if o is not None), key=_preference(settings.prefer))
+    for c in _candidates(arm, settings, target, projectile.radius_m, None)[len(ranked):]:
+        if c.ratio > SPEED_MAX:
+            return
+        o = solved(c)
+        if o is not None:
+            yield o
+
+
 def plan_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: ThrowSettings,
                projectile: Projectile, ws: Workspace, joint_velocity_limit: np.ndarray) -> ThrowPlan:
+    """The throw at `target`, from rest at `q_now`, through the first release (see _options) whose trajectory
+    Ruckig gives and the envelope accepts. When none does, PlanRefused saying why the preferred one failed, in
+    one line: no other exception for any input."""
     _check_target(target, ws, projectile)
-    vmax = settings.motion.velocity
-    amax = settings.motion.acceleration
+    if not all(map(math.isfinite, np.asarray(q_now, float).tolist())):
+        raise PlanRefused(f"the arm's joint positions ({', '.join(f'{x:g}' for x in q_now)}) rad are not numbers")
     ranked = _candidates(arm, settings, target, projectile.radius_m, CANDIDATES_SOLVED)
     if not ranked:
         raise PlanRefused("no release pose of the arm can throw towards the target")
-    options = []
-    for c in ranked:
-        rv = solve_velocity(c.p, target.position, target.plane, projectile, c.elevation)
-        if rv is not None:
-            options.append(_release_state(arm, c, rv, vmax, amax, target, projectile, settings.prefer))
-    if not options:
+    refusals = []
+    for option in _options(arm, settings, target, projectile, ranked):
+        try:
+            return _plan_release(arm, target, q_now, settings, ws, joint_velocity_limit, option)
+        except PlanRefused as e:
+            refusals.append(e)
+    if not refusals:
         raise PlanRefused(f"no throw lands on {np.round(target.position, 2).tolist()} (out of reach)")
-    # Among releases with speed margin, take the one least sensitive to release-time error (the seed's
-    # release-robust configuration; prefer="sensitive": the most sensitive one); without margin, the one that
-    # needs the least joint speed.
-    relaxed = [o for o in options if o.ratio <= SPEED_MARGIN]
-    sign = -1.0 if settings.prefer == "sensitive" else 1.0
-    best = min(relaxed, key=lambda o: sign * o.sensitivity) if relaxed else min(options, key=lambda o: o.ratio)
-    if best.ratio > 0.98:
-        raise PlanRefused(f"the target needs {best.rv.speed:.2f} m/s at release, {best.ratio:.0%} of what the "
+    if len(refusals) == 1:
+        raise refusals[0]
+    raise PlanRefused(f"no release candidate reachable ({len(refusals)} tried): {refusals[0]}")
+
+
+def _segment(name: str, solve, *args):
+    """One Ruckig segment of the throw; PlanRefused naming the segment when there is none."""
+    try:
+        return solve(*args)
+    except TrajectoryError as e:
+        raise PlanRefused(f"{name}: {e}") from None
+
+
+def _plan_release(arm: SerialArm, target: Target, q_now: np.ndarray, settings: ThrowSettings, ws: Workspace,
+                  joint_velocity_limit: np.ndarray, option: _Option) -> ThrowPlan:
+    """The throw through one release: wind-up, swing, brake and the envelope check; PlanRefused saying why not."""
+    if option.ratio > SPEED_MAX:
+        raise PlanRefused(f"the target needs {option.rv.speed:.2f} m/s at release, {option.ratio:.0%} of what the "
                           f"joints may give there (out of reach)")
-    c, rv, qd_r, qdd_r, share = best.candidate, best.rv, best.qd, best.qdd, best.share
+    c, rv, qd_r, qdd_r, share = option.candidate, option.rv, option.qd, option.qdd, option.share
     q_r, p_r = c.q, c.p
+    amax = settings.motion.acceleration
 
     # Wind-up: back along the release velocity, far enough to reach it under the acceleration limits.
     t_acc = float(np.max(np.abs(qd_r) / amax + amax / settings.motion.jerk))
     q_w = q_r - qd_r * (0.5 * t_acc * settings.windup_margin)
     zero = np.zeros_like(q_r)
-    try:
-        approach = reach(q_now, q_w, zero, zero, settings.motion.scaled(settings.approach_speed,
-                                                                        settings.approach_speed ** 2))
-        swing = reach(q_w, q_r, qd_r, qdd_r, settings.motion)
-        stop = brake(q_r, qd_r, qdd_r, settings.motion)
-    except TrajectoryError as e:
-        raise PlanRefused(str(e)) from None
+    approach = _segment("approach", reach, q_now, q_w, zero, zero,
+                        settings.motion.scaled(settings.approach_speed, settings.approach_speed ** 2))
+    swing = _segment("swing", reach, q_w, q_r, qd_r, qdd_r, settings.motion)
+    stop = _segment("brake", brake, q_r, qd_r, qdd_r, settings.motion)
     # Pad with a short hold so the release command falls exactly on a control cycle.
     t_rel = approach.duration + swing.duration
     t_cmd = t_rel + settings.tracking_lag_s - settings.release_delay_s
@@ -330,7 +409,7 @@ def plan_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: Thro
         raise PlanRefused(f"unsafe: {report.reason}")
     release = ReleaseState(q=q_r, qd=qd_r, qdd=qdd_r, position=p_r, velocity=rv.velocity,
                            speed=rv.speed, elevation_rad=rv.elevation_rad, accel_match=share,
-                           timing_sensitivity_mm_per_ms=best.sensitivity)
+                           timing_sensitivity_mm_per_ms=option.sensitivity)
     return ThrowPlan(target=target, release=release, predicted_landing=rv.flight.landing,
                      flight_time_s=rv.flight.time_s, q_start=np.asarray(q_now, float), q_windup=q_w,
                      trajectory=traj, t_release=hold + t_rel, tracking_lag_s=settings.tracking_lag_s,

@@ -24,9 +24,32 @@ class TrajectoryError(ValueError):
     pass
 
 
+def arrival_problem(qd, qdd, limits: MotionLimits) -> str | None:
+    """Why no jerk-limited motion can arrive at velocity `qd` with acceleration `qdd`, or None. Besides a speed or
+    an acceleration beyond the limits: a joint that arrives accelerating was moving at qd − qdd·|qdd| / 2·jerk
+    an instant before (its acceleration can build up no faster than the jerk limit allows), and that speed must
+    be within the limit too. Ruckig refuses such a target state by the same test, without naming the joint."""
+    rows = zip(np.asarray(qd, float).tolist(), np.asarray(qdd, float).tolist(), limits.velocity.tolist(),
+               limits.acceleration.tolist(), limits.jerk.tolist())
+    for i, (v, a, v_max, a_max, j_max) in enumerate(rows, start=1):
+        before = abs(v - a * abs(a) / (2.0 * j_max))
+        if abs(v) > v_max:
+            return f"joint {i} would arrive at {abs(v):.2f} rad/s, above its limit {v_max:.2f}"
+        if abs(a) > a_max:
+            return f"joint {i} would arrive accelerating at {abs(a):.1f} rad/s², above its limit {a_max:.1f}"
+        if before > v_max:
+            return (f"joint {i} would pass {before:.2f} rad/s, above its limit {v_max:.2f}, on its way to "
+                    f"{abs(v):.2f} rad/s at {abs(a):.1f} rad/s²")
+    return None
+
+
 def _solve(inp: ruckig.InputParameter, what: str) -> ruckig.Trajectory:
     traj = ruckig.Trajectory(inp.degrees_of_freedom)
-    result = ruckig.Ruckig(inp.degrees_of_freedom).calculate(inp, traj)
+    try:
+        result = ruckig.Ruckig(inp.degrees_of_freedom).calculate(inp, traj)
+    except ruckig.RuckigError as e:               # an input Ruckig refuses outright: its message, on one line
+        said = " ".join(str(e).replace("[ruckig]", "").split())
+        raise TrajectoryError(f"no jerk-limited trajectory {what}: {said}") from None
     if result not in (ruckig.Result.Working, ruckig.Result.Finished):
         raise TrajectoryError(f"no jerk-limited trajectory {what} ({result.name})")
     return traj
@@ -46,7 +69,13 @@ def reach(q0, q1, qd1, qdd1, limits: MotionLimits, qd0=None, qdd0=None) -> rucki
     n = len(q0)
     inp = _input(q0, np.zeros(n) if qd0 is None else qd0, np.zeros(n) if qdd0 is None else qdd0, limits)
     inp.target_position, inp.target_velocity, inp.target_acceleration = list(q1), list(qd1), list(qdd1)
-    return _solve(inp, "to the target state")
+    try:
+        return _solve(inp, "to the target state")
+    except TrajectoryError:
+        why = arrival_problem(qd1, qdd1, limits)     # asked only on failure: it costs nothing when Ruckig succeeds
+        if why:
+            raise TrajectoryError(why) from None
+        raise
 
 
 def brake(q0, qd0, qdd0, limits: MotionLimits) -> ruckig.Trajectory:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import orjson
@@ -29,8 +29,6 @@ from throwctl.record.topics import IMAGE_META_TOPIC, IMAGE_TOPIC, SCHEMA_ENCODIN
 PROTOBUF = {"/log": Log, IMAGE_TOPIC: CompressedImage, TF_TOPIC: FrameTransforms}
 LOG_NAME = "throwctl"
 
-# The UR's link frames as /tf names them: world → base (DH frame 0) → … → wrist_3 (DH frame 6) → tcp.
-LINK_FRAMES = ("base", "shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "wrist_3", "tcp")
 TF_PERIOD_S = 0.02   # /tf is derived from the measured joint state at 50 Hz: enough to watch, cheap to store
 
 _LEVELS = {name.lower(): value for name, value in Log.Level.items()}
@@ -132,16 +130,18 @@ def _transforms(t: float, m: dict) -> FrameTransforms:
 _ENCODERS: dict[str, Callable[[float, dict], Any]] = {"/log": _log, IMAGE_TOPIC: _image, TF_TOPIC: _transforms}
 
 
-def tf_message(poses: np.ndarray) -> dict:
-    """A /tf dict from world ← frame poses (n, 4, 4) of LINK_FRAMES: each link relative to the one before."""
+def tf_message(poses: np.ndarray, frames: Sequence[str], parents: Sequence[int]) -> dict:
+    """A /tf dict from world ← frame poses (n, 4, 4) of a robot's `frames` (RobotModel.frames): each frame
+    relative to its parent (`parents[i]`, an index into frames; -1 for the world)."""
     poses = np.asarray(poses, float)
-    parents = np.concatenate([np.eye(4)[None], poses[:-1]])
+    up = np.concatenate([np.eye(4)[None], poses])[np.asarray(parents, int) + 1]
     # a rigid pose's inverse is its transposed rotation: parent⁻¹·pose without a general solve
-    rot = np.einsum("nji,njk->nik", parents[:, :3, :3], poses[:, :3, :3])
-    trans = np.einsum("nji,nj->ni", parents[:, :3, :3], poses[:, :3, 3] - parents[:, :3, 3]).tolist()
-    return {"transforms": [{"parent": parent, "child": child, "translation": p,
+    rot = np.einsum("nji,njk->nik", up[:, :3, :3], poses[:, :3, :3])
+    trans = np.einsum("nji,nj->ni", up[:, :3, :3], poses[:, :3, 3] - up[:, :3, 3]).tolist()
+    names = ["world", *frames]
+    return {"transforms": [{"parent": names[i + 1], "child": child, "translation": p,
                             "rotation_xyzw": quaternion_xyzw(r)}
-                           for parent, child, p, r in zip(("world",) + LINK_FRAMES, LINK_FRAMES, trans, rot)]}
+                           for i, child, p, r in zip(parents, frames, trans, rot)]}
 
 
 def quaternion_xyzw(r: np.ndarray) -> list[float]:

@@ -7,7 +7,9 @@ cycle, so they are written in bulk beforehand, and each cycle's measured state i
 qd (`Arm.state_into(q, qd)`, instead of into fresh arrays), which is then stamped once the setpoint was sent.
 
 A run's rows (`Run.rows`, one per cycle, `WIDTH` doubles): the measured time (the stamp, NaN until the
-cycle is done), q, qd; the commanded time, q, qd, qdd; the throw; the two messages' sequences. For a `Recorder`
+cycle is done), q, qd; the commanded time, q, qd, qdd; the throw; the two messages' sequences; the arm's number
+of joints. Each joint vector has room for `MAX_JOINTS` values and holds the run's own number of them (a 6-joint
+UR5e, a 3-joint delta), so one journal serves any arm without being told which. For a `Recorder`
 they are a stretch of shared memory that the writer process drains itself (`Journal.take`, every 10 ms, and on
 flush, close and the controller's death); for any other `record` callable they are local, and the run's
 messages are handed to it when the run ends (`local_run`). Either way a stamped row is the same two messages
@@ -32,11 +34,12 @@ from throwctl.record import shm
 MEASURED = "/arm/joint_state/measured"
 COMMANDED = "/arm/joint_state/commanded"
 TOPICS = (MEASURED, COMMANDED)
-JOINTS = 6
-T_MEASURED, Q_MEASURED, QD_MEASURED = 0, slice(1, 7), slice(7, 13)
-T_COMMANDED, COMMANDED_VALUES = 13, slice(14, 32)            # q, qd, qdd
-THROW, SEQ_MEASURED, SEQ_COMMANDED = 32, 33, 34
-WIDTH = 35
+MAX_JOINTS = 9                          # room per joint vector in a row
+_M = MAX_JOINTS
+T_MEASURED, Q_MEASURED, QD_MEASURED = 0, 1, 1 + _M          # (the vectors' first columns)
+T_COMMANDED, Q_COMMANDED, QD_COMMANDED, QDD_COMMANDED = 1 + 2 * _M, 2 + 2 * _M, 2 + 3 * _M, 2 + 4 * _M
+THROW, SEQ_MEASURED, SEQ_COMMANDED, JOINTS = 2 + 5 * _M, 3 + 5 * _M, 4 + 5 * _M, 5 + 5 * _M
+WIDTH = 6 + 5 * _M
 HEADER = 64
 MAX_T_S = 18_446_744_073.0             # largest t whose nanoseconds fit MCAP's uint64 times
 CAPACITY = 32768                                  # default rows: ~65 s at 500 Hz
@@ -60,7 +63,16 @@ class Run:
         self.room = len(index)
         self._closed: tuple[int, int] | None = None
         rows = [shared[i] for i in index.tolist()] + list(local)
-        self.cells = [(row, row[Q_MEASURED], row[QD_MEASURED]) for row in rows]
+        n = int(rows[0][JOINTS]) if rows else 0
+        self.cells = [(row, row[Q_MEASURED:Q_MEASURED + n], row[QD_MEASURED:QD_MEASURED + n]) for row in rows]
+        self.joints = n
+
+    def command(self, k: int, q, qd, qdd) -> None:
+        """Cycle k's commanded setpoint, for a run that decides it as it goes (before the cycle is stamped)."""
+        row, n = self.cells[k][0], self.joints
+        row[Q_COMMANDED:Q_COMMANDED + n] = q
+        row[QD_COMMANDED:QD_COMMANDED + n] = qd
+        row[QDD_COMMANDED:QDD_COMMANDED + n] = qdd
 
     def start(self, t0: float, period: float) -> None:
         """The commanded times, once the first cycle's instant is known: cycle k's is t0 + k·period."""
@@ -76,6 +88,13 @@ class Run:
         recorded = min(stamped, self.room)
         return recorded, stamped - recorded
 
+    def measured(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the first `n` cycles' measured (t, q, qd), as arrays."""
+        rows = np.array([row for row, _, _ in self.cells[:n]]).reshape(-1, WIDTH)
+        j = self.joints
+        return (rows[:, T_MEASURED].copy(), rows[:, Q_MEASURED:Q_MEASURED + j].copy(),
+                rows[:, QD_MEASURED:QD_MEASURED + j].copy())
+
     def close(self) -> tuple[int, int]:
         """(cycles recorded, cycles dropped); the first call counts them (rows stamped later are not recorded)."""
         if self._closed is None:
@@ -87,32 +106,43 @@ class Run:
 def filled(setpoints: Sequence, throw: int, seq_measured: int, seq_commanded: int) -> np.ndarray:
     """A run's rows before it starts: unstamped, each with its commanded setpoint, throw and sequences."""
     n = len(setpoints)
+    a = _setpoint_array(setpoints, n)
+    j = a.shape[2] if n else 0
     k = np.arange(n)
-    rows = np.empty((n, WIDTH))
+    rows = np.zeros((n, WIDTH))
     rows[:, T_MEASURED] = np.nan
-    rows[:, COMMANDED_VALUES] = _setpoint_array(setpoints, n)
+    rows[:, Q_COMMANDED:Q_COMMANDED + j] = a[:, 0]
+    rows[:, QD_COMMANDED:QD_COMMANDED + j] = a[:, 1]
+    rows[:, QDD_COMMANDED:QDD_COMMANDED + j] = a[:, 2]
     rows[:, THROW] = throw
     rows[:, SEQ_MEASURED] = seq_measured + k
     rows[:, SEQ_COMMANDED] = seq_commanded + k
+    rows[:, JOINTS] = j
     return rows
 
 
 def _setpoint_array(setpoints: Sequence, n: int) -> np.ndarray:
-    a = np.asarray(setpoints, float)
-    if a.shape != (n, 3, JOINTS):
-        raise ValueError(f"the cycle journal records {JOINTS}-joint setpoints (q, qd, qdd), "
-                         f"got an array of shape {a.shape[1:]} per cycle")
-    return a.reshape(n, 3 * JOINTS)
+    try:
+        a = np.asarray(setpoints, float)
+    except ValueError:                                  # ragged: not one (q, qd, qdd) shape for every cycle
+        a = np.zeros(0)
+    if n and not (a.ndim == 3 and a.shape[:2] == (n, 3) and 1 <= a.shape[2] <= MAX_JOINTS):
+        got = f"an array of shape {a.shape[1:]}" if a.ndim == 3 else "ragged ones"
+        raise ValueError(f"the cycle journal records setpoints (q, qd, qdd) of 1 to {MAX_JOINTS} joints, the same "
+                         f"for every cycle; got {got} per cycle")
+    return a.reshape(n, 3, -1) if n else a
 
 
 def messages(row) -> tuple[tuple[str, float, dict, int], tuple[str, float, dict, int]]:
     """A stamped row's two messages, as (topic, t, message, sequence): measured, then commanded."""
     v = row.tolist()
-    j, c = JOINTS, COMMANDED_VALUES.start
+    j = int(v[JOINTS])
     t, t_c = v[T_MEASURED], v[T_COMMANDED]
-    return ((MEASURED, t, {"t": t, "q": v[Q_MEASURED], "qd": v[QD_MEASURED]}, int(v[SEQ_MEASURED])),
-            (COMMANDED, t_c, {"t": t_c, "throw": int(v[THROW]), "q": v[c:c + j], "qd": v[c + j:c + 2 * j],
-                              "qdd": v[c + 2 * j:c + 3 * j]}, int(v[SEQ_COMMANDED])))
+    return ((MEASURED, t, {"t": t, "q": v[Q_MEASURED:Q_MEASURED + j], "qd": v[QD_MEASURED:QD_MEASURED + j]},
+             int(v[SEQ_MEASURED])),
+            (COMMANDED, t_c, {"t": t_c, "throw": int(v[THROW]), "q": v[Q_COMMANDED:Q_COMMANDED + j],
+                              "qd": v[QD_COMMANDED:QD_COMMANDED + j], "qdd": v[QDD_COMMANDED:QDD_COMMANDED + j]},
+             int(v[SEQ_COMMANDED])))
 
 
 def local_run(record: Callable[[str, float, dict], None], setpoints: Sequence, throw: int) -> Run:

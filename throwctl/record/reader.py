@@ -21,6 +21,8 @@ from mcap.stream_reader import MAGIC_SIZE
 
 from ..paths import is_file, other_than_a_file
 from . import codecs
+from .errors import SessionLogError
+from .repair import needs_repair, repair as repair_file
 from .topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META_TOPIC, IMAGE_TOPIC, TOPICS
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -35,10 +37,6 @@ _KEYS |= {"/throw/plan": ("t", "throw", "plan"), "/throw/result": ("t", "throw",
 # What the mcap package lets through on a damaged file: bad lengths, undecodable chunks, dangling ids.
 _DAMAGE = (McapError, struct.error, ValueError, KeyError, IndexError, OverflowError, MemoryError, EOFError,
            zstandard.ZstdError, RuntimeError)
-
-
-class SessionLogError(Exception):
-    """A file that cannot be read as a session; the message is one line naming the file and the reason."""
 
 
 @dataclass(frozen=True)
@@ -114,7 +112,6 @@ def open_session(path: str | os.PathLike[str], repair: bool = False) -> SessionL
     """Open a Recorder-written MCAP file; SessionLogError if it is missing, not MCAP, or damaged. With
     `repair`, a file without its summary (a killed writer) is repaired into `<stem>.repaired.mcap` first."""
     if repair and is_file(Path(path)):
-        from throwctl.record.repair import needs_repair, repair as repair_file
         if needs_repair(path):
             report = repair_file(path)
             log = open_session(report.output)

@@ -39,7 +39,7 @@ from typing import BinaryIO, Callable
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from .reader import SessionLogError
+from .errors import SessionLogError
 
 __all__ = ["RepairReport", "needs_repair", "repair"]
 

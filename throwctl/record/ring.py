@@ -13,7 +13,7 @@ write count; the consumer reads slots up to the write count, then publishes its 
 left behind when either side dies.
 
 A slot holds one message of a topic in LAYOUTS (a control loop's own joint states go through the cycle journal,
-journal.py, instead). Every put is one straight-line `pack_into` of exactly the slot's fields; a message
+journal.py, instead); a joint state of any arm up to MAX_JOINTS joints, its count in the slot's head. Every put is one straight-line `pack_into` of exactly the slot's fields; a message
 whose keys or lengths do not match its layout exactly is not packed (the caller sends it the generic way), so
 what the ring carries reads back as written.
 """
@@ -22,24 +22,24 @@ from __future__ import annotations
 import struct
 
 from throwctl.record import shm
-from throwctl.record.journal import COMMANDED, JOINTS, MEASURED
+from throwctl.record.journal import COMMANDED, MAX_JOINTS, MEASURED
 
 POSE = "/projectile/pose"
 
-# topic → (id, fields: (name, number of doubles)…, whether the slot's integer is the message's "throw")
-LAYOUTS: dict[str, tuple[int, tuple[tuple[str, int], ...], bool]] = {
-    MEASURED: (0, (("q", JOINTS), ("qd", JOINTS)), False),
-    COMMANDED: (1, (("q", JOINTS), ("qd", JOINTS), ("qdd", JOINTS)), True),
-    POSE: (2, (("position", 3), ("orientation_wxyz", 4)), True),
+# topic → (id, fields as (name, doubles per joint, fixed doubles)…, whether the slot's integer is the "throw")
+LAYOUTS: dict[str, tuple[int, tuple[tuple[str, int, int], ...], bool]] = {
+    MEASURED: (0, (("q", 1, 0), ("qd", 1, 0)), False),
+    COMMANDED: (1, (("q", 1, 0), ("qd", 1, 0), ("qdd", 1, 0)), True),
+    POSE: (2, (("position", 0, 3), ("orientation_wxyz", 0, 4)), True),
 }
 _BY_ID = {ident: (topic, fields, throw) for topic, (ident, fields, throw) in LAYOUTS.items()}
-_HEAD = "=IIid"                               # id, sequence, throw, t
-VALUES = 3 * JOINTS                            # the longest record's: commanded q, qd, qdd
+_HEAD = "=IIiId"                              # id, sequence, throw, joints, t
+_HEAD_SIZE = struct.calcsize(_HEAD)
+VALUES = 3 * MAX_JOINTS                        # the longest record's: commanded q, qd, qdd
 SLOT = struct.Struct(f"{_HEAD}{VALUES}d")      # a shorter record leaves the rest of its slot as it was
 _SIZE = SLOT.size
-_PACK_MEASURED = struct.Struct(f"{_HEAD}{2 * JOINTS}d")
-_PACK_COMMANDED = struct.Struct(f"{_HEAD}{3 * JOINTS}d")
-_PACK_POSE = struct.Struct(f"{_HEAD}7d")
+_PACK = [struct.Struct(f"{_HEAD}{n}d") for n in range(VALUES + 1)]   # by number of doubles
+_UNPACK_HEAD = struct.Struct(_HEAD)
 _SEQ = 0xFFFFFFFF
 _FAILED = (KeyError, TypeError, ValueError, struct.error)
 HEADER = 64
@@ -85,13 +85,13 @@ class Ring:
     def put_measured(self, seq: int, t: float, message: dict) -> bool | None:
         try:
             q, qd = message["q"], message["qd"]
-            n = len(message)
-            if len(q) != JOINTS or len(qd) != JOINTS or not (n == 2 or n == 3 and "t" in message):
+            n, j = len(message), len(q)
+            if not 0 < j <= MAX_JOINTS or len(qd) != j or not (n == 2 or n == 3 and "t" in message):
                 return None
             offset = self._free_slot()
             if offset is None:
                 return False
-            _PACK_MEASURED.pack_into(self.buf, offset, 0, seq & _SEQ, 0, t, *q, *qd)
+            _PACK[2 * j].pack_into(self.buf, offset, 0, seq & _SEQ, 0, j, t, *q, *qd)
         except _FAILED:
             return None
         self._publish()
@@ -100,14 +100,14 @@ class Ring:
     def put_commanded(self, seq: int, t: float, message: dict) -> bool | None:
         try:
             throw, q, qd, qdd = message["throw"], message["q"], message["qd"], message["qdd"]
-            n = len(message)
-            if (type(throw) is not int or len(q) != JOINTS or len(qd) != JOINTS or len(qdd) != JOINTS
+            n, j = len(message), len(q)
+            if (type(throw) is not int or not 0 < j <= MAX_JOINTS or len(qd) != j or len(qdd) != j
                     or not (n == 4 or n == 5 and "t" in message)):
                 return None
             offset = self._free_slot()
             if offset is None:
                 return False
-            _PACK_COMMANDED.pack_into(self.buf, offset, 1, seq & _SEQ, throw, t, *q, *qd, *qdd)
+            _PACK[3 * j].pack_into(self.buf, offset, 1, seq & _SEQ, throw, j, t, *q, *qd, *qdd)
         except _FAILED:
             return None
         self._publish()
@@ -122,7 +122,7 @@ class Ring:
             offset = self._free_slot()
             if offset is None:
                 return False
-            _PACK_POSE.pack_into(self.buf, offset, 2, seq & _SEQ, throw, t, *p, *o)
+            _PACK[7].pack_into(self.buf, offset, 2, seq & _SEQ, throw, 0, t, *p, *o)
         except _FAILED:
             return None
         self._publish()
@@ -136,17 +136,20 @@ class Ring:
             raise RuntimeError(f"record ring: write count {end} with {self.read} read (capacity {self.capacity})")
         out = []
         for k in range(self.read, end):
-            ident, seq, throw, t, *v = SLOT.unpack_from(self.buf, HEADER + (k % self.capacity) * _SIZE)
+            offset = HEADER + (k % self.capacity) * _SIZE
+            ident, seq, throw, joints, t = _UNPACK_HEAD.unpack_from(self.buf, offset)
             layout = _BY_ID.get(ident)
-            if layout is None:
-                raise RuntimeError(f"record ring: slot {k} has no known record (id {ident})")
+            if layout is None or joints > MAX_JOINTS:
+                raise RuntimeError(f"record ring: slot {k} has no known record (id {ident}, {joints} joints)")
             topic, fields, has_throw = layout
+            sizes = [per_joint * joints + fixed for _, per_joint, fixed in fields]
+            v = _PACK[sum(sizes)].unpack_from(self.buf, offset)[5:]
             msg: dict = {"t": t}
             if has_throw:
                 msg["throw"] = throw
             i = 0
-            for name, n in fields:
-                msg[name] = v[i:i + n]
+            for (name, _, _), n in zip(fields, sizes):
+                msg[name] = list(v[i:i + n])
                 i += n
             out.append((topic, t, msg, seq))
         self.read = end

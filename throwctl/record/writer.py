@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
+from drivers.base import RobotModel
 from throwctl.record import frames, journal, ring
 from throwctl.record.topics import TOPICS, lookup
 
@@ -98,15 +99,15 @@ class Recorder:
         cycle journal's rows (at most journal.CAPACITY).
     :param flush_interval_s: the writer ends the open chunk at least this often while data comes in.
     :param overwrite: an existing file is an error unless this is set.
-    :param arm: ``{"base_position": [x, y, z], "tool_length": m}`` of the UR5e: the writer then derives `/tf`
-        (the links) from the measured joint state.
+    :param robot: the arm's RobotModel: the writer process builds it again (from its spec) and derives `/tf`
+        (its frames) from the measured joint state.
     :param _faults: test hooks for the writer process (``stall_at``/``stall_s``, ``fail_at``), named as such.
     """
 
     def __init__(self, path: str | os.PathLike[str], metadata: Mapping[str, Mapping[str, str]],
                  attachments: Mapping[str, bytes] = {}, queue_size: int = 100_000, flush_interval_s: float = 0.5,
                  *, chunk_size: int = 1024 * 1024, close_timeout_s: float = 10.0, overwrite: bool = False,
-                 arm: Mapping[str, Any] | None = None, _faults: Mapping[str, Any] | None = None) -> None:
+                 robot: RobotModel | None = None, _faults: Mapping[str, Any] | None = None) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be ≥ 1, got {queue_size}")
         if not flush_interval_s > 0:
@@ -150,7 +151,8 @@ class Recorder:
         self._out = self._proc.stdin.fileno()
         self._replies = frames.FrameReader(self._proc.stdout.fileno())
         frames.send(self._out, ("open", str(self.path), meta, atts, chunk_size, float(flush_interval_s),
-                                dict(_faults or {}), None if arm is None else dict(arm), ring_fd, journal_fd))
+                                dict(_faults or {}), None if robot is None else list(robot.spec), ring_fd,
+                                journal_fd))
         self._thread = threading.Thread(target=self._feed, name="throwctl-recorder", daemon=True)
         self._thread.start()
         atexit.register(self._close_at_exit)   # a forgotten close() still writes the summary

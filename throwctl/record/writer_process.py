@@ -6,7 +6,7 @@ reaches only the controller). It reads frames from stdin — `("open", …)` fir
 If stdin ends without a close (the controller was killed), it still writes the summary and footer, so a session
 survives the death of the process that recorded it.
 
-Given the arm's model at open, it also derives `/tf` (the links, foxglove.FrameTransforms) from the measured
+Given the arm's model at open (RobotModel.spec), it also derives `/tf` (its frames, foxglove.FrameTransforms) from the measured
 joint state at 50 Hz: the forward kinematics costs the control process nothing here.
 """
 from __future__ import annotations
@@ -20,6 +20,7 @@ from importlib.metadata import PackageNotFoundError, version
 
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
+from drivers.base import build_model
 from throwctl.record import codecs, frames, journal, ring
 from throwctl.record.topics import TF_TOPIC
 
@@ -46,7 +47,7 @@ class SessionFile:
     """One MCAP file: channels registered on first use, zstd chunks ended on flush()."""
 
     def __init__(self, path: str, metadata: dict, attachments: dict, chunk_size: int, faults: dict,
-                 arm: dict | None = None):
+                 robot: list | None = None):
         self.file = open(path, "wb")
         self.mcap = Writer(self.file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.mcap.start(profile="", library=library())
@@ -63,10 +64,7 @@ class SessionFile:
         self.rejected: dict[str, int] = {}
         self.faults = faults
         self.count = 0
-        self.arm = None
-        if arm:
-            from throwctl.plan.kinematics import SerialArm
-            self.arm = SerialArm.ur5e(base_position=arm["base_position"], tool_length=arm["tool_length"])
+        self.robot = None if robot is None else build_model(robot)
         self.tf_sequence = 0
         self.tf_slot = -1
 
@@ -75,9 +73,11 @@ class SessionFile:
         for part, body in codecs.split(topic, message):
             self._add(part, t, body, seq)
         # one /tf per 20 ms slot of device time (a slot count, so the rate does not drift)
-        if topic == journal.MEASURED and self.arm is not None and (slot := math.floor(t / codecs.TF_PERIOD_S)) > self.tf_slot:
+        robot = self.robot
+        if topic == journal.MEASURED and robot is not None and (slot := math.floor(t / codecs.TF_PERIOD_S)) > self.tf_slot:
             self.tf_slot = slot
-            self._add(TF_TOPIC, t, codecs.tf_message(self.arm.poses(message["q"])), self.tf_sequence)
+            self._add(TF_TOPIC, t, codecs.tf_message(robot.poses(message["q"]), robot.frames, robot.parents),
+                      self.tf_sequence)
             self.tf_sequence += 1
 
     def _add(self, topic: str, t: float, message: dict, seq: int) -> None:
@@ -139,8 +139,8 @@ def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # the controller decides when the recording ends
     reader = frames.FrameReader(sys.stdin.fileno())
     out = sys.stdout.fileno()
-    _, path, metadata, attachments, chunk_size, flush_interval, faults, arm, ring_fd, journal_fd = reader.poll(None)
-    session = SessionFile(path, metadata, attachments, chunk_size, faults, arm)
+    _, path, metadata, attachments, chunk_size, flush_interval, faults, robot, ring_fd, journal_fd = reader.poll(None)
+    session = SessionFile(path, metadata, attachments, chunk_size, faults, robot)
     shared, cycles = ring.Ring(ring_fd), journal.Journal(journal_fd)
     error: str | None = None
     discarded: dict[str, int] = {}

@@ -44,7 +44,7 @@ attachment's kinematics (`rig.toml`): one code path after that.
 """
 from throwctl.view.command import ViewReport, convert, view
 from throwctl.view.errors import ViewError
-from throwctl.view.joints import JOINTS
+from throwctl.view.session_data import UR_JOINTS as JOINTS
 from throwctl.view.layout import blueprint
 from throwctl.view.mapping import build
 from throwctl.view.read import read_session

@@ -8,7 +8,6 @@ from throwctl.view.read import COMMANDED, MEASURED
 from throwctl.view.send import Send, throw_colors, timelines
 from throwctl.view.session_data import SessionData
 
-JOINTS = ("base", "shoulder", "elbow", "wrist_1", "wrist_2", "wrist_3")
 _MEASURED_RGB, _COMMANDED_RGB = (31, 119, 180), (255, 127, 14)
 
 
@@ -27,7 +26,7 @@ def joint_plots(d: SessionData) -> list[Send]:
             if v is None:
                 continue
             for j in range(v.shape[1]):
-                entity = f"/arm/{key}/{joint_name(j)}/{which}"
+                entity = f"/arm/{key}/{d.joint_name(j)}/{which}"
                 out.append(Send(entity, static=rr.SeriesLines(names=f"{which} {key} ({unit})", colors=[rgb],
                                                               widths=1.5 if which == "measured" else 1.0)))
                 out.append(Send(entity, rr.Scalars.columns(scalars=v[:, j]), timelines(d, t)))
@@ -47,12 +46,7 @@ def _per_throw_q(d: SessionData, t: np.ndarray, q: np.ndarray) -> list[Send]:
             continue
         times = timelines(d, t[rows], np.full(rows.size, th.index), per_throw=True)
         for j in range(q.shape[1]):
-            entity = f"/throws/{th.index}/q/{joint_name(j)}"
+            entity = f"/throws/{th.index}/q/{d.joint_name(j)}"
             out.append(Send(entity, static=rr.SeriesLines(names=f"throw {th.index}", colors=[rgb])))
             out.append(Send(entity, rr.Scalars.columns(scalars=q[rows, j]), times))
     return out
-
-
-def joint_name(j: int) -> str:
-    """The UR's joint names; numbered beyond six."""
-    return JOINTS[j] if j < len(JOINTS) else f"joint_{j}"

@@ -2,7 +2,6 @@
 them, the joint plots (measured vs commanded, throws lined up) and the events and log below."""
 from __future__ import annotations
 
-from throwctl.view.joints import joint_name
 from throwctl.view.read import COMMANDED, MEASURED
 from throwctl.view.session_data import SessionData
 
@@ -13,7 +12,7 @@ def blueprint(d: SessionData):
 
     n_joints = max((c["q"].shape[1] for c in (d.columns.get(MEASURED), d.columns.get(COMMANDED))
                     if c is not None and "q" in c), default=0)
-    joints = [joint_name(j) for j in range(n_joints)]
+    joints = [d.joint_name(j) for j in range(n_joints)]
 
     def plots(key: str, unit: str):
         return [rrb.TimeSeriesView(origin=f"/arm/{key}/{j}", name=f"{j} {key} ({unit})") for j in joints]

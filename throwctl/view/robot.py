@@ -23,16 +23,16 @@ def _tf_columns(d: SessionData) -> tuple[dict[str, Any] | None, str]:
     measured = d.columns.get(MEASURED)
     if measured is None or "q" not in measured or not len(measured["t"]):
         return None, "none"
-    from throwctl.plan.kinematics import SerialArm
+    from drivers.ur5e.model import ur5e
     from throwctl.record.codecs import tf_message
 
-    arm = d.rig.get("arm", {})
-    model = SerialArm.ur5e(base_position=arm.get("base_position_m", (0.0, 0.0, 0.0)),
-                           tool_length=float(arm.get("tool_length_m", 0.15)))
+    arm = d.rig.get("arm", {})        # files without /tf are all of the UR5e (format 1, before /tf existed)
+    model = ur5e(base_position=arm.get("base_position_m", (0.0, 0.0, 0.0)),
+                 tool_length=float(arm.get("tool_length_m", 0.15)))
     t_all, q_all = measured["t"], measured["q"]
     slots = np.floor(t_all / TF_PERIOD_S + 1e-6)                 # the first sample in each 20 ms slot
     keep = np.nonzero(np.r_[True, slots[1:] != slots[:-1]])[0]
-    msgs = [tf_message(model.poses(q_all[i]))["transforms"] for i in keep]
+    msgs = [tf_message(model.poses(q_all[i]), model.frames, model.parents)["transforms"] for i in keep]
     flat = [tf for m in msgs for tf in m]
     return tf_columns(t_all[keep], [len(m) for m in msgs], [tf["parent"] for tf in flat],
                       [tf["child"] for tf in flat],

@@ -2,7 +2,9 @@
 (each one's span and the zero of its `throw_time`), so every entity module sees the same throws."""
 from __future__ import annotations
 
+import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,6 +13,8 @@ from typing import Any
 import numpy as np
 
 from throwctl.record.reader import SessionLog
+
+UR_JOINTS = ("base", "shoulder", "elbow", "wrist_1", "wrist_2", "wrist_3")
 
 
 @dataclass
@@ -32,7 +36,12 @@ class SessionData:
     rig: dict
     metadata: dict[str, dict[str, str]]
     throws: list[Throw]
+    joint_names: tuple[str, ...] = UR_JOINTS   # the arm's, as its session recorded them
     robot: str = "none"        # set by the mapping (robot.py): where the robot's links came from
+
+    def joint_name(self, j: int) -> str:
+        """Joint j's name; numbered beyond the names the session gives."""
+        return self.joint_names[j] if j < len(self.joint_names) else f"joint_{j}"
 
 
 def session_data(log: SessionLog, messages: dict[str, list[dict[str, Any]]],
@@ -45,7 +54,18 @@ def session_data(log: SessionLog, messages: dict[str, list[dict[str, Any]]],
             rig = tomllib.loads(raw.decode())
         except (UnicodeDecodeError, tomllib.TOMLDecodeError):
             rig = {}
-    return SessionData(log.path, messages, columns, rig, log.metadata, _throws(messages, columns))
+    return SessionData(log.path, messages, columns, rig, log.metadata, _throws(messages, columns),
+                       joint_names=_joint_names(log.metadata))
+
+
+def _joint_names(metadata: dict) -> tuple[str, ...]:
+    """The recorded arm's joint names (its RobotModel's); sessions recorded before they were are the UR5e's."""
+    try:
+        names = json.loads(metadata.get("robot", {})["joint_names"])
+    except (KeyError, TypeError, ValueError):
+        return UR_JOINTS
+    ok = isinstance(names, list) and all(isinstance(n, str) and re.fullmatch(r"[A-Za-z0-9_]{1,32}", n) for n in names)
+    return tuple(names) if ok else UR_JOINTS
 
 
 def _throws(msgs: dict[str, list[dict]], columns: dict[str, dict[str, Any]]) -> list[Throw]:

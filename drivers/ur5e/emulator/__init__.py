@@ -6,7 +6,7 @@
 
 serves the dashboard (29999), script (30003) and RTDE (30004) ports on that address, backed by the same
 MuJoCo cell as `ur5e.sim` (same model, gripper, projectile and target, built from the rig by
-`drivers.sim.factories.world_for`). It prints "emulating UR5e <version> on <host> (ports 29999, 30003, 30004)"
+`drivers.sim.factories.new_world`). It prints "emulating UR5e <version> on <host> (ports 29999, 30003, 30004)"
 to stderr once all three listen, and runs until SIGINT/SIGTERM. Run it in its own process: ur_rtde's
 constructors hold the GIL while they block on sockets, so an emulator thread in the client's interpreter
 deadlocks them. One emulator per address (the ports are fixed); every 127.0.0.x is loopback on Linux.
@@ -82,9 +82,6 @@ from drivers.ur5e.emulator.servers import Servers
 __all__ = ["Emulator", "Faults", "parse_version", "run"]
 
 BUILD = 123456
-# ground truth of the simulated cell when the rig has no [sim] section (the rig schema's defaults)
-SIM_DEFAULTS = {"seed": 0, "release_delay_s": 0.030, "release_jitter_s": 0.002, "servo_lag_s": 0.034,
-                "timestep_s": 0.0005, "paced": False}
 
 
 def parse_version(text: str) -> tuple[int, int, int, int]:
@@ -106,19 +103,19 @@ def parse_version(text: str) -> tuple[int, int, int, int]:
 class Emulator:
     """World + controller + real-time loop + servers; `start()` binds and runs, `stop()` tears down."""
 
-    def __init__(self, host: str, version: str, rig: dict, faults: Faults | None = None,
+    def __init__(self, host: str, version: str, cell, arm, faults: Faults | None = None,
                  gripper_output: str = "tool:0", gripper_open_high: bool = True):
-        from drivers.sim.factories import world_for
+        """`cell`: the simulated cell to emulate (drivers.sim.config.Cell); `arm`: the arm's config (its tool
+        and control period)."""
+        from drivers.sim.factories import new_world
 
         self.host = host
         self.version_text = version
         self.version = parse_version(version)
         self.faults = faults or Faults()
-        if rig.get("sim") is None:          # a hardware rig: emulate it with the default simulated truth
-            rig = {**rig, "sim": dict(SIM_DEFAULTS)}
-        self.world = world_for(rig, {})
-        tool = float(rig["arm"]["tool_length_m"])
-        period = float(rig["arm"].get("period_s", 0.002))
+        self.world = new_world(cell)
+        tool = float(arm.tool_length_m)
+        period = float(arm.period_s)
         self.controller = Controller(self.world, period_s=period, tcp_offset=(0, 0, tool, 0, 0, 0),
                                      gripper_output=gripper_output, gripper_open_high=gripper_open_high,
                                      faults=self.faults)
@@ -170,20 +167,19 @@ def realtime_scheduling(priority: int | None, cpu: int | None = None) -> str:
     return ", ".join(parts) or "normal scheduling"
 
 
-def run(host: str = "127.0.0.1", version: str = "5.15", rig: dict | None = None, faults: Faults | None = None,
-        ready=None, *, gripper_output: str = "tool:0", gripper_open_high: bool = True,
-        realtime_priority: int | None = None, cpu: int | None = None) -> None:
+def run(host: str, version: str, cell, arm, faults: Faults | None = None, ready=None, *,
+        gripper_output: str = "tool:0", gripper_open_high: bool = True, realtime_priority: int | None = None,
+        cpu: int | None = None) -> None:
     """Run the emulator in the foreground until SIGINT/SIGTERM (call from the main thread).
 
-    `rig` is the rig as plain data (`throwctl.rig.load_rig(path).model_dump()`); `ready()` is called once all
-    servers listen (after the ready line is printed to stderr). `realtime_priority` / `cpu`: see
-    `realtime_scheduling` (off by default: several emulators run in parallel under the tests)."""
-    if rig is None:
-        raise ValueError("run() needs the rig as a dict (throwctl.rig.load_rig(path).model_dump())")
+    `cell` and `arm`: the simulated cell and the arm's config (a rig's `with_backend("sim")`: its `cell()` and
+    `arm`); `ready()` is called once all servers listen (after the ready line is printed to stderr).
+    `realtime_priority` / `cpu`: see `realtime_scheduling` (off by default: several emulators run in parallel
+    under the tests)."""
     sys.setswitchinterval(5e-4)        # keep the GIL hand-over short: the physics thread must not wait 5 ms
     if realtime_priority is not None or cpu is not None:
         print(f"emulator: scheduling: {realtime_scheduling(realtime_priority, cpu)}", file=sys.stderr, flush=True)
-    emu = Emulator(host, version, rig, faults, gripper_output, gripper_open_high)
+    emu = Emulator(host, version, cell, arm, faults, gripper_output, gripper_open_high)
     done = threading.Event()
 
     def _stop(signum, frame):

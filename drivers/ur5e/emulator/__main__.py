@@ -34,12 +34,12 @@ def main(argv=None) -> int:
     from throwctl.rig import RigError, load_rig      # the only place the emulator touches throwctl
 
     try:
-        rig = load_rig(a.rig).model_dump()
+        rig = load_rig(a.rig).with_backend("sim")     # the cell it emulates, simulated
     except RigError as e:
         print(f"emulator: {e}", file=sys.stderr)
         return 2
     try:
-        run(a.host, a.version, rig, faults, gripper_output=a.gripper_output,
+        run(a.host, a.version, rig.cell(), rig.arm, faults, gripper_output=a.gripper_output,
             gripper_open_high=not a.gripper_open_low, realtime_priority=a.realtime, cpu=a.cpu)
     except OSError as e:
         print(f"emulator: cannot listen on {a.host}: {e}", file=sys.stderr)

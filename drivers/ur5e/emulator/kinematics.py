@@ -9,15 +9,8 @@ import math
 
 import numpy as np
 
+from drivers.serial_model import dh_transform
 from drivers.ur5e import spec
-
-
-def _dh(q: float, d: float, a: float, alpha: float) -> np.ndarray:
-    cq, sq, ca, sa = math.cos(q), math.sin(q), math.cos(alpha), math.sin(alpha)
-    return np.array([[cq, -sq * ca, sq * sa, a * cq],
-                     [sq, cq * ca, -cq * sa, a * sq],
-                     [0.0, sa, ca, d],
-                     [0.0, 0.0, 0.0, 1.0]])
 
 
 def rotvec_to_matrix(r) -> np.ndarray:
@@ -101,7 +94,7 @@ def flange_reference(q) -> np.ndarray:
     """The same product written as 4x4 matrices (slow; for checking `flange`)."""
     t = np.eye(4)
     for i in range(spec.DOF):
-        t = t @ _dh(float(q[i]), spec.DH_D[i], spec.DH_A[i], spec.DH_ALPHA[i])
+        t = t @ dh_transform(float(q[i]), spec.DH_D[i], spec.DH_A[i], spec.DH_ALPHA[i])
     return t
 
 

@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from calibration import records
+from calibration.identity import describe, device_identity, differences
 from calibration.release_delay import (DELAY_RANGE_S, MAX_RESIDUAL_M, MIN_THROWS, Estimate, ReleaseDelayError,
                                        ThrowObservation, TooFewThrows, aggregate, fit_throw)
 from throwctl.control.loop import RunRefused
@@ -83,8 +84,8 @@ def observations_from_session(path: str | Path) -> tuple[list[ThrowObservation],
 
 # ------------------------------------------------------------------------------------------- estimate
 def _planner(rig: Rig):
-    from throwctl.session import Planner      # the session's planning model: same kinematics and projectile
-    return Planner(rig)
+    from throwctl.plan.planner import planner_for  # the session's planning model: same kinematics and projectile
+    return planner_for(rig)
 
 
 def estimate_from_sessions(paths, rig: Rig | None = None, throws=None, **kw) -> Estimate:
@@ -110,9 +111,10 @@ def _report(est: Estimate) -> dict:
 
 def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = None, *,
                             previous: dict | None = None, throws=None, recorded_as=None) -> dict:
-    """Estimate from recorded sessions and write a release_delay record for `rig` (the old ones are kept).
-    Returns the JSON-ready report: delay_s, std_s, stderr_s, ci95_s, n, n_rejected, rejected, throws (per-throw
-    delay, residual, sensitivity), record (the file written), sha256, previous (what was in force)."""
+    """Estimate from recorded sessions and write a release_delay record for `rig` (the old ones are kept), made
+    on the devices the sessions were recorded on (their rig.toml). Returns the JSON-ready report: delay_s, std_s,
+    stderr_s, ci95_s, n, n_rejected, rejected, throws (per-throw delay, residual, sensitivity), record (the file
+    written), sha256, devices (the record's device identity), previous (what was in force)."""
     from calibration.in_force import in_force
     paths = [str(p) for p in paths]
     # the sessions as the record names them: `recorded_as` when `paths` are copies (a live file read through
@@ -125,10 +127,11 @@ def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = No
     d = Path(records_dir if records_dir is not None else rig.calibration.records_dir)
     if previous is None:
         previous = _in_force_summary(in_force(rig, d))
+    measured_on = _measured_on(paths)
     est = estimate_from_sessions(paths, rig, throws)
     used = set(est.used)
     record = records.make(
-        "release_delay", rig=rig.name, gripper=rig.gripper,
+        "release_delay", rig=rig.name, gripper=measured_on.gripper, devices=device_identity(measured_on),
         values={"release_delay_s": est.delay_s},
         uncertainty={"std_s": est.std_s, "stderr_s": est.stderr_s, "ci95_s": list(est.ci95_s), "n": est.n,
                      "n_rejected": est.n_rejected},
@@ -140,8 +143,24 @@ def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = No
     written = records.write(record, d)
     out = _report(est)
     out.update({"record": str(written.path), "sha256": written.sha256, "previous": previous,
-                "sessions": paths, "rig": rig.name, "gripper": written.gripper})
+                "sessions": paths, "rig": rig.name, "gripper": written.gripper,
+                "devices": written.devices})
     return out
+
+
+def _measured_on(paths) -> Rig:
+    """The rig the sessions were recorded on (their rig.toml): the record carries its devices, not those of the
+    rig file given for the arm model, so `--from` a session of another cell never binds its delay to this one.
+    Sessions made on different devices cannot share one record (ReleaseDelayError naming the key)."""
+    if not paths:
+        raise TooFewThrows("no sessions given")
+    rigs = [(p, _session_rig(open_session(p), p)) for p in paths]
+    first, rig = rigs[0]
+    for p, other in rigs[1:]:
+        if diffs := differences(device_identity(other), device_identity(rig)):
+            raise ReleaseDelayError(f"sessions made on different devices, one record cannot hold both: {p} has "
+                                    f"{describe(diffs, now=str(first))}")
+    return rig
 
 
 def _in_force_summary(cal) -> dict:
@@ -171,28 +190,8 @@ def calibration_targets(rig: Rig, n: int) -> list[Target]:
     out = []
     for i in range(n):
         p = centre + steps[i % len(steps)] * along + sides[(i // len(steps) + i) % len(sides)] * across
-        out.append(Target(position=p, normal=normal, radius=t.radius_m))
+        out.append(Target(position=p, normal=normal, radius=t.radius_m, sticky=t.sticky))
     return out
-
-
-class _StateTap:
-    """Passes every recorded message on, keeping the measured joint states of the current throw."""
-
-    def __init__(self, record):
-        self.record = record
-        self.t: list[float] = []
-        self.q: list[list[float]] = []
-        self.qd: list[list[float]] = []
-
-    def __call__(self, topic: str, t: float, msg: dict) -> None:
-        if topic == MEASURED_TOPIC:
-            self.t.append(t)
-            self.q.append(msg["q"])
-            self.qd.append(msg["qd"])
-        self.record(topic, t, msg)
-
-    def clear(self) -> None:
-        self.t, self.q, self.qd = [], [], []
 
 
 MAX_THROWS = 1000          # hours of throwing on a real cell; the plan for every aim point is made up front
@@ -212,7 +211,8 @@ def require_calibration(throws: int, has_camera: bool) -> None:
 
 def run_live(rig: Rig, throws: int = 10, out_dir: Path | str = "logs", records_dir: Path | str | None = None,
              progress: Callable[[int, int], None] | None = None, *, on_warning: Callable[[str], None] | None = None,
-             targets: list[Target] | None = None, adapt: bool = True, seed: int | None = None) -> dict:
+             targets: list[Target] | None = None, adapt: bool = True, seed: int | None = None,
+             use_calibration: Path | str | None = None) -> dict:
     """Throw `throws` times at aim points spread over the target (calibration_targets), close the session, then
     estimate from the session file exactly as `calibrate_from_sessions` does and write the record.
 
@@ -220,13 +220,15 @@ def run_live(rig: Rig, throws: int = 10, out_dir: Path | str = "logs", records_d
     landing shows the delay. With `adapt`, every throw after the first is planned with the median delay fitted
     so far (from the states and landings seen live), which keeps the landings on the target, in the camera's
     view, whatever the delay in force was. `on_warning(text)` gets the session's start warnings (no record, a
-    record for another gripper, a damaged one) before the first throw; `progress(i, n)` is called after each.
+    record made on other devices, a damaged one) before the first throw; `progress(i, n)` is called after each;
+    `use_calibration` is the record to start planning with whatever devices it was made on (Session's).
     Raises ReleaseDelayError (TooFewThrows) when the landings do not give an estimate; the session stays."""
     from throwctl.session import Session
     require_calibration(throws, rig.camera.type != "none")
     d = Path(records_dir if records_dir is not None else rig.calibration.records_dir)
     rig = rig.model_copy(update={"calibration": rig.calibration.model_copy(update={"records_dir": str(d)})})
-    with Session(rig, out_dir=out_dir, verb="calibrate-release-delay", seed=seed) as s:
+    with Session(rig, out_dir=out_dir, verb="calibrate-release-delay", seed=seed,
+                 use_calibration=use_calibration) as s:
         previous = _in_force_summary(s.calibration)
         warnings = list(s.warnings)
         if on_warning is not None:
@@ -252,70 +254,60 @@ def calibrate_in_session(s, throws: int = 10, progress: Callable[[int, int], Non
     require_calibration(throws, s.devices.camera is not None)
     previous = _in_force_summary(s.calibration)
     planned = calibration_throws(s, throws, progress)
-    s.recorder.flush(wait=True)
+    s.flush()
     with tempfile.TemporaryDirectory(prefix="throwctl-calibrate-") as tmp:
         copy = repair(s.path, Path(tmp) / s.path.name)
         out = calibrate_from_sessions([copy.output], s.rig, previous=previous,
                                       throws={p["throw"] for p in planned}, recorded_as=[s.path])
     out.update({"session": str(s.path), "sessions": [str(s.path)], "planning": planned})
-    s.calibration = in_force(s.rig)
-    s.planner.settings = dataclasses.replace(s.planner.settings, **s.calibration.values)
-    t = s.devices.clock.now()
-    s.recorder.write("/log", t, {"t": t, "level": "info", "text": f"release delay now {out['delay_ms']:.2f} ms "
-                                 f"(record {out['record']}, calibration hash {s.calibration.hash[:12]})"})
+    s.switch_calibration(in_force(s.rig))
+    s.log(f"release delay now {out['delay_ms']:.2f} ms (record {out['record']}, calibration hash "
+          f"{s.calibration.hash[:12]})")
     return out
 
 
 def calibration_throws(s, throws: int, progress: Callable[[int, int], None] | None = None, *,
                        targets: list[Target] | None = None, adapt: bool = True) -> list[dict]:
-    """`throws` calibration throws in the open session `s` (see run_live); the session's planner settings and
-    recording are as they were afterwards. Returns, per throw, its number and the delay it was planned with."""
+    """`throws` calibration throws in the open session `s` (see run_live), planned timing-sensitive with the
+    delay fitted so far (the session's calibration in force stays as it was). Returns, per throw, its number
+    and the delay it was planned with."""
     aims = targets if targets is not None else calibration_targets(s.rig, throws)
-    normal, record = s.planner.settings, s.loop.record
-    base = dataclasses.replace(normal, prefer="sensitive")
-    tap = _StateTap(record)
-    s.loop.record = tap
+    timing = s.planner.timing
     fitted: list[float] = []
     planned: list[dict] = []
     i = 0
-    try:
-        for k in range(throws):
-            delay = float(np.median(fitted)) if adapt and fitted else base.release_delay_s
-            s.planner.settings = dataclasses.replace(base, release_delay_s=delay)
-            t_now = s.devices.clock.now()
-            s.recorder.write("/log", t_now, {"t": t_now, "level": "info",
-                                             "text": f"calibration throw {k}: planned with release delay "
-                                                     f"{delay * 1e3:.2f} ms (sensitive release)"})
-            for _ in range(len(aims)):
-                aim = aims[i % len(aims)]
-                i += 1
-                try:
-                    tap.clear()
-                    r = s.throw(aim)
-                    break
-                except (PlanRefused, RunRefused):
-                    continue                           # logged by the session; try the next aim point
-            else:
-                raise ReleaseDelayError("no calibration aim point can be thrown at (every plan refused)")
-            planned.append({"throw": r.index, "planning_delay_s": delay})
-            fit = _live_fit(s, tap, r)
-            if fit is not None and fit.delay_s is not None and fit.residual_m <= MAX_RESIDUAL_M:
-                fitted.append(fit.delay_s)
-            if progress is not None:
-                progress(k + 1, throws)
-    finally:
-        s.planner.settings, s.loop.record = normal, record
+    for k in range(throws):
+        delay = float(np.median(fitted)) if adapt and fitted else timing.release_delay_s
+        s.log(f"calibration throw {k}: planned with release delay {delay * 1e3:.2f} ms (sensitive release)")
+        for _ in range(len(aims)):
+            aim = aims[i % len(aims)]
+            i += 1
+            try:
+                r = s.throw(aim, timing=dataclasses.replace(timing, release_delay_s=delay), prefer="sensitive",
+                            keep_states=True)
+                break
+            except (PlanRefused, RunRefused):
+                continue                           # logged by the session; try the next aim point
+        else:
+            raise ReleaseDelayError("no calibration aim point can be thrown at (every plan refused)")
+        planned.append({"throw": r.index, "planning_delay_s": delay})
+        fit = _live_fit(s, r)
+        if fit is not None and fit.delay_s is not None and fit.residual_m <= MAX_RESIDUAL_M:
+            fitted.append(fit.delay_s)
+        if progress is not None:
+            progress(k + 1, throws)
     return planned
 
 
-def _live_fit(s, tap: _StateTap, r):
-    """The fit of the throw just made, from the states the tap kept (for planning the next throw only)."""
-    if r.commanded_t is None or not tap.t:
+def _live_fit(s, r):
+    """The fit of the throw just made, from its run's measured states (for planning the next throw only)."""
+    states = r.loop.measured
+    if r.commanded_t is None or states is None or not len(states.t):
         return None
     det = r.camera or {}
     landing = r.landing_camera
     plane = Plane(point=r.target.position, normal=r.target.normal)
-    obs = ThrowObservation(throw=r.index, t=np.array(tap.t), q=np.array(tap.q), qd=np.array(tap.qd),
+    obs = ThrowObservation(throw=r.index, t=states.t, q=states.q, qd=states.qd,
                            t_command=float(r.commanded_t), landing=landing, plane=plane,
                            why_missing=det.get("reason") or "")
     return fit_throw(obs, s.planner.arm, s.planner.projectile, delay_range=DELAY_RANGE_S)

@@ -27,15 +27,16 @@ METHOD = "ArUco markers of the target (drivers.camera.markers), solvePnP; the be
 
 def write_record(calibration: CameraCalibration, *, camera: str, rig: str | None = None,
                  records_dir: Path | str = RECORDS_DIR, extra: dict | None = None, gripper=None,
-                 uncertainty: dict | None = None) -> tuple[Path, str]:
+                 uncertainty: dict | None = None, devices: dict | None = None) -> tuple[Path, str]:
     """Write a camera record (calibration/records.py format); returns (path, sha256 of its content).
-    `extra` goes into the record's `method` (how it was obtained)."""
+    `extra` goes into the record's `method` (how it was obtained); `devices` is the identity of the camera it
+    was made with (calibration.identity.device_identity(rig, "camera"))."""
     values = {"camera": camera, "calibration": calibration.to_dict()}
     unc = {"reprojection_rms_px": calibration.reprojection_rms_px,
            "reprojection_max_px": calibration.reprojection_max_px, **(uncertainty or {})}
     r = records.write(records.make(RECORD_KIND, rig=rig, gripper=gripper, values=values, uncertainty=unc,
                                    method={"procedure": "throwctl calibrate camera", "how": METHOD,
-                                           **(extra or {})}), records_dir)
+                                           **(extra or {})}, devices=devices), records_dir)
     return r.path, r.sha256
 
 
@@ -49,9 +50,11 @@ def load_record(path: Path | str) -> CameraCalibration:
 
 
 def run_calibration(camera: Camera, *, layout: MarkerLayout = DEFAULT_LAYOUT, frames: int = 3,
-                    records_dir: Path | str | None = RECORDS_DIR, rig: str | None = None) -> dict:
+                    records_dir: Path | str | None = RECORDS_DIR, rig: str | None = None,
+                    devices: dict | None = None) -> dict:
     """Capture `frames` frames, calibrate each, keep the best; write a record unless `records_dir` is None.
 
+    `devices` (the camera's identity, device_identity(rig, "camera")) goes into the record.
     Returns a JSON-ready dict (what `throwctl calibrate camera --json` prints). Raises `CalibrationError` (its
     message names the marker ids seen) when no frame gives a calibration."""
     cals: list[CameraCalibration] = []
@@ -80,6 +83,6 @@ def run_calibration(camera: Camera, *, layout: MarkerLayout = DEFAULT_LAYOUT, fr
     if records_dir is not None:
         path, digest = write_record(best, camera=camera.name, rig=rig, records_dir=records_dir,
                                     extra={"frames": frames, "frames_calibrated": len(cals), "ids": list(best.ids)},
-                                    uncertainty={"centre_spread_m": out["centre_spread_m"]})
+                                    uncertainty={"centre_spread_m": out["centre_spread_m"]}, devices=devices)
         out["record"], out["sha256"] = str(path), digest
     return out

@@ -24,7 +24,8 @@ from throwctl.plan.throw import PlanRefused, target_problem
 from throwctl.record.reader import SessionLogError
 from throwctl.rig import Rig
 from throwctl.signals import Terminated
-from throwctl.session import Session, target_from
+from throwctl.execute import target_from
+from throwctl.session import Session
 
 HISTORY = Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) / "throwctl" / "history"
 INTRO = "throwctl session on {rig} ({backend}); recording to {path}\nType help for the commands, quit to leave."
@@ -47,33 +48,29 @@ class Console(cmd.Cmd):
         self.stdout.write(text + "\n")
         self.stdout.flush()
 
-    def _log(self, text: str, level: str = "info") -> None:
-        t = self.s.devices.clock.now()
-        self.s.recorder.write("/log", t, {"t": t, "level": level, "text": text})
-
     def onecmd(self, line: str) -> bool:
         # bytes that are not UTF-8 arrive as lone surrogates, which no log message can hold: shown as "?"
         line = line.strip().encode("utf-8", "replace").decode("utf-8")
         if not line:
             return False
-        self._log(f"console> {line}")
+        self.s.log(f"console> {line}")
         try:
             return super().onecmd(line)
         except Terminated as e:                         # the process is to end: no further commands
-            self._log(f"console: {e}: the arm was stopped, leaving", "warning")
+            self.s.log(f"console: {e}: the arm was stopped, leaving", "warning")
             raise
         except KeyboardInterrupt:
             self.say("interrupted: the arm was stopped")
-            self._log("console: interrupted, arm stopped", "warning")
+            self.s.log("console: interrupted, arm stopped", "warning")
         except (PlanRefused, ValueError) as e:
             self.say(f"refused: {e}")
-            self._log(f"console: refused: {e}", "error")
+            self.s.log(f"console: refused: {e}", "error")
         except (DeviceError, DeadlineMissed, ReleaseDelayError, SessionLogError) as e:
             self.say(f"{type(e).__name__}: {e}")
-            self._log(f"console: {type(e).__name__}: {e}", "error")
+            self.s.log(f"console: {type(e).__name__}: {e}", "error")
         except Exception as e:                          # noqa: BLE001 - a bug must not end the operator's session
             self.say(f"internal error ({type(e).__name__}: {e}); the traceback is in the session log")
-            self._log(f"console: internal error: {traceback.format_exc()}", "error")
+            self.s.log(f"console: internal error: {traceback.format_exc()}", "error")
         return False
 
     def emptyline(self) -> bool:            # Enter on an empty line does nothing (cmd repeats the last one)
@@ -81,7 +78,7 @@ class Console(cmd.Cmd):
 
     def default(self, line: str) -> None:
         self.say(f"unknown command {line.split()[0]!r}; type help")
-        self._log(f"console: unknown command {line.split()[0]!r}", "error")
+        self.s.log(f"console: unknown command {line.split()[0]!r}", "error")
 
     def cmdloop(self, intro=None) -> None:
         """The loop, with Ctrl-C at the prompt clearing the line instead of leaving."""
@@ -110,7 +107,7 @@ class Console(cmd.Cmd):
         self.say(f"release delay {cal.values['release_delay_s'] * 1e3:.2f} ms "
                  f"({'record ' + ', '.join(r.path.name for r in cal.records) if cal.records else 'rig file'}, "
                  f"calibration {cal.hash[:12]}); throws {len(s.throws)}; "
-                 f"recording {s.path} ({s.recorder.stats().total} messages)")
+                 f"recording {s.path} ({s.recorded().total} messages)")
 
     def do_home(self, _arg: str) -> None:
         """home — move the arm to the rig's home pose (checked, at half speed)"""
@@ -120,8 +117,7 @@ class Console(cmd.Cmd):
     def do_resume(self, _arg: str) -> None:
         """resume — after the controller's program stopped (pendant stop, protective stop once unlocked): upload
         it again; nothing moves"""
-        resume = getattr(self.s.devices.arm, "resume", None)
-        self.say(resume() if resume is not None else "nothing to resume: this arm has no controller program")
+        self.say(self.s.devices.arm.resume())
 
     def do_target(self, arg: str) -> None:
         """target X Y Z [NX NY NZ] [r R] — set the target for `throw` (and show it)"""
@@ -161,7 +157,7 @@ class Console(cmd.Cmd):
         self.say(f"plan ok: release {r['speed']:.2f} m/s at {r['elevation_deg']:.0f}° from "
                  f"{_vec(r['position'])}, predicted landing {_vec(plan['predicted_landing'])}, "
                  f"trajectory {plan['duration_s']:.2f} s")
-        self._log(f"console: plan ok, predicted landing {_vec(plan['predicted_landing'])}")
+        self.s.log(f"console: plan ok, predicted landing {_vec(plan['predicted_landing'])}")
 
     def do_throw(self, arg: str) -> None:
         """throw [X Y Z] — plan, check and throw (Ctrl-C stops the arm)"""
@@ -169,7 +165,7 @@ class Console(cmd.Cmd):
         self.say(f"throw {self.s.next_index} at {_vec(target.position)} …")
         r = self.s.throw(target)
         self.say(_result_line(r))
-        self._log(f"console: {_result_line(r)}")
+        self.s.log(f"console: {_result_line(r)}")
 
     def do_last(self, _arg: str) -> None:
         """last — the last throw's result"""
@@ -191,7 +187,7 @@ class Console(cmd.Cmd):
         words = shlex.split(arg)
         if len(words) != 2 or words[0] != "release-delay":
             raise ValueError("usage: calibrate release-delay N")
-        from throwctl.calibrate_release import calibrate_in_session, require_calibration
+        from throwctl.app.calibrate_release import calibrate_in_session, require_calibration
         if not words[1].isdigit():
             raise ValueError(f"N must be a whole number of throws, got {words[1]!r}")
         n = int(words[1])
@@ -208,7 +204,7 @@ class Console(cmd.Cmd):
 
         from throwctl.record.repair import repair
         from throwctl.view import ViewError, convert
-        self.s.recorder.flush(wait=True)              # everything so far is in complete chunks
+        self.s.flush()                                # everything so far is in complete chunks
         out = self.s.path.with_suffix(".rrd")
         with tempfile.TemporaryDirectory(prefix="throwctl-view-") as tmp:
             # the live file has no summary yet: read its complete chunks through a repaired copy
@@ -284,8 +280,10 @@ def _result_line(r) -> str:
             f"({'hit' if r.hit else 'miss'}, seen by {r.landing_source})")
 
 
-def run_console(rig: Rig, out_dir: str = "logs", progress=None) -> Path:
-    with Session(rig, out_dir=out_dir, verb="session") as s:
+def run_console(rig: Rig, out_dir: str = "logs", progress=None, use_calibration: Path | str | None = None) -> Path:
+    """The console over one session; `use_calibration`: the release-delay record to plan with whatever devices
+    it was made on (Session's)."""
+    with Session(rig, out_dir=out_dir, verb="session", use_calibration=use_calibration) as s:
         console = Console(s, progress=progress)
         for text in s.warnings:
             console.say(f"warning: {text}")

@@ -1,0 +1,140 @@
+"""One `Planner` protocol, a planner per robot kind, and the rig's choice of it.
+
+A planner turns a target, the arm's measured joint positions and the calibration in force into a `ThrowPlan`
+(data) or refuses (`PlanRefused`, one line). The calibration is an argument of every plan rather than state of
+the planner, so a caller that plans with another release delay (calibration throws) passes it instead of
+changing the planner under the session's feet. A second robot kind is a new driver and a new entry in
+`PLANNERS`: nothing else here knows the UR5e.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from throwctl.plan import envelope
+from throwctl.plan.envelope import EnvelopeReport, Workspace
+from throwctl.plan.flight import Projectile
+from throwctl.plan.kinematics import SerialArm
+from throwctl.plan.moves import SettledMove, rest_to_rest
+from throwctl.plan.throw import Target, ThrowPlan, ThrowSettings, plan_throw
+from throwctl.plan.trajectory import MotionLimits
+
+
+@dataclass(frozen=True)
+class Timing:
+    """The calibration a plan is timed with."""
+
+    release_delay_s: float        # open command → object free
+    tracking_lag_s: float         # setpoint → measured motion
+
+    @classmethod
+    def of(cls, rig, calibration: dict | None = None) -> "Timing":
+        """The rig file's values, overridden by `calibration` (calibration.in_force(rig).values) when given."""
+        cal = {"release_delay_s": rig.calibration.release_delay_s,
+               "tracking_lag_s": rig.calibration.tracking_lag_s, **(calibration or {})}
+        return cls(release_delay_s=float(cal["release_delay_s"]), tracking_lag_s=float(cal["tracking_lag_s"]))
+
+
+class Planner(Protocol):
+    """What every robot kind's planner offers the executor, the session, calibration and the benches."""
+
+    kind: str                     # the robot kind it plans for ("ur5e")
+    timing: Timing                # the calibration `plan` uses when it is given none
+    workspace: Workspace
+    projectile: Projectile
+
+    def plan(self, target: Target, q_now, timing: Timing | None = None, *, prefer: str | None = None) -> ThrowPlan:
+        """A checked plan from the arm at `q_now`, or PlanRefused. `prefer`: "robust" (least sensitive to
+        release-time error), "sensitive" (calibration throws, whose landing must show the delay), or None for
+        the planner's own setting."""
+
+    @property
+    def dof(self) -> int: ...
+
+    def move(self, q_now, q_goal, what: str = "the move") -> SettledMove | None:
+        """A checked move from rest to rest (home, a replay's ease-in), PlanRefused when it would leave the
+        envelope; None when the arm is already there."""
+
+    def check_samples(self, ts, q, qd, qdd) -> EnvelopeReport:
+        """Setpoints that were not planned here (a logged throw to replay) against this arm's envelope."""
+
+
+class SerialArmPlanner:
+    """The UR5e's planner: its DH kinematics, joint limits, the rig's release candidates and the drag-aware
+    flight model (throwctl.plan.throw). Pure."""
+
+    kind = "ur5e"
+
+    def __init__(self, rig, timing: Timing):
+        from drivers.ur5e import spec  # the UR5e's published limits and DH table
+        a = rig.arm
+        self.timing = timing
+        self.arm = SerialArm.ur5e(base_position=a.base_position_m, tool_length=a.tool_length_m)
+        self.velocity_limit = spec.VELOCITY_LIMIT_RAD_S.copy()
+        t = rig.throw
+        self.settings = ThrowSettings(
+            release_points=np.array(t.release_points_m), seed_q=np.array(t.seed_q_rad),
+            elevations_rad=tuple(math.radians(e) for e in t.elevations_deg),
+            motion=MotionLimits(self.velocity_limit * a.speed_fraction, np.array(a.max_acceleration_rad_s2),
+                                np.array(a.max_jerk_rad_s3)),
+            approach_speed=t.approach_speed, windup_margin=t.windup_margin, period_s=a.period_s,
+            tracking_lag_s=timing.tracking_lag_s, release_delay_s=timing.release_delay_s)
+        self.workspace = workspace_of(rig)
+        self.projectile = projectile_of(rig)
+
+    def plan(self, target: Target, q_now, timing: Timing | None = None, *, prefer: str | None = None) -> ThrowPlan:
+        settings = self.settings
+        if (timing is not None and timing != self.timing) or (prefer is not None and prefer != settings.prefer):
+            t = timing or self.timing
+            settings = dataclasses.replace(settings, release_delay_s=t.release_delay_s,
+                                           tracking_lag_s=t.tracking_lag_s, prefer=prefer or settings.prefer)
+        return plan_throw(self.arm, target, np.asarray(q_now, float), settings, self.projectile,
+                          self.workspace, self.velocity_limit)
+
+    @property
+    def dof(self) -> int:
+        return len(self.velocity_limit)
+
+    def move(self, q_now, q_goal, what: str = "the move") -> SettledMove | None:
+        return rest_to_rest(q_now, q_goal, self.settings.motion, self.arm, self.velocity_limit, self.workspace, what)
+
+    def check_samples(self, ts, q, qd, qdd) -> EnvelopeReport:
+        return envelope.check_samples(ts, q, qd, self.arm, self.velocity_limit, self.workspace, qdd=qdd,
+                                      acceleration_limit=self.settings.motion.acceleration)
+
+
+def workspace_of(rig) -> Workspace:
+    a, w = rig.arm, rig.workspace
+    return Workspace(base_position=np.array(a.base_position_m), floor_z=w.floor_z_m,
+                     min_clearance=w.min_clearance_m, fence_radius=w.fence_radius_m,
+                     base_keepout_radius=w.base_keepout_radius_m)
+
+
+def projectile_of(rig) -> Projectile:
+    p, w = rig.projectile, rig.workspace
+    if p.shape == "box":      # drag on surface / 4, touch-down mid-way in its contact distances (Projectile.box)
+        return Projectile.box(p.mass_kg, p.size_m, p.drag_coefficient, w.air_density_kg_m3)
+    return Projectile(mass_kg=p.mass_kg, radius_m=p.radius_m, drag_coefficient=p.drag_coefficient,
+                      air_density_kg_m3=w.air_density_kg_m3)
+
+
+PLANNERS: dict[str, type] = {"ur5e": SerialArmPlanner}
+
+
+def robot_kind(arm_type: str) -> str:
+    """The robot kind of a backend type name: "ur5e.sim" and "ur5e.rtde" are both a "ur5e"."""
+    return arm_type.split(".", 1)[0]
+
+
+def planner_for(rig, calibration: dict | None = None) -> Planner:
+    """The planner of the rig's robot kind, timed with `calibration` (the values in force; None: the rig
+    file's)."""
+    kind = robot_kind(rig.arm.type)
+    if kind not in PLANNERS:
+        raise ValueError(f"[arm] type {rig.arm.type!r}: no planner for robot kind {kind!r}; "
+                         f"planners exist for {', '.join(sorted(PLANNERS))}")
+    return PLANNERS[kind](rig, Timing.of(rig, calibration))
