@@ -30,7 +30,7 @@ TARGET_MEDIAN_MS = 1.0
 # (module, owner attribute or None, attribute, stage name): innermost stages listed like any other; the timer's
 # call stack makes each exclusive.
 STAGES = [
-    ("throwctl.session", None, "plan_throw", "plan_throw_body"),       # root: what no other stage covers
+    ("throwctl.plan.planner", None, "plan_throw", "plan_throw_body"),  # root: what no other stage covers
     ("throwctl.plan.throw", None, "_check_target", "check_target"),
     ("throwctl.plan.throw", None, "_candidates", "candidates_rank"),   # jacobian + pinv + drag-free ranking
     ("throwctl.plan.throw", None, "release_pose", "release_pose"),     # pose set-up + fk (ik is its own stage)

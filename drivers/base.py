@@ -199,6 +199,7 @@ class Arm(Device):
     model: RobotModel              # what it is: joints, frames, forward kinematics (sizes the record, the viewer)
     clock: Clock                   # the arm's own clock: the loop's, and the release timer's
     helper_threads: tuple[int, ...] = ()   # native threads the driver's link needs above the loop's priority
+    lost: bool = False             # the link dropped: nothing more goes over it, a new connection is needed
 
     @property
     def dof(self) -> int:

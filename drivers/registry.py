@@ -147,14 +147,28 @@ def open_devices(want: DeviceSet) -> Devices:
     context = Context(want.cell)
     arm = _factory("arm", want.arm.type)(want.arm, context)
     context.arm = arm
-    gripper = _factory("gripper", want.gripper.type)(want.gripper, context)
-    arm.connect()
-    gripper.connect()
-    sensors = {}
-    for name, config in want.sensors.items():
-        sensor = open_sensor(config, context)
-        if sensor is not None:
-            sensors[name] = sensor
+    opened: list = []                       # closed again, last first, when a later one fails
+    try:
+        gripper = _factory("gripper", want.gripper.type)(want.gripper, context)
+        arm.connect()
+        opened.append(arm.disconnect)
+        gripper.connect()
+        opened.append(gripper.disconnect)
+        sensors = {}
+        for name, config in want.sensors.items():
+            sensor = open_sensor(config, context)
+            if sensor is not None:
+                sensors[name] = sensor
+                opened.append(sensor.disconnect)
+    except BaseException:
+        if context.truth is not None:
+            opened.insert(0, context.truth.close)
+        for close in reversed(opened):
+            try:
+                close()
+            except Exception:                  # noqa: BLE001 - the error that stopped the opening comes first
+                pass
+        raise
     backends = ({"arm": arm.name, "gripper": gripper.name}
                 | {("camera" if name == "camera" else f"sensor.{name}"): s.name for name, s in sensors.items()})
     return Devices(arm=arm, gripper=gripper, clock=arm.clock, truth=context.world or context.truth,

@@ -91,10 +91,9 @@ class Session:
         except BaseException:
             self.devices.close()
             raise
-        # [arm] realtime: SCHED_FIFO for the loop on a real arm; never for a lock-step sim (CPU-bound, it would
-        # starve the machine)
-        self.executor = Executor(self.devices, rig, camera=self.devices.camera, record=self.recorder.write,
-                                 realtime=None if rig.simulated else Realtime.for_arm(rig.arm), profile=profile)
+        self.profile = profile
+        self.executor = self._executor()
+        self._t_logged = 0.0
         for text in self.warnings:                     # a missing or mismatched record is said at start
             self.log(text, "warning")
         self.throws: list[ThrowResult] = []
@@ -114,10 +113,37 @@ class Session:
             except OSError as e:
                 raise RecordingError(f"cannot create the session file {self.path}: {e.strerror or e}") from e
 
+    def _executor(self) -> Executor:
+        # [arm] realtime: SCHED_FIFO for the loop on a real arm; never for a lock-step sim (CPU-bound, it would
+        # starve the machine)
+        rig = self.rig
+        return Executor(self.devices, rig, camera=self.devices.camera, record=self.recorder.write,
+                        realtime=None if rig.simulated else Realtime.for_arm(rig.arm), profile=self.profile)
+
+    def _linked(self) -> None:
+        """Before anything that moves: a link that was lost (the controller gone, a cable pulled) is opened
+        again, as a new connection (nothing of the old one is reused). Still unreachable: ConnectionLost, and
+        the next command tries again."""
+        if not self.devices.arm.lost:
+            return
+        self.log("the link to the arm was lost: connecting again", "warning")
+        try:
+            self.devices.close()
+        except DeviceError:
+            pass
+        self.devices = open_devices(self.rig.device_set())
+        self.executor = self._executor()
+        self.log(f"connected again ({self.devices.backends['arm']})")
+
     # ------------------------------------------------------------------ the record
     def log(self, text: str, level: str = "info") -> None:
-        """A line in the session's /log, stamped with the device clock."""
-        t = self.devices.clock.now()
+        """A line in the session's /log, stamped with the device clock (with a link that is gone: the last time
+        it told)."""
+        try:
+            self._t_logged = self.devices.clock.now()
+        except DeviceError:
+            pass
+        t = self._t_logged
         self.recorder.write("/log", t, {"t": t, "level": level, "text": text})
 
     def flush(self) -> None:
@@ -146,12 +172,14 @@ class Session:
         return index
 
     def plan(self, target: Target, timing: Timing | None = None, prefer: str | None = None) -> ThrowPlan:
+        self._linked()
         return self.planner.plan(target, self.devices.arm.state().q, timing, prefer=prefer)
 
     def throw(self, target: Target, *, timing: Timing | None = None, prefer: str | None = None,
               keep_states: bool = False) -> ThrowResult:
         """Plan from the arm's state (with `timing` instead of the calibration in force, when given), execute,
         record. `keep_states`: the result's loop holds the throw run's measured states."""
+        self._linked()
         t_now = self.devices.clock.now()
         try:
             plan = self.plan(target, timing, prefer)   # refuses before anything moves
@@ -166,6 +194,7 @@ class Session:
         """Re-execute a logged throw's commanded setpoints (no re-planning) at `rate`, after easing in from the
         arm's state to the logged start state. Everything is checked against the envelope before it moves."""
         from throwctl.replay import replayed
+        self._linked()
         t_now = self.devices.clock.now()
         try:
             motion = replayed(logged, rate, self.planner)
@@ -190,6 +219,7 @@ class Session:
                 self.executor.move(move, self.next_index)
 
     def _move(self, q, what: str):
+        self._linked()
         return self.planner.move(self.devices.arm.state().q, q, what)
 
     def _done(self, result: ThrowResult) -> ThrowResult:

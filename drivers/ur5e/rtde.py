@@ -14,7 +14,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -60,6 +60,21 @@ class RtdeConfig:
     upper_range_registers: bool = False
 
 
+class Link(Protocol):
+    """Where a RobotClock reads the robot's time (RtdeArm: ur_rtde's receive interface), and how it says the
+    link is gone."""
+
+    host: str
+    stale_after_s: float
+
+    def timestamp(self) -> float: ...
+
+    def connected(self) -> bool: ...
+
+    def link_lost(self, why: str) -> ConnectionLost:
+        """Mark the link lost (no more calls that would wait on it); the error to raise."""
+
+
 class RobotClock(Clock):
     """The controller's `timestamp`. Waiting polls until the robot has published the sample for `t`.
 
@@ -87,25 +102,26 @@ class RobotClock(Clock):
     SPIN_LATE_S = 2e-3      # … until this long after (a sample later than that is a missed cycle anyway)
     DRIFT_S = 5e-5          # how much later than predicted the arrival estimate may move per sample
 
-    def __init__(self, arm: "RtdeArm"):
-        self.arm = arm
+    def __init__(self, link: "Link"):
+        self.link = link
         self.fresh_wall: float | None = None     # host time the robot's timestamp was last seen to move
         self._fresh_ts: float | None = None       # … to this value
         self._arrival: tuple[float, float] | None = None   # (timestamp, earliest host time it can have arrived)
 
     def now(self) -> float:
-        return self.arm.receive.getTimestamp()
+        return self.link.timestamp()
 
     def since_fresh_ms(self) -> float:
         return float("nan") if self.fresh_wall is None else 1e3 * (time.perf_counter() - self.fresh_wall)
 
     def lateness(self, t: float) -> float:
         # the robot keeps its own time: behind by as much as its clock has passed t
-        return max(0.0, self.arm.receive.getTimestamp() - t)
+        return max(0.0, self.link.timestamp() - t)
 
     def wait_until(self, t: float) -> None:
-        rcv, stale = self.arm.receive, self.arm.config.stale_after_s
-        last = rcv.getTimestamp()
+        link = self.link
+        stale = link.stale_after_s
+        last = link.timestamp()
         seen = time.perf_counter()          # the latest poll: nothing newer than `last` had arrived by then
         if last != self._fresh_ts:                      # it moved on while the loop worked (or a first wait)
             self._fresh_ts, self.fresh_wall = last, seen
@@ -116,7 +132,7 @@ class RobotClock(Clock):
             due = wall_seen + (t - t_seen)
             if not due - self.SPIN_S <= seen <= due + self.SPIN_LATE_S:
                 time.sleep(self.POLL_S)
-            ts = rcv.getTimestamp()
+            ts = link.timestamp()
             now = time.perf_counter()
             if ts != last:
                 # It arrived after the previous poll (`seen`), and that is the estimate, not `now`: a sample
@@ -127,12 +143,10 @@ class RobotClock(Clock):
                 self._arrival = (ts, min(seen, wall_seen + (ts - t_seen) + self.DRIFT_S))
                 last, self._fresh_ts, self.fresh_wall = ts, ts, now
             elif now - self.fresh_wall > stale:
-                self.arm.lost = True
-                raise ConnectionLost(f"no fresh sample from the robot for {self.since_fresh_ms():.0f} ms "
+                raise link.link_lost(f"no fresh sample from the robot for {self.since_fresh_ms():.0f} ms "
                                      f"(last timestamp {last:.3f} s)")
-            elif not rcv.isConnected():
-                self.arm.lost = True
-                raise ConnectionLost(f"lost the RTDE connection to {self.arm.config.host}, "
+            elif not link.connected():
+                raise link.link_lost(f"lost the RTDE connection to {link.host}, "
                                      f"{self.since_fresh_ms():.0f} ms after the last fresh sample")
             seen = now
 
@@ -220,6 +234,25 @@ class RtdeArm(Arm):
     def _lost(self, why: str) -> ConnectionLost:
         self.lost = True
         return ConnectionLost(why)
+
+    # ------------------------------------------------------------------ the clock's link
+    link_lost = _lost
+
+    @property
+    def host(self) -> str:
+        return self.config.host
+
+    @property
+    def stale_after_s(self) -> float:
+        return self.config.stale_after_s
+
+    def timestamp(self) -> float:
+        if self.receive is None:
+            raise ConnectionLost(f"not connected to the UR controller at {self.config.host}")
+        return self.receive.getTimestamp()
+
+    def connected(self) -> bool:
+        return self.receive is not None and self.receive.isConnected()
 
     def _check_safety(self) -> None:
         rcv = self.receive

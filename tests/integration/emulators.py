@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -42,8 +43,16 @@ class EmulatorProcess:
     """`python -m drivers.ur5e.emulator --host HOST --realtime 60 --cpu 0 …` as a child process on the first free
     address of 127.0.0.20–60 (so parallel runs of this file do not collide); stderr is collected."""
 
-    def __init__(self, *args: str, version: str = "5.15"):
+    def __init__(self, *args: str, version: str = "5.15", host: str | None = None):
+        """`host`: this address (a controller restarted where it was), waiting up to 10 s for it to be free."""
         self.version = version
+        if host is not None:
+            deadline = time.monotonic() + 10.0
+            while not (_address_free(host) and self._start(host, args)):
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{host} did not become free for an emulator")
+                time.sleep(0.2)
+            return
         for host in ADDRESSES:
             if _address_free(host) and self._start(host, args):
                 return
@@ -105,8 +114,8 @@ class EmulatorProcess:
 
 
 @contextmanager
-def emulator(*args: str, version: str = "5.15"):
-    emu = EmulatorProcess(*args, version=version)
+def emulator(*args: str, version: str = "5.15", host: str | None = None):
+    emu = EmulatorProcess(*args, version=version, host=host)
     try:
         yield emu
     finally:

@@ -461,13 +461,20 @@ def test_after_a_protective_stop_the_console_names_the_stopped_program_and_resum
             assert time.monotonic() < deadline, what
             time.sleep(0.05)
 
+    def stopped(arm) -> bool:
+        try:
+            arm.state()
+        except ProtectiveStop:
+            return True
+        return False
+
     with emulator() as emu:
         rig = patient(rtde_rig(emu.host))              # accuracy, not timing, is measured here
         with Session(rig, out_dir=tmp_path, verb="console") as s:
             s.throw(target_from(rig, *TARGETS[1]))
             arm = s.devices.arm
-            arm.control.triggerProtectiveStop()        # returns False: the program is paused by it
-            wait_for(arm.receive.isProtectiveStopped, "the stop never reached the stream")
+            emu.dashboard("throwctl protective-stop")   # as the controller's own (a collision, a limit)
+            wait_for(lambda: stopped(arm), "the stop never reached the stream")
             status = io.StringIO()
             console = Console(s, stdout=status)
             console.onecmd("status")
@@ -478,7 +485,7 @@ def test_after_a_protective_stop_the_console_names_the_stopped_program_and_resum
             # PolyScope refuses the unlock for 5 s after the stop (on the emulator's clock)
             wait_for(lambda: emu.dashboard("unlock protective stop") == ["Protective stop releasing"],
                      "the unlock was never accepted")
-            wait_for(lambda: not arm.receive.isProtectiveStopped(), "the unlock never reached the stream")
+            wait_for(lambda: not stopped(arm), "the unlock never reached the stream")
             with pytest.raises(ProgramStopped, match="its program is not running.*`resume` in the console"):
                 s.throw(target_from(rig, *TARGETS[2]))
             assert not arm.lost                        # the link is up

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.exceptions import EndOfFile
+from tf_chain import chained
 from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
@@ -825,17 +826,8 @@ def test_standard_data_is_foxglove_protobuf_and_reads_back_as_written(tmp_path):
     # chaining the relative transforms gives the arm's forward kinematics at that sample
     arm = SerialArm.ur5e(base_position=base, tool_length=tool)
     q = joint(10)["q"]
-    pose = np.eye(4)
-    for f in tf[1]["transforms"]:
-        x, y, z, w = f["rotation_xyzw"]
-        r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-        step = np.eye(4)
-        step[:3, :3], step[:3, 3] = r, f["translation"]
-        pose = pose @ step
     assert [f["child"] for f in tf[1]["transforms"]][-1] == "tcp"
-    np.testing.assert_allclose(pose, arm.fk(q), atol=1e-9)
+    np.testing.assert_allclose(chained(tf[1]["transforms"])[-1], arm.fk(q), atol=1e-9)
     # and the bytes are the real Foxglove messages
     with open(path, "rb") as f:
         decoded = {c.topic: (s.name, m.data) for s, c, m in make_reader(f).iter_messages()
@@ -858,16 +850,7 @@ def test_tf_links_compose_back_to_the_forward_kinematics():
         np.testing.assert_allclose(poses, arm.poses(q), atol=1e-12)    # the driver's model is the planner's arm
         transforms = tf_message(poses, model.frames, model.parents)["transforms"]
         assert [(t["parent"], t["child"]) for t in transforms] == list(zip(("world",) + FRAMES, FRAMES))
-        chained = np.eye(4)
-        for tf, pose in zip(transforms, poses):
-            x, y, z, w = tf["rotation_xyzw"]
-            rel = np.eye(4)
-            rel[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                           [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                           [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
-            rel[:3, 3] = tf["translation"]
-            chained = chained @ rel
-            np.testing.assert_allclose(chained, pose, atol=1e-9)
+        np.testing.assert_allclose(chained(transforms), poses, atol=1e-9)
 
 
 def test_sessions_started_in_the_same_second_get_their_own_files(tmp_path, monkeypatch):

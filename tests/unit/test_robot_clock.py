@@ -47,12 +47,30 @@ class ScriptedReceive:
         return True
 
 
+class ScriptedLink:
+    """A RobotClock's link (rtde.Link) over the scripted receive interface."""
+
+    host, stale_after_s = "scripted", 0.1
+
+    def __init__(self, rcv: ScriptedReceive):
+        self.rcv, self.lost = rcv, False
+
+    def timestamp(self) -> float:
+        return self.rcv.getTimestamp()
+
+    def connected(self) -> bool:
+        return self.rcv.isConnected()
+
+    def link_lost(self, why: str) -> rtde.ConnectionLost:
+        self.lost = True
+        return rtde.ConnectionLost(why)
+
+
 def _detection_delays(monkeypatch, delay: Callable[[int], float], cycles: int = 40, work_s: float = 1e-4):
     vt = VirtualTime(start=PHASE + 1e-5)                    # sample 0 has just arrived
     monkeypatch.setattr(rtde, "time", SimpleNamespace(perf_counter=vt.perf_counter, sleep=vt.sleep))
     rcv = ScriptedReceive(vt, delay)
-    arm = SimpleNamespace(receive=rcv, period_s=PERIOD, lost=False,
-                          config=SimpleNamespace(stale_after_s=0.1, host="scripted"))
+    arm = ScriptedLink(rcv)
     clock = rtde.RobotClock(arm)
     out = []
     for k in range(1, cycles):
@@ -91,8 +109,7 @@ def test_no_sample_is_a_lost_connection_after_stale_after_s(monkeypatch):
     vt = VirtualTime(start=PHASE + 1e-5)
     monkeypatch.setattr(rtde, "time", SimpleNamespace(perf_counter=vt.perf_counter, sleep=vt.sleep))
     rcv = ScriptedReceive(vt, lambda k: 0.0 if k < 3 else 1e9)            # the robot goes quiet after sample 2
-    arm = SimpleNamespace(receive=rcv, period_s=PERIOD, lost=False,
-                          config=SimpleNamespace(stale_after_s=0.1, host="scripted"))
+    arm = ScriptedLink(rcv)
     clock = rtde.RobotClock(arm)
     with pytest.raises(rtde.ConnectionLost, match="no fresh sample from the robot for 10[0-9] ms"):
         for k in range(1, 10):

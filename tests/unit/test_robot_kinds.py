@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import planar_arm
+from tf_chain import chained
 from drivers.base import build_model
 from drivers.serial_model import serial_arm
 from throwctl.control.loop import Loop
@@ -65,17 +66,7 @@ def test_the_journal_and_tf_record_an_arm_of_n_joints(tmp_path, n):
     names = [(f["parent"], f["child"]) for f in tf[0]["transforms"]]
     assert names == list(zip(("world",) + model.frames, model.frames)) and len(names) == n + 2
     # chained from the world, the transforms are the model's forward kinematics of the measured q
-    q = measured[0]["q"]
-    pose = np.eye(4)
-    for f in tf[0]["transforms"]:
-        x, y, z, w = f["rotation_xyzw"]
-        step = np.eye(4)
-        step[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
-        step[:3, 3] = f["translation"]
-        pose = pose @ step
-    np.testing.assert_allclose(pose, model.poses(q)[-1], atol=1e-9)
+    np.testing.assert_allclose(chained(tf[0]["transforms"]), model.poses(measured[0]["q"]), atol=1e-9)
 
 
 def test_a_model_is_built_again_from_its_spec():
