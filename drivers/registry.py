@@ -41,7 +41,6 @@ BACKENDS: dict[str, Backend] = {
     "kinect.k4a": Backend("sensor", "drivers.camera.config:CameraConfig", "drivers.camera.k4a:open_camera"),
     "camera.uvc": Backend("sensor", "drivers.camera.config:CameraConfig", "drivers.camera.uvc:open_camera"),
 }
-BASES = {"arm": ArmConfig, "gripper": GripperConfig, "sensor": SensorConfig}
 
 
 def register(type_name: str, backend: Backend) -> None:
@@ -49,6 +48,11 @@ def register(type_name: str, backend: Backend) -> None:
     if type_name in BACKENDS:
         raise ValueError(f"backend {type_name!r} is already registered")
     BACKENDS[type_name] = backend
+
+
+def robot_kind(arm_type: str) -> str:
+    """The robot an arm backend drives: "ur5e.sim" and "ur5e.rtde" are both a "ur5e"."""
+    return arm_type.split(".", 1)[0]
 
 
 def types(kind: str) -> list[str]:

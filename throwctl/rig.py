@@ -12,8 +12,8 @@ from pathlib import Path
 from functools import partial
 from typing import Annotated, Literal
 
-from pydantic import (BaseModel, BeforeValidator, Field, SerializeAsAny, StrictBool, ValidationError, create_model, field_validator,
-                      model_validator)
+from pydantic import (BaseModel, BeforeValidator, Field, SerializeAsAny, StrictBool, ValidationError, create_model,
+                      field_validator, model_validator)
 
 from drivers import registry
 from drivers.camera.config import CameraConfig
@@ -183,9 +183,9 @@ class Rig(_Section):
             if registry.backend("sensor", sensor.type).simulated and not self.simulated:
                 real = [t for t in registry.types("sensor") if not registry.backend("sensor", t).simulated]
                 raise ValueError(f"{where}.type {sensor.type!r} needs a simulated arm (use {', '.join(real)})")
-        if len(self.arm.home_q_rad) != self.arm.model().dof:
-            raise ValueError(f"arm.home_q_rad: {len(self.arm.home_q_rad)} values for a "
-                             f"{self.arm.model().dof}-joint arm")
+        dof = self.arm.model().dof
+        if len(self.arm.home_q_rad) != dof:
+            raise ValueError(f"arm.home_q_rad: {len(self.arm.home_q_rad)} values for a {dof}-joint arm")
         return self
 
     @property
@@ -202,9 +202,9 @@ class Rig(_Section):
             backend = "rtde"
         if backend is None:
             return self
-        robot = self.arm.type.split(".", 1)[0]
+        robot = registry.robot_kind(self.arm.type)
         arms = [t for t in registry.types("arm")
-                if t.split(".", 1)[0] == robot and registry.backend("arm", t).transport == backend]
+                if registry.robot_kind(t) == robot and registry.backend("arm", t).transport == backend]
         if not arms:
             raise RigError(f"--backend {backend}: arm {self.arm.type!r} has no such backend")
         arm = arms[0]

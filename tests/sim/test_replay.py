@@ -123,7 +123,8 @@ def test_logged_positions_that_jump_are_refused_before_anything_moves(recorded, 
 def test_logged_setpoints_that_are_not_joint_vectors_are_a_replay_error():
     log = SimpleNamespace(path="doctored.mcap")
     good = {"q": [0.0] * 6}
-    assert np.isnan(_setpoints(log, 3, [good, {"q": [0.1, None, 0, 0, 0, 0]}], "q", 6)[1, 1])   # refused by the envelope
+    # a NaN is refused by the envelope, not here
+    assert np.isnan(_setpoints(log, 3, [good, {"q": [0.1, None, 0, 0, 0, 0]}], "q", 6)[1, 1])
     with pytest.raises(ReplayError, match="doctored.mcap: throw 3's commanded 'q' cannot be read as joint values"):
         _setpoints(log, 3, [good, {"q": [0.0] * 5}], "q", 6)
     with pytest.raises(ReplayError, match="throw 3's commanded 'qd' cannot be read"):

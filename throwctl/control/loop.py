@@ -20,9 +20,9 @@ The arm's run hooks (drivers.base.Arm, no-ops by default): `prepare_servo()` bef
 arms the controller's watchdog there: a blocking round trip of several ms that would otherwise make the first
 cycles late), `finish_servo()` after the last (ur5e.rtde ends the stream and disarms the watchdog, which would
 otherwise stop the controller's program between runs); a run that raises from `prepare_servo` on stops the
-arm instead. With `realtime` set, each run executes under `throwctl.control.realtime` (SCHED_FIFO when permitted, the arm's
-`helper_threads` above the loop, optional CPU); `LoopResult.realtime` says what was applied. No run has
-garbage-collection pauses (`_no_collections`).
+arm instead. With `realtime` set, each run executes under `throwctl.control.realtime` (SCHED_FIFO when
+permitted, the arm's `helper_threads` above the loop, optional CPU); `LoopResult.realtime` says what was
+applied. No run has garbage-collection pauses (`_no_collections`).
 """
 from __future__ import annotations
 

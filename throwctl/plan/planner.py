@@ -15,6 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
+from drivers.registry import robot_kind
 from throwctl.plan import envelope
 from throwctl.plan.envelope import EnvelopeReport, Workspace
 from throwctl.plan.flight import Projectile
@@ -123,11 +124,6 @@ def projectile_of(rig) -> Projectile:
 
 
 PLANNERS: dict[str, type] = {"ur5e": SerialArmPlanner}
-
-
-def robot_kind(arm_type: str) -> str:
-    """The robot kind of a backend type name: "ur5e.sim" and "ur5e.rtde" are both a "ur5e"."""
-    return arm_type.split(".", 1)[0]
 
 
 def planner_for(rig, calibration: dict | None = None) -> Planner:

@@ -13,9 +13,10 @@ write count; the consumer reads slots up to the write count, then publishes its 
 left behind when either side dies.
 
 A slot holds one message of a topic in LAYOUTS (a control loop's own joint states go through the cycle journal,
-journal.py, instead); a joint state of any arm up to MAX_JOINTS joints, its count in the slot's head. Every put is one straight-line `pack_into` of exactly the slot's fields; a message
-whose keys or lengths do not match its layout exactly is not packed (the caller sends it the generic way), so
-what the ring carries reads back as written.
+journal.py, instead); a joint state of any arm up to MAX_JOINTS joints, its count in the slot's head. Every put
+is one straight-line `pack_into` of exactly the slot's fields; a message whose keys or lengths do not match its
+layout exactly is not packed (the caller sends it the generic way), so what the ring carries reads back as
+written.
 """
 from __future__ import annotations
 

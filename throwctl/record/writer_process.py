@@ -6,8 +6,8 @@ reaches only the controller). It reads frames from stdin — `("open", …)` fir
 If stdin ends without a close (the controller was killed), it still writes the summary and footer, so a session
 survives the death of the process that recorded it.
 
-Given the arm's model at open (RobotModel.spec), it also derives `/tf` (its frames, foxglove.FrameTransforms) from the measured
-joint state at 50 Hz: the forward kinematics costs the control process nothing here.
+Given the arm's model at open (RobotModel.spec), it also derives `/tf` (its frames, foxglove.FrameTransforms)
+from the measured joint state at 50 Hz: the forward kinematics costs the control process nothing here.
 """
 from __future__ import annotations
 
