@@ -16,6 +16,10 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+# numpy.random is imported with the world, not at the first release: that import takes ~10 ms, and in the
+# middle of a throw it stalls the cycle of a real-time emulator that runs this world (the delta's first
+# release then landed 5 cm long).
+from numpy.random import default_rng
 
 from drivers.base import Landing
 from drivers.sim.models.cell import PLATE_HALF_SIZE_M, CellGeometry, cell_xml, quat_z_to
@@ -176,7 +180,7 @@ class SimWorld:
     def schedule_release(self, t_command: float) -> float:
         """The gripper was told to open at t_command; the object is free after the true delay plus jitter."""
         # Each throw's draw comes from (seed, throw index), so a replay of throw N sees the same release.
-        rng = np.random.default_rng((self.truth.seed, self._throw_index))
+        rng = default_rng((self.truth.seed, self._throw_index))
         jitter = rng.normal(0.0, self.truth.release_jitter_s) if self.truth.release_jitter_s > 0 else 0.0
         self.release_at = t_command + max(0.0, self.truth.release_delay_s + jitter)
         return self.release_at

@@ -195,5 +195,6 @@ def test_a_session_throw_over_egm_is_scored_by_the_emulators_truth(tmp_path):
     log = open_session(s.path)
     assert log.metadata["backends"]["arm"] == "delta.egm"
     assert len(log.messages("/projectile/pose")) > 50
-    # Accuracy over EGM is not asserted here: the first throw of a session lands 4.7–4.8 cm long (with no missed
-    # deadline), later ones 0.03–0.1 cm; in-process the same targets land within 0.4 cm. Open on issue 17.
+    # as accurate as in-process (there within 0.4 cm): the first throw of a session too, which landed 4.8 cm long
+    # while the first release stalled the emulator's cycle for 10 ms (numpy.random imported on first use)
+    assert max(errors) < 0.01
