@@ -59,12 +59,12 @@ core fully busy). The same is reported for the client and writer in the sim run.
 
 Scheduling, as a real cell runs its loop (`--no-realtime`: normal scheduling everywhere, for comparison).
 The client's loop runs with `Loop(realtime=Realtime(...))` (`throwctl/control/realtime.py`): its thread under
-SCHED_FIFO 50, ur_rtde's receive threads at 51, both on the second CPU, garbage collection off for the
-run. The emulator runs with `--realtime 60 --cpu 0`: every emulator thread under SCHED_FIFO 60 on the first
+SCHED_FIFO 50 on the second CPU, the ur_rtde client's threads at 51 on the first (`Realtime`'s default: another
+CPU than the loop's), garbage collection off for the run. The emulator runs with `--realtime 60 --cpu 0`: every emulator thread under SCHED_FIFO 60 on the first
 CPU. Where SCHED_FIFO is not permitted, both fall back to normal scheduling, and `realtime` in the line says
-so. The sim run uses the same client settings. On one CPU nothing is pinned. `--helpers-apart` puts ur_rtde's
-receive threads on the emulator's CPU instead (`Realtime.helper_cpu`): the loop's own work halves, but on this
-machine they then share a core with the emulator (bench/README.md has the comparison).
+so. The sim run uses the same client settings. On one CPU nothing is pinned. `--helpers-with-loop` puts the
+client's threads on the loop's CPU instead (`Realtime.helper_cpu`), for comparison: the loop's own work doubles
+and the missed cycles multiply (bench/README.md has the figures).
 
 The platform floor (`platform_floor`, after both runs, nothing else of this bench running): a loop that only
 waits for each instant of the same 2 ms grid (`sleep_until_wall`, as the paced sim clock waits) under the
@@ -73,7 +73,7 @@ sleep/wake-up alone gives: a loop that talks to a robot cannot do better, so rea
 
 Targets: rtde p99 ≤ 0.5 ms and missed share ≤ 0.1 %.
 
-    /work/venv/bin/python bench/rtde_loop.py [--quick] [--no-realtime] [--helpers-apart]
+    /work/venv/bin/python bench/rtde_loop.py [--quick] [--no-realtime] [--helpers-with-loop]
 """
 from __future__ import annotations
 
@@ -267,25 +267,25 @@ def rtde_rig(host: str):
     return load_rig().with_backend("rtde", host)
 
 
-def realtime_setup(enabled: bool, helpers_apart: bool = False):
+def realtime_setup(enabled: bool, helpers_with_loop: bool = False):
     """(client `Realtime` or None, emulator CLI args): SCHED_FIFO for both, each on its own CPU when there are
-    two or more (the emulator on the first, the client's control thread and ur_rtde's receive threads on the
-    second; with `helpers_apart` the receive threads on the first)."""
+    two or more (the emulator and the ur_rtde client's threads on the first, the control thread on the second;
+    with `helpers_with_loop` the client's threads on the second too)."""
     if not enabled:
         return None, []
     from throwctl.control.realtime import Realtime
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     two = len(cpus) >= 2
     client = Realtime(priority=RT_PRIORITY, cpu=cpus[1] if two else None,
-                      helper_cpu=cpus[0] if two and helpers_apart else None)
+                      helper_cpu=cpus[1] if two and helpers_with_loop else None)
     emu = ["--realtime", str(EMULATOR_RT_PRIORITY)] + (["--cpu", str(cpus[0])] if two else [])
     return client, emu
 
 
-def run_rtde(tmp: str, duration: float, realtime: bool, helpers_apart: bool) -> dict:
+def run_rtde(tmp: str, duration: float, realtime: bool, helpers_with_loop: bool) -> dict:
     from drivers.registry import open_devices
     from emulators import EmulatorProcess          # tests/integration/emulators.py
-    client_rt, emu_args = realtime_setup(realtime, helpers_apart)
+    client_rt, emu_args = realtime_setup(realtime, helpers_with_loop)
     emu = EmulatorProcess(*emu_args, version=EMULATOR_VERSION)
     try:
         C.log(f"rtde_loop: emulator {EMULATOR_VERSION} on {emu.host} (pid {emu.proc.pid})")
@@ -351,8 +351,8 @@ def main() -> int:
     p = C.parser(__doc__.splitlines()[0])
     p.add_argument("--no-realtime", action="store_true",
                    help="normal scheduling for the client and the emulator (the pre-realtime comparison)")
-    p.add_argument("--helpers-apart", action="store_true",
-                   help="ur_rtde's receive threads on the emulator's CPU instead of the loop's")
+    p.add_argument("--helpers-with-loop", action="store_true",
+                   help="the ur_rtde client's threads on the loop's CPU instead of another")
     a = p.parse_args()
     C.claim_stdout()
     # SIGTERM (e.g. a killed run_all.sh) unwinds like Ctrl-C, so the finally blocks kill the emulator
@@ -360,7 +360,7 @@ def main() -> int:
     t0 = os.times()
     duration = 3.0 if a.quick else 30.0
     with tempfile.TemporaryDirectory(prefix="throwctl-bench-") as tmp:
-        rtde = run_rtde(tmp, duration, not a.no_realtime, a.helpers_apart)
+        rtde = run_rtde(tmp, duration, not a.no_realtime, a.helpers_with_loop)
         sim = run_sim(tmp, duration, not a.no_realtime)
     C.log(f"rtde_loop: platform floor (sleep only, the client's scheduling), {duration} s")
     stamps = C.sleep_only_stamps(duration, rtde["period_s"], realtime_setup(not a.no_realtime)[0])

@@ -70,9 +70,9 @@ class ArmConfig(DeviceConfig):
                                  "(throwctl.control.realtime); for a real robot, not a lock-step sim")
     realtime_priority: int = Field(50, ge=2, le=97, description="SCHED_FIFO priority of the control loop")
     realtime_cpu: int = Field(-1, ge=-1, description="pin the control loop to this CPU while it runs (-1: any)")
-    realtime_helper_cpu: int = Field(-1, ge=-1, description="pin the driver's I/O threads (ur_rtde's receive "
-                                     "threads) to this CPU while a loop runs (-1: realtime_cpu); best a core "
-                                     "other than the loop's")
+    realtime_helper_cpu: int = Field(-1, ge=-1, description="pin the driver's I/O threads (ur_rtde's client) to "
+                                     "this CPU while a loop runs (-1: a CPU other than realtime_cpu where there "
+                                     "is one)")
 
     home_q_rad: tuple[float, ...]
 

@@ -45,10 +45,20 @@ def test_helpers_get_their_own_cpu_and_everything_is_restored(helper):
     assert (_state(0), _state(helper), sys.getswitchinterval()) == before
 
 
-def test_helpers_follow_the_loop_cpu_by_default(helper):
-    cpu = sorted(os.sched_getaffinity(0))[-1]
-    with RealtimeSection(Realtime(priority=10, cpu=cpu), [helper]):
-        assert os.sched_getaffinity(helper) == {cpu}
+def test_helpers_go_to_a_cpu_other_than_the_loops_by_default(helper):
+    cpus = sorted(os.sched_getaffinity(0))
+    cpu = cpus[-1]
+    other = cpus[0] if len(cpus) > 1 else cpu          # one CPU: the loop's is the only one there is
+    with RealtimeSection(Realtime(priority=10, cpu=cpu), [helper]) as rt:
+        assert os.sched_getaffinity(0) == {cpu}
+        assert os.sched_getaffinity(helper) == {other}
+        assert f"helpers on cpu {other}" in rt.note
+
+
+def test_nothing_is_pinned_when_the_loop_is_not(helper):
+    before = os.sched_getaffinity(helper)
+    with RealtimeSection(Realtime(priority=10), [helper]) as rt:
+        assert os.sched_getaffinity(helper) == before and "cpu" not in rt.note
 
 
 def test_a_helper_that_has_ended_is_skipped_not_fatal(helper):
@@ -56,7 +66,7 @@ def test_a_helper_that_has_ended_is_skipped_not_fatal(helper):
     gone.start()
     gone.join()
     cpu = sorted(os.sched_getaffinity(0))[0]
-    with RealtimeSection(Realtime(priority=10, cpu=cpu), [helper, gone.native_id]) as rt:
+    with RealtimeSection(Realtime(priority=10, cpu=cpu, helper_cpu=cpu), [helper, gone.native_id]) as rt:
         assert os.sched_getaffinity(helper) == {cpu}
         assert f"1 helpers on cpu {cpu}" in rt.note
 

@@ -15,15 +15,14 @@ What a real cell does for a 500 Hz loop, applied only for the duration of one `L
   the 2-core VM and made things worse: 4 of 5 runs of 30 s stalled for 35 ms or more, one for over 100 ms
   (the connection was lost), against at most 21 ms in 5 runs without.
 * Optionally one **CPU** for the control thread (`cpu`), so that it does not migrate, and one for the helper
-  threads (`helper_cpu`; by default the control thread's). ur_rtde 1.6.5's receive threads poll their socket
-  every 100 µs (measured: 14–15 % of a core each, idle or not, whatever the subscribed variables), and on the
-  loop's core each poll preempts it. Given another core they no longer interrupt the loop's work: on the 2-core
-  VM the loop's work per cycle went from p50 143–168 / p99 379–442 µs to 98–124 / 238–326 µs (4 runs each of
-  `bench/rtde_loop.py`, with and without `--helpers-apart`). There the other core is the emulator's, though,
-  and the period error p99 (0.51–0.77 vs 0.69–0.75 ms) and the missed cycles did not improve; on a cell with
-  a core to spare for them, give the helpers their own. On a machine that also runs the controller emulator,
-  give the emulator a CPU other than the loop's: a spinning wait at equal priority on a shared core holds off
-  the very thread that is to publish the sample.
+  threads (`helper_cpu`; by default another CPU of the process's set than the loop's, the loop's where it has
+  only one). On the loop's core each of their wake-ups preempts it (ur_rtde 1.6.5's receive threads poll their
+  socket every 100 µs, 14–15 % of a core each, idle or not; the hosted client's cycle thread yields on each of
+  its polls). Measured on the 2-core VM with `bench/rtde_loop.py` (the other core the emulator's), two runs each
+  way: helpers on the other core, loop work p50 60 µs, period error p99 0.54 / 0.60 ms, 2 / 3 missed cycles
+  of 15001; helpers on the loop's core, work p50 126–129 µs, p99 0.66 / 0.62 ms, 19 / 47 missed. On a machine
+  that also runs the controller emulator, give the emulator a CPU other than the loop's: a spinning wait at
+  equal priority on a shared core holds off the very thread that is to publish the sample.
 * A short **GIL switch interval** (`switch_interval_s`, 0.5 ms; Python's default is 5 ms): when another
   Python thread took the GIL while the loop was in a driver call, the loop gets it back within that time
   instead of up to 5 ms later. Measured on the 2-core VM: period error p99 0.51 ms in both of two 30 s runs,
@@ -51,8 +50,8 @@ class Realtime:
     """How the control loop runs while a throw executes (see the module doc)."""
 
     priority: int = DEFAULT_PRIORITY     # SCHED_FIFO priority of the control thread (2–97)
-    cpu: int | None = None               # pin the control thread (and by default the helpers) to this CPU
-    helper_cpu: int | None = None        # pin the helper threads to this CPU instead (None: `cpu`)
+    cpu: int | None = None               # pin the control thread to this CPU (None: not pinned, nor the helpers)
+    helper_cpu: int | None = None        # pin the helper threads here (None: another CPU than `cpu`, if any)
     switch_interval_s: float | None = 5e-4   # sys.setswitchinterval for the run (None: leave it)
 
     @classmethod
@@ -69,6 +68,13 @@ class Realtime:
 def _fifo_supported() -> bool:
     return all(hasattr(os, n) for n in ("sched_setscheduler", "sched_getscheduler", "sched_getparam",
                                         "SCHED_FIFO", "sched_param"))
+
+
+def _other_cpu(cpu: int | None) -> int | None:
+    """The first CPU of this process's set other than `cpu`; `cpu` itself where the set has no other."""
+    if cpu is None:
+        return None
+    return next((c for c in sorted(os.sched_getaffinity(0)) if c != cpu), cpu)
 
 
 class RealtimeSection:
@@ -102,9 +108,9 @@ class RealtimeSection:
                 n_help = sum(self._try_set(t, helper) for t in self.helpers)
                 parts.append(f"SCHED_FIFO {c.priority} ({n_help} helper threads at {helper})")
         if hasattr(os, "sched_setaffinity"):
+            helper_cpu = _other_cpu(c.cpu) if c.helper_cpu is None else c.helper_cpu   # before the loop is pinned
             if c.cpu is not None:
                 parts.append(self._pin([0], c.cpu, "cpu"))
-            helper_cpu = c.cpu if c.helper_cpu is None else c.helper_cpu
             if helper_cpu is not None and self.helpers:
                 parts.append(self._pin(self.helpers, helper_cpu, "helpers on cpu"))
         if c.switch_interval_s is not None:
