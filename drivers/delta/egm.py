@@ -22,9 +22,10 @@ Why it is built this way:
   joints in degrees (axes the rig does not drive are held at their measured value), the setpoint's speed as
   `speedRef` (deg/s), header seqno +1 per packet and tm = the controller time (ms) of the sample it answers.
 * The gripper's digVal rides in the *next* packet: the loop fires the gripper after the cycle's `servo()`, so
-  `release()` returns the controller time of the sample that next packet answers (now + one period; `output_t`
-  is the time once sent). The controller applies it, and the reference beside it, one cycle after that. Outside
-  a run the keeper's next packet carries it and the call waits for it (≤ 4 ms).
+  that packet answers the next sample (now + one period; `output_t` is that sample's time once the packet has
+  gone). The controller applies it, and the reference beside it, one cycle after that sample: `release()`
+  returns that controller time, when the signal changes (now + two periods). Outside a run the keeper's next
+  packet carries it and the call waits for it (≤ 4 ms).
 * RWS through the client, each request given a timeout (the client passes none: a silent controller would
   block forever). Connect stops a program already running, resets the program pointer and starts the task
   once (`cycle=once`): a session's end then leaves RAPID stopped, to be named, not restarted by itself.
@@ -649,19 +650,19 @@ class EgmArm(Arm):
     # ------------------------------------------------------------------ the gripper's signal
     def set_output(self, level: bool) -> float:
         """digVal = level in the next EgmSensor, with that packet's motion reference; returns the controller time
-        of the sample that packet answers (streaming: the next one, now + period; otherwise the keeper's next
-        packet, waited for). `output_t` is the time once the packet has gone."""
+        the controller applies it, one period after the sample that packet answers (streaming: the next sample,
+        so now + two periods; otherwise the keeper's next packet, waited for)."""
         s = self.sample
         self._check(s)
         with self._out_lock:
             self._digval = bool(level)
             self._output_sent.clear()
         if self._owner == threading.get_ident():
-            return s.t + self.period_s
+            return s.t + 2 * self.period_s
         if not self._output_sent.wait(OUTPUT_WAIT_S):
             self._check(self.sample)
             raise DeviceError(f"no EGM packet carried the gripper signal within {OUTPUT_WAIT_S * 1e3:.0f} ms")
-        return self.output_t
+        return self.output_t + self.period_s
 
 
 def probe(config: EgmConfig) -> dict:

@@ -178,15 +178,16 @@ def test_a_250_hz_stream_follows_its_references_and_the_cup_opens_from_the_motio
             assert rms < 2e-3
             assert np.ptp(q[keep], axis=0).min() > 0.2            # it really moved
 
-            # the cup: digVal went in the packet after the cycle that released, with that packet's reference
+            # the cup: digVal went in the packet after the cycle that released, with that packet's reference,
+            # and the controller applied it one period after the sample that packet answered (t_cmd)
             t_cmd = res.t_open_command
-            k = int(round((t_cmd - res.t_start) / PERIOD))       # the cycle whose packet carried it
-            assert t_cmd == pytest.approx(res.t_start + 2.0, abs=PERIOD + 1e-6)
+            k = int(round((t_cmd - res.t_start) / PERIOD)) - 1   # the cycle whose packet carried it
+            assert t_cmd == pytest.approx(res.t_start + 2.0 + PERIOD, abs=PERIOD + 1e-6)
             echo = next(s for s in seen if s.digval)
             assert echo.t == pytest.approx(t_cmd + PERIOD, abs=1e-6), "digVal took effect a cycle late"
             assert echo.planned_deg[:3] == pytest.approx(np.degrees(sample(k * PERIOD)[0]), abs=1e-9)
             assert not [s for s in seen if s.t <= t_cmd and s.digval]
-            assert arm.output_t == pytest.approx(t_cmd, abs=1e-9)
+            assert arm.output_t == pytest.approx(t_cmd - PERIOD, abs=1e-9)
             assert probe.get_digital_io("diGripper") == 1 and not gripper.state().holding
             release = emu.truth("release")
             assert len(release) == 1 and release[0]["t_command"] == pytest.approx(t_cmd, abs=1e-6)
@@ -196,7 +197,7 @@ def test_a_250_hz_stream_follows_its_references_and_the_cup_opens_from_the_motio
             assert 0.025 < delay < 0.045 and len(landing) == 1 and landing[0]["surface"] == "floor"
 
             t = gripper.grasp()                                  # outside a run: the keeper's next packet
-            arm.wait_sample(t + PERIOD)                          # (the controller applies it a cycle later)
+            arm.wait_sample(t + PERIOD)                          # t: when the controller applied it
             assert probe.get_digital_io("diGripper") == 0 and gripper.state().holding
         finally:
             arm.disconnect()

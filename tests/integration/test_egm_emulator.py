@@ -312,7 +312,7 @@ def test_streamed_joint_references_are_followed_with_the_low_pass_lag():
                         for ph in (0.0, 1.0, 2.0)]
 
             rows = []
-            last_sent = None
+            sent = []
             late = 0
             with realtime_client():
                 while True:
@@ -320,12 +320,15 @@ def test_streamed_joint_references_are_followed_with_the_low_pass_lag():
                     assert ok
                     t = robot_time(st)
                     rows.append((t, *st.joint_angles[:3]))
-                    if last_sent is not None and st.joint_angles_planned[:3] != pytest.approx(last_sent, abs=1e-9):
-                        late += 1                      # our reply missed that cycle (this process was slow)
+                    # the reply to the state before last drove the step that ended at this one (the controller
+                    # sends, then moves)
+                    if len(sent) >= 2 and st.joint_angles_planned[:3] != pytest.approx(sent[-2], abs=1e-9):
+                        late += 1                      # our reply missed its cycle (this process was slow)
                     if t - t0 >= 1.0:
                         break
-                    last_sent = ref(t)                 # the reference for the instant of the state just read
-                    assert egm.send_to_robot(last_sent)
+                    sent.append(ref(t))                # the reference for the instant of the state just read
+                    assert egm.send_to_robot(sent[-1])
+            last_sent = sent[-1]
             a = np.array(rows)
             ts, y = a[:, 0], a[:, 1:4]
             keep = ts - t0 >= 0.2                      # past the start-up transient

@@ -34,9 +34,10 @@ What a driver author must know (measured against abb-robot-client 0.4.0 and this
   plant knows its kinematics). `planned.joints` is the reference in effect.
 * `receive_from_robot` returns one datagram per call, oldest first: read with timeout 0 until it returns False
   to get the newest state, or you fall behind by one period per missed call.
-* Each cycle's datagram leaves 0.5 ms after the cycle's instant. Joint references (`send_to_robot(deg)`, at
-  least the robot's axis count, extra values ignored; Cartesian references keep the session alive but move
-  nothing: joint mode) that arrive before the next instant — 3.5 ms to reply — are applied in that cycle, the
+* Each cycle's datagram leaves 2 ms after the cycle's instant (`egm.PUBLISH_S`: after the plant's step, whatever
+  it took). Joint references (`send_to_robot(deg)`, at least the robot's axis count, extra values ignored;
+  Cartesian references keep the session alive but move nothing: joint mode) that arrive before the next
+  instant — 2 ms to reply — are applied in that cycle, the
   newest winning, and that cycle's `planned` already shows them. The measured axes trail a streamed reference
   by 14.1 ms (LowPassPlant: the 20 Hz filter behind a one-period hold, 10.1 ms, plus a 4 ms servo delay);
   the manual says 10–20 ms, RobotStudio users measured 16 ms.

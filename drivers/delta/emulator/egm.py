@@ -7,15 +7,17 @@ replies to whatever address the datagram came from. `EgmSensor` datagrams are ta
 from the PC's IP address (any port); others are counted as rejected.
 
 A cycle, at its instant k × 4 ms on an absolute schedule (sleep, then spin the last 0.1 ms; never sleep(0.004)
-in a loop, which drifts by the wake-up latency every period):
-  1. every `EgmSensor` that arrived before the instant goes to `Controller.on_sensor` in arrival order, so only
-     the newest reference counts, and a digVal and the reference of the same packet land in the same cycle;
-  2. `Controller.tick()`: timers (comm timeout), plant inputs, 4 ms of plant;
-  3. `on_cycle(snapshot)` (the fault timers);
-  4. the `EgmRobot` is encoded and sent `PUBLISH_S` after the instant — not whenever the work ends, so a
-     plant whose step time varies does not move the output off the grid (a slow plant overrunning
-     `PUBLISH_S` sends as soon as it is done). With `--latency-ms` it goes into the delay line instead and
-     leaves latency later, the thread waking for it between cycles.
+in a loop, which drifts by the wake-up latency every period), measures, sends, then moves, as a controller does:
+  1. the `EgmRobot` of the robot as it stands at the instant (the last cycle's plant step ended there) is
+     encoded and sent `PUBLISH_S` after the instant. It is ready before the instant, so it leaves on the grid
+     however long the plant's step takes (the MuJoCo delta's: 0.6–1.7 ms a cycle on the 2-core VM). With
+     `--latency-ms` it goes into the delay line instead and leaves latency later, the thread waking for it
+     between cycles;
+  2. every `EgmSensor` that arrived by then goes to `Controller.on_sensor` in arrival order, so only the newest
+     reference counts, and a digVal and the reference of the same packet land in the same cycle: the client
+     has one period, from the datagram it answers to the next, to reply;
+  3. `Controller.tick()`: timers (comm timeout), plant inputs, this cycle's 4 ms of plant;
+  4. `on_cycle(snapshot)` (the fault timers).
 If the machine stalls the thread past the next instant, the schedule is re-anchored: controller time pauses
 with the plant and the stream resumes without a burst of catch-up datagrams (`stalls` counts these).
 
@@ -214,10 +216,7 @@ class EgmServer:
         try:
             while not self._stop.is_set():
                 instant = anchor + k * self.period
-                self._drain()
-                snap = c.tick()
-                if self.on_cycle is not None:
-                    self.on_cycle(snap)
+                snap = c.latest                 # the robot at this instant
                 datagram = None
                 if snap.streaming and not self.dropped:
                     self._seq += 1
@@ -229,6 +228,10 @@ class EgmServer:
                         self._send(datagram, publish)
                     else:
                         self.delay.push(publish, datagram)
+                self._drain()
+                snap = c.tick()
+                if self.on_cycle is not None:
+                    self.on_cycle(snap)
                 k += 1
                 nxt = anchor + k * self.period
                 if self.delay is not None:

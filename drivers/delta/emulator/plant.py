@@ -10,11 +10,12 @@ protocol's degrees and millimetres.
 
 `LowPassPlant` is the controller's own servo as EGM documents it: joint references pass a first-order
 low-pass (`EGMActJoint \\LpFilter`, 20 Hz by default), clamped to the joint limits, and the measured axes are
-the filter's output `delay_s` later (the drives' position loop; default 4 ms, one EGM period). No dynamics, no
-speed or acceleration limits. The lag a client sees: a reference sent in reply to cycle k's state is held
-from cycle k to k+1, and the discrete 20 Hz filter (α = 1 − exp(−dt·2π·fc) = 0.395 at 4 ms) then trails a
-ramp by dt/α = 10.1 ms; with the 4 ms servo delay ~14 ms, inside the manual's 10–20 ms (RobotStudio users
-measured 16 ms). It knows no kinematics: pass `fk` (joints rad → (xyz m, quat wxyz)) for `cartesian()`;
+the filter's output, `delay_s` later where a drive delay is wanted (default none). No dynamics, no speed or
+acceleration limits. The lag a client sees: a reply to cycle k's state comes in after cycle k's step has begun
+(the controller sends, then moves: `egm.py`), so it drives cycle k+1's step and shows in cycle k+2's state;
+that one period of waiting plus the discrete 20 Hz filter's trail behind a ramp (α = 1 − exp(−dt·2π·fc) =
+0.395 at 4 ms, dt/α = 10.1 ms) is ~14 ms, inside the manual's 10–20 ms (RobotStudio users measured 16 ms).
+It knows no kinematics: pass `fk` (joints rad → (xyz m, quat wxyz)) for `cartesian()`;
 without it the pose is reported as the base frame's origin.
 """
 from __future__ import annotations
@@ -58,7 +59,7 @@ class LowPassPlant:
     def __init__(self, q0: Sequence[float] = DELTA_HOME_RAD,
                  limits: Sequence[tuple[float, float]] | None = None, cutoff_hz: float = 20.0,
                  fk: Callable[[Sequence[float]], tuple[Sequence[float], Sequence[float]]] | None = None,
-                 delay_s: float = 0.004):
+                 delay_s: float = 0.0):
         n = len(q0)
         if limits is None:
             limits = (DELTA_LIMITS_RAD + (AXIS4_LIMITS_RAD,))[:n] if n <= 4 else None

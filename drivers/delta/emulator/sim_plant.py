@@ -3,17 +3,17 @@ throws with, the same twin `delta.sim` runs in-process.
 
 Lag, counted once. The controller's `\\LpFilter` (20 Hz, first order) is the controller's, so it is here, in
 front of the twin, as in `LowPassPlant`. The twin's drive already delays its reference by the cell's
-`servo_lag_s` (14 ms in the delta's [sim] defaults: the whole EGM lag); behind a
-filter that alone trails a ramp by 10.1 ms, that would count the lag twice. So the cell's servo_lag_s is set
-to the drive's own delay, DRIVE_DELAY_S = 4 ms (one EGM period, LowPassPlant's default): reference → measured
-is then ~14 ms, as with LowPassPlant, inside the manual's 10–20 ms.
+`servo_lag_s` (14 ms in the delta's [sim] defaults: the whole EGM lag); behind a filter that trails a ramp by
+10.1 ms, and a controller that sends before it moves (a reply waits one period for the next step), that would
+count the lag twice. So the cell's servo_lag_s is set to the drive's own delay, DRIVE_DELAY_S = 0 (as in
+LowPassPlant): reference → measured is then ~14 ms, as with LowPassPlant, inside the manual's 10–20 ms.
 
 Each 4 ms cycle (the controller's cycle thread is the only caller): the filter steps on the newest reference,
 its output (with its rate and acceleration by differences) is pushed into the world stamped with the cycle's
 end, as LowPassPlant stamps its filter's output, and the
 physics steps to the cycle's controller time (plant time = controller time: both start at 0 and advance one
 period a cycle). The gripper: a digVal that opens (`open_level`) schedules the release at the world's time
-when the packet is applied — the time of the sample that packet answered — and the object leaves after the
+when the packet is applied — one period after the sample that packet answered — and the object leaves after the
 cell's true delay and jitter (each release its own throw index, so its jitter is drawn anew); the other level
 puts the object back in the cup (a pick). What really happened goes to stderr, one line each, JSON after
 the word (the emulator's truth, as the UR emulator's `throwctl status` is):
@@ -44,7 +44,7 @@ from drivers.sim.factories import new_world
 
 __all__ = ["SimPlant", "DRIVE_DELAY_S"]
 
-DRIVE_DELAY_S = 0.004
+DRIVE_DELAY_S = 0.0
 
 
 class SimPlant(TruthPlant):
