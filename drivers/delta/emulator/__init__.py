@@ -34,18 +34,18 @@ What a driver author must know (measured against abb-robot-client 0.4.0 and this
   plant knows its kinematics). `planned.joints` is the reference in effect.
 * `receive_from_robot` returns one datagram per call, oldest first: read with timeout 0 until it returns False
   to get the newest state, or you fall behind by one period per missed call.
-* Each cycle's datagram leaves 2 ms after the cycle's instant (`egm.PUBLISH_S`: after the plant's step, whatever
-  it took). Joint references (`send_to_robot(deg)`, at least the robot's axis count, extra values ignored;
-  Cartesian references keep the session alive but move nothing: joint mode) that arrive before the next
-  instant — 2 ms to reply — are applied in that cycle, the
-  newest winning, and that cycle's `planned` already shows them. The measured axes trail a streamed reference
-  by 14.1 ms (LowPassPlant: the 20 Hz filter behind a one-period hold, 10.1 ms, plus a 4 ms servo delay);
-  the manual says 10–20 ms, RobotStudio users measured 16 ms.
+* Each cycle sends, then moves: its datagram, the robot as it stands at the cycle's instant, leaves 0.5 ms after
+  it (`egm.PUBLISH_S`), whatever the plant's step takes. Joint references (`send_to_robot(deg)`, at least the
+  robot's axis count, extra values ignored; Cartesian references keep the session alive but move nothing:
+  joint mode) that arrive before the next datagram has left — 4 ms to reply — drive the next cycle's step, the
+  newest winning; the datagram after it shows them in `planned` and the motion they caused. The measured axes
+  trail a streamed reference by 14.1 ms (the one period a reply waits for its step, plus the 20 Hz filter's
+  10.1 ms); the manual says 10–20 ms, RobotStudio users measured 16 ms.
 * The gripper: `send_to_robot` cannot set `RAPIDtoRobot.digVal`; build the `EgmSensor` from
   `abb_robot_client._egm_protobuf.egm_pb2` (the client does not export it at the package's top level) and
   `sendto(…, egm.egm_addr)` on its socket. digVal sets diGripper (visible in RWS `get_digital_io`) and
-  reaches the plant in the same cycle as that packet's reference; that cycle's `RAPIDfromRobot.digVal`
-  already echoes it. Packets without digVal leave the signal alone. Outside a session digVal is ignored.
+  reaches the plant in the same cycle as that packet's reference; the next datagram's `RAPIDfromRobot.digVal`
+  echoes it. Packets without digVal leave the signal alone. Outside a session digVal is ignored.
 * The session ends — RAPID stopped, `rapid_running` False, mciState STOPPED, the axes hold — on RWS `stop()`,
   motors off, `--stop-at`, or no valid EgmSensor for `--comm-timeout` s (default 1 s, from the session start
   on). The stream goes on reporting the stopped state, so a driver can name the stop instead of timing out.
