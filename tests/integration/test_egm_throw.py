@@ -1,4 +1,4 @@
-"""`throwctl throw` over EGM (a rig whose arm is `delta.egm`) as an operator runs it: the genuine abb-robot-client 0.4.0 against
+"""`throwctl throw --backend egm` on a delta rig as an operator runs it: the genuine abb-robot-client 0.4.0 against
 the delta's IRC5 emulator (a child process on its own address in 127.0.0.170–189) — the landing bar, and the
 controller killed or its RAPID task stopped mid-throw."""
 from __future__ import annotations
@@ -34,14 +34,14 @@ def Emulator() -> DeltaEmulator:
 
 
 def throw_cli(emu: DeltaEmulator, tmp_path, target=("1.5", "0", "0"), *extra) -> subprocess.Popen:
-    """The CLI throw over EGM; the rig file gives the emulator's ports (RWS 8080: no root needed) and a patient
-    missed-deadline streak (on a loaded 2-core runner a stall can outlast the rig's 10 cycles)."""
-    rig = tmp_path / "egm.toml"
-    rig.write_text(f'[arm]\ntype = "delta.egm"\nhost = "{emu.host}"\nrws_port = {RWS_PORT}\n'
-                   f'egm_port = {emu.egm_port}\negm_listen = "{emu.host}"\nmissed_deadline_streak = 50\n'
-                   '[gripper]\ntype = "gripper.egm"\n')
-    return subprocess.Popen(EXE + ["throw", "--rig", str(rig), "--target", *target, "--out", str(tmp_path), "--yes",
-                                   *extra],
+    """`throw --backend egm --host H` on a delta rig (the built-in cell's, as `delta.sim`, with the emulator's
+    ports: RWS 8080 needs no root) with a patient missed-deadline streak (on a loaded 2-core runner a stall can
+    outlast the rig's 10 cycles)."""
+    rig = tmp_path / "delta.toml"
+    rig.write_text(f'[arm]\ntype = "delta.sim"\nrws_port = {RWS_PORT}\negm_port = {emu.egm_port}\n'
+                   f'egm_listen = "{emu.host}"\nmissed_deadline_streak = 50\n')
+    return subprocess.Popen(EXE + ["throw", "--rig", str(rig), "--backend", "egm", "--host", emu.host, "--target",
+                                   *target, "--out", str(tmp_path), "--yes", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
