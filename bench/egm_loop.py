@@ -5,8 +5,9 @@ The delta counterpart of `rtde_loop.py` (issue 17). Two runs of the same traject
 
 * **egm**: `python -m drivers.delta.emulator` (the IRC5 emulator, MuJoCo plant) in a child process on a free
   127.0.0.150–169 address, RWS on 8080 there, EGM sent to 127.0.0.1 on a free UDP port 16510 + i
-  (`--pc-host 127.0.0.1`), under `--realtime 60` (SCHED_FIFO where permitted, every emulator thread; not pinned,
-  as the EGM tests run it: the emulator's doc warns against sharing CPU 0 with the UR tests' FIFO emulators).
+  (`--pc-host 127.0.0.1`), scheduled as rtde_loop schedules its emulator (`rtde_loop.realtime_setup`: every
+  emulator thread under SCHED_FIFO 60 where permitted, on the first CPU; the tests leave it unpinned, since
+  there the UR tests' FIFO emulators hold CPU 0, but nothing else runs during a bench).
   The devices come from the built-in delta cell over EGM, `load_rig(cell="delta").with_backend("egm", host)` with
   the matching ports and `realtime = true` in its `[arm]`, opened with `drivers.registry.open_devices`: the
   genuine abb-robot-client's EGM and RWS, `gripper.egm`, and the emulator's RWS truth poller (50 Hz, as a
@@ -18,7 +19,8 @@ Each run is one `Loop.run` of a slow smooth trajectory: each upper arm a 1 − c
 from home and back (alternating signs), `CYCLE_S` period, from rest. The loop records through a
 `throwctl.record.writer.Recorder` (`record=recorder.write`, as a Session does), `max_missed_streak` huge so a
 stall does not end the measurement, its clock wrapped (`rtde_loop.LatenessTap`) to keep each cycle's lateness,
-`Realtime.for_arm(rig.arm)` (SCHED_FIFO 50, no CPU pinned, GIL switch interval 0.5 ms).
+the client scheduled as rtde_loop's (SCHED_FIFO 50 on the second CPU, the driver's threads on the first, GIL
+switch interval 0.5 ms).
 
 Period error, as in rtde_loop: each cycle's `on_cycle` `perf_counter()` stamp minus its instant on the wall grid
 g + k × 4 ms, g the grid through the earliest cycle (lower envelope; every error ≥ 0). When the emulator's cycle
@@ -68,7 +70,6 @@ import numpy as np  # noqa: E402
 
 TARGET_P99_MS = 1.0
 TARGET_MISSED_SHARE = 0.001
-EMULATOR_RT_PRIORITY = 60
 HOSTS = [f"127.0.0.{i}" for i in range(150, 170)]     # clear of the tests' .20–.65, .200–.240, .241, .250
 EGM_PORT_BASE = 16510                                  # + the host's index, on 127.0.0.1 (--pc-host)
 PC_HOST = "127.0.0.1"
@@ -232,9 +233,8 @@ def egm_rig(emu: DeltaEmulator, realtime: bool):
 
 def run_egm(tmp: str, duration: float, realtime: bool) -> dict:
     from drivers.registry import open_devices
-    from throwctl.control.realtime import Realtime
-    emu = DeltaEmulator(*(["--realtime", str(EMULATOR_RT_PRIORITY)] if realtime else []),
-                        addresses=[(h, EGM_PORT_BASE + i) for i, h in enumerate(HOSTS)], pc_host=PC_HOST)
+    client_rt, emu_args = R.realtime_setup(realtime)
+    emu = DeltaEmulator(*emu_args, addresses=[(h, EGM_PORT_BASE + i) for i, h in enumerate(HOSTS)], pc_host=PC_HOST)
     try:
         C.log(f"egm_loop: delta emulator on {emu.host}, EGM to {PC_HOST}:{emu.egm_port} (pid {emu.proc.pid})")
         rig = egm_rig(emu, realtime)
@@ -250,7 +250,7 @@ def run_egm(tmp: str, duration: float, realtime: bool) -> dict:
                 meter = R.CpuMeter({"emulator": emu.proc.pid, "client": os.getpid(), "writer": recorder._proc.pid})
                 C.log(f"egm_loop: egm, {duration} s at {1 / rig.arm.period_s:.0f} Hz, recording on")
                 out = timed_run(dev, recorder, delta_sampler(home), duration, rig.arm.missed_deadline_streak,
-                                meter, Realtime.for_arm(rig.arm), egm=True)
+                                meter, client_rt, egm=True)
             finally:
                 rec = R.close_recorder(recorder)
             polls = getattr(dev.truth, "polls", None)
@@ -270,7 +270,6 @@ def run_egm(tmp: str, duration: float, realtime: bool) -> dict:
 
 def run_sim(tmp: str, duration: float, realtime: bool) -> dict:
     from drivers.registry import open_devices
-    from throwctl.control.realtime import Realtime
     from throwctl.rig import load_rig
     base = load_rig(cell="delta")
     rig = base.model_copy(update={"sim": base.sim.model_copy(update={"paced": True}),
@@ -282,7 +281,7 @@ def run_sim(tmp: str, duration: float, realtime: bool) -> dict:
             meter = R.CpuMeter({"client": os.getpid(), "writer": recorder._proc.pid})
             C.log(f"egm_loop: delta.sim (paced), {duration} s, recording on")
             out = timed_run(dev, recorder, delta_sampler(rig.arm.home_q_rad), duration,
-                            rig.arm.missed_deadline_streak, meter, Realtime.for_arm(rig.arm), egm=False)
+                            rig.arm.missed_deadline_streak, meter, R.realtime_setup(realtime)[0], egm=False)
         finally:
             rec = R.close_recorder(recorder)
     finally:
@@ -313,8 +312,7 @@ def main() -> int:
         egm = run_egm(tmp, duration, realtime)
         sim = run_sim(tmp, duration, realtime)
     C.log(f"egm_loop: platform floor (sleep only, the client's scheduling), {duration} s")
-    from throwctl.control.realtime import Realtime
-    stamps = C.sleep_only_stamps(duration, egm["period_s"], Realtime() if realtime else None)
+    stamps = C.sleep_only_stamps(duration, egm["period_s"], R.realtime_setup(realtime)[0])
     floor, n_floor = R.period_stats(stamps, egm["period_s"]), stamps.size
 
     def p99(x):
