@@ -10,7 +10,7 @@ The delta counterpart of `rtde_loop.py` (issue 17). Two runs of the same traject
   there the UR tests' FIFO emulators hold CPU 0, but nothing else runs during a bench).
   The devices come from the built-in delta cell over EGM, `load_rig(cell="delta").with_backend("egm", host)` with
   the matching ports and `realtime = true` in its `[arm]`, opened with `drivers.registry.open_devices`: the
-  genuine abb-robot-client's EGM and RWS, `gripper.egm`, and the emulator's RWS truth poller (50 Hz, as a
+  genuine abb-robot-client's EGM and RWS, `gripper.egm`, and the emulator's truth stream (50 Hz UDP, as a
   session has it). The loop is paced by the controller's own clock (`EgmClock`, feedBack.time).
 * **sim_paced**: the built-in delta cell (`delta.sim`) with `sim.paced = true`, the in-process MuJoCo cell paced
   to the wall clock, under the same client scheduling.
@@ -42,7 +42,7 @@ error is also split where the driver read the cycle's sample (`sample_read_offse
 lateness, delivery and the wake-up; `read_to_stamp_us`: the cycle's work up to `on_cycle`).
 
 CPU share over each timed run (utime + stime from /proc/<pid>/stat, share of one core): the emulator, this
-client (loop, truth poller, recorder feeder) and the recorder's writer process. `platform_floor`: a loop that only
+client (loop, truth reader, recorder feeder) and the recorder's writer process. `platform_floor`: a loop that only
 sleeps to the same 4 ms grid under the client's scheduling, for the same duration, judged the same way.
 
 Targets (issue 17): egm p99 ≤ 1 ms and missed share ≤ 0.1 %.
@@ -253,13 +253,13 @@ def run_egm(tmp: str, duration: float, realtime: bool) -> dict:
                                 meter, client_rt, egm=True)
             finally:
                 rec = R.close_recorder(recorder)
-            polls = getattr(dev.truth, "polls", None)
+            updates = dev.truth.updates
         finally:
             dev.close()
     finally:
         emu.stop()
     out["recorder"] = rec
-    out["truth_polls"] = polls
+    out["truth_updates"] = updates
     out["emulator"] = {"host": emu.host, "egm_port": emu.egm_port, "args": emu.args,
                        "scheduling": next((x.split("scheduling: ", 1)[1] for x in emu.lines
                                            if "scheduling: " in x), "normal scheduling"),

@@ -6,22 +6,25 @@ truth there and the camera reports landings. The routes answer only when the emu
 delta (drivers/delta/emulator/rws.py lists them).
 
 Why it is built this way:
-* The control loop never waits on HTTP: a background thread polls `GET /throwctl/status` every POLL_S and
-  the properties answer from that cache. Each poll costs this process's CPU and GIL (requests, digest, JSON):
-  at 10 ms a 2-throw EGM session missed more of its 4 ms deadlines than with no truth at all, so the poll runs
-  every 20 ms (50 Hz: a landing is known at most ~25 ms late, which only delays the hold after it) on a
-  niced thread. Only `set_target` and `begin_throw` (called before a throw, not in
-  the loop) make a round trip on the caller's thread.
-* requests' Session is not thread-safe, so one lock serialises every request; the poll's request and its
-  cache update happen under that one hold.
+* The control loop never waits on the network: the emulator pushes its status every 20 ms as a UDP datagram
+  (`POST /throwctl/subscribe`, drivers/delta/emulator/truth_stream.py) to a socket of this process on the
+  EGM listen address, a background thread reads them, and the properties answer from that cache. Polling
+  `GET /throwctl/status` at 50 Hz instead cost each side's GIL an HTTP exchange every 20 ms and took the EGM
+  loop's period error p99 from 0.32 ms to 0.8–1.2 ms; a datagram costs a `recv` and a `json.loads`. Only
+  `set_target`, `begin_throw` and `refresh` (called before a throw, not in the loop) make a round trip on the
+  caller's thread. A datagram older than the cache (by its controller time) is dropped.
+* requests' Session is not thread-safe, so one lock serialises every request, and the cache changes under it.
 * After `begin_throw` the cache may still show the previous throw (its object on the floor, its landing) until
   the pick that follows reaches the emulator, and a loop reading that would record the old release as this
-  throw's. So from `begin_throw` until a status fetched after it shows the object held, the truth says "held,
-  not released, not landed". The lock makes "fetched after it" exact.
+  throw's. So from `begin_throw` until a status made after it shows the object held, the truth says "held,
+  not released, not landed". A status made after it: `begin_throw` fetches one under the lock, and no older
+  datagram replaces it.
 """
 from __future__ import annotations
 
+import json
 import os
+import socket
 import threading
 
 import numpy as np
@@ -29,31 +32,33 @@ import numpy as np
 from drivers.base import Landing
 from drivers.delta.egm import RWS_TIMEOUT_S, EgmConfig, _timeout_adapter, sdk
 
-__all__ = ["DeltaEmulatorTruth", "POLL_S"]
+__all__ = ["DeltaEmulatorTruth"]
 
-POLL_S = 0.02                   # the status cache's refresh period (a request takes 1.4–5 ms on the emulator)
-POLL_NICE = 10                  # the poll thread's niceness: the control loop's thread goes first for the CPU
+READ_TIMEOUT_S = 0.2            # how often the reader looks at its stop flag
+READER_NICE = 10                # the reader thread's niceness: the control loop's thread goes first for the CPU
 STATUS = "throwctl/status"
 
 
 class DeltaEmulatorTruth:
     source = "emulator_truth"
 
-    def __init__(self, rws, first: dict):
+    def __init__(self, rws, first: dict, sock: socket.socket):
         self._rws = rws
+        self._sock = sock
         self._lock = threading.Lock()
         self._status = first
         self._awaiting_pick = False
         self._stop = threading.Event()
-        self.polls = 0
-        self.poll_error: str | None = None
-        self._thread = threading.Thread(target=self._poll, name="delta-emulator-truth", daemon=True)
+        self.updates = 0                        # statuses taken from the stream
+        self.error: str | None = None           # why the reader stopped, if it did
+        self._thread = threading.Thread(target=self._read, name="delta-emulator-truth", daemon=True)
         self._thread.start()
 
     @classmethod
     def probe(cls, config: EgmConfig) -> "DeltaEmulatorTruth | None":
-        """The emulator's truth over RWS at config.host:rws_port, or None where nothing answers the status route
-        (a real controller, wrong credentials, nothing listening: the arm's connect names those)."""
+        """The emulator's truth over RWS at config.host:rws_port, streamed to config.egm_listen, or None where
+        nothing answers the status route (a real controller, wrong credentials, nothing listening: the arm's
+        connect names those)."""
         s = sdk()
         rws = s.RWS(f"http://{config.host}:{config.rws_port}", config.rws_user, config.rws_password)
         rws._session.mount("http://", _timeout_adapter(s.HTTPAdapter, RWS_TIMEOUT_S))
@@ -67,30 +72,53 @@ class DeltaEmulatorTruth:
         if first is None:
             rws.close()
             return None
-        return cls(rws, first)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((config.egm_listen, 0))
+            sock.settimeout(READ_TIMEOUT_S)
+            rws._do_post("throwctl/subscribe", _address_form(sock))
+        except BaseException:
+            sock.close()
+            rws.close()
+            raise
+        return cls(rws, first, sock)
 
     # ------------------------------------------------------------------ the cache
+    def _take_locked(self, status: dict) -> None:
+        if status["t"] < self._status["t"]:
+            return                          # made before the one in the cache
+        if self._awaiting_pick and status["holding"]:
+            self._awaiting_pick = False
+        self._status = status
+        self.updates += 1
+
     def _fetch_locked(self) -> None:
         status = _status_of(self._rws._do_get(STATUS))
         if status is None:
             raise ValueError("the emulator's status is not a throwctl-status")
-        if self._awaiting_pick and status["holding"]:
-            self._awaiting_pick = False
-        self._status = status
-        self.polls += 1
+        self._take_locked(status)
 
-    def _poll(self) -> None:
-        try:        # Linux: a thread's own nice value; the loop's 250 Hz cycles must not queue behind a poll
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), POLL_NICE)
+    def _read(self) -> None:
+        try:        # Linux: a thread's own nice value; the loop's 250 Hz cycles must not queue behind a read
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), READER_NICE)
         except (AttributeError, OSError):
-            pass    # elsewhere, or not permitted: the poll competes as an equal, and is short
-        while not self._stop.wait(POLL_S):
+            pass    # elsewhere, or not permitted: the reader competes as an equal, and is short
+        while not self._stop.is_set():
             try:
-                with self._lock:
-                    self._fetch_locked()
-            except Exception as e:     # the emulator went away: the arm driver reports the lost link
-                self.poll_error = f"{type(e).__name__}: {e}"
+                data = self._sock.recv(65536)
+            except socket.timeout:
+                continue
+            except OSError as e:            # closed under us (close) or failed
+                if not self._stop.is_set():
+                    self.error = f"{type(e).__name__}: {e}"
                 return
+            try:
+                status = json.loads(data)
+            except ValueError:
+                continue                    # not the emulator's: ignored, as UDP goes
+            if isinstance(status, dict) and status.get("_type") == "throwctl-status":
+                with self._lock:
+                    self._take_locked(status)
 
     def refresh(self) -> None:
         """The status now (a round trip on the caller's thread: never from the control loop)."""
@@ -139,7 +167,17 @@ class DeltaEmulatorTruth:
         self._stop.set()
         self._thread.join(1.0)
         with self._lock:
+            try:
+                self._rws._do_post("throwctl/unsubscribe", _address_form(self._sock))
+            except Exception:
+                pass                          # the emulator is gone: nothing to unsubscribe from
+            self._sock.close()
             self._rws.close()                 # GET /logout (the client swallows its errors)
+
+
+def _address_form(sock: socket.socket) -> dict:
+    host, port = sock.getsockname()[:2]
+    return {"host": host, "port": str(port)}
 
 
 def _status_of(reply) -> dict | None:

@@ -7,6 +7,8 @@ that address's UDP 6510, with test_egm_driver.py's harness.
 """
 from __future__ import annotations
 
+import json
+import socket
 import time
 import types
 
@@ -24,7 +26,7 @@ from delta_emulator import DeltaEmulator  # noqa: E402  (tests/integration/delta
 from drivers.delta import factories  # noqa: E402
 from drivers.delta.config import DeltaArmConfig  # noqa: E402
 from drivers.delta.egm import EgmArm, EgmConfig, EgmGripper  # noqa: E402
-from drivers.delta.emulator_truth import POLL_S, DeltaEmulatorTruth  # noqa: E402
+from drivers.delta.emulator_truth import DeltaEmulatorTruth, _status_of  # noqa: E402
 
 ADDRESSES = [f"127.0.0.{i}" for i in range(200, 210)]
 RWS_PORT, EGM_PORT = harness.RWS_PORT, harness.EGM_PORT
@@ -55,11 +57,11 @@ def test_the_probe_finds_the_emulator_and_a_target_placed_through_it_is_the_sims
         probe_s = time.perf_counter() - t0
         assert truth is not None
         try:
-            polls, t1 = truth.polls, time.perf_counter()
+            updates, t1 = truth.updates, time.perf_counter()
             time.sleep(1.0)
-            rate = (truth.polls - polls) / (time.perf_counter() - t1)
-            print(f"\nprobe {probe_s * 1e3:.0f} ms; status polled at {rate:.0f} Hz (POLL_S {POLL_S * 1e3:g} ms)")
-            assert rate > 30 and truth.poll_error is None
+            rate = (truth.updates - updates) / (time.perf_counter() - t1)
+            print(f"\nprobe {probe_s * 1e3:.0f} ms; status streamed at {rate:.0f} Hz")
+            assert 40 < rate < 60 and truth.error is None                # every 5th 4 ms cycle
             assert truth.source == "emulator_truth" and truth.holding and truth.released_t is None
             assert truth.landing is None
             pos, quat = truth.projectile_pose()
@@ -136,6 +138,43 @@ def test_a_released_object_is_reported_with_its_release_and_landing():
         finally:
             arm.disconnect()
             truth.close()
+
+
+def test_the_status_stream_goes_to_a_subscribed_port_until_it_unsubscribes():
+    with Emulator() as emu:
+        rws = RWS(f"http://{emu.host}:{RWS_PORT}")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((emu.host, 0))
+            sock.settimeout(0.5)
+            me = {"host": emu.host, "port": str(sock.getsockname()[1])}
+            for bad in ({"port": "0"}, {"port": "70000"}, {"port": "x"}, {"host": "localhost"}, {"host": ""}):
+                with pytest.raises(ABBException) as e:
+                    rws._do_post("throwctl/subscribe", me | bad)
+                assert e.value.code == 400
+            rws._do_post("throwctl/subscribe", me)
+            got, t0 = [], time.monotonic()
+            while time.monotonic() - t0 < 0.5:
+                got.append(json.loads(sock.recv(65536)))
+            assert 20 <= len(got) <= 30                                  # 50 Hz
+            assert all(x["_type"] == "throwctl-status" and x["holding"] for x in got)
+            ts = [x["t"] for x in got]
+            assert all(b - a == pytest.approx(0.02, abs=1e-9) for a, b in zip(ts, ts[1:]))
+            assert got[-1].keys() == _status_of(rws._do_get("throwctl/status")).keys()
+            rws._do_post("throwctl/unsubscribe", me)
+            time.sleep(0.05)
+            sock.settimeout(0.0)
+            while True:                                                  # what was under way
+                try:
+                    sock.recv(65536)
+                except BlockingIOError:
+                    break
+            sock.settimeout(0.2)
+            with pytest.raises(socket.timeout):
+                sock.recv(65536)
+        finally:
+            sock.close()
+            rws.close()
 
 
 def test_a_lowpass_plant_emulator_has_no_truth_to_give():

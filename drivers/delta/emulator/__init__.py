@@ -78,6 +78,7 @@ from drivers.delta.emulator.egm import PERIOD_S, EgmServer
 from drivers.delta.emulator.faults import Faults
 from drivers.delta.emulator.plant import LowPassPlant, Plant
 from drivers.delta.emulator.rws import RwsServer
+from drivers.delta.emulator.truth_stream import TruthStream
 from drivers.emulation import realtime_scheduling
 
 __all__ = ["Controller", "ControllerError", "Emulator", "Faults", "LowPassPlant", "Plant", "run",
@@ -102,11 +103,15 @@ class Emulator:
                                      comm_timeout_s=comm_timeout_s, gripper_signal=gripper_signal, log=log)
         self.egm = EgmServer(self.controller, host, (self.pc_host, self.egm_port), self.faults,
                              on_cycle=self._on_cycle, period_s=period_s)
-        self.rws = RwsServer(self.controller, host, rws_port, users)
+        truth = self.controller.truth
+        self.truth_stream = None if truth is None else TruthStream(truth, host)
+        self.rws = RwsServer(self.controller, host, rws_port, users, truth_stream=self.truth_stream)
         self._stopped_at = False
         self._dropped = False
 
     def _on_cycle(self, snap) -> None:
+        if self.truth_stream is not None and not self._dropped:
+            self.truth_stream.on_cycle()
         f = self.faults
         if f.stop_at_s is not None and not self._stopped_at and snap.t >= f.stop_at_s:
             self._stopped_at = True
@@ -133,12 +138,17 @@ class Emulator:
         self.rws.start()
         try:
             self.egm.start()
+            if self.truth_stream is not None:
+                self.truth_stream.start()
         except OSError:
+            self.egm.stop()
             self.rws.stop()
             raise
 
     def stop(self) -> None:
         self.egm.stop()
+        if self.truth_stream is not None:
+            self.truth_stream.stop()
         self.rws.stop()
 
 

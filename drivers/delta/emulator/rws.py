@@ -37,12 +37,16 @@ a real IRC5 answers), same authentication, for `drivers.delta.emulator_truth`:
                                                         sticky=true|false → 204 once the cycle placed it
   POST /throwctl/throw                                  form index=N → 204 once the cycle took it: the next
                                                         release is throw N (its jitter drawn from (seed, N))
+  POST /throwctl/subscribe                              form host=IPv4 port=N → 204: that status every 20 ms as
+                                                        a UDP datagram to host:port (truth_stream.py)
+  POST /throwctl/unsubscribe                            form host=IPv4 port=N → 204: no more datagrams to it
 Anything else: `{"_embedded": {"_type": "status", "status": {"code": N, "msg": …}}}` with HTTP 400 (bad
 parameters, refused), 404 (no such resource), 405 (wrong method) or 411 (a chunked body); N is the HTTP status (a real
 controller's codes are large negative numbers: match the HTTP status or the message, never N).
 """
 from __future__ import annotations
 
+import ipaddress
 import hashlib
 import json
 import math
@@ -95,8 +99,10 @@ class _HttpServer(ThreadingHTTPServer):
 
 
 class RwsServer:
-    def __init__(self, controller, host: str, port: int, users: dict | None = None, log=None):
+    def __init__(self, controller, host: str, port: int, users: dict | None = None, log=None,
+                 truth_stream=None):
         self.controller = controller
+        self.truth_stream = truth_stream
         self.host = host
         self.port = int(port)
         self.users = dict(users or DEFAULT_USERS)
@@ -437,6 +443,22 @@ class _Handler(BaseHTTPRequestHandler):
             except ValueError:
                 raise ControllerError(400, f"index must be an integer, got {form.get('index')!r}") from None
             c.apply(lambda: truth.begin_throw(index))
+            self._send(204)
+        elif p in (("throwctl", "subscribe"), ("throwctl", "unsubscribe")):
+            if method != "POST":
+                raise ControllerError(405, f"{method} not allowed on /{'/'.join(p)}")
+            try:
+                host = str(ipaddress.IPv4Address(form.get("host", "")))
+            except ValueError:
+                raise ControllerError(400, f"host must be an IPv4 address, got {form.get('host')!r}") from None
+            try:
+                port = int(form.get("port", ""))
+            except ValueError:
+                port = 0
+            if not 1 <= port <= 65535:
+                raise ControllerError(400, f"port must be a UDP port 1-65535, got {form.get('port')!r}")
+            stream = self.server.rws.truth_stream
+            (stream.subscribe if p[1] == "subscribe" else stream.unsubscribe)((host, port))
             self._send(204)
         else:
             raise ControllerError(404, f"resource /{'/'.join(p)} not found")
