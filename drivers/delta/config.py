@@ -40,6 +40,12 @@ class DeltaArmConfig(ArmConfig):
     base_position_m: Vec3 = (0.0, 0.0, 2.0)      # the base frame (motor plane, z up); the TCP hangs below
     tool_length_m: float = Field(0.0, ge=0.0, le=0.0, description="unused: a delta's TCP offset is geometry's")
     period_s: float = Field(0.004, gt=0.0, le=0.02, description="EGM's 250 Hz")
+    # On by default for a delta: EGM takes the reply to each datagram only until the next one leaves (one
+    # period), and a reply that misses it moves the arm late. The emulator's throws with the client under normal
+    # scheduling on a busy 2-core machine landed 0.01–48 cm off (2–28 missed cycles), under SCHED_FIFO within
+    # 0.1 mm. Applied to delta.egm only (a simulation never runs real-time), and only where permitted.
+    realtime: StrictBool = Field(True, description="run each control loop under SCHED_FIFO when the host permits "
+                                 "it (throwctl.control.realtime); for the real robot, not the simulation")
     home_q_rad: tuple[float, ...] = (0.8141, 0.8141, 0.8141)
     geometry: DeltaGeometryConfig = DeltaGeometryConfig()
     arm_speed_rad_s: float = Field(30.0, gt=0.0, le=100.0, description="upper-arm speed limit")
