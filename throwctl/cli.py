@@ -22,10 +22,12 @@ from throwctl import signals
 from throwctl.control.loop import DeadlineMissed, RunRefused
 from throwctl.execute import target_from
 from throwctl.plan.planner import planner_for
+from throwctl.app.sweep import SweepError, parse_objects, parse_targets, run_sweep
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
 from throwctl.replay import ReplayError
+from throwctl.scale.on_ray import RayMissing
 from throwctl.rig import CELLS, RigError, host_problem, load_rig
 from throwctl.session import Session
 
@@ -54,6 +56,7 @@ EXAMPLES = {
     "session": "throwctl session   # then: status, plan 1.7 0 0, throw 1.7 0 0, last, help, quit",
     "view": "throwctl view logs/20261212-101500-demo.mcap --save demo.rrd   # or --serve for a browser",
     "replay": "throwctl replay logs/20261212-101500-demo.mcap --throw 2 --json",
+    "sweep": "throwctl sweep --targets 1.2:2.2:0.2,-0.6:0.6:0.3 --objects ball,box --seeds 3 --json",
 }
 
 
@@ -172,6 +175,18 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--realtime", type=int, metavar="PRIO", help="run the emulator's control thread under "
                    "SCHED_FIFO at PRIO (when permitted), as a real controller's is")
     e.add_argument("--cpu", type=int, help="pin the emulator's control thread to this CPU")
+    w = verb("sweep", "a batch of simulated throws (targets × objects × seeds) on Ray workers or in this "
+             "process; each throw's outcome written as a JSON line as it arrives")
+    common(w)
+    w.add_argument("--targets", required=True, metavar="FILE|GRID", help="a file, one target a line: x y z "
+                   "[nx ny nz]; or a floor grid X0:X1:DX,Y0:Y1:DY[,Z]")
+    w.add_argument("--objects", default="ball", help="comma-separated, from: ball, box (the rig's projectile "
+                   "in that shape; default ball)")
+    w.add_argument("--seeds", type=_whole(1), default=1, help="seeds per target and object: the rig's [sim] "
+                   "seed + 0 … N-1 (default 1)")
+    w.add_argument("--workers", type=_whole(0), help="Ray workers (default: one per CPU of the Ray cluster, "
+                   "a local one unless --address; 0: in this process, without Ray)")
+    w.add_argument("--address", help="a Ray cluster's address (default: RAY_ADDRESS, else a local Ray)")
     c = verb("calibrate", "calibrate the cell: camera (locate the landing camera against the target's markers) or "
              "release-delay (estimate the gripper's delay from throws the camera scores)")
     c.add_argument("what", choices=["camera", "release-delay"])
@@ -410,6 +425,46 @@ def _emulate_delta(a) -> int:
     return emulator(argv)
 
 
+def cmd_sweep(a) -> int:
+    rig = load_rig(a.rig, a.cell)
+    targets, objects = parse_targets(a.targets), parse_objects(a.objects)
+    total = len(targets) * len(objects) * a.seeds
+    where = "in this process" if a.workers == 0 else "on Ray" if a.workers is None else f"on {a.workers} Ray workers"
+    if a.json:
+        result = run_sweep(rig, targets, objects, a.seeds, a.workers, Path(a.out), a.address)
+    else:
+        with _progress(f"sweep, {where}", total) as update:
+            result = run_sweep(rig, targets, objects, a.seeds, a.workers, Path(a.out), a.address, update)
+        _sweep_summary(result)
+    _emit({"throws": [o.to_dict() for o in result.outcomes], "summary": result.summary()}, a.json)
+    return 0
+
+
+def _sweep_summary(result) -> None:
+    rows = result.outcomes
+    table = Table(title="sweep", title_style="bold")
+    for col in ("#", "target (m)", "object", "seed", "landing (m)", "error (cm)", "hit"):
+        table.add_column(col, justify="right")
+    shown = rows if len(rows) <= 40 else rows[:20] + rows[-20:]
+    for o in shown:
+        s = o.spec
+        table.add_row(str(s.index), " ".join(f"{x:.2f}" for x in s.target), s.object, str(s.seed),
+                      o.status if o.landing is None else " ".join(f"{x:.3f}" for x in o.landing),
+                      "—" if o.error_m is None else f"{o.error_m * 100:.1f}", "yes" if o.hit else "no")
+    err.print(table)
+    if len(rows) > 40:
+        err.print(f"({len(rows) - 40} rows between these; all of them are in {result.results})")
+    for o in rows:
+        if o.status != "ok":
+            err.print(f"throw {o.spec.index} {o.status}: {o.reason}", markup=False, highlight=False, soft_wrap=True)
+    sm = result.summary()
+    line = f"{sm['ok']} thrown, {sm['refused']} refused, {sm['failed']} failed; hits {sm['hits']}/{sm['ok']}"
+    if sm["mean_error_m"] is not None:
+        line += f"; mean error {sm['mean_error_m'] * 100:.1f} cm, worst {sm['worst_error_m'] * 100:.1f} cm"
+    err.print(f"{line}; {sm['throws_per_s']:.1f} throws/s")
+    err.print(f"results: {result.results}")
+
+
 def cmd_calibrate(a) -> int:
     rig = load_rig(a.rig, a.cell)
     if a.records:
@@ -588,7 +643,7 @@ def main(argv: list[str] | None = None) -> int:
     signals.install()                              # SIGTERM, SIGHUP: stop the arm, close the recording, leave
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
                "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
-               "session": cmd_session, "view": cmd_view}[a.verb]
+               "session": cmd_session, "view": cmd_view, "sweep": cmd_sweep}[a.verb]
     as_json = getattr(a, "json", False)
     if as_json:
         _keep_stdout_for_json()
@@ -607,7 +662,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(3)
-    except (SessionLogError, ReplayError, RecordError) as e:
+    except (SessionLogError, ReplayError, RecordError, SweepError, RayMissing) as e:
         return _fail(str(e), 2, as_json)
     except (DeviceError, RecordingError, DeadlineMissed) as e:
         return _fail(f"{type(e).__name__}: {e}", 3, as_json)

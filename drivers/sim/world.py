@@ -12,7 +12,7 @@ it does)."""
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -86,6 +86,16 @@ class SimWorld:
     @property
     def time(self) -> float:
         return float(self.data.time)
+
+    def restart(self, q, seed: int) -> None:
+        """The cell as built, whatever ran on it before: the clock at 0, the target where the model puts it, the
+        arm at rest at q holding the object, and the releases drawn from `seed` (throw indices as given). A
+        simulated throw is then a function of (cell, q, target, seed, index) alone, as a batch needs."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.truth = replace(self.truth, seed=int(seed))
+        self.sticky = False
+        self._throw_index = 0
+        self.reset(q)
 
     def reset(self, q) -> None:
         """Arm at rest at q, the projectile in the gripper."""

@@ -87,6 +87,8 @@ def test_no_import_cycles():
     ("throwctl.perception", "throwctl.execute"), ("throwctl.control", "throwctl.session"),
     ("throwctl.control", "throwctl.execute"), ("throwctl.execute", "throwctl.session"),
     ("throwctl.record", "throwctl.session"), ("throwctl.view", "throwctl.session"),
+    ("throwctl.scale", "throwctl.session"), ("throwctl.execute", "throwctl.scale"),
+    ("throwctl.control", "throwctl.scale"), ("throwctl.plan", "throwctl.scale"),
 ])
 def test_imports_point_down(lower, upper):
     wrong = sorted(f"{m} imports {n}" for m, deps in GRAPH.items() if m == lower or m.startswith(lower + ".")

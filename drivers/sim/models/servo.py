@@ -37,7 +37,10 @@ class TreeServo:
         self._ff_next = -np.inf
 
     def reset(self) -> None:
-        """The robot was put somewhere at rest (nothing of a serial arm's feed-forward depends on the past)."""
+        """The robot was put somewhere at rest: the feed-forward is computed afresh at the next step (nothing of
+        it depends on the past, but its schedule is in world time, which a restart sets back to 0)."""
+        self._ff_torque[:] = 0.0
+        self._ff_next = -np.inf
 
     def apply(self, d: mujoco.MjData, q_ref, qd_ref, qdd_ref) -> None:
         """Write ctrl for the reference (q_ref, qd_ref, qdd_ref); qd_ref and qdd_ref None: hold q_ref still."""
