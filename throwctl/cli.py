@@ -22,7 +22,7 @@ from throwctl import signals
 from throwctl.control.loop import DeadlineMissed, RunRefused
 from throwctl.execute import target_from
 from throwctl.plan.planner import planner_for
-from throwctl.app.sweep import SweepError, parse_objects, parse_targets, run_sweep
+from throwctl.app.sweep import SweepError, parse_objects, parse_targets, resolve_workers, run_sweep
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
@@ -429,12 +429,13 @@ def cmd_sweep(a) -> int:
     rig = load_rig(a.rig, a.cell)
     targets, objects = parse_targets(a.targets), parse_objects(a.objects)
     total = len(targets) * len(objects) * a.seeds
-    where = "in this process" if a.workers == 0 else "on Ray" if a.workers is None else f"on {a.workers} Ray workers"
+    workers = resolve_workers(a.workers, a.address)
+    where = "in this process" if workers == 0 else f"on {workers} Ray workers"
     if a.json:
-        result = run_sweep(rig, targets, objects, a.seeds, a.workers, Path(a.out), a.address)
+        result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address)
     else:
         with _progress(f"sweep, {where}", total) as update:
-            result = run_sweep(rig, targets, objects, a.seeds, a.workers, Path(a.out), a.address, update)
+            result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address, update)
         _sweep_summary(result)
     _emit({"throws": [o.to_dict() for o in result.outcomes], "summary": result.summary()}, a.json)
     return 0

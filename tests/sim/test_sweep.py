@@ -109,6 +109,10 @@ def test_the_sweep_verb_writes_every_throw_and_prints_one_json_object(tmp_path):
     assert local.returncode == 0, local.stderr
     again = json.loads(local.stdout)["throws"]
     assert [t["landing"] for t in again] == [t["landing"] for t in throws]   # the same numbers, in this process
+    many = subprocess.run(EXE + ["sweep", "--targets", str(targets), "--workers", "99", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert many.returncode == 2 and "--workers 99: the Ray cluster has" in many.stderr, many.stderr
+    assert len(list(tmp_path.glob("*.jsonl"))) == 2                 # refused before anything ran
 
 
 @pytest.mark.parametrize("targets, message", [

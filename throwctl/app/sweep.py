@@ -112,19 +112,26 @@ class Sweep:
                 "wall_s": self.wall_s, "workers": self.workers, "results": str(self.results)}
 
 
-def run_sweep(rig, targets, objects, seeds: int, workers: int | None, out_dir: Path, address: str | None = None,
+def resolve_workers(workers: int | None, address: str | None = None) -> int:
+    """How many Ray workers a sweep runs on: 0 (in this process) as given; None: one per CPU of the Ray cluster
+    (connecting to it, or starting a local one); more than it has CPUs is refused."""
+    if workers == 0:
+        return 0
+    have = cpus(address)
+    if workers is None:
+        return have
+    if workers > have:
+        raise SweepError(f"--workers {workers}: the Ray cluster has {have} CPUs (one worker each)")
+    return workers
+
+
+def run_sweep(rig, targets, objects, seeds: int, workers: int, out_dir: Path, address: str | None = None,
               progress: Callable[[int, int], None] | None = None) -> Sweep:
-    """Run the batch (workers 0: in this process; None: on as many Ray actors as the cluster has CPUs; else on
-    that many), each outcome appended to `out_dir/<time>-sweep.jsonl` the moment it arrives."""
+    """Run the batch (workers 0: in this process; else on that many Ray actors, `resolve_workers`), each
+    outcome appended to `out_dir/<time>-sweep.jsonl` the moment it arrives."""
     if not rig.simulated or rig.sim is None:
         raise SweepError("a sweep runs on the simulated cell; this rig's arm is "
                          f"{rig.arm.type!r} (drop --rig, or use a rig with a .sim arm)")
-    if workers != 0:
-        have = cpus(address)
-        if workers is None:
-            workers = have
-        elif workers > have:
-            raise SweepError(f"--workers {workers}: the Ray cluster has {have} CPUs (one worker each)")
     base = rig.sim.seed
     specs = expand(targets, objects, [base + i for i in range(seeds)])
     calibration = in_force(rig).values
