@@ -187,6 +187,8 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--workers", type=_whole(0), help="Ray workers (default: one per CPU of the Ray cluster, "
                    "a local one unless --address; 0: in this process, without Ray)")
     w.add_argument("--address", help="a Ray cluster's address (default: RAY_ADDRESS, else a local Ray)")
+    w.add_argument("--mcap", action="store_true", help="also record each throw as a session of its own, "
+                   "DIR/<time>-sweep/<index>-throw.mcap (on the machine of the worker that threw it)")
     c = verb("calibrate", "calibrate the cell: camera (locate the landing camera against the target's markers) or "
              "release-delay (estimate the gripper's delay from throws the camera scores)")
     c.add_argument("what", choices=["camera", "release-delay"])
@@ -432,10 +434,10 @@ def cmd_sweep(a) -> int:
     workers = resolve_workers(a.workers, a.address)
     where = "in this process" if workers == 0 else f"on {workers} Ray workers"
     if a.json:
-        result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address)
+        result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address, mcap=a.mcap)
     else:
         with _progress(f"sweep, {where}", total) as update:
-            result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address, update)
+            result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address, update, a.mcap)
         _sweep_summary(result)
     _emit({"throws": [o.to_dict() for o in result.outcomes], "summary": result.summary()}, a.json)
     return 0

@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import platform
 from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
@@ -18,13 +17,13 @@ from typing import TYPE_CHECKING
 from calibration.in_force import InForce, in_force
 from drivers.base import DeviceError
 from drivers.registry import Devices, open_devices
-from throwctl import __version__
 from throwctl.control.loop import RunRefused
 from throwctl.control.realtime import Realtime
 from throwctl.execute import Executor, ThrowResult
 from throwctl.paths import make_folder
 from throwctl.plan.planner import Timing, planner_for
 from throwctl.plan.throw import PlanRefused, Target, ThrowPlan
+from throwctl.record.metadata import robot_metadata, versions
 from throwctl.record.writer import Recorder, RecordingError, RecordStats
 from throwctl.rig import Rig, parse_rig
 
@@ -47,24 +46,6 @@ def session_path(out_dir: Path, verb: str) -> Path:
     raise AssertionError("unreachable")
 
 
-def _robot_metadata(model) -> dict[str, str]:
-    """What the viewer and later readers need to know of the arm (its RobotModel), as MCAP metadata."""
-    return {"kind": model.kind, "joint_names": json.dumps(list(model.joint_names)),
-            "frames": json.dumps(list(model.frames)), "links": json.dumps([list(link) for link in model.links]),
-            "model": json.dumps(list(model.spec))}
-
-
-def _versions() -> dict[str, str]:
-    import importlib.metadata as md
-    out = {"throwctl": __version__, "python": platform.python_version()}
-    for pkg in ("mujoco", "ruckig", "mcap", "numpy", "ur-rtde", "rerun-sdk"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = "missing"
-    return out
-
-
 class Session:
     def __init__(self, rig: Rig, *, out_dir: Path | str = "logs", verb: str = "session",
                  seed: int | None = None, profile: bool = False, use_calibration: Path | str | None = None):
@@ -81,9 +62,9 @@ class Session:
             "session": {"verb": verb, "rig": rig.name, "started": datetime.now().isoformat(timespec="seconds"),
                         "clock": "sim" if rig.simulated else "robot",
                         "seed": str(rig.sim.seed) if rig.sim else ""},
-            "versions": _versions(),
+            "versions": versions(),
             "backends": dict(self.devices.backends),
-            "robot": _robot_metadata(self.devices.arm.model),
+            "robot": robot_metadata(self.devices.arm.model),
             "calibration": {k: v if isinstance(v, str) else json.dumps(v)
                             for k, v in self.calibration.metadata().items()},
         }

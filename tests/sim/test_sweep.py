@@ -115,6 +115,24 @@ def test_the_sweep_verb_writes_every_throw_and_prints_one_json_object(tmp_path):
     assert len(list(tmp_path.glob("*.jsonl"))) == 2                 # refused before anything ran
 
 
+@pytest.mark.timeout(300)
+def test_a_sweep_can_record_each_throw_as_a_session_of_its_own(tmp_path):
+    from throwctl.record.reader import open_session
+    p = subprocess.run(EXE + ["sweep", "--targets", "1.3:1.7:0.4,0:0:1", "--workers", "0", "--mcap",
+                              "--out", str(tmp_path), "--json"], capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stderr
+    result = json.loads(p.stdout)
+    throws, results = result["throws"], result["summary"]["results"]
+    assert len(throws) == 2 and all(t["status"] == "ok" for t in throws)
+    for t in throws:
+        log = open_session(t["session"])
+        assert log.path.parent.name == os.path.basename(results).removesuffix(".jsonl")
+        (recorded,) = log.messages("/throw/result")
+        assert recorded["result"]["error_m"] == pytest.approx(t["error_m"], abs=1e-12)
+        assert json.loads(log.metadata["sweep"]["index"]) == t["index"]
+        assert log.metadata["session"]["verb"] == "sweep" and len(log.messages("/arm/joint_state/measured")) > 100
+
+
 @pytest.mark.parametrize("targets, message", [
     ("nowhere.txt", "no such file, and not a grid"),
     ("1:2,3", "START:STOP:STEP"),

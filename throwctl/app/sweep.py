@@ -126,9 +126,10 @@ def resolve_workers(workers: int | None, address: str | None = None) -> int:
 
 
 def run_sweep(rig, targets, objects, seeds: int, workers: int, out_dir: Path, address: str | None = None,
-              progress: Callable[[int, int], None] | None = None) -> Sweep:
+              progress: Callable[[int, int], None] | None = None, mcap: bool = False) -> Sweep:
     """Run the batch (workers 0: in this process; else on that many Ray actors, `resolve_workers`), each
-    outcome appended to `out_dir/<time>-sweep.jsonl` the moment it arrives."""
+    outcome appended to `out_dir/<time>-sweep.jsonl` the moment it arrives; with `mcap` each throw recorded
+    as `out_dir/<time>-sweep/<index>-throw.mcap` (on the worker's machine)."""
     if not rig.simulated or rig.sim is None:
         raise SweepError("a sweep runs on the simulated cell; this rig's arm is "
                          f"{rig.arm.type!r} (drop --rig, or use a rig with a .sim arm)")
@@ -144,6 +145,10 @@ def run_sweep(rig, targets, objects, seeds: int, workers: int, out_dir: Path, ad
             break
         except FileExistsError:
             k += 1
+    record_dir = None
+    if mcap:
+        record_dir = path.with_suffix("")
+        record_dir.mkdir()
     n = 0
     with f:
         def arrived(o: ThrowOutcome) -> None:
@@ -155,8 +160,12 @@ def run_sweep(rig, targets, objects, seeds: int, workers: int, out_dir: Path, ad
                 progress(n, len(specs))
         t0 = time.perf_counter()
         if workers == 0:
-            outcomes = run_local(specs, rig.model_dump(), calibration, arrived)
+            outcomes = run_local(specs, rig.model_dump(), calibration, arrived, _str(record_dir))
         else:
-            outcomes = run_on_ray(specs, rig.model_dump(), calibration, workers, arrived, address)
+            outcomes = run_on_ray(specs, rig.model_dump(), calibration, workers, arrived, address, _str(record_dir))
         wall = time.perf_counter() - t0
     return Sweep(outcomes, path, wall, workers)
+
+
+def _str(path: Path | None) -> str | None:
+    return None if path is None else str(path.resolve())

@@ -1,6 +1,6 @@
 """A batch of simulated throws on Ray: one actor per worker, each holding its own simulated cell
-(`batch.SimCell`), on this machine (`ray.init()` starts a local Ray) or on a cluster (`address`, or
-`RAY_ADDRESS`).
+(`batch.SimCell`, recording each throw into `record_dir` on its own machine when given), on this machine
+(`ray.init()` starts a local Ray) or on a cluster (`address`, or `RAY_ADDRESS`).
 
 Each actor has at most IN_FLIGHT throws queued at a time, so the next one is there when it finishes one and
 a dead actor takes few with it. A throw whose actor died (killed, out of memory, its node gone) is tried once
@@ -35,8 +35,8 @@ def _ray():
 class _Worker:
     """One Ray actor: a simulated cell and the throws it is given."""
 
-    def __init__(self, rig_data: dict, calibration: dict):
-        self.cell = SimCell(rig_data, calibration)
+    def __init__(self, rig_data: dict, calibration: dict, record_dir: str | None):
+        self.cell = SimCell(rig_data, calibration, record_dir)
 
     def run(self, spec: ThrowSpec) -> ThrowOutcome:
         return self.cell.run(spec)
@@ -57,7 +57,8 @@ def cpus(address: str | None = None) -> int:
 
 
 def run_on_ray(specs: Sequence[ThrowSpec], rig_data: dict, calibration: dict, workers: int,
-               progress: Progress | None = None, address: str | None = None) -> list[ThrowOutcome]:
+               progress: Progress | None = None, address: str | None = None,
+               record_dir: str | None = None) -> list[ThrowOutcome]:
     """The batch on `workers` Ray actors (Ray connected with `connect` first, or here with its defaults). More
     workers than the cluster has CPUs are refused: an actor holds its CPU for its life, and the ones that find
     none would wait forever with their throws."""
@@ -66,7 +67,7 @@ def run_on_ray(specs: Sequence[ThrowSpec], rig_data: dict, calibration: dict, wo
         raise ValueError(f"workers: {workers} asked, the Ray cluster has {have} CPUs (1 to {have})")
     ray = _ray()
     actor = ray.remote(num_cpus=1, max_restarts=0)(_Worker)
-    pool = [actor.remote(rig_data, calibration) for _ in range(min(workers, max(1, len(specs))))]
+    pool = [actor.remote(rig_data, calibration, record_dir) for _ in range(min(workers, max(1, len(specs))))]
     pending = deque(specs)
     tries: dict[int, int] = {}
     flying: dict = {}                       # ObjectRef → (slot, the actor handle it went to, spec)
@@ -93,7 +94,7 @@ def run_on_ray(specs: Sequence[ThrowSpec], rig_data: dict, calibration: dict, wo
             except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as e:
                 if pool[slot] is handle:                   # the first of its throws to report the death
                     ray.kill(handle, no_restart=True)
-                    pool[slot] = actor.remote(rig_data, calibration)
+                    pool[slot] = actor.remote(rig_data, calibration, record_dir)
                 tries[spec.index] = tries.get(spec.index, 0) + 1
                 if tries[spec.index] > RETRIES:
                     finish(ThrowOutcome(spec, "failed", reason=f"its worker died {tries[spec.index]} times "
