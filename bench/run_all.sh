@@ -14,7 +14,7 @@ mkdir -p "$out"
 tmp="$(mktemp "$out/.results.XXXXXX")"
 trap 'rm -f "$tmp"' EXIT
 failed=0
-benches=(plan_throw delta_plan cold_cycle loop_work paced_loop sim_throughput sweep landing_detect rtde_loop egm_loop record_sustained
+benches=(plan_throw delta_plan cold_cycle loop_work paced_loop sim_throughput sweep landing_detect tactile_track rtde_loop egm_loop record_sustained
          view_convert)
 for b in "${benches[@]}"; do
     echo "== $b $*" >&2
