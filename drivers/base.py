@@ -379,6 +379,28 @@ class Sensor(Device):
         raise NotImplementedError
 
 
+@dataclass(frozen=True)
+class MarkerLayout:
+    """The marker grid printed on a tactile sensor's gel, as it shows on the sensor's processed frame."""
+
+    rows: int
+    cols: int
+    pitch_px: float
+
+
+class Tactile(Sensor):
+    """A vision-based tactile sensor (a GelSight): `capture()` gives the processed gel image (`Frame.color`,
+    BGR), stamped in the device's clock; `reference()` the unloaded gel's frame the markers' displacements are
+    measured from (taken when asked: the gel must be touching nothing then); `markers` the grid on the gel."""
+
+    kind = "tactile"
+    markers: MarkerLayout
+
+    def reference(self) -> Frame:
+        """A fresh frame of the unloaded gel."""
+        return self.capture()
+
+
 class Camera(Sensor):
     """A camera that captures only when asked (no free-running stream the caller has to drain). `connect`
     starts the device; `capture()` connects on first use."""

@@ -46,6 +46,7 @@ BACKENDS: dict[str, Backend] = {
                           simulated=True),
     "kinect.k4a": Backend("sensor", "drivers.camera.config:CameraConfig", "drivers.camera.k4a:open_camera"),
     "camera.uvc": Backend("sensor", "drivers.camera.config:CameraConfig", "drivers.camera.uvc:open_camera"),
+    "gelsight.uvc": Backend("sensor", "drivers.gelsight.config:GelSightConfig", "drivers.gelsight.uvc:open_sensor"),
 }
 
 

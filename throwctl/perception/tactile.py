@@ -3,9 +3,9 @@ policy reads (pure: arrays in, arrays out; the same code for a real frame and a 
 
 Detection, as the sensor is usually read: the brightest channel per pixel (max over B, G, R: a marker is dark
 in all three, the gel's tint is not), taken from a wide Gaussian blur of it (the lighting, which falls off
-towards the corners), so what is left is how much darker than its surroundings each pixel is; a threshold on that, a small
-closing, connected components of 20–500 px. Each centre is the darkness-weighted mean of its blob's pixels
-(sub-pixel: 0.01–0.05 px on simulated frames with noise).
+towards the corners), so what is left is how much darker than its surroundings each pixel is; a threshold on
+that, a small closing, connected components of 20–500 px. Each centre is the darkness-weighted mean of its
+blob's pixels (sub-pixel: 0.03 px mean, 0.12 px worst on simulated frames with noise).
 
 Tracking matches each reference marker to the nearest detection within half the marker pitch (a marker moves
 less than that between frames of a probe; one that cannot be matched is NaN, not guessed), so the field keeps

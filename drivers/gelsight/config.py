@@ -1,0 +1,18 @@
+"""The GelSight Mini's rig section (`[sensors.NAME] type = "gelsight.uvc"`). Pydantic only: importing this costs
+no SDK."""
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from drivers.config import SensorConfig
+
+
+class GelSightConfig(SensorConfig):
+    type: Literal["gelsight.uvc"] = "gelsight.uvc"
+    device: str = Field("auto", description='"auto": the first GelSight Mini found (USB 0c45:636d, or a video '
+                        'device named "GelSight Mini"); or /dev/videoN; or a video file of its frames')
+    crop: float = Field(0.15, ge=0.0, lt=0.5, description="share of each border cropped before the resize")
+    width: int = Field(320, ge=32, le=3280, description="the processed frame's size, px")
+    height: int = Field(240, ge=24, le=2464)
