@@ -12,7 +12,8 @@ less than that between frames of a probe; one that cannot be matched is NaN, not
 the reference's order: row by row, 7 × 9 on the Mini.
 
 Features (DartBot): the ten largest displacement magnitudes, ascending. Beside them: the contact centroid (the
-reference positions weighted by displacement magnitude), the net shear (the mean displacement) and the twist
+reference positions weighted by displacement magnitude: within a third of a pitch of a press's centre, pulled
+towards the grid's middle near its edge, where the markers beyond the press are off the gel), the net shear (the mean displacement) and the twist
 (the least-squares rotation of the field about its centroid, rad, + counter-clockwise in image coordinates
 turned to y up).
 """
