@@ -345,9 +345,9 @@ class RtdeArm(Arm):
         (the console's `resume`), never by itself. Refused unless the arm is powered and running and its safety
         is normal or reduced (a safeguard stop, a fault or brakes on are named, as an engaged protective or
         emergency stop is). Says what it did."""
+        self._check_safety()            # first: an engaged stop is named even while the program still reads running
         if self.control.isProgramRunning():
             return "the controller's program is running"
-        self._check_safety()
         robot, safety = self.receive.getRobotMode(), self.receive.getSafetyMode()
         if robot != ROBOT_MODE_RUNNING or safety not in SAFETY_MODES_OK:
             raise ProgramStopped(f"not restarting the controller's program: robot mode {robot}, safety mode "

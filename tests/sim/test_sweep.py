@@ -133,6 +133,14 @@ def test_a_sweep_can_record_each_throw_as_a_session_of_its_own(tmp_path):
         assert log.metadata["session"]["verb"] == "sweep" and len(log.messages("/arm/joint_state/measured")) > 100
 
 
+def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path):
+    (tmp_path / "a-file").write_text("")
+    p = subprocess.run(EXE + ["sweep", "--targets", "1.3:1.7:0.4,0:0:1", "--workers", "0",
+                              "--out", str(tmp_path / "a-file")], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "cannot make the folder: it is a file" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
+
+
 @pytest.mark.parametrize("targets, message", [
     ("nowhere.txt", "no such file, and not a grid"),
     ("1:2,3", "START:STOP:STEP"),

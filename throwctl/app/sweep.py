@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from calibration.in_force import in_force
+from throwctl.paths import make_folder
 from throwctl.scale.batch import OBJECTS, ThrowOutcome, expand, run_local
 from throwctl.scale.on_ray import cpus, run_on_ray
 
@@ -136,7 +137,9 @@ def run_sweep(rig, targets, objects, seeds: int, workers: int, out_dir: Path, ad
     base = rig.sim.seed
     specs = expand(targets, objects, [base + i for i in range(seeds)])
     calibration = in_force(rig).values
-    out_dir.mkdir(parents=True, exist_ok=True)
+    why = make_folder(out_dir)
+    if why:
+        raise SweepError(f"--out {out_dir}: cannot make the folder: {why}")
     stem, k = f"{datetime.now():%Y%m%d-%H%M%S}-sweep", 1
     while True:                           # never over another sweep's results
         path = out_dir / (f"{stem}.jsonl" if k == 1 else f"{stem}-{k}.jsonl")
@@ -145,6 +148,8 @@ def run_sweep(rig, targets, objects, seeds: int, workers: int, out_dir: Path, ad
             break
         except FileExistsError:
             k += 1
+        except OSError as e:
+            raise SweepError(f"cannot write the results file {path}: {e.strerror or e}") from None
     record_dir = None
     if mcap:
         record_dir = path.with_suffix("")

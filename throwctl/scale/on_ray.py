@@ -42,12 +42,11 @@ class _Worker:
         return self.cell.run(spec)
 
 
-def connect(address: str | None = None, num_cpus: int | None = None) -> None:
+def connect(address: str | None = None) -> None:
     """Ray for this process, once: the cluster at `address` (or RAY_ADDRESS), else a local one."""
     ray = _ray()
     if not ray.is_initialized():
-        ray.init(address=address, num_cpus=None if address else num_cpus, include_dashboard=False,
-                 logging_level="ERROR", log_to_driver=False)
+        ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
 
 
 def cpus(address: str | None = None) -> int:
