@@ -259,8 +259,10 @@ def _console_outlives_the_controller(tmp_path, env, when: str) -> None:
     rig_file = tmp_path / "cell.toml"
     with emulator() as emu:
         host = emu.host
+        # real-time as on a real cell: a loop under normal scheduling on a loaded runner can stall past the 80 ms
+        # freshness bound and lose the link before the kill this test is about
         rig_file.write_text(f'[arm]\ntype = "ur5e.rtde"\nhost = "{host}"\nmissed_deadline_streak = 50\n'
-                            '[gripper]\ntype = "gripper.ur_io"\n[camera]\ntype = "none"\n')
+                            'realtime = true\n[gripper]\ntype = "gripper.ur_io"\n[camera]\ntype = "none"\n')
         term = Terminal(EXE + ["session", "--rig", str(rig_file), "--out", str(tmp_path), "--yes"], env)
         try:
             term.expect(PROMPT)
