@@ -8,9 +8,11 @@ loop and deterministic for a seed. Per physics step it applies the delayed servo
 lag: a setpoint reaches the twin's servo `servo_lag_s` after it was pushed), the gripper's release at its true
 instant (the step is split so the release is exact), quadratic air drag on the free projectile (on its
 reference area: `CellGeometry.drag_area`), and it records the first touch-down (a box touches when any part of
-it does)."""
+it does). While none of that happens and the reference stays on one piece, the servo's input ramps and MuJoCo
+takes the steps in one call (`_ramp`): the same steps, without a Python round per 0.5 ms."""
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, replace
 
@@ -24,6 +26,8 @@ from numpy.random import default_rng
 from drivers.base import Landing
 from drivers.sim.models.cell import PLATE_HALF_SIZE_M, CellGeometry, cell_xml, quat_z_to
 from drivers.sim.models.twin import Twin
+
+TIME_EPS = 1e-9      # times this close are the same instant (the clock is a sum of 0.5 ms steps)
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,8 @@ class SimWorld:
         self._ball_geom = m.geom("projectile").id
         self._ball_qpos = m.joint("projectile").qposadr[0]
         self._ball_qvel = m.joint("projectile").dofadr[0]
+        self._ball_v = self.data.qvel[self._ball_qvel:self._ball_qvel + 3]           # views
+        self._ball_force = self.data.xfrc_applied[self._ball_body, :3]
         self._plate_geom = m.geom("target_plate").id
         self._floor_geom = m.geom("floor").id
         self._disc_geom = m.geom("target_disc").id
@@ -74,7 +80,9 @@ class SimWorld:
         self._tcp_site = m.site("tcp").id
         area = geometry.drag_area            # a ball's cross-section; a box's mean projected area (surface / 4)
         self._drag = 0.5 * air_density * drag_coefficient * area  # F = -drag*|v|*v
-        self._ref: deque = deque()           # (t, [q, qd, qdd]) setpoints awaiting the tracking lag
+        # setpoints awaiting the tracking lag, [t, x = (q, qd, qdd), slope of x on to the next one]: the reference
+        # is piecewise linear in time, and past the last setpoint q moves on at its qd
+        self._ref: deque = deque()
         self._hold = np.zeros(n)
         self.sticky = False
         self.release_at: float | None = None   # true instant the object will be free
@@ -169,11 +177,15 @@ class SimWorld:
     def push_setpoint(self, q, qd, qdd, t: float | None = None) -> None:
         """A servo setpoint for time t (default: now, never before the previous one); the joints start following
         it `servo_lag_s` later, like servoJ's lookahead."""
+        ref = self._ref
         t = self.time if t is None else t
-        if self._ref and t < self._ref[-1][0]:
-            t = self._ref[-1][0]
-        # one 3·dof vector: every substep interpolates it in one operation instead of three
-        self._ref.append((t, np.concatenate((q, qd, qdd), dtype=float)))
+        if ref and t <= ref[-1][0] + TIME_EPS:          # not after the previous one: it takes that one's place
+            t = ref.pop()[0]
+        x = np.concatenate((q, qd, qdd), dtype=float)
+        if ref:
+            last = ref[-1]
+            last[2] = (x - last[1]) / (t - last[0])
+        ref.append([t, x, np.concatenate((x[self.dof:2 * self.dof], np.zeros(2 * self.dof)))])
 
     def hold(self, q) -> None:
         """Drop pending setpoints and hold q (the controller's own stop, no lag)."""
@@ -197,33 +209,92 @@ class SimWorld:
 
     # ------------------------------------------------------------------ stepping
     def step_until(self, t: float) -> None:
-        while self.data.time < t - 1e-9:
-            self._substep(min(self._dt, t - self.data.time))
+        d = self.data
+        while d.time < t - 1e-9:
+            steps = self._steps_on_one_ramp(t)
+            if steps:
+                self._ramp(steps)
+            else:
+                self._substep(min(self._dt, t - d.time))
+
+    def _steps_on_one_ramp(self, t: float) -> int:
+        """The whole physics steps from now towards t over which the servo's input is one ramp: no setpoint, no
+        feed-forward update and no release falls inside them. 0: none (step by step, the servo set each step)."""
+        if not self._servo.ramps:
+            return 0
+        d, dt = self.data, self._dt
+        now = float(d.time)
+        steps = min(math.floor((t - now + 1e-9) / dt), self._servo.steps_to_update(now, dt))
+        if self.release_at is not None and self.holding:
+            # the steps before the one _substep splits at the release
+            steps = min(steps, math.ceil((self.release_at - 1e-12 - now) / dt) - 1)
+        if steps < 1:
+            return 0
+        t_eff = now - self.truth.servo_lag_s
+        self._drop_past(t_eff)
+        bend = self._next_bend(t_eff)
+        if bend < math.inf:
+            steps = min(steps, math.floor((bend - t_eff + 1e-9) / dt))
+        return max(steps, 0)
+
+    def _ramp(self, steps: int) -> None:
+        """`steps` physics steps with the servo's input on one ramp: in one MuJoCo call, or one by one while the
+        object flies (its drag and touch-down are per step)."""
+        d = self.data
+        t_eff = float(d.time) - self.truth.servo_lag_s
+        start = self._evaluate(t_eff)
+        self._hold = start[0]
+        self._servo.ramp(d, *start, self._slope(t_eff))
+        for k in range(steps):
+            if not self._flying():
+                mujoco.mj_step(self.model, d, nstep=steps - k)
+                return
+            self._flight_step()
+
+    def _drop_past(self, t_eff: float) -> None:
+        # a setpoint stamped at t_eff to rounding (TIME_EPS) is in force there: it starts the piece, it is not a
+        # bend inside it
+        ref = self._ref
+        while len(ref) >= 2 and ref[1][0] <= t_eff + TIME_EPS:
+            ref.popleft()
+
+    def _next_bend(self, t_eff: float) -> float:
+        """Where the reference's piece in force at t_eff ends (after _drop_past(t_eff)): the next setpoint's time."""
+        ref = self._ref
+        if not ref:
+            return math.inf
+        if ref[0][0] > t_eff + TIME_EPS:
+            return ref[0][0]
+        return ref[1][0] if len(ref) >= 2 else math.inf
+
+    def _evaluate(self, t_eff: float):
+        """The reference (q, qd, qdd) at t_eff on the piece in force (after _drop_past); held before the first
+        setpoint (qd, qdd None)."""
+        ref = self._ref
+        if not ref or ref[0][0] > t_eff + TIME_EPS:
+            return self._hold, None, None
+        t0, x0, slope = ref[0]
+        x = x0 + slope * (t_eff - t0)
+        n = self.dof
+        return x[:n], x[n:2 * n], x[2 * n:]
+
+    def _slope(self, t_eff: float):
+        """d/dt of the reference's (q, qd) on the piece in force at t_eff; None while it is held."""
+        ref = self._ref
+        if not ref or ref[0][0] > t_eff + TIME_EPS:
+            return None
+        slope, n = ref[0][2], self.dof
+        return slope[:n], slope[n:2 * n]
 
     def _reference(self, t_eff: float):
-        ref = self._ref
-        while len(ref) >= 2 and ref[1][0] <= t_eff:
-            ref.popleft()
-        if not ref or ref[0][0] > t_eff:
-            return self._hold, None, None
-        n = self.dof
-        t0, x0 = ref[0]
-        if len(ref) == 1:
-            self._hold = x0[:n] + x0[n:2 * n] * (t_eff - t0)
-            return self._hold, x0[n:2 * n], x0[2 * n:]
-        t1, x1 = ref[1]
-        x = x0 + (t_eff - t0) / (t1 - t0) * (x1 - x0)
-        self._hold = x[:n]
-        return self._hold, x[n:2 * n], x[2 * n:]
+        self._drop_past(t_eff)
+        out = self._evaluate(t_eff)
+        self._hold = out[0]
+        return out
 
     def _apply_servo(self) -> None:
         d = self.data
         self._servo.apply(d, *self._reference(d.time - self.truth.servo_lag_s))
-
-    def _apply_drag(self) -> None:
-        d = self.data
-        v = d.qvel[self._ball_qvel:self._ball_qvel + 3]
-        d.xfrc_applied[self._ball_body, :3] = -self._drag * np.linalg.norm(v) * v
 
     def _substep(self, dt: float) -> None:
         d = self.data
@@ -240,22 +311,25 @@ class SimWorld:
         self._raw_step(dt)
 
     def _raw_step(self, dt: float) -> None:
-        m, d = self.model, self.data
+        m = self.model
         self._apply_servo()
-        flying = not self.holding and self.landing is None
-        if flying:
-            self._apply_drag()
-        if flying:
-            # mj_step finds contacts at the state *before* it integrates: keep that state's time and velocity
-            t_before = float(d.time)
-            v_before = d.qvel[self._ball_qvel:self._ball_qvel + 3].copy()
-        if dt != self._dt:
-            m.opt.timestep = dt
-            mujoco.mj_step(m, d)
-            m.opt.timestep = self._dt
-        else:
-            mujoco.mj_step(m, d)
-        if flying and d.ncon:
+        m.opt.timestep = dt
+        self._flight_step() if self._flying() else mujoco.mj_step(m, self.data)
+        m.opt.timestep = self._dt
+
+    def _flying(self) -> bool:
+        return not self.holding and self.landing is None
+
+    def _flight_step(self) -> None:
+        """One physics step of the free object: its air drag first, its touch-down after."""
+        d = self.data
+        v = self._ball_v
+        self._ball_force[:] = v * (-self._drag * math.sqrt(v @ v))
+        # mj_step finds contacts at the state *before* it integrates: keep that state's time and velocity
+        t_before = float(d.time)
+        v_before = v.copy()
+        mujoco.mj_step(self.model, d)
+        if d.ncon:
             self._check_touchdown(t_before, v_before)
 
     def _on_floor_target(self) -> bool:

@@ -160,6 +160,41 @@ def test_cross_correlation_sees_the_lag_difference(make_cell):
     assert abs((d50 - d0) - 0.05) <= p
 
 
+def stream_and_throw(dev, steps_per_call: int, duration=0.6, release_at=0.3):
+    """The sine streamed through the servo with the gripper opened mid-way, the world advanced by
+    `steps_per_call` physics steps a call; the arm's measured q each period, and the landing."""
+    world, arm = dev.truth, dev.arm
+    q0, p = arm.state().q.copy(), arm.period_s
+    h = p / steps_per_call
+    qm = []
+    for k in range(int(round(duration / p))):
+        t = k * p
+        qm.append(arm.state().q)
+        q = q0 + SINE_A * (1 - np.cos(SINE_W * t))
+        arm.servo(q, SINE_A * SINE_W * np.sin(SINE_W * t), SINE_A * SINE_W ** 2 * np.cos(SINE_W * t))
+        if abs(t - release_at) < p / 2:
+            dev.gripper.release()
+        for j in range(1, steps_per_call + 1):
+            world.step_until(t + j * h)
+    return np.array(qm), step_to_landing(world)
+
+
+@pytest.mark.parametrize("lag", [0.034, 0.0173])
+def test_a_control_period_in_one_call_takes_the_same_steps_as_one_by_one(make_cell, lag):
+    """The world ramps the servo's input over the physics steps between setpoints and takes them in one MuJoCo
+    call while nothing per step intervenes (models/servo.py); stepping it one physics step a call sets the input
+    at every step. Both must give the same motion, release and landing (a lag off the 2 ms grid puts a
+    setpoint bend inside the periods)."""
+    whole = make_cell(servo_lag_s=lag, release_jitter_s=0.0)
+    single = make_cell(servo_lag_s=lag, release_jitter_s=0.0)
+    q_whole, land_whole = stream_and_throw(whole, 1)
+    q_single, land_single = stream_and_throw(single, 4)
+    np.testing.assert_allclose(q_whole, q_single, rtol=0, atol=1e-9)
+    assert whole.truth.released_t == pytest.approx(single.truth.released_t, abs=1e-12)
+    np.testing.assert_allclose(land_whole.point, land_single.point, rtol=0, atol=1e-9)
+    assert land_whole.t == pytest.approx(land_single.t, abs=1e-9)
+
+
 # --------------------------------------------------------------------------------------------- torque limits
 def test_actuator_force_never_exceeds_rated_torque(make_cell):
     """A 0.8 rad setpoint step on every joint (PD alone would ask for up to 3200 N·m): clipped to the ratings."""

@@ -3,7 +3,8 @@
 Body i is frame i-1 rotated about its z by q_i; its child sits at pos="a_i 0 d_i" turned by alpha_i about x, so
 the site `frame{i}` is exactly DH frame i. Link inertias are negligible per UR; a small sphere-like inertia keeps
 MuJoCo's mass matrix well conditioned. Joint servos are `general` actuators acting as torque-limited PD
-controllers whose control input also carries velocity and inverse-dynamics feed-forward (models/servo.py).
+controllers whose control input also carries velocity and inverse-dynamics feed-forward (models/servo.py); the
+input is the actuator's integrated state, so it can ramp across physics steps.
 
 `UR5eTwin` is the arm as the simulated cell's robot (models/twin.py): on a pedestal from the floor to its base,
 a parallel gripper's fingers round the tool point.
@@ -69,11 +70,13 @@ def arm_body(base_pos, tool_length: float, gripper_xml: str = "") -> str:
 
 
 def actuators() -> str:
-    """Torque-limited PD servos: force = kp*(ctrl - q) - kv*qd, clipped to the rated torque."""
+    """Torque-limited PD servos: force = kp*(u - q) - kv*qd, clipped to the rated torque, where the control input
+    u is the actuator's state and ctrl its rate (an integrator), so that u can ramp through several physics steps
+    taken in one call (models/servo.py)."""
     out = []
     for j, kp, kv, tau in zip(JOINTS, KP, KV, spec.TORQUE_LIMIT_NM):
-        out.append(f'<general name="{j}_servo" joint="{j}" gainprm="{kp}" biastype="affine" biasprm="0 {-kp} {-kv}" '
-                   f'forcelimited="true" forcerange="{-tau} {tau}"/>')
+        out.append(f'<general name="{j}_servo" joint="{j}" dyntype="integrator" gainprm="{kp}" biastype="affine" '
+                   f'biasprm="0 {-kp} {-kv}" forcelimited="true" forcerange="{-tau} {tau}"/>')
     return "<actuator>" + "".join(out) + "</actuator>"
 
 
