@@ -144,10 +144,12 @@ def build_model(spec: tuple[str, dict] | list) -> RobotModel:
 
 @dataclass(frozen=True)
 class Landing:
-    point: np.ndarray      # the object's centre at first touch-down, projected onto the surface it touched
+    point: np.ndarray      # the object's centre (a dart's head's) at first touch-down, projected onto the surface
     t: float
     surface: str           # "target" or "floor"
     velocity: np.ndarray
+    held: bool = False     # the surface kept it (a sticky target; a dart only face first)
+    face_angle_deg: float | None = None     # a dart: its heading from square into the surface, at the touch
 
 
 @dataclass(frozen=True)

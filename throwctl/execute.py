@@ -23,6 +23,7 @@ from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOP
 
 FLIGHT_TIMEOUT_S = 3.0     # give up waiting for a landing this long after release
 AFTER_LANDING_S = 0.1      # keep recording the object briefly after touch-down
+HOLD_MARGIN_S = 0.5        # hold this long past the predicted landing before looking again
 
 
 class Motion(Protocol):
@@ -189,9 +190,14 @@ class Executor:
                 return dev.clock.now() >= truth.landing.t + settle
             return truth.released_t is not None and dev.clock.now() > truth.released_t + FLIGHT_TIMEOUT_S
 
-        # the final pose held (still at control rate, still recorded) until the object has landed
-        if not landed(None):
-            self.hold(q_end, FLIGHT_TIMEOUT_S + 1.0, index, until=landed, on_cycle=observe)
+        # the final pose held (still at control rate, still recorded) until the object has landed: for the
+        # predicted rest of the flight and a margin first (a run is checked and journaled whole before it starts,
+        # and a hold sized for the worst case made most of a throw's rows for nothing), then, not landed yet, as
+        # long as a landing can still come
+        for seconds in (t_landed - dev.clock.now() + HOLD_MARGIN_S, FLIGHT_TIMEOUT_S + 1.0):
+            if landed(None):
+                break
+            self.hold(q_end, min(max(seconds, 0.0), FLIGHT_TIMEOUT_S + 1.0), index, until=landed, on_cycle=observe)
         landing_truth = None if truth is None or truth.landing is None else truth.landing.point
         detection = landing_camera = None
         if cam is not None:

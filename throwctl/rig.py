@@ -23,6 +23,7 @@ from drivers.config import ArmConfig, DeviceConfig, GripperConfig, Section, Sens
 from drivers.registry import DeviceSet
 from drivers.sim.config import Cell, SimConfig, sim_defaults
 from drivers.sim.models.cell import CellGeometry
+from drivers.sim.models.dart import AXIAL_CD, HEAD_RADIUS_M, TABLE_III, Dart
 from drivers.ur5e.config import OutputGripperConfig, UR5eArmConfig
 from throwctl.paths import other_than_a_file
 
@@ -87,13 +88,36 @@ class TargetConfig(_Section):
 
 
 class ProjectileConfig(_Section):
-    shape: Literal["ball", "box"] = Field("ball", description='"ball" (radius_m) or "box" (a flat block, size_m)')
-    mass_kg: float = Field(0.057, gt=0.0, le=2.0)
-    radius_m: float = Field(0.033, gt=0.0, le=0.2, description="ball: its radius")
+    shape: Literal["ball", "box", "dart"] = Field("ball", description='"ball" (radius_m), "box" (a flat block, '
+                                                 'size_m) or "dart" (one of DartBot\'s five, dart)')
+    mass_kg: float = Field(0.057, gt=0.0, le=2.0, description="a dart's is its own (Table III)")
+    radius_m: float = Field(0.033, gt=0.0, le=0.2, description="ball: its radius (a dart: its head's)")
     size_m: Vec3 = Field((0.07, 0.045, 0.012), description="box: its edges in any order; gripped across the longest, "
                          "held flat (the shortest along the tool)")
     drag_coefficient: float = Field(0.5, ge=0.0, le=2.0, description="on the ball's cross-section, or on a box's "
-                                    "mean projected area (surface / 4)")
+                                    "mean projected area (surface / 4); a dart's: head first, on its head's")
+    dart: int = Field(1, ge=1, le=5, description="dart: which of the paper's Table III (1-5: 3.81-4.53 g, "
+                      "78.7-83.0 mm)")
+    dart_hold_deg: float = Field(143.0, ge=0.0, le=180.0, description="dart: its heading in the gripper, in the "
+                                 "tool's y-z plane from +z towards -y (143: along the release velocity of a throw "
+                                 "at the 1.7 m board)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _a_dart_is_its_own(cls, data):
+        """A dart's mass, head radius and head-first drag are the dart's: filled in, and a different value given
+        for one of them is refused by name."""
+        if not isinstance(data, dict) or data.get("shape") != "dart":
+            return data
+        dart = Dart.of(data.get("dart", 1)) if data.get("dart", 1) in TABLE_III else None
+        if dart is None:
+            return data                     # the field's own range check names it
+        own = {"mass_kg": dart.mass_kg, "radius_m": HEAD_RADIUS_M, "drag_coefficient": AXIAL_CD}
+        for key, value in own.items():
+            if key in data and not math.isclose(float(data[key]), value, rel_tol=1e-9):
+                raise ValueError(f"{key} = {data[key]!r}: dart {dart.number}'s is {value:.6g}, its own; leave "
+                                 f"{key} out")
+        return {**data, **own}
 
     @field_validator("size_m")
     @classmethod
@@ -273,7 +297,7 @@ class Rig(_Section):
         geometry = CellGeometry(base_position=tuple(a.base_position_m), tool_length=a.tool_length_m,
                                 floor_z=w.floor_z_m, projectile_radius=p.radius_m, projectile_mass=p.mass_kg,
                                 timestep=self.sim.timestep_s, projectile_shape=p.shape,
-                                projectile_size=tuple(p.size_m))
+                                projectile_size=tuple(p.size_m), dart=p.dart, dart_hold_deg=p.dart_hold_deg)
         return Cell(geometry=geometry, sim=self.sim, drag_coefficient=p.drag_coefficient,
                     air_density=w.air_density_kg_m3, home_q=tuple(a.home_q_rad),
                     target=(t.position_m, t.normal, t.radius_m, t.sticky), robot=a.model())

@@ -25,6 +25,10 @@ class SimConfig(Section):
     release_jitter_s: float = Field(0.002, ge=0.0, le=0.1, description="std of the per-throw release delay")
     servo_lag_s: float = Field(0.034, ge=0.0, le=0.5)
     timestep_s: float = Field(0.0005, gt=0.0, le=0.002)
+    grasp_shift_sd_m: float = Field(0.002, ge=0.0, le=0.01, description="a dart: std of where along its shaft it is "
+                                    "grasped, per throw (the hidden variable the tactile probe reveals)")
+    grasp_tilt_sd_deg: float = Field(1.5, ge=0.0, le=10.0, description="a dart: std of its tilt in the fingers, "
+                                     "per throw")
     paced: StrictBool = Field(False, description="pace the simulation to the wall clock instead of lock-step")
 
 

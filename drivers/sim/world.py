@@ -24,6 +24,7 @@ import numpy as np
 from numpy.random import default_rng
 
 from drivers.base import Landing
+from drivers.sim.models import dart as darts
 from drivers.sim.models.cell import PLATE_HALF_SIZE_M, CellGeometry, cell_xml, quat_z_to
 from drivers.sim.models.twin import Twin
 
@@ -39,6 +40,8 @@ class Truth:
     release_delay_s: float = 0.030
     release_jitter_s: float = 0.002
     servo_lag_s: float = 0.034
+    grasp_shift_sd_m: float = 0.002       # a dart: where along the shaft, and how tilted, it sits in the fingers
+    grasp_tilt_sd_deg: float = 1.5
 
 
 class SimWorld:
@@ -64,7 +67,10 @@ class SimWorld:
         self._throw_index = 0
         self._dt = m.opt.timestep
         self._ball_body = m.body("projectile").id
-        self._ball_geom = m.geom("projectile").id
+        self._ball_geom = m.geom("projectile").id             # what touches down (a dart's head)
+        self._ball_geoms = np.flatnonzero(m.geom_bodyid == self._ball_body)
+        self._dart = geometry.dart_model
+        self._air_density = air_density
         self._ball_qpos = m.joint("projectile").qposadr[0]
         self._ball_qvel = m.joint("projectile").dofadr[0]
         self._ball_v = self.data.qvel[self._ball_qvel:self._ball_qvel + 3]           # views
@@ -80,10 +86,11 @@ class SimWorld:
         self._tcp_site = m.site("tcp").id
         area = geometry.drag_area            # a ball's cross-section; a box's mean projected area (surface / 4)
         self._drag = 0.5 * air_density * drag_coefficient * area  # F = -drag*|v|*v
-        # setpoints awaiting the tracking lag, [t, x = (q, qd, qdd), slope of x on to the next one]: the reference
-        # is piecewise linear in time, and past the last setpoint q moves on at its qd
+        # setpoints awaiting the tracking lag, [t, x = (q, qd, qdd), slope of x on to the next one (None for the
+        # last)]: the reference is piecewise linear in time, and past the last setpoint q moves on at its qd
         self._ref: deque = deque()
         self._hold = np.zeros(n)
+        self._still = np.zeros(n)
         self.sticky = False
         self.release_at: float | None = None   # true instant the object will be free
         self.released_t: float | None = None
@@ -120,9 +127,13 @@ class SimWorld:
         """Put the object back in the gripper (a pick is outside this cell) and hold it by the weld."""
         m, d = self.model, self.data
         mujoco.mj_kinematics(m, d)
+        pos, quat = self._hold_pose()
+        m.eq_data[self._grip, 3:6] = pos
+        m.eq_data[self._grip, 6:10] = quat
         a = self._ball_qpos
-        d.qpos[a:a + 3] = d.site_xpos[self._tcp_site]
-        d.qpos[a + 3:a + 7] = d.xquat[self._tool_body]
+        tool = d.xmat[self._tool_body].reshape(3, 3)
+        d.qpos[a:a + 3] = d.xpos[self._tool_body] + tool @ pos
+        mujoco.mju_mulQuat(d.qpos[a + 3:a + 7], d.xquat[self._tool_body], quat)
         d.qvel[self._ball_qvel:self._ball_qvel + 6] = 0
         d.eq_active[self._grip] = 1
         d.eq_active[self._stick] = 0
@@ -131,16 +142,36 @@ class SimWorld:
         self.landing = None
         mujoco.mj_forward(m, d)
 
-    def launch_projectile(self, position, velocity=(0.0, 0.0, 0.0)) -> None:
-        """Set the object flying from `position` with `velocity`, no spin, out of the gripper (tests, benches)."""
+    def _hold_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The object's pose in the tool frame as the gripper holds it: a ball or box centred on the grasp point;
+        a dart by its grasped end, heading `dart_hold_deg` about the tool's x, its grasp drawn per throw (where
+        along the shaft and how tilted: the hidden variable the tactile probe reveals) from (seed, throw)."""
+        tcp = np.array([0.0, 0.0, self.twin.tcp_in_tool])
+        if self._dart is None:
+            return tcp, np.array([1.0, 0.0, 0.0, 0.0])
+        t = self.truth
+        shift, tilt = default_rng((t.seed, self._throw_index, 1)).normal(0.0, 1.0, 2)
+        grasp = darts.GRIP_LENGTH_M / 2 + t.grasp_shift_sd_m * shift      # from the tail
+        angle = math.radians(self.geometry.dart_hold_deg + t.grasp_tilt_sd_deg * tilt)
+        heading = np.array([0.0, -math.sin(angle), math.cos(angle)])      # the dart's body z in the tool frame
+        quat = np.array([math.cos(angle / 2), math.sin(angle / 2), 0.0, 0.0])
+        return tcp + heading * (self._dart.com_from_tail - grasp), quat
+
+    def launch_projectile(self, position, velocity=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0),
+                          spin=(0.0, 0.0, 0.0)) -> None:
+        """Set the object flying from `position` with `velocity`, at attitude `quat` spinning at `spin` (rad/s,
+        world), out of the gripper (tests, benches)."""
         m, d = self.model, self.data
         a = self._ball_qpos
         d.eq_active[self._grip] = 0
         d.eq_active[self._stick] = 0
         d.qpos[a:a + 3] = position
-        d.qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
+        d.qpos[a + 3:a + 7] = np.asarray(quat, float) / np.linalg.norm(quat)
         d.qvel[self._ball_qvel:self._ball_qvel + 6] = 0.0
         d.qvel[self._ball_qvel:self._ball_qvel + 3] = velocity
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, d.qpos[a + 3:a + 7])
+        d.qvel[self._ball_qvel + 3:self._ball_qvel + 6] = rot.reshape(3, 3).T @ np.asarray(spin, float)  # local
         self.landing = None
         mujoco.mj_forward(m, d)
 
@@ -185,7 +216,7 @@ class SimWorld:
         if ref:
             last = ref[-1]
             last[2] = (x - last[1]) / (t - last[0])
-        ref.append([t, x, np.concatenate((x[self.dof:2 * self.dof], np.zeros(2 * self.dof)))])
+        ref.append([t, x, None])          # the last one's slope: q moves on at its qd (see _evaluate)
 
     def hold(self, q) -> None:
         """Drop pending setpoints and hold q (the controller's own stop, no lag)."""
@@ -274,8 +305,10 @@ class SimWorld:
         if not ref or ref[0][0] > t_eff + TIME_EPS:
             return self._hold, None, None
         t0, x0, slope = ref[0]
-        x = x0 + slope * (t_eff - t0)
         n = self.dof
+        if slope is None:
+            return x0[:n] + x0[n:2 * n] * (t_eff - t0), x0[n:2 * n], x0[2 * n:]
+        x = x0 + slope * (t_eff - t0)
         return x[:n], x[n:2 * n], x[2 * n:]
 
     def _slope(self, t_eff: float):
@@ -283,7 +316,9 @@ class SimWorld:
         ref = self._ref
         if not ref or ref[0][0] > t_eff + TIME_EPS:
             return None
-        slope, n = ref[0][2], self.dof
+        x0, slope, n = ref[0][1], ref[0][2], self.dof
+        if slope is None:
+            return x0[n:2 * n], self._still
         return slope[:n], slope[n:2 * n]
 
     def _reference(self, t_eff: float):
@@ -324,10 +359,16 @@ class SimWorld:
         """One physics step of the free object: its air drag first, its touch-down after."""
         d = self.data
         v = self._ball_v
-        self._ball_force[:] = v * (-self._drag * math.sqrt(v @ v))
+        if self._dart is None:
+            self._ball_force[:] = v * (-self._drag * math.sqrt(v @ v))
+        else:
+            rot = d.xmat[self._ball_body].reshape(3, 3)
+            w = rot @ d.qvel[self._ball_qvel + 3:self._ball_qvel + 6]      # a free joint's spin is body-local
+            d.xfrc_applied[self._ball_body, :3], d.xfrc_applied[self._ball_body, 3:] = darts.aero_wrench(
+                self._dart, rot, v, w, self._air_density)
         # mj_step finds contacts at the state *before* it integrates: keep that state's time and velocity
         t_before = float(d.time)
-        v_before = v.copy()
+        v_before = d.qvel[self._ball_qvel:self._ball_qvel + 6].copy()
         mujoco.mj_step(self.model, d)
         if d.ncon:
             self._check_touchdown(t_before, v_before)
@@ -342,16 +383,19 @@ class SimWorld:
         local = rt.T @ (d.xpos[self._ball_body] - d.xpos[self._target_body])
         return bool(np.all(np.abs(local[:2]) <= PLATE_HALF_SIZE_M))
 
-    def _check_touchdown(self, t: float, v: np.ndarray) -> None:
-        """Contacts, xpos, t and v all describe the state before the last step."""
+    def _check_touchdown(self, t: float, vel: np.ndarray) -> None:
+        """Contacts, xpos, xmat, t and vel (the free joint's: linear, then angular in the body frame) all
+        describe the state before the last step."""
         d = self.data
         c = d.contact
         n = d.ncon
         g1, g2 = c.geom1[:n], c.geom2[:n]
-        hit = (g1 == self._ball_geom) | (g2 == self._ball_geom)
+        mine1, mine2 = np.isin(g1, self._ball_geoms), np.isin(g2, self._ball_geoms)
+        hit = mine1 | mine2
         if not hit.any():
             return
-        other = int(np.where(g1[hit] == self._ball_geom, g2[hit], g1[hit])[0])
+        i = int(np.flatnonzero(hit)[0])
+        mine, other = (int(g1[i]), int(g2[i])) if mine1[i] else (int(g2[i]), int(g1[i]))
         target_normal = d.xmat[self._target_body].reshape(3, 3)[:, 2]
         target_pt = d.xpos[self._target_body]
         on_target = other == self._plate_geom or (other == self._floor_geom and self._on_floor_target())
@@ -360,29 +404,39 @@ class SimWorld:
         else:
             normal = np.array([0.0, 0.0, 1.0])
             plane_pt = np.array([0.0, 0.0, self.geometry.floor_z])
-        p = d.xpos[self._ball_body].copy()
+        rot = d.xmat[self._ball_body].reshape(3, 3).copy()
+        # the point whose arrival is the landing: the centre (a dart's head's), moving at its own velocity
+        ahead = np.zeros(3) if self._dart is None else rot[:, 2] * self._dart.head_offset
+        p = d.xpos[self._ball_body] + ahead
+        v = vel[:3] + np.cross(rot @ vel[3:], ahead)
         # The contact appears a fraction of a step after touch-down: go back along v to where the surface
         # was exactly one contact distance away (a ball's radius; a box's support distance along the normal at
         # its orientation then: any part of it touches), then project the centre onto the plane.
         dist = (p - plane_pt) @ normal
         vn = v @ normal
-        reach = self.geometry.contact_distance(d.xmat[self._ball_body].reshape(3, 3).T @ normal)
+        reach = self.geometry.contact_distance(rot.T @ normal)
         back = (reach - dist) / vn if vn < -1e-9 else 0.0
         p_touch = p + v * back
         point = p_touch - ((p_touch - plane_pt) @ normal) * normal
         d.xfrc_applied[self._ball_body] = 0              # on the ground: no more air drag
+        face = None if self._dart is None else darts.face_angle_deg(rot, normal)
+        # a magnetic board holds a dart only by its face (models/dart.py: FACE_TOLERANCE_DEG)
+        held = on_target and self.sticky and (face is None or (mine == self._ball_geom
+                                                               and face <= darts.FACE_TOLERANCE_DEG))
         self.landing = Landing(point=point, t=t + back, surface="target" if on_target else "floor",
-                               velocity=v + self.model.opt.gravity * back)
-        if on_target and self.sticky:
-            self._stick_to_target(p_touch, point, normal)
+                               velocity=v + self.model.opt.gravity * back, held=held, face_angle_deg=face)
+        if held:
+            self._stick_to_target(p_touch - ahead, point, normal)
 
     def _stick_to_target(self, p_touch: np.ndarray, point: np.ndarray, normal: np.ndarray) -> None:
-        """Hold the object where it touched down, like a magnetic dartboard: weld it there.
+        """Hold the object where it touched down, like a magnetic dartboard: weld it there (`p_touch`: its
+        body's position then).
 
-        A ball stays as it touched. A flat box lands tumbling (an edge or a corner first); on a catching surface
-        it slaps down flat on a large face, so it is welded lying flat, turned the least from its attitude at
-        contact, its centre half its thickness above the landing point (its centre's projection at contact):
-        the landing is where it touched, and what the camera sees at rest is that point at that height."""
+        A ball, or a dart on its face, stays as it touched. A flat box lands tumbling (an edge or a corner
+        first); on a catching surface it slaps down flat on a large face, so it is welded lying flat, turned the
+        least from its attitude at contact, its centre half its thickness above the landing point (its centre's
+        projection at contact): the landing is where it touched, and what the camera sees at rest is that point
+        at that height."""
         m, d = self.model, self.data
         quat = d.xquat[self._ball_body].copy()
         if self.geometry.projectile_shape == "box":

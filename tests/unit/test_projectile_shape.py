@@ -19,7 +19,7 @@ def test_box_rig_round_trips_and_ball_stays_the_default(tmp_path):
 
 
 @pytest.mark.parametrize("data,expected", [
-    ({"shape": "cube"}, "projectile.shape: must be one of 'ball' or 'box' (got 'cube')"),
+    ({"shape": "cube"}, "projectile.shape: must be one of 'ball', 'box' or 'dart' (got 'cube')"),
     ({"shape": "box", "size_m": [0.07, 0.0, 0.012]}, "projectile.size_m: each edge must be > 0 and ≤ 0.3 m"),
     ({"size_m": [0.07, 0.045]}, "projectile.size_m"),
     ({"size": [0.07, 0.045, 0.012]}, "projectile.size: unknown key"),

@@ -1,8 +1,10 @@
 """The simulated throwing cell as MJCF: floor, the robot (its twin's bodies, models/twin.py), projectile, and
 the target. Everything here is the same whichever robot stands in the cell.
 
-The projectile is a ball or a flat box (`CellGeometry.projectile_shape`); the box sits in the gripper with its
-longest edge across the fingers and its shortest along the tool (see `CellGeometry.box_half_size`).
+The projectile is a ball, a flat box or one of DartBot's darts (`CellGeometry.projectile_shape`); the box sits
+in the gripper with its longest edge across the fingers and its shortest along the tool (see
+`CellGeometry.box_half_size`), a dart by its grasped end, heading `dart_hold_deg` from the tool's z in its y-z
+plane (models/dart.py).
 
 The target is a mocap body (a disc on a backing plate) so it can be moved between throws: a bin on the floor
 or a board on a wall. The projectile collides only with the floor and the plate, never with the arm, so a
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.sim.models.dart import HEAD_RADIUS_M, Dart
 from drivers.sim.models.twin import Twin
 
 PLATE_HALF_SIZE_M = 0.6
@@ -40,8 +43,14 @@ class CellGeometry:
     projectile_radius: float
     projectile_mass: float
     timestep: float
-    projectile_shape: str = "ball"                     # "ball" (projectile_radius) or "box" (projectile_size)
+    projectile_shape: str = "ball"                     # "ball" (projectile_radius), "box" (projectile_size), "dart"
     projectile_size: tuple[float, float, float] = (0.07, 0.045, 0.012)   # box edges, any order
+    dart: int = 1                                      # which of Table III's darts (models/dart.py)
+    dart_hold_deg: float = 143.0                       # its heading in the tool's y-z plane, from +z towards -y
+
+    @property
+    def dart_model(self) -> Dart | None:
+        return Dart.of(self.dart) if self.projectile_shape == "dart" else None
 
     @property
     def box_half_size(self) -> tuple[float, float, float]:
@@ -60,6 +69,8 @@ class CellGeometry:
         if self.projectile_shape == "box":
             a, b, c = self.box_half_size
             return 2.0 * (a * b + a * c + b * c)          # (8ab + 8ac + 8bc) / 4 in half edges
+        if self.projectile_shape == "dart":
+            return self.dart_model.front_area_m2           # head first (its own aerodynamics: models/dart.py)
         return float(np.pi * self.projectile_radius ** 2)
 
     def contact_distance(self, normal_in_body) -> float:
@@ -67,9 +78,13 @@ class CellGeometry:
         (the box's support distance; a ball's radius)."""
         if self.projectile_shape == "box":
             return float(np.abs(np.asarray(normal_in_body, float)) @ np.array(self.box_half_size))
+        if self.projectile_shape == "dart":
+            return HEAD_RADIUS_M                            # a dart lands where its head touches
         return self.projectile_radius
 
     def projectile_geom_xml(self) -> str:
+        if self.projectile_shape == "dart":
+            return self.dart_model.geoms_xml()
         if self.projectile_shape == "box":
             size, kind = " ".join(f"{h:.9g}" for h in self.box_half_size), "box"
         else:
