@@ -33,16 +33,16 @@ STAGES = [
     ("throwctl.plan.planner", None, "plan_throw", "plan_throw_body"),  # root: what no other stage covers
     ("throwctl.plan.throw", None, "_check_target", "check_target"),
     ("throwctl.plan.throw", None, "_candidates", "candidates_rank"),   # jacobian + pinv + drag-free ranking
-    ("throwctl.plan.throw", None, "release_pose", "release_pose"),     # pose set-up + fk (ik is its own stage)
-    ("throwctl.plan.kinematics", "SerialArm", "ik", "ik"),
+    ("throwctl.plan.throw", None, "release_pose", "release_pose"),     # pose set-up (ik is its own stage)
+    ("throwctl.plan.kinematics", "SerialArm", "ik_rows", "ik"),
     ("throwctl.plan.throw", None, "solve_velocity", "solve_velocity"),  # drag flight root-find
     ("throwctl.plan.throw", None, "_release_state", "release_state"),  # qd map, jdot_qd, pinv, accel share
     ("throwctl.plan.throw", None, "fly", "timing_probe_fly"),          # the sensitivity flights
     ("throwctl.plan.throw", None, "reach", "ruckig_reach"),            # approach + swing
     ("throwctl.plan.throw", None, "brake", "ruckig_brake"),
     ("throwctl.plan.envelope", None, "check", "envelope_check"),       # rest of the envelope check
-    ("throwctl.plan.trajectory", "JointTrajectory", "sample_many", "envelope_sample_many"),
-    ("throwctl.plan.kinematics", "SerialArm", "frames_batch", "envelope_frames_batch"),
+    ("throwctl.plan.trajectory", "JointTrajectory", "sample_segments", "envelope_sample_segments"),
+    ("throwctl.plan.kinematics", "SerialArm", "frame_coordinates", "envelope_frame_coordinates"),
 ]
 
 
@@ -134,7 +134,7 @@ def summarise_stages(rec: dict, missing: list) -> dict:
         "flight_solve_velocity": ("solve_velocity",),
         "release_state_and_timing_probe": ("release_state", "timing_probe_fly"),
         "ruckig": ("ruckig_reach", "ruckig_brake"),
-        "envelope_check": ("envelope_check", "envelope_sample_many", "envelope_frames_batch"),
+        "envelope_check": ("envelope_check", "envelope_sample_segments", "envelope_frame_coordinates"),
         "plan_body_and_checks": ("plan_throw_body", "check_target"),
     }
     idx = {s: i for i, s in enumerate(names)}

@@ -7,14 +7,15 @@ What identifies the devices depends on what a record calibrates:
 - release_delay: the arm's backend (`arm.type`) and, on a controller, its address (`arm.host`); the gripper's
   backend and output (`gripper.type`, `gripper.output`); for an in-process simulation its whole `[sim]` section
   (the simulated cell's truth: its delay, jitter, servo lag, time step, pacing) except `sim.seed`, which picks a
-  run's random draws, not the cell (`--seed` on every verb would otherwise put every record out of force).
+  run's random draws, not the cell (`--seed` on every verb would otherwise put every record out of force), and
+  how a dart sits in the fingers (`sim.grasp_*`: the object's, not the devices').
 - camera: the camera's backend, device and resolution (`camera.type`, `.device`, `.width`, `.height`).
 """
 from __future__ import annotations
 
 import json
 
-SIM_NOT_DEVICE = ("seed",)
+SIM_NOT_DEVICE = ("seed", "grasp_shift_sd_m", "grasp_tilt_sd_deg")
 CAMERA_KEYS = ("type", "device", "width", "height")
 
 

@@ -151,6 +151,18 @@ class Landing:
     held: bool = False     # the surface kept it (a sticky target; a dart only face first)
     face_angle_deg: float | None = None     # a dart: its heading from square into the surface, at the touch
 
+    def to_dict(self) -> dict:
+        """As plain data (an emulator's status, a log line)."""
+        return {"t": float(self.t), "point": [float(v) for v in self.point], "surface": self.surface,
+                "velocity": [float(v) for v in self.velocity], "held": bool(self.held),
+                "face_angle_deg": None if self.face_angle_deg is None else float(self.face_angle_deg)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Landing":
+        return cls(point=np.array(d["point"], float), t=float(d["t"]), surface=d["surface"],
+                   velocity=np.array(d["velocity"], float), held=bool(d["held"]),
+                   face_angle_deg=d["face_angle_deg"])
+
 
 @dataclass(frozen=True)
 class GripperState:

@@ -12,7 +12,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from drivers.base import Camera
+from drivers.base import Camera, Landing
 from drivers.registry import Devices
 from throwctl.control.loop import Loop, LoopResult, Record, discard
 from throwctl.control.realtime import Realtime
@@ -58,6 +58,7 @@ class ThrowResult:
     landing_camera: np.ndarray | None = None    # where the landing camera saw it
     camera: dict | None = None                  # the detection: found, reason, confidence, reward, …
     replay: dict | None = None                  # for a replay: the session and throw it re-executed, the rate
+    impact: Landing | None = None               # the simulation's touch-down of a dart: its attitude, whether it stuck
 
     def unseen_reason(self) -> str | None:
         """Why no landing was seen (None when one was): the camera's reason, or that nothing watched it."""
@@ -92,6 +93,9 @@ class ThrowResult:
                      "missed_deadlines": self.loop.missed_deadlines,
                      "max_late_s": self.loop.max_late_s},
         }
+        if self.impact is not None:
+            out["impact"] = {"face_angle_deg": self.impact.face_angle_deg, "stuck": self.impact.held,
+                             "surface": self.impact.surface}
         if self.replay is not None:
             out["replay"] = self.replay
         return out
@@ -206,14 +210,17 @@ class Executor:
             landing_camera = detection.point_world if detection.found else None
         landing = landing_camera if cam is not None else landing_truth
         err = None if landing is None else plane_error(landing, target)
+        # a dart's attitude at the touch (a dart is a hit only when the board held it)
+        impact = None if truth is None or truth.landing is None or truth.landing.face_angle_deg is None \
+            else truth.landing
         result = ThrowResult(
             index=index, target=target, landing=landing,
             landing_source=cam.name if cam is not None else (truth.source if truth else "none"),
-            error_m=err, hit=err is not None and err <= target.radius,
+            error_m=err, hit=err is not None and err <= target.radius and (impact is None or impact.held),
             planned_t=res.t_start + motion.t_release_measured, commanded_t=res.t_open_command,
             actual_t=None if truth is None else truth.released_t, plan=plan, loop=res,
             landing_truth=landing_truth, landing_camera=landing_camera,
-            camera=None if detection is None else detection.to_dict(), replay=replay)
+            camera=None if detection is None else detection.to_dict(), replay=replay, impact=impact)
         t_end = dev.clock.now()
         rec("/throw/result", t_end, {"t": t_end, "throw": index, "result": result.to_dict()})
         rec("/loop/stats", t_end, {"t": t_end, "throw": index, "cycles": res.cycles,

@@ -142,8 +142,7 @@ class DeltaEmulatorTruth:
     @property
     def landing(self) -> Landing | None:
         d = None if self._awaiting_pick else self._status["landing"]
-        return None if d is None else Landing(point=np.array(d["point"]), t=d["t"], surface=d["surface"],
-                                              velocity=np.array(d["velocity"]))
+        return None if d is None else Landing.from_dict(d)
 
     def projectile_pose(self) -> tuple[np.ndarray, np.ndarray]:
         p = self._status["projectile"]

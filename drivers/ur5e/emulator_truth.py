@@ -62,8 +62,7 @@ class EmulatorTruth:
     @property
     def landing(self) -> Landing | None:
         d = self._status["landing"]
-        return None if d is None else Landing(point=np.array(d["point"]), t=d["t"], surface=d["surface"],
-                                              velocity=np.zeros(3))
+        return None if d is None else Landing.from_dict(d)
 
     COUNTERS = ("servo_cycles", "servo_cycles_without_new_target", "clock_stalls", "clock_stalled_s")
 

@@ -29,9 +29,17 @@ def test_a_grid_includes_both_ends_on_the_floor_or_at_a_height():
 
 
 def test_objects_are_named_from_the_known_ones():
-    assert parse_objects("ball, box") == ["ball", "box"]
-    with pytest.raises(SweepError, match="choose from ball, box"):
+    assert parse_objects("ball, box, dart5") == ["ball", "box", "dart5"]
+    with pytest.raises(SweepError, match="choose from ball, box, dart1, dart2, dart3, dart4, dart5"):
         parse_objects("ball,dart")
+
+
+def test_a_dart_object_is_that_dart_whatever_ball_the_rig_has():
+    from throwctl.rig import Rig
+    from throwctl.scale.batch import projectile_section
+    section = projectile_section(Rig.model_validate({}).model_dump()["projectile"], "dart2")
+    p = Rig.model_validate({"projectile": section}).projectile
+    assert (p.shape, p.dart, p.mass_kg) == ("dart", 2, 4.39e-3)
 
 
 def test_a_batch_is_targets_by_objects_by_seeds_indexed_in_order():

@@ -1,6 +1,7 @@
 """The safety envelope every trajectory must stay inside over its whole duration, checked before motion."""
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -55,38 +56,41 @@ def check_samples(ts: np.ndarray, q: np.ndarray, qd: np.ndarray, arm: SerialArm,
             k, i = np.argwhere(~np.isfinite(values))[0]
             return EnvelopeReport(False, f"joint {i + 1} {name} at t={ts[k]:.3f} s is {values[k, i]} "
                                          f"(a setpoint must be a finite number)", np.nan, np.nan, np.nan, np.nan)
-    pts = arm.frames_batch(q)                        # (n, 8, 3): DH frames 0..6 and the TCP
-    moving = pts[:, 2:, :]
-    heights = moving[:, :, 2] - ws.floor_z
+    pts = arm.frame_coordinates(q)[2:]                # (6, 3, n): the moving frames (elbow … TCP)
+    bx, by, bz = ws.base_position.tolist()
+    dx, dy = pts[:, 0] - bx, pts[:, 1] - by
+    radial2 = dx * dx + dy * dy                      # squared: the root of an extreme is the extreme of the roots
     # Points low enough to hit the pedestal or the base must keep out of the cylinder around the base axis.
-    near_base = moving[:, 2:, 2] < ws.base_position[2] + 0.25
-    radial_all = np.linalg.norm(moving[:, :, :2] - ws.base_position[:2], axis=2)
-    radial = radial_all[:, 2:]
-    base_dist = np.where(near_base, radial, np.inf).min()
+    near_base = pts[2:, 2] < bz + 0.25
+    min_height = float(pts[:, 2].min()) - ws.floor_z
+    max_radius = math.sqrt(radial2.max())
+    base_dist = math.sqrt(np.where(near_base, radial2[2:], np.inf).min())
     speed_ratio = float((np.abs(qd) / velocity_limit).max())
     lo, hi = position_range if position_range is not None else (q.min(axis=0), q.max(axis=0))
 
     def report(reason: str = "") -> EnvelopeReport:
-        return EnvelopeReport(not reason, reason, float(heights.min()), float(radial_all.max()),
-                              float(base_dist), speed_ratio)
+        return EnvelopeReport(not reason, reason, min_height, max_radius, base_dist, speed_ratio)
 
-    for i in np.flatnonzero((lo < arm.lower) | (hi > arm.upper)):
-        return report(f"joint {i + 1} would travel to [{lo[i]:.2f}, {hi[i]:.2f}] rad, outside its limits "
-                      f"[{arm.lower[i]:.2f}, {arm.upper[i]:.2f}]")
+    for i, (low, high, lower, upper) in enumerate(zip(lo.tolist(), hi.tolist(), arm.lower.tolist(),
+                                                      arm.upper.tolist())):
+        if low < lower or high > upper:
+            return report(f"joint {i + 1} would travel to [{low:.2f}, {high:.2f}] rad, outside its limits "
+                          f"[{lower:.2f}, {upper:.2f}]")
     if speed_ratio > 1.0 + 1e-6:
         return report(f"a joint would move at {speed_ratio:.0%} of its speed limit")
     # The positions themselves, not only the speeds that come with them: setpoints that jump (a logged stream
     # edited, or corrupted) would be followed at whatever speed the jump takes. A smooth trajectory's
     # differences are averages of its speed and acceleration, so they stay within the same limits.
-    dt = np.diff(ts)
+    dt = ts[1:] - ts[:-1]
     step = dt > 0                                  # a plan's samples may repeat an instant at segment ends
-    t0s, dts = ts[:-1][step], dt[step]
-    v = np.diff(q, axis=0)[step] / dts[:, None]
+    dts = dt[step]
+    v = (q[1:] - q[:-1])[step] / dts[:, None]
     moved = np.abs(v) / velocity_limit
     if moved.size and moved.max() > 1.0 + 1e-3:
         k, i = np.unravel_index(np.argmax(moved), moved.shape)
+        t0 = ts[:-1][step][k]
         return report(f"joint {i + 1} would move {abs(v[k, i]) * dts[k]:.3f} rad between the setpoints at "
-                      f"t={t0s[k]:.3f} s and {t0s[k] + dts[k]:.3f} s: {moved[k, i]:.0%} of its speed limit")
+                      f"t={t0:.3f} s and {t0 + dts[k]:.3f} s: {moved[k, i]:.0%} of its speed limit")
     if qdd is not None and acceleration_limit is not None:
         ratio = np.abs(qdd) / acceleration_limit
         if ratio.max() > 1.0 + 1e-6:
@@ -100,12 +104,12 @@ def check_samples(ts: np.ndarray, q: np.ndarray, qd: np.ndarray, arm: SerialArm,
                 k, i = np.unravel_index(np.argmax(ratio), ratio.shape)
                 return report(f"joint {i + 1}'s setpoints would accelerate at {ratio[k, i]:.0%} of its limit "
                               f"({acceleration_limit[i]:.1f} rad/s²) at t={ts[k + 1]:.3f} s")
-    if heights.min() < ws.min_clearance:
-        k = int(np.argmin(heights.min(axis=1)))
-        return report(f"the arm would come within {heights.min():.2f} m of the floor at t={ts[k]:.2f} s "
+    if min_height < ws.min_clearance:
+        k = int(np.argmin((pts[:, 2] - ws.floor_z).min(axis=0)))
+        return report(f"the arm would come within {min_height:.2f} m of the floor at t={ts[k]:.2f} s "
                       f"(minimum clearance {ws.min_clearance:.2f} m)")
-    if radial_all.max() > ws.fence_radius:
-        return report(f"the arm would reach {radial_all.max():.2f} m from the base axis "
+    if max_radius > ws.fence_radius:
+        return report(f"the arm would reach {max_radius:.2f} m from the base axis "
                       f"(fence radius {ws.fence_radius:.2f} m)")
     if base_dist < ws.base_keepout_radius:
         return report(f"the arm would pass {base_dist:.2f} m from the base axis "

@@ -194,13 +194,37 @@ def _fly(x0, y0, z0, vx, vy, vz, k, r, nx, ny, nz, px, py, pz, g, max_time, h):
 
     apex = z0
     t = 0.0
+    half, sixth = 0.5 * h, h / 6.0
+    sqrt = math.sqrt
     for _ in range(int(math.ceil(max_time / h))):
         # The gap rate obeys dd' = -k|v| dd - g nz, so its sign is sticky: with nz <= 0 a
         # non-negative rate stays so (never approaches again); with nz >= 0 a non-positive one
         # stays so, and once past the surface (d < 0) the ball only goes deeper.
         if (nz <= 0.0 and dd >= 0.0) or (nz >= 0.0 and dd <= 0.0 and d < 0.0):
             return None
-        u1, z1, vu1, vz1 = _rk4(u, z, vu, vz, h, k, g)
+        # One RK4 step, _rk4's arithmetic written out: the call would cost a fifth of the step.
+        s1 = sqrt(vu * vu + vz * vz)
+        au1 = -k * s1 * vu
+        az1 = -k * s1 * vz - g
+        vu2 = vu + half * au1
+        vz2 = vz + half * az1
+        s2 = sqrt(vu2 * vu2 + vz2 * vz2)
+        au2 = -k * s2 * vu2
+        az2 = -k * s2 * vz2 - g
+        vu3 = vu + half * au2
+        vz3 = vz + half * az2
+        s3 = sqrt(vu3 * vu3 + vz3 * vz3)
+        au3 = -k * s3 * vu3
+        az3 = -k * s3 * vz3 - g
+        vu4 = vu + h * au3
+        vz4 = vz + h * az3
+        s4 = sqrt(vu4 * vu4 + vz4 * vz4)
+        au4 = -k * s4 * vu4
+        az4 = -k * s4 * vz4 - g
+        u1 = u + sixth * (vu + 2.0 * (vu2 + vu3) + vu4)
+        z1 = z + sixth * (vz + 2.0 * (vz2 + vz3) + vz4)
+        vu1 = vu + sixth * (au1 + 2.0 * (au2 + au3) + au4)
+        vz1 = vz + sixth * (az1 + 2.0 * (az2 + az3) + az4)
         d1 = d_rel + cu * u1 + nz * z1
         dd1 = cu * vu1 + nz * vz1
         lo = -1.0  # step fraction where the gap is last known positive, if it falls in here

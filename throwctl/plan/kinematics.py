@@ -5,8 +5,9 @@ mounted in the world by ``base`` (world <- frame 0) and carries a tool (``tool``
 and vector this module returns is in the world frame.
 
 The single-configuration functions work on plain Python floats (a 3x4 transform is 12 locals) because for 6x6
-problems numpy's per-call overhead dominates; only the batched ``frames_batch`` is vectorised. Nothing here
-imports MuJoCo.
+problems numpy's per-call overhead dominates; only the batched ``frame_coordinates`` / ``frames_batch`` are
+vectorised (for the UR geometry in closed form: the frame origins are linear in a few products of the joints'
+cosines and sines, one matrix product for every configuration at once). Nothing here imports MuJoCo.
 
 Inverse kinematics (UR geometry: alpha = (pi/2, 0, 0, pi/2, -pi/2, 0), a1 = a4 = a5 = a6 = 0):
 
@@ -108,6 +109,35 @@ def _inv12(t):
             r02, r12, r22, -(r02 * px + r12 * py + r22 * pz))
 
 
+def _ur_origins(d: list, a: list, tool_z: float, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M, m), (24, 29) and (24, 1): the world coordinates of the origins of frames 0..6 and the TCP (tool `tool_z`
+    along z6) of a UR arm mounted at `base` as M · g + m (x of the 8 origins, then y, then z), with
+    g = (f·c1, c1, f·s1, s1, f) and f = (c2, c23, c234, c5, s2, s23, s234, s5·c234, s5·s234), c23 = cos(q2 + q3) …
+
+    In frame 0 with x1 = (c1, s1, 0) and z1 = (s1, -c1, 0) the planar chain has x2 = c2 x1 + s2 z0,
+    x3 = c23 x1 + s23 z0, z3 = z1, z4 = s234 x1 - c234 z0 and z5 = z6 = c5 z1 - s5 (c234 x1 + s234 z0), so each
+    origin's radial (along x1), lateral (along z1) and vertical coordinates are linear in (f, 1)."""
+    d1, d2, d3, d4, d5, d6 = d
+    a2, a3 = a[1], a[2]
+    c2, c23, c234, c5, s2, s23, s234, s5c234, s5s234, one = range(10)
+    step = np.zeros((3, 8, 10))                 # (radial/lateral/vertical, origin, (f, 1)): from the previous origin
+    step[2, 1, one] = d1                                                        # p1 = p0 + d1 z0
+    step[0, 2, c2], step[2, 2, s2], step[1, 2, one] = a2, a2, d2                 # p2 = p1 + d2 z1 + a2 x2
+    step[0, 3, c23], step[2, 3, s23], step[1, 3, one] = a3, a3, d3               # p3 = p2 + d3 z2 + a3 x3
+    step[1, 4, one] = d4                                                        # p4 = p3 + d4 z3
+    step[0, 5, s234], step[2, 5, c234] = d5, -d5                                 # p5 = p4 + d5 z4
+    for i, length in ((6, d6), (7, tool_z)):                                    # p6 = p5 + d6 z5, TCP = p6 + tool z6
+        step[0, i, s5c234], step[1, i, c5], step[2, i, s5s234] = -length, length, -length
+    radial, lateral, up = np.cumsum(step, axis=1)                               # (8, 10) each
+    # world = base + R (radial·x1 + lateral·z1 + up·z0): the x1, z1 parts split into terms in c1 and in s1
+    R, p = base[:3, :3], base[:3, 3]
+    # per world coordinate, (8, 30): the coefficients of (f, 1)·c1, (f, 1)·s1 and (f, 1)
+    blocks = [np.hstack([R[i, 0] * radial - R[i, 1] * lateral, R[i, 0] * lateral + R[i, 1] * radial, R[i, 2] * up])
+              for i in range(3)]
+    M = np.vstack(blocks)                       # its last column multiplies 1: a constant, as the base's position
+    return np.ascontiguousarray(M[:, :29]), M[:, 29:] + np.repeat(p, 8)[:, None]
+
+
 def _floats(v, n: int = 6) -> list:
     if isinstance(v, np.ndarray):
         out = v.tolist()
@@ -188,6 +218,11 @@ class SerialArm:
               and a_[0] == 0.0 and a_[3] == 0.0 and a_[4] == 0.0 and a_[5] == 0.0
               and a_[1] != 0.0 and a_[2] != 0.0)
         set_(self, "_ur", ur)
+        # The UR's frame origins are linear in a few products of its joints' cosines and sines (_ur_origins): a
+        # fraction of the chain's operations when frame_coordinates runs over a trajectory's samples.
+        tx, ty, tz = self._tool_p
+        set_(self, "_ur_origins", _ur_origins(self.d.tolist(), self.a.tolist(), tz, self.base)
+             if ur and tx == ty == 0.0 else None)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -309,10 +344,17 @@ class SerialArm:
 
     def frames_batch(self, Q) -> np.ndarray:
         """(n, 8, 3): `frames` for each row of Q (n, 6), vectorised over n (same arithmetic as `frames`)."""
+        return np.ascontiguousarray(self.frame_coordinates(Q).transpose(2, 0, 1))
+
+    def frame_coordinates(self, Q) -> np.ndarray:
+        """(8, 3, n): `frames_batch` laid out frame by coordinate by row of Q, so that one coordinate of every frame
+        at every configuration is one slice (the envelope check's heights and radii)."""
         Q = np.asarray(Q, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != 6:
             raise ValueError(f"Q must be (n, 6), got {Q.shape}")
         n = Q.shape[0]
+        if self._ur_origins is not None:
+            return self._ur_frame_coordinates(Q.T)
         QT = np.ascontiguousarray(Q.T)          # (6, n): rows broadcast cheaply against (3, n) columns
         C = np.cos(QT)
         S = np.sin(QT)
@@ -349,11 +391,26 @@ class SerialArm:
         if tz != 0.0:
             tcp = tcp + tz * c2
         out[7] = tcp
-        return np.ascontiguousarray(out.transpose(2, 0, 1))
+        return out
+
+    def _ur_frame_coordinates(self, QT: np.ndarray) -> np.ndarray:
+        """frame_coordinates of a UR arm whose tool is along z6 (see _ur_origins), from Q transposed (6, n)."""
+        M, m = self._ur_origins
+        angles = QT[:5].copy()                  # q1, q2, q2+q3, q2+q3+q4, q5
+        angles[2] += angles[1]
+        angles[3] += angles[2]
+        C, S = np.cos(angles), np.sin(angles)
+        f = np.concatenate((C[1:], S[1:4], S[4] * C[3:4], S[4] * S[3:4]))
+        g = np.concatenate((f * C[0], C[:1], f * S[0], S[:1], f))
+        return (M @ g + m).reshape(3, 8, -1).transpose(1, 0, 2)
 
     def jacobian(self, q) -> np.ndarray:
         """6x6 geometric Jacobian in world: rows 0-2 TCP linear velocity, rows 3-5 angular velocity."""
         return np.array(self._jacobian_rows(_floats(q)))
+
+    def jacobian_rows(self, q) -> list:
+        """`jacobian` as six lists of floats, for callers that work in plain floats (the throw planner)."""
+        return self._jacobian_rows(_floats(q))
 
     def tcp_velocity(self, q, qd) -> np.ndarray:
         """(3,) TCP linear velocity in world, J_v(q) qd."""
@@ -475,21 +532,29 @@ class SerialArm:
         pose error (only while that error exceeds 1e-12) and accepted when within tol_pos (m) / tol_rot (rad).
         Returns None when no branch reaches the pose within the limits; never raises for unreachable poses.
         """
-        if not self._ur:
-            raise NotImplementedError("closed-form IK needs the UR geometry")
         P = np.asarray(pose, dtype=float)
         if P.shape != (4, 4):
             raise ValueError(f"pose must be 4x4, got {P.shape}")
-        target = P[:3].reshape(-1).tolist()
+        qs = self.ik_rows(P[:3].reshape(-1).tolist(), seed, tol_pos, tol_rot)
+        return None if qs is None else np.array(qs)
+
+    def ik_rows(self, pose_rows, seed, tol_pos: float = 1e-6, tol_rot: float = 1e-6) -> list | None:
+        """`ik` with the pose as the 12 floats of its top 3x4 rows (row-major) and the answer as a list: for callers
+        that work in plain floats (the throw planner, which solves a release pose per candidate point per plan)."""
+        if not self._ur:
+            raise NotImplementedError("closed-form IK needs the UR geometry")
+        target = list(pose_rows)
+        if len(target) != 12:
+            raise ValueError(f"pose rows must be 12 values, got {len(target)}")
         sd = _floats(seed)
         if not all(map(math.isfinite, target)) or not all(map(math.isfinite, sd)):
             return None
-        lo, hi = self._lo, self._hi
+        joints = list(zip(sd, self._lo, self._hi))
         cands = []
         for br in self._branches(target, sd[5]):
             qs = []
             dist = 0.0
-            for v, s, l, h in zip(br, sd, lo, hi):
+            for v, (s, l, h) in zip(br, joints):
                 v += _TWO_PI * round((s - v) / _TWO_PI)
                 if v > h:
                     v -= _TWO_PI
@@ -512,12 +577,12 @@ class SerialArm:
                 except np.linalg.LinAlgError:
                     dq = np.linalg.lstsq(np.array(self._jacobian_rows(qs)), np.array(err), rcond=1e-10)[0]
                 trial = [q + x for q, x in zip(qs, dq.tolist())]
-                if not all(l <= v <= h for v, l, h in zip(trial, lo, hi)):
+                if not all(l <= v <= h for v, l, h in zip(trial, self._lo, self._hi)):
                     break
                 t_err, t_ep, t_er = self._pose_error(trial, target)
                 if not (t_ep + t_er < ep + er):
                     break
                 qs, err, ep, er = trial, t_err, t_ep, t_er
             if ep <= tol_pos and er <= tol_rot:
-                return np.array(qs)
+                return qs
         return None

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
+from operator import mul
 from typing import Iterator
 
 import numpy as np
@@ -41,8 +43,9 @@ class Target:
     radius: float
     sticky: bool = True           # a board that holds what hits it (False: a bin or floor, the object rolls on)
 
-    @property
+    @cached_property
     def plane(self) -> Plane:
+        """Made once: a plan's flight solves and timing probes all fly onto it."""
         return Plane(point=self.position, normal=self.normal)
 
 
@@ -58,6 +61,18 @@ class ThrowSettings:
     tracking_lag_s: float         # calibrated: setpoint → measured motion
     release_delay_s: float        # calibrated: open command → object free
     prefer: str = "robust"        # "robust": least sensitive to release-time error; "sensitive": see SENSITIVE_DECEL
+
+    @cached_property
+    def approach_motion(self) -> MotionLimits:
+        """The limits of the move to the wind-up pose."""
+        return self.motion.scaled(self.approach_speed, self.approach_speed ** 2)
+
+    @cached_property
+    def elevation_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The elevations, 2 cos², tan and (cos, sin) rows (k, 2): what _candidates ranks with, made once per
+        settings rather than per plan."""
+        th = np.asarray(self.elevations_rad, float)
+        return th, 2 * np.cos(th) ** 2, np.tan(th), np.stack([np.cos(th), np.sin(th)], axis=1)
 
 
 @dataclass(frozen=True)
@@ -126,26 +141,37 @@ class ThrowPlan:
         }
 
 
-def weighted_min_norm_map(J: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """M with x = M b minimising |x / scale| subject to J x = b (J of full row rank): joints share the demand
-    in proportion to their limits. Jᵀ(JJᵀ)⁻¹ of the scaled Jacobian; a 3×3 inverse is cheaper than an SVD."""
-    Js = J * scale
-    return scale[:, None] * (Js.T @ np.linalg.inv(Js @ Js.T))
+def weighted_min_norm_map(J, scale) -> list[tuple[float, float, float]]:
+    """M (6 rows of 3) with x = M b minimising |x / scale| subject to J x = b (J: 3 rows of 6, of full row rank):
+    joints share the demand in proportion to their limits. Jᵀ(JJᵀ)⁻¹ of the scaled Jacobian, in plain floats
+    with the symmetric 3×3 inverse by cofactors (numpy's per-call overhead would be most of the cost);
+    np.linalg.LinAlgError when JJᵀ is singular, as np.linalg.inv raises."""
+    r0, r1, r2 = (list(map(mul, row, scale)) for row in J)
+    a, b, c = sum(map(mul, r0, r0)), sum(map(mul, r0, r1)), sum(map(mul, r0, r2))
+    d, e, f = sum(map(mul, r1, r1)), sum(map(mul, r1, r2)), sum(map(mul, r2, r2))
+    i00, i01, i02 = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * i00 + b * i01 + c * i02
+    if det == 0.0:
+        raise np.linalg.LinAlgError("singular matrix")
+    i00, i01, i02 = i00 / det, i01 / det, i02 / det
+    i11, i12, i22 = (a * f - c * c) / det, (b * c - a * e) / det, (a * d - b * b) / det
+    return [(s * (x * i00 + y * i01 + z * i02), s * (x * i01 + y * i11 + z * i12), s * (x * i02 + y * i12 + z * i22))
+            for s, x, y, z in zip(scale, r0, r1, r2)]
 
 
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+def _mat_vec(rows, v) -> list[float]:
+    """rows · v in plain floats (a 6×3 or 3×6 product: numpy's call overhead would dominate)."""
+    return [sum(map(mul, row, v)) for row in rows]
 
 
 def target_problem(target: Target) -> str | None:
     """Why `target` is not a target at all (a position that is not a point, a normal that is not a direction, a
     radius that is not positive), or None. NaN fails every comparison: without this it would pass the checks
     that follow and be refused, much later, as unreachable."""
-    p, n = target.position, target.normal
-    if not np.all(np.isfinite(p)):
+    p, n = np.asarray(target.position, float).tolist(), np.asarray(target.normal, float).tolist()
+    if not all(map(math.isfinite, p)):
         return f"target position ({', '.join(f'{x:g}' for x in p)}) m is not a point (finite numbers)"
-    if not (np.all(np.isfinite(n)) and abs(math.hypot(*n) - 1.0) < 1e-6):   # hypot: no overflow on huge parts
+    if not (all(map(math.isfinite, n)) and abs(math.hypot(*n) - 1.0) < 1e-6):   # hypot: no overflow on huge parts
         return f"target normal ({', '.join(f'{x:g}' for x in n)}) is not a direction (finite numbers, not all zero)"
     if not (math.isfinite(target.radius) and target.radius > 0):
         return f"target radius {target.radius:g} m must be a positive number"
@@ -156,47 +182,38 @@ def _check_target(target: Target, ws: Workspace, projectile: Projectile) -> None
     why = target_problem(target)
     if why:
         raise PlanRefused(why)
-    p = target.position
+    p, base = target.position.tolist(), ws.base_position.tolist()
     if p[2] < ws.floor_z - 1e-6:
         raise PlanRefused(f"target z={p[2]:.2f} m is below the floor (z={ws.floor_z:.2f} m)")
-    distance = float(np.max(np.abs(p - ws.base_position)))
-    if distance > FARTHEST_TARGET_M:
+    if max(abs(x - b) for x, b in zip(p, base)) > FARTHEST_TARGET_M:
         raise PlanRefused(f"target ({', '.join(f'{x:g}' for x in p)}) m is beyond any throw's reach "
                           f"(more than {FARTHEST_TARGET_M:g} m from the robot's base)")
-    horizontal = float(np.linalg.norm(p[:2] - ws.base_position[:2]))
+    horizontal = math.hypot(p[0] - base[0], p[1] - base[1])
     if horizontal < ws.base_keepout_radius + target.radius + 0.2:
         raise PlanRefused(f"target is {horizontal:.2f} m from the robot's base axis: the throw would "
                           f"hit the robot itself (must be ≥ {ws.base_keepout_radius + target.radius + 0.2:.2f} m)")
 
 
-def release_pose(arm: SerialArm, settings: ThrowSettings, target: Target, point: np.ndarray,
-                 seed_rotation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
-    """Joint configuration and TCP position for a release at `point` = (forward, up) from the base, in the
-    vertical plane from the base to the target, the tool turned like the seed pose (whose orientation the
-    caller may pass precomputed); None when the arm cannot take that pose."""
-    if seed_rotation is None:
-        seed_rotation = arm.fk(settings.seed_q)[:3, :3]
-    base = arm.base[:3, 3]
-    d = target.position[:2] - base[:2]
-    yaw = math.atan2(d[1], d[0])
+def release_pose(arm: SerialArm, seed_q: list, rotation: list, yaw: float,
+                 point) -> tuple[list, list] | None:
+    """Joint configuration and TCP position (plain floats) for a release at `point` = (forward, up) from the base,
+    in the vertical plane at heading `yaw` from the base, the tool turned `rotation` (world, 3 rows: the seed
+    pose's turned by yaw) and `seed_q` choosing the IK branch; None when the arm cannot take that pose."""
+    bx, by, bz = arm.base[:3, 3].tolist()
     fwd, up = point
-    p = base + np.array([fwd * math.cos(yaw), fwd * math.sin(yaw), up])
-    seed = settings.seed_q.copy()
-    seed[0] += yaw
-    pose = np.eye(4)
-    pose[:3, :3] = _rot_z(yaw) @ seed_rotation
-    pose[:3, 3] = p
-    q = arm.ik(pose, seed)
+    p = [bx + fwd * math.cos(yaw), by + fwd * math.sin(yaw), bz + up]
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rotation
+    q = arm.ik_rows((r00, r01, r02, p[0], r10, r11, r12, p[1], r20, r21, r22, p[2]), seed_q)
     return None if q is None else (q, p)
 
 
 @dataclass(frozen=True)
 class _Candidate:
     ratio: float          # peak joint speed / allowed speed (drag-free estimate, then exact)
-    q: np.ndarray
-    p: np.ndarray
-    J: np.ndarray
-    map: np.ndarray       # TCP velocity -> joint velocity (limit-weighted minimum norm)
+    q: list               # joint positions (plain floats, as everything else here: 3- and 6-vectors)
+    p: list               # TCP position
+    J: list               # linear Jacobian, 3 rows of 6
+    map: list             # TCP velocity -> joint velocity (limit-weighted minimum norm), 6 rows of 3
     elevation: float
 
 
@@ -206,43 +223,54 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
     throw needs.
 
     Drag-free speeds are closed-form, so ranking every pair is cheap; only the best few get the drag solve."""
-    vmax = settings.motion.velocity
-    th = np.asarray(settings.elevations_rad)
-    aim = target.position + radius * target.normal      # the centre's position at touch-down
-    seed_rotation = arm.fk(settings.seed_q)[:3, :3]
-    poses, scores = [], []
-    for point in settings.release_points:
-        pose = release_pose(arm, settings, target, point, seed_rotation)
+    vmax = settings.motion.velocity.tolist()
+    th, two_cos2, tan, cos_sin = settings.elevation_table
+    aim = (target.position + radius * target.normal).tolist()      # the centre's position at touch-down
+    base = arm.base[:3, 3].tolist()
+    yaw = math.atan2(target.position[1] - base[1], target.position[0] - base[0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    r0, r1, r2 = arm.fk(settings.seed_q)[:3, :3].tolist()          # the seed pose's tool, turned to the target
+    rotation = [[c * x - s * y for x, y in zip(r0, r1)], [s * x + c * y for x, y in zip(r0, r1)], r2]
+    seed_q = settings.seed_q.tolist()
+    seed_q[0] += yaw
+    poses, dists, rises, unit_speeds = [], [], [], []
+    for point in settings.release_points.tolist():
+        pose = release_pose(arm, seed_q, rotation, yaw, point)
         if pose is None:
             continue
         q, p = pose
-        J = arm.jacobian(q)[:3]
+        J = arm.jacobian_rows(q)[:3]
         try:
             vmap = weighted_min_norm_map(J, vmax)
         except np.linalg.LinAlgError:                    # a singular pose: the TCP cannot move every way
             continue
-        dxy = aim[:2] - p[:2]
-        dist = float(np.linalg.norm(dxy))
+        dx, dy = aim[0] - p[0], aim[1] - p[1]
+        dist = math.sqrt(dx * dx + dy * dy)
         if dist < 1e-6:
             continue
-        u = np.array([dxy[0] / dist, dxy[1] / dist, 0.0])
-        rise = aim[2] - p[2]
-        den = 2 * np.cos(th) ** 2 * (dist * np.tan(th) - rise)
-        ok = den > 1e-9
-        speed = np.sqrt(G * dist ** 2 / np.where(ok, den, 1.0))
-        dirs = np.cos(th)[:, None] * u + np.sin(th)[:, None] * np.array([0.0, 0.0, 1.0])
-        ratios = np.abs((speed[:, None] * dirs) @ vmap.T / vmax).max(axis=1)
+        ux, uy = dx / dist, dy / dist
         poses.append((q, p, J, vmap))
-        scores.append(np.where(ok, ratios, np.inf))
+        dists.append(dist)
+        rises.append(aim[2] - p[2])
+        # joint speeds (shares of their limits) per m/s of TCP speed towards the target and upwards
+        unit_speeds.append(([(m[0] * ux + m[1] * uy) / v for m, v in zip(vmap, vmax)],
+                            [m[2] / v for m, v in zip(vmap, vmax)]))
     if not poses:
         return []
-    scores = np.array(scores)                            # (release points, elevations)
-    best = np.argsort(scores, axis=None)[:keep]
+    dist = np.array(dists)[:, None]                      # (release points, 1) against (elevations,)
+    den = two_cos2 * (dist * tan - np.array(rises)[:, None])
+    ok = den > 1e-9
+    speed = np.sqrt(G * dist ** 2 / np.where(ok, den, 1.0))
+    # (release points, elevations, joints): cos·towards + sin·up of the unit speeds; the peak times the speed
+    peak = np.abs(np.matmul(cos_sin, np.array(unit_speeds))).max(axis=2)
+    scores = np.where(ok, speed * peak, np.inf)
+    flat, n_el = scores.ravel().tolist(), scores.shape[1]
     out = []
-    for i, k in zip(*np.unravel_index(best, scores.shape)):
-        if np.isfinite(scores[i, k]):
+    for b in np.argsort(scores, axis=None)[:keep].tolist():
+        if math.isfinite(flat[b]):
+            i, k = divmod(b, n_el)
             q, p, J, vmap = poses[i]
-            out.append(_Candidate(float(scores[i, k]), q, p, J, vmap, float(th[k])))
+            out.append(_Candidate(flat[b], q, p, J, vmap, float(th[k])))
     return out
 
 
@@ -266,8 +294,8 @@ SENSITIVE_DECEL = 0.9
 class _Option:
     candidate: _Candidate
     rv: ReleaseVelocity
-    qd: np.ndarray
-    qdd: np.ndarray
+    qd: list
+    qdd: list
     ratio: float
     share: float
     sensitivity: float    # landing shift per ms of release-time error (mm/ms), first order
@@ -278,15 +306,29 @@ class _Option:
 ARRIVAL_SLACK = 1e-6
 
 
-def arrival_share(qd: np.ndarray, qdd: np.ndarray, limits: MotionLimits) -> float:
+def arrival_share(qd, qdd, limits: MotionLimits) -> float:
     """The largest share s ≤ 1 of `qdd` the swing can arrive with at `qd`. A joint arriving with acceleration a
     was moving at qd − a·|a| / 2·jerk an instant before (trajectory.arrival_problem); within the speed limit
     that needs (s·a)² / 2·jerk ≤ limit + sign(a)·qd, the speed it may still lose or gain before the release."""
     worst = 0.0                                   # plain floats: numpy's per-call overhead would dominate
-    for v, a, v_max, j_max in zip(qd.tolist(), qdd.tolist(), limits.velocity.tolist(), limits.jerk.tolist()):
+    for v, a, v_max, j_max in zip(qd, qdd, limits.velocity.tolist(), limits.jerk.tolist()):
         room = v_max + (v if a > 0 else -v)
         worst = max(worst, a * a / (2.0 * j_max * max(room, 1e-12)))
     return 1.0 if worst <= 1.0 else (1.0 - ARRIVAL_SLACK) / math.sqrt(worst)
+
+
+GRAVITY = (0.0, 0.0, -G)
+
+
+def _timing_sensitivity(c: _Candidate, rv: ReleaseVelocity, a_tcp: list, projectile: Projectile,
+                        plane: Plane) -> float:
+    """How far (mm per ms, first order) the landing moves when the object leaves `TIMING_PROBE_S` late from a TCP
+    accelerating at `a_tcp` through the release."""
+    dt = TIMING_PROBE_S
+    v = rv.velocity.tolist()
+    late = fly([p + w * dt + 0.5 * a * dt * dt for p, w, a in zip(c.p, v, a_tcp)],
+               [w + a * dt for w, a in zip(v, a_tcp)], projectile, plane)
+    return math.inf if late is None else math.dist(late.landing.tolist(), rv.flight.landing.tolist()) / dt
 
 
 def _release_state(arm: SerialArm, c: _Candidate, rv: ReleaseVelocity, motion: MotionLimits, target: Target,
@@ -295,26 +337,24 @@ def _release_state(arm: SerialArm, c: _Candidate, rv: ReleaseVelocity, motion: M
     own acceleration (−g) as far as the limits allow (prefer="sensitive": a proportional deceleration instead,
     see SENSITIVE_DECEL), in both cases no more than the swing can arrive with (arrival_share); then how far
     the landing moves when the object leaves `TIMING_PROBE_S` late from that TCP motion."""
-    vmax, amax = motion.velocity, motion.acceleration
-    qd = c.map @ rv.velocity
-    gravity = np.array([0.0, 0.0, -G])
+    vmax, amax = motion.velocity.tolist(), motion.acceleration.tolist()
+    qd = _mat_vec(c.map, rv.velocity.tolist())
+    ratio = max(abs(v) / m for v, m in zip(qd, vmax))
+    jdot_qd = arm.jdot_qd(c.q, qd)[:3].tolist()
     if prefer == "sensitive":
-        qdd = -SENSITIVE_DECEL / max(float(np.max(np.abs(qd) / amax)), 1e-9) * qd
-        qdd = qdd * arrival_share(qd, qdd, motion)
-        a_tcp = c.J @ qdd + arm.jdot_qd(c.q, qd)[:3]
-        dt = TIMING_PROBE_S
-        late = fly(c.p + rv.velocity * dt + 0.5 * a_tcp * dt * dt, rv.velocity + a_tcp * dt, projectile,
-                   target.plane)
-        sensitivity = math.inf if late is None else float(np.linalg.norm(late.landing - rv.flight.landing)) / dt
-        return _Option(c, rv, qd, qdd, float(np.max(np.abs(qd) / vmax)), 0.0, sensitivity)
-    need = gravity - arm.jdot_qd(c.q, qd)[:3]
-    qdd_full = weighted_min_norm_map(c.J, amax) @ need
-    share = min(1.0, 0.9 / max(float(np.max(np.abs(qdd_full) / amax)), 1e-9), arrival_share(qd, qdd_full, motion))
-    a_tcp = gravity - (1.0 - share) * need
-    dt = TIMING_PROBE_S
-    late = fly(c.p + rv.velocity * dt + 0.5 * a_tcp * dt * dt, rv.velocity + a_tcp * dt, projectile, target.plane)
-    sensitivity = math.inf if late is None else float(np.linalg.norm(late.landing - rv.flight.landing)) / dt
-    return _Option(c, rv, qd, qdd_full * share, float(np.max(np.abs(qd) / vmax)), share, sensitivity)
+        k = -SENSITIVE_DECEL / max(max(abs(v) / a for v, a in zip(qd, amax)), 1e-9)
+        qdd = [k * v for v in qd]
+        s = arrival_share(qd, qdd, motion)
+        qdd = [x * s for x in qdd]
+        a_tcp = [x + y for x, y in zip(_mat_vec(c.J, qdd), jdot_qd)]
+        return _Option(c, rv, qd, qdd, ratio, 0.0, _timing_sensitivity(c, rv, a_tcp, projectile, target.plane))
+    need = [g - x for g, x in zip(GRAVITY, jdot_qd)]
+    qdd_full = _mat_vec(weighted_min_norm_map(c.J, amax), need)
+    share = min(1.0, 0.9 / max(max(abs(x) / a for x, a in zip(qdd_full, amax)), 1e-9),
+                arrival_share(qd, qdd_full, motion))
+    a_tcp = [g - (1.0 - share) * x for g, x in zip(GRAVITY, need)]
+    return _Option(c, rv, qd, [x * share for x in qdd_full], ratio, share,
+                   _timing_sensitivity(c, rv, a_tcp, projectile, target.plane))
 
 
 def _preference(prefer: str):
@@ -387,14 +427,14 @@ def _plan_release(arm: SerialArm, target: Target, q_now: np.ndarray, settings: T
                           f"joints may give there (out of reach)")
     c, rv, qd_r, qdd_r, share = option.candidate, option.rv, option.qd, option.qdd, option.share
     q_r, p_r = c.q, c.p
-    amax = settings.motion.acceleration
 
     # Wind-up: back along the release velocity, far enough to reach it under the acceleration limits.
-    t_acc = float(np.max(np.abs(qd_r) / amax + amax / settings.motion.jerk))
-    q_w = q_r - qd_r * (0.5 * t_acc * settings.windup_margin)
-    zero = np.zeros_like(q_r)
-    approach = _segment("approach", reach, q_now, q_w, zero, zero,
-                        settings.motion.scaled(settings.approach_speed, settings.approach_speed ** 2))
+    t_acc = max(abs(v) / a + a / j for v, a, j in zip(qd_r, settings.motion.acceleration.tolist(),
+                                                       settings.motion.jerk.tolist()))
+    back = 0.5 * t_acc * settings.windup_margin
+    q_w = [q - v * back for q, v in zip(q_r, qd_r)]
+    zero = [0.0] * len(q_r)
+    approach = _segment("approach", reach, q_now, q_w, zero, zero, settings.approach_motion)
     swing = _segment("swing", reach, q_w, q_r, qd_r, qdd_r, settings.motion)
     stop = _segment("brake", brake, q_r, qd_r, qdd_r, settings.motion)
     # Pad with a short hold so the release command falls exactly on a control cycle.
@@ -407,10 +447,10 @@ def _plan_release(arm: SerialArm, target: Target, q_now: np.ndarray, settings: T
     report = envelope.check(traj, arm, joint_velocity_limit, ws)
     if not report.ok:
         raise PlanRefused(f"unsafe: {report.reason}")
-    release = ReleaseState(q=q_r, qd=qd_r, qdd=qdd_r, position=p_r, velocity=rv.velocity,
-                           speed=rv.speed, elevation_rad=rv.elevation_rad, accel_match=share,
+    release = ReleaseState(q=np.array(q_r), qd=np.array(qd_r), qdd=np.array(qdd_r), position=np.array(p_r),
+                           velocity=rv.velocity, speed=rv.speed, elevation_rad=rv.elevation_rad, accel_match=share,
                            timing_sensitivity_mm_per_ms=option.sensitivity)
     return ThrowPlan(target=target, release=release, predicted_landing=rv.flight.landing,
-                     flight_time_s=rv.flight.time_s, q_start=np.asarray(q_now, float), q_windup=q_w,
+                     flight_time_s=rv.flight.time_s, q_start=np.asarray(q_now, float), q_windup=np.array(q_w),
                      trajectory=traj, t_release=hold + t_rel, tracking_lag_s=settings.tracking_lag_s,
                      release_delay_s=settings.release_delay_s, envelope=report)

@@ -5,6 +5,7 @@ A `JointTrajectory` is a sequence of Ruckig segments (plus an optional leading h
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 import ruckig
@@ -55,9 +56,14 @@ def _solve(inp: ruckig.InputParameter, what: str) -> ruckig.Trajectory:
     return traj
 
 
+def _row(v) -> list:
+    """A joint vector as the list Ruckig's setters take (list() of a numpy array would box every element)."""
+    return v.tolist() if isinstance(v, np.ndarray) else list(v)
+
+
 def _input(q, qd, qdd, limits: MotionLimits) -> ruckig.InputParameter:
     inp = ruckig.InputParameter(len(q))
-    inp.current_position, inp.current_velocity, inp.current_acceleration = list(q), list(qd), list(qdd)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = _row(q), _row(qd), _row(qdd)
     inp.max_velocity = limits.velocity.tolist()
     inp.max_acceleration = limits.acceleration.tolist()
     inp.max_jerk = limits.jerk.tolist()
@@ -66,9 +72,9 @@ def _input(q, qd, qdd, limits: MotionLimits) -> ruckig.InputParameter:
 
 def reach(q0, q1, qd1, qdd1, limits: MotionLimits, qd0=None, qdd0=None) -> ruckig.Trajectory:
     """Time-optimal, time-synchronised motion from (q0, qd0, qdd0) to the state (q1, qd1, qdd1)."""
-    n = len(q0)
-    inp = _input(q0, np.zeros(n) if qd0 is None else qd0, np.zeros(n) if qdd0 is None else qdd0, limits)
-    inp.target_position, inp.target_velocity, inp.target_acceleration = list(q1), list(qd1), list(qdd1)
+    rest = [0.0] * len(q0)
+    inp = _input(q0, rest if qd0 is None else qd0, rest if qdd0 is None else qdd0, limits)
+    inp.target_position, inp.target_velocity, inp.target_acceleration = _row(q1), _row(qd1), _row(qdd1)
     try:
         return _solve(inp, "to the target state")
     except TrajectoryError:
@@ -87,30 +93,45 @@ def brake(q0, qd0, qdd0, limits: MotionLimits) -> ruckig.Trajectory:
     return _solve(inp, "to brake")
 
 
-class _Polynomials:
-    """One Ruckig trajectory's jerk profiles as arrays, evaluated for many times at once."""
+class _Profiles:
+    """The jerk profiles of a trajectory's segments as one table, evaluated for many (segment, time) pairs at once.
 
-    def __init__(self, traj: ruckig.Trajectory):
-        profs = traj.profiles[0]
-        self.traj = traj
-        # Pre-braking phases (an initial state beyond the limits) are rare: then sample Ruckig itself.
-        self.exact = any(p.brake.duration > 0 or p.accel.duration > 0 for p in profs)
-        self.edges = np.cumsum(np.array([[0.0, *p.t] for p in profs]), axis=1)   # (dof, 8) phase starts
-        self.p = np.array([p.p for p in profs])
-        self.v = np.array([p.v for p in profs])
-        self.a = np.array([p.a for p in profs])
-        self.j = np.array([[*p.j, 0.0] for p in profs])   # after its last phase a joint keeps its final state
-        self.dof = np.arange(len(profs))
+    For the ~130 instants of a plan's envelope check, reading every profile once and evaluating its cubics with
+    numpy costs less than Ruckig's at_time per instant (each call builds Python lists); the cubic is Ruckig's own
+    expression, so the values are the same."""
 
-    def __call__(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.exact:
-            q, qd, _ = zip(*(self.traj.at_time(float(t)) for t in ts))
-            return np.array(q), np.array(qd)
-        k = np.clip((ts[:, None, None] >= self.edges[None]).sum(axis=2) - 1, 0, 7)   # (n, dof) phase
-        d = self.dof
-        dt = ts[:, None] - self.edges[d, k]
-        v0, a0, j = self.v[d, k], self.a[d, k], self.j[d, k]
-        return self.p[d, k] + dt * (v0 + dt * (a0 / 2 + dt * j / 6)), v0 + dt * (a0 + dt * j / 2)
+    def __init__(self, trajs: list[ruckig.Trajectory]):
+        profiles = [traj.profiles[0] for traj in trajs]
+        dof = len(profiles[0])
+        # per joint profile: 0 and its phase durations, then its phase start p, v, a and its jerks (0 after the last
+        # phase: a joint that has arrived keeps its final state)
+        rows = [(0.0, *p.t, *p.p, *p.v, *p.a, *p.j, 0.0) for profs in profiles for p in profs]
+        table = np.fromiter(chain.from_iterable(rows), float, 40 * len(rows)).reshape(len(trajs), dof, 5, 8)
+        table[:, :, 0] = np.cumsum(table[:, :, 0], axis=2)          # the phases' start times
+        # the first phase start after t is where a time's phase ends; +inf: the last phase has no end
+        self.ends = np.concatenate((table[:, :, 0], np.full((len(trajs), dof, 1), np.inf)), axis=2)
+        self.table = table.reshape(-1)          # (start, p, v, a, j) of a (segment, joint, phase) 8 apart
+        self.final = table[-1, :, 1, 7], table[-1, :, 2, 7]           # the last segment's final position and speed
+        self.joint_offsets = np.arange(dof) * 40                      # a joint's first entry within a segment
+        self.field_offsets = np.arange(0, 40, 8)[:, None, None]
+        self.trajs = trajs
+        # Pre-braking phases (an initial state beyond the limits) are rare: those segments sample Ruckig itself.
+        self.exact = [i for i, profs in enumerate(profiles)
+                      if any(p.brake.duration > 0 or p.accel.duration > 0 for p in profs)]
+
+    def __call__(self, seg: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q, qd), (n, dof), at times `local` (n,) from the start of segments `seg` (n,), 0 ≤ local."""
+        k = np.argmax(local[:, None, None] < self.ends[seg], axis=2) - 1       # (n, dof) phase: the one before
+        phase = seg[:, None] * (40 * len(self.joint_offsets)) + self.joint_offsets + k
+        start, p, v, a, j = self.table[self.field_offsets + phase]
+        dt = local[:, None] - start
+        q, qd = p + dt * (v + dt * (a / 2 + dt * j / 6)), v + dt * (a + dt * j / 2)
+        for i in self.exact:
+            at = np.flatnonzero(seg == i)
+            if at.size:
+                states = [self.trajs[i].at_time(t)[:2] for t in local[at].tolist()]
+                q[at], qd[at] = (np.array(x) for x in zip(*states))
+        return q, qd
 
 
 class JointTrajectory:
@@ -126,7 +147,12 @@ class JointTrajectory:
         self.starts = starts[:-1]
         self.duration = starts[-1]
         self._q_first = np.array(self._trajs[0].at_time(0.0)[0])
-        self._polys = [_Polynomials(t) for t in self._trajs]
+        self._table = None        # the profiles as arrays, read when the trajectory is first sampled many times
+
+    def _profiles(self) -> _Profiles:
+        if self._table is None:
+            self._table = _Profiles(self._trajs)
+        return self._table
 
     def start_of(self, name: str) -> float:
         return self.starts[self.names.index(name)]
@@ -148,34 +174,33 @@ class JointTrajectory:
     def sample_many(self, ts) -> tuple[np.ndarray, np.ndarray]:
         """(q, qd) at many times at once, evaluating Ruckig's jerk profiles as polynomials (vectorised)."""
         ts = np.clip(np.asarray(ts, float), 0.0, self.duration)
-        n = len(self._q_first)
-        q = np.empty((len(ts), n))
-        qd = np.zeros((len(ts), n))
+        q = np.empty((len(ts), len(self._q_first)))
+        qd = np.zeros_like(q)
         q[:] = self._q_first
-        bounds = self.starts + [self.duration]
-        for i, poly in enumerate(self._polys):
-            sel = (ts >= bounds[i]) & ((ts < bounds[i + 1]) | (i == len(self._polys) - 1))
-            if sel.any():
-                q[sel], qd[sel] = poly(ts[sel] - bounds[i])
+        seg = np.searchsorted(self.starts, ts, side="right") - 1      # the segment each time falls in; -1: the hold
+        moving = np.flatnonzero(seg >= 0)
+        if moving.size:
+            seg = seg[moving]
+            q[moving], qd[moving] = self._profiles()(seg, ts[moving] - np.asarray(self.starts)[seg])
         return q, qd
 
     def sample_segments(self, steps: dict[str, float], default: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t, q, qd) with each segment sampled every `steps.get(name, default)` seconds, plus the two ends."""
-        ts, qs, qds = [np.zeros(1)], [self._q_first[None]], [np.zeros((1, len(self._q_first)))]
-        for name, start, poly in zip(self.names, self.starts, self._polys):
-            local = np.arange(0.0, poly.traj.duration, steps.get(name, default))
-            q, qd = poly(local)
-            ts.append(start + local)
-            qs.append(q)
-            qds.append(qd)
-        last = self._polys[-1]
-        ts.append(np.array([self.duration]))
-        qs.append(last.p[None, :, -1])          # the final state, straight from the profiles
-        qds.append(last.v[None, :, -1])
-        return np.concatenate(ts), np.concatenate(qs), np.concatenate(qds)
+        per_segment = [np.arange(0.0, traj.duration, steps.get(name, default))
+                       for name, traj in zip(self.names, self._trajs)]
+        seg = np.repeat(np.arange(len(per_segment)), [len(x) for x in per_segment])
+        local = np.concatenate(per_segment)
+        profiles = self._profiles()
+        n = len(local) + 2
+        ts, q, qd = np.empty(n), np.empty((n, len(self._q_first))), np.empty((n, len(self._q_first)))
+        ts[0], q[0], qd[0] = 0.0, self._q_first, 0.0
+        ts[1:-1] = np.asarray(self.starts)[seg] + local
+        q[1:-1], qd[1:-1] = profiles(seg, local)
+        ts[-1], (q[-1], qd[-1]) = self.duration, profiles.final         # the final state, straight from the profiles
+        return ts, q, qd
 
     def position_range(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact per-joint extrema over the whole trajectory (Ruckig's analytic extrema)."""
-        lo = np.array([[e.min for e in t.position_extrema] for t in self._trajs]).min(axis=0)
-        hi = np.array([[e.max for e in t.position_extrema] for t in self._trajs]).max(axis=0)
-        return lo, hi
+        per_joint = zip(*(t.position_extrema for t in self._trajs))
+        lo, hi = zip(*((min(e.min for e in bounds), max(e.max for e in bounds)) for bounds in per_joint))
+        return np.array(lo), np.array(hi)

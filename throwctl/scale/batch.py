@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 from drivers.registry import open_devices
+from drivers.sim.models.dart import TABLE_III
 from drivers.sim.world import SimWorld
 from throwctl.execute import Executor, target_from
 from throwctl.plan.planner import planner_for
@@ -32,7 +33,16 @@ from throwctl.record.metadata import robot_metadata, versions
 from throwctl.record.writer import Recorder
 from throwctl.rig import parse_rig
 
-OBJECTS = ("ball", "box")       # the rig's projectile with that shape (its [projectile] sizes and mass)
+# "ball", "box": the rig's projectile with that shape (its [projectile] sizes and mass); "dartN": Table III's dart N
+OBJECTS = ("ball", "box", *(f"dart{n}" for n in sorted(TABLE_III)))
+
+
+def projectile_section(projectile: dict, obj: str) -> dict:
+    """The rig's [projectile] (as data) made into object `obj` of OBJECTS."""
+    if obj.startswith("dart"):           # a dart's mass, head and drag are its own
+        own = {"mass_kg", "radius_m", "drag_coefficient"}
+        return {**{k: v for k, v in projectile.items() if k not in own}, "shape": "dart", "dart": int(obj[4:])}
+    return {**projectile, "shape": obj}
 
 
 @dataclass(frozen=True)
@@ -106,7 +116,7 @@ class SimCell:
 
     def _cell(self, obj: str) -> tuple:
         if obj not in self._cells:
-            data = {**self._rig_data, "projectile": {**self._rig_data["projectile"], "shape": obj},
+            data = {**self._rig_data, "projectile": projectile_section(self._rig_data["projectile"], obj),
                     "camera": {"type": "none"}}
             rig = parse_rig(data, "sweep")
             devices = open_devices(rig.device_set())

@@ -19,7 +19,7 @@ puts the object back in the cup (a pick). What really happened goes to stderr, o
 the word (the emulator's truth, as the UR emulator's `throwctl status` is):
 
     emulator: release {"t_command": 3.204, "release_at": 3.2391, "released_t": 3.2391, "throw": 1}
-    emulator: landing {"t": 3.71, "point": [x, y, z], "surface": "floor", "velocity": [vx, vy, vz]}
+    emulator: landing {"t": 3.71, "point": [x, y, z], "surface": "floor", "velocity": [vx, vy, vz], "held": false, …}
 
 The same truth is served over the network (it is a `TruthPlant`: RWS's private /throwctl/… routes), so a
 session on another machine scores its throws as the in-process simulation does: each cycle publishes what
@@ -134,9 +134,7 @@ class SimPlant(TruthPlant):
                                               "released_t": w.released_t, "throw": self._throw}))
         if not self._told_landing and w.landing is not None:
             self._told_landing = True
-            ld = w.landing
-            self.log("landing " + json.dumps({"t": ld.t, "point": [float(v) for v in ld.point],
-                                              "surface": ld.surface, "velocity": [float(v) for v in ld.velocity]}))
+            self.log("landing " + json.dumps(w.landing.to_dict()))
 
     # ------------------------------------------------------------------ the truth, served over RWS
     def _snapshot(self) -> tuple:
@@ -160,9 +158,7 @@ class SimPlant(TruthPlant):
          target) = self._published
         return {"t": t, "holding": bool(holding), "t_command": t_command, "release_at": release_at,
                 "released_t": released_t, "throw": throw, "next_throw": next_throw,
-                "landing": None if landing is None else {
-                    "t": float(landing.t), "point": [float(v) for v in landing.point], "surface": landing.surface,
-                    "velocity": [float(v) for v in landing.velocity]},
+                "landing": None if landing is None else landing.to_dict(),
                 "projectile": {"position": pos, "orientation_wxyz": quat}, "target": target}
 
     def set_target(self, position, normal, radius: float, sticky: bool) -> None:

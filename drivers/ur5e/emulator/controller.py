@@ -133,8 +133,7 @@ class Snapshot:
         d = dict(zip(_TRUTH_KEYS, self.raw_truth))
         landing = d["landing"]
         if landing is not None:
-            d["landing"] = {"point": [float(x) for x in landing.point], "t": float(landing.t),
-                            "surface": landing.surface}
+            d["landing"] = landing.to_dict()
         if d["projectile"] is not None:
             position, quat = d["projectile"]
             d["projectile"] = {"position": [float(x) for x in position], "orientation_wxyz": [float(x) for x in quat]}
