@@ -117,3 +117,20 @@ def test_a_dart_that_arrives_tail_first_does_not_stick_and_falls():
     assert not landing.held and landing.face_angle_deg > 90.0
     world.step_until(world.time + 1.0)
     assert head_centre(world)[2] < 0.2                                # down by the floor, not on the board
+
+
+def test_a_thrown_dart_reports_its_attitude_at_impact_and_is_a_hit_only_when_it_stuck(tmp_path):
+    """The analytic planner's throw at the 1.7 m board, a firm grasp: the swing pitches the hand at ~6 rad/s as
+    it lets go and the lob is steep, so the dart meets the board tumbled and does not stick (DartBot's firm-grasp
+    baseline: 0 of 10). throw --json carries the impact."""
+    from throwctl.execute import target_from
+    from throwctl.session import Session
+    rig = Rig.model_validate({"camera": {"type": "none"}, "projectile": {"shape": "dart", "dart": 3},
+                              "target": BOARD})
+    with Session(rig, out_dir=tmp_path, verb="test") as s:
+        r = s.throw(target_from(rig, BOARD["position_m"], BOARD["normal"], True))
+    impact = r.to_dict()["impact"]
+    assert set(impact) == {"face_angle_deg", "stuck", "surface"}
+    assert impact["surface"] == "target" and 0.0 <= impact["face_angle_deg"] <= 180.0
+    assert not impact["stuck"] or impact["face_angle_deg"] <= FACE_TOLERANCE_DEG
+    assert r.error_m is not None and r.hit == (impact["stuck"] and r.error_m <= r.target.radius)
