@@ -22,7 +22,8 @@ from throwctl import signals
 from throwctl.control.loop import DeadlineMissed, RunRefused
 from throwctl.execute import target_from
 from throwctl.plan.planner import planner_for
-from throwctl.app.sweep import SweepError, parse_objects, parse_targets, resolve_workers, run_sweep
+from throwctl.app.sweep import (SweepError, parse_objects, parse_targets, parse_variations, resolve_workers,
+                                 run_sweep)
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
@@ -181,7 +182,9 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--targets", required=True, metavar="FILE|GRID", help="a file, one target a line: x y z "
                    "[nx ny nz]; or a floor grid X0:X1:DX,Y0:Y1:DY[,Z]")
     w.add_argument("--objects", default="ball", help="comma-separated, from: ball, box (the rig's projectile "
-                   "in that shape; default ball)")
+                   "in that shape), dart1 … dart5 (DartBot's darts); default ball")
+    w.add_argument("--vary", action="append", metavar="KEY=V1,V2", help="throw the batch once per value of a rig "
+                   "key (section.key, e.g. sim.release_delay_s=0.02,0.04); repeat for every combination")
     w.add_argument("--seeds", type=_whole(1), default=1, help="seeds per target and object: the rig's [sim] "
                    "seed + 0 … N-1 (default 1)")
     w.add_argument("--workers", type=_whole(0), help="Ray workers (default: one per CPU of the Ray cluster, "
@@ -430,14 +433,17 @@ def _emulate_delta(a) -> int:
 def cmd_sweep(a) -> int:
     rig = load_rig(a.rig, a.cell)
     targets, objects = parse_targets(a.targets), parse_objects(a.objects)
-    total = len(targets) * len(objects) * a.seeds
+    variations = parse_variations(a.vary, rig)
+    total = len(targets) * len(objects) * len(variations) * a.seeds
     workers = resolve_workers(a.workers, a.address)
     where = "in this process" if workers == 0 else f"on {workers} Ray workers"
     if a.json:
-        result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address, mcap=a.mcap)
+        result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address, mcap=a.mcap,
+                           variations=variations)
     else:
         with _progress(f"sweep, {where}", total) as update:
-            result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address, update, a.mcap)
+            result = run_sweep(rig, targets, objects, a.seeds, workers, Path(a.out), a.address, update, a.mcap,
+                               variations)
         _sweep_summary(result)
     _emit({"throws": [o.to_dict() for o in result.outcomes], "summary": result.summary()}, a.json)
     return 0
@@ -446,12 +452,15 @@ def cmd_sweep(a) -> int:
 def _sweep_summary(result) -> None:
     rows = result.outcomes
     table = Table(title="sweep", title_style="bold")
-    for col in ("#", "target (m)", "object", "seed", "landing (m)", "error (cm)", "hit"):
+    varied = any(o.spec.variation for o in rows)
+    for col in ("#", "target (m)", "object", *(("rig",) if varied else ()), "seed", "landing (m)", "error (cm)",
+                "hit"):
         table.add_column(col, justify="right")
     shown = rows if len(rows) <= 40 else rows[:20] + rows[-20:]
     for o in shown:
         s = o.spec
-        table.add_row(str(s.index), " ".join(f"{x:.2f}" for x in s.target), s.object, str(s.seed),
+        rig = (" ".join(f"{k}={v}" for k, v in s.variation),) if varied else ()
+        table.add_row(str(s.index), " ".join(f"{x:.2f}" for x in s.target), s.object, *rig, str(s.seed),
                       o.status if o.landing is None else " ".join(f"{x:.3f}" for x in o.landing),
                       "—" if o.error_m is None else f"{o.error_m * 100:.1f}", "yes" if o.hit else "no")
     err.print(table)

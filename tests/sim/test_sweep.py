@@ -151,3 +151,33 @@ def test_bad_targets_are_one_line_errors(tmp_path, targets, message):
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and message in p.stderr and "Traceback" not in p.stderr, p.stderr
     assert not list(tmp_path.glob("*.jsonl"))
+
+
+def test_a_varied_release_delay_moves_the_landing_and_a_varied_calibration_brings_it_back(tmp_path):
+    """--vary sets rig keys per throw: the cell's true delay 80 ms while the plan assumes the calibrated 30 ms
+    lands far off the throw where truth and plan agree; telling the plan 80 ms too lands it again, on the same
+    spot (the same throw, 50 ms earlier)."""
+    p = subprocess.run(EXE + ["sweep", "--targets", "1.7:1.7:1,0:0:1", "--workers", "0", "--json", "--out",
+                              str(tmp_path), "--vary", "sim.release_delay_s=0.03,0.08",
+                              "--vary", "calibration.release_delay_s=0.03,0.08"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    throws = json.loads(p.stdout)["throws"]
+    assert [tuple(t["variation"].values()) for t in throws] == [(0.03, 0.03), (0.03, 0.08), (0.08, 0.03),
+                                                                (0.08, 0.08)]
+    err = {tuple(t["variation"].values()): t["error_m"] for t in throws}
+    landing = {tuple(t["variation"].values()): t["landing"] for t in throws}
+    assert err[0.03, 0.03] < 0.01 and landing[0.08, 0.08] == pytest.approx(landing[0.03, 0.03], abs=1e-9)
+    assert err[0.08, 0.03] > 0.1 and err[0.03, 0.08] > 0.1
+
+
+@pytest.mark.parametrize("vary, message", [
+    ("sim.release_delay=0.04", "sim.release_delay"),
+    ("sim.release_delay_s=-1", "sim.release_delay_s"),
+    ("release_delay_s=0.04", "KEY=V1,V2"),
+])
+def test_a_bad_variation_is_one_line_before_any_throw(tmp_path, vary, message):
+    p = subprocess.run(EXE + ["sweep", "--targets", "1.7:1.7:1,0:0:1", "--workers", "0", "--out", str(tmp_path),
+                              "--vary", vary], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and message in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert not list(tmp_path.glob("*.jsonl"))

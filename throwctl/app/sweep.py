@@ -1,13 +1,16 @@
-"""`throwctl sweep`: a batch of simulated throws (targets × objects × seeds) in this process or on Ray, its
-outcomes written as JSON lines as they arrive, and a summary.
+"""`throwctl sweep`: a batch of simulated throws (targets × objects × rig variations × seeds) in this process or
+on Ray, its outcomes written as JSON lines as they arrive, and a summary.
 
 Targets come from a file (one a line, `x y z [nx ny nz]`, `#` comments; the normal defaults to +z, a floor bin)
 or a floor grid `X0:X1:DX,Y0:Y1:DY[,Z]` (both ends included; Z the height of the bins, default 0). Seeds
 `--seeds N` are the rig's [sim] seed + 0 … N−1. The batch plans with the calibration in force for the rig, as
-a session would (calibration.in_force), computed once here and given to every worker.
+a session would (calibration.in_force), computed once here and given to every worker. `--vary
+sim.release_delay_s=0.02,0.04` throws the batch once per value (several --vary: every combination); a varied
+[calibration] key is what those throws plan with, any other key what the cell is.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
@@ -20,7 +23,8 @@ import numpy as np
 
 from calibration.in_force import in_force
 from throwctl.paths import make_folder
-from throwctl.scale.batch import OBJECTS, ThrowOutcome, expand, run_local
+from throwctl.rig import RigError, parse_rig
+from throwctl.scale.batch import OBJECTS, ThrowOutcome, expand, run_local, varied
 from throwctl.scale.on_ray import cpus, run_on_ray
 
 MAX_GRID = 10_000
@@ -113,6 +117,35 @@ class Sweep:
                 "wall_s": self.wall_s, "workers": self.workers, "results": str(self.results)}
 
 
+def parse_variations(texts: list[str] | None, rig) -> list[tuple[tuple[str, object], ...]]:
+    """`--vary KEY=V1,V2,…` (repeatable; KEY a rig key as section.key, e.g. sim.release_delay_s) → every
+    combination of the values, each checked by building the rig it makes (a bad key or value is this error,
+    before any throw)."""
+    axes = []
+    for text in texts or []:
+        key, eq, values = text.partition("=")
+        key = key.strip()
+        if not eq or "." not in key or not values.strip():
+            raise SweepError(f"--vary {text!r}: give KEY=V1,V2,… with KEY a rig key as section.key "
+                             "(e.g. sim.release_delay_s=0.02,0.04)")
+        axes.append([(key, _value(v)) for v in values.split(",")])
+    combos = [tuple(c) for c in itertools.product(*axes)]
+    data = rig.model_dump()
+    for combo in combos:
+        try:
+            parse_rig(varied(data, combo), "--vary")
+        except RigError as e:
+            raise SweepError(str(e)) from None
+    return combos
+
+
+def _value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text.strip()
+
+
 def resolve_workers(workers: int | None, address: str | None = None) -> int:
     """How many Ray workers a sweep runs on: 0 (in this process) as given; None: one per CPU of the Ray cluster
     (connecting to it, or starting a local one); more than it has CPUs is refused."""
@@ -127,7 +160,8 @@ def resolve_workers(workers: int | None, address: str | None = None) -> int:
 
 
 def run_sweep(rig, targets, objects, seeds: int, workers: int, out_dir: Path, address: str | None = None,
-              progress: Callable[[int, int], None] | None = None, mcap: bool = False) -> Sweep:
+              progress: Callable[[int, int], None] | None = None, mcap: bool = False,
+              variations: list[tuple[tuple[str, object], ...]] = ((),)) -> Sweep:
     """Run the batch (workers 0: in this process; else on that many Ray actors, `resolve_workers`), each
     outcome appended to `out_dir/<time>-sweep.jsonl` the moment it arrives; with `mcap` each throw recorded
     as `out_dir/<time>-sweep/<index>-throw.mcap` (on the worker's machine)."""
@@ -135,7 +169,7 @@ def run_sweep(rig, targets, objects, seeds: int, workers: int, out_dir: Path, ad
         raise SweepError("a sweep runs on the simulated cell; this rig's arm is "
                          f"{rig.arm.type!r} (drop --rig, or use a rig with a .sim arm)")
     base = rig.sim.seed
-    specs = expand(targets, objects, [base + i for i in range(seeds)])
+    specs = expand(targets, objects, [base + i for i in range(seeds)], variations or [()])
     calibration = in_force(rig).values
     why = make_folder(out_dir)
     if why:

@@ -52,6 +52,7 @@ class ThrowSpec:
     normal: tuple[float, float, float]
     object: str
     seed: int
+    variation: tuple[tuple[str, object], ...] = ()     # rig keys set for this throw: ("sim.release_delay_s", 0.04)
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ class ThrowOutcome:
     session: str | None = None               # and the throw's MCAP, when recorded
 
     def to_dict(self) -> dict:
-        return {**asdict(self.spec), "status": self.status,
+        return {**asdict(self.spec), "variation": dict(self.spec.variation), "status": self.status,
                 "landing": None if self.landing is None else list(self.landing), "error_m": self.error_m,
                 "hit": self.hit, "reason": self.reason, "released_t": self.released_t, "wall_s": self.wall_s,
                 "worker": self.worker, "session": self.session}
@@ -90,17 +91,28 @@ class ThrowOutcome:
 
 
 def expand(targets: Iterable[tuple[Sequence[float], Sequence[float]]], objects: Sequence[str],
-           seeds: Sequence[int]) -> list[ThrowSpec]:
-    """targets × objects × seeds, indexed in that order. Targets: (position, normal) pairs."""
+           seeds: Sequence[int], variations: Sequence[tuple[tuple[str, object], ...]] = ((),)) -> list[ThrowSpec]:
+    """targets × objects × variations × seeds, indexed in that order. Targets: (position, normal) pairs;
+    variations: each a tuple of (rig key, value) pairs (`vary`)."""
     bad = [o for o in objects if o not in OBJECTS]
     if bad:
         raise ValueError(f"objects: {', '.join(map(repr, bad))} not known; the objects are {', '.join(OBJECTS)}")
     out = []
     for position, normal in targets:
         for obj in objects:
-            for seed in seeds:
-                out.append(ThrowSpec(len(out), tuple(float(x) for x in position),
-                                     tuple(float(x) for x in normal), obj, int(seed)))
+            for variation in variations:
+                for seed in seeds:
+                    out.append(ThrowSpec(len(out), tuple(float(x) for x in position),
+                                         tuple(float(x) for x in normal), obj, int(seed), tuple(variation)))
+    return out
+
+
+def varied(rig_data: dict, variation: tuple[tuple[str, object], ...]) -> dict:
+    """The rig (as data) with each "section.key" of `variation` set."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in rig_data.items()}
+    for key, value in variation:
+        section, _, name = key.partition(".")
+        out[section] = {**(out.get(section) or {}), name: value}
     return out
 
 
@@ -112,24 +124,27 @@ class SimCell:
     def __init__(self, rig_data: dict, calibration: dict, record_dir: str | None = None):
         self._rig_data, self._calibration = rig_data, dict(calibration)
         self._record_dir = None if record_dir is None else Path(record_dir)
-        self._cells: dict[str, tuple] = {}
+        self._cells: dict[tuple[str, tuple], tuple] = {}
 
-    def _cell(self, obj: str) -> tuple:
-        if obj not in self._cells:
-            data = {**self._rig_data, "projectile": projectile_section(self._rig_data["projectile"], obj),
-                    "camera": {"type": "none"}}
+    def _cell(self, obj: str, variation: tuple = ()) -> tuple:
+        if (obj, variation) not in self._cells:
+            data = varied({**self._rig_data, "projectile": projectile_section(self._rig_data["projectile"], obj),
+                           "camera": {"type": "none"}}, variation)
             rig = parse_rig(data, "sweep")
             devices = open_devices(rig.device_set())
             if not isinstance(devices.truth, SimWorld):
                 devices.close()
                 raise ValueError(f"a sweep runs on the simulated cell; this rig's arm is {rig.arm.type!r}")
-            self._cells[obj] = (rig, devices, Executor(devices, rig), planner_for(rig, self._calibration))
-        return self._cells[obj]
+            # a varied [calibration] key is what the throw plans with (the rest: what the cell is)
+            calibration = {**self._calibration, **{k.partition(".")[2]: v for k, v in variation
+                                                   if k.startswith("calibration.")}}
+            self._cells[obj, variation] = (rig, devices, Executor(devices, rig), planner_for(rig, calibration))
+        return self._cells[obj, variation]
 
     def run(self, spec: ThrowSpec) -> ThrowOutcome:
         w0 = time.perf_counter()
         try:
-            rig, devices, executor, planner = self._cell(spec.object)
+            rig, devices, executor, planner = self._cell(spec.object, spec.variation)
             devices.truth.restart(rig.arm.home_q_rad, spec.seed)
             target = target_from(rig, spec.target, spec.normal)
             try:
