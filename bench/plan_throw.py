@@ -33,7 +33,7 @@ STAGES = [
     ("throwctl.plan.planner", None, "plan_throw", "plan_throw_body"),  # root: what no other stage covers
     ("throwctl.plan.throw", None, "_check_target", "check_target"),
     ("throwctl.plan.throw", None, "_candidates", "candidates_rank"),   # jacobian + pinv + drag-free ranking
-    ("throwctl.plan.throw", None, "release_pose", "release_pose"),     # pose set-up (ik is its own stage)
+    ("throwctl.plan.throw", None, "_poses_towards", "release_poses"),  # heading-0 poses turned (or solved: ik)
     ("throwctl.plan.kinematics", "SerialArm", "ik_rows", "ik"),
     ("throwctl.plan.throw", None, "solve_velocity", "solve_velocity"),  # drag flight root-find
     ("throwctl.plan.throw", None, "_release_state", "release_state"),  # qd map, jdot_qd, pinv, accel share
@@ -42,7 +42,7 @@ STAGES = [
     ("throwctl.plan.throw", None, "brake", "ruckig_brake"),
     ("throwctl.plan.envelope", None, "check", "envelope_check"),       # rest of the envelope check
     ("throwctl.plan.trajectory", "JointTrajectory", "sample_segments", "envelope_sample_segments"),
-    ("throwctl.plan.kinematics", "SerialArm", "frame_coordinates", "envelope_frame_coordinates"),
+    ("throwctl.plan.kinematics", "SerialArm", "heights_and_radii", "envelope_heights_radii"),
 ]
 
 
@@ -130,11 +130,11 @@ def summarise_stages(rec: dict, missing: list) -> dict:
     order = np.argsort(-mean)
     calls = {s: round(float(np.mean([c.get(s, 0) for c in per_plan_calls])), 2) for s in names}
     groups = {
-        "ik_and_candidates": ("candidates_rank", "release_pose", "ik"),
+        "ik_and_candidates": ("candidates_rank", "release_poses", "ik"),
         "flight_solve_velocity": ("solve_velocity",),
         "release_state_and_timing_probe": ("release_state", "timing_probe_fly"),
         "ruckig": ("ruckig_reach", "ruckig_brake"),
-        "envelope_check": ("envelope_check", "envelope_sample_segments", "envelope_frame_coordinates"),
+        "envelope_check": ("envelope_check", "envelope_sample_segments", "envelope_heights_radii"),
         "plan_body_and_checks": ("plan_throw_body", "check_target"),
     }
     idx = {s: i for i, s in enumerate(names)}

@@ -52,17 +52,18 @@ def check_samples(ts: np.ndarray, q: np.ndarray, qd: np.ndarray, arm: SerialArm,
     is the samples' own unless `position_range` gives the exact extrema; accelerations when both are given.
     A setpoint that is not a number fails first (NaN fails no comparison: every other check would pass it)."""
     for name, values in (("position", q), ("speed", qd), ("acceleration", qdd)):
-        if values is not None and not np.isfinite(values).all():
+        # a NaN or an infinity carries through the sum: one reduction decides, the mask only when it fails
+        if values is not None and not math.isfinite(values.sum()) and not np.isfinite(values).all():
             k, i = np.argwhere(~np.isfinite(values))[0]
             return EnvelopeReport(False, f"joint {i + 1} {name} at t={ts[k]:.3f} s is {values[k, i]} "
                                          f"(a setpoint must be a finite number)", np.nan, np.nan, np.nan, np.nan)
-    pts = arm.frame_coordinates(q)[2:]                # (6, 3, n): the moving frames (elbow … TCP)
-    bx, by, bz = ws.base_position.tolist()
-    dx, dy = pts[:, 0] - bx, pts[:, 1] - by
-    radial2 = dx * dx + dy * dy                      # squared: the root of an extreme is the extreme of the roots
+    bz = float(ws.base_position[2])
+    heights, radial2 = arm.heights_and_radii(q, ws.base_position[:2])
+    # the moving frames (elbow … TCP), (6, n); squared radii: the root of an extreme is the extreme of the roots
+    heights, radial2 = heights[2:], radial2[2:]
     # Points low enough to hit the pedestal or the base must keep out of the cylinder around the base axis.
-    near_base = pts[2:, 2] < bz + 0.25
-    min_height = float(pts[:, 2].min()) - ws.floor_z
+    near_base = heights[2:] < bz + 0.25
+    min_height = float(heights.min()) - ws.floor_z
     max_radius = math.sqrt(radial2.max())
     base_dist = math.sqrt(np.where(near_base, radial2[2:], np.inf).min())
     speed_ratio = float((np.abs(qd) / velocity_limit).max())
@@ -105,7 +106,7 @@ def check_samples(ts: np.ndarray, q: np.ndarray, qd: np.ndarray, arm: SerialArm,
                 return report(f"joint {i + 1}'s setpoints would accelerate at {ratio[k, i]:.0%} of its limit "
                               f"({acceleration_limit[i]:.1f} rad/s²) at t={ts[k + 1]:.3f} s")
     if min_height < ws.min_clearance:
-        k = int(np.argmin((pts[:, 2] - ws.floor_z).min(axis=0)))
+        k = int(np.argmin((heights - ws.floor_z).min(axis=0)))
         return report(f"the arm would come within {min_height:.2f} m of the floor at t={ts[k]:.2f} s "
                       f"(minimum clearance {ws.min_clearance:.2f} m)")
     if max_radius > ws.fence_radius:

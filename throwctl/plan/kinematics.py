@@ -109,14 +109,14 @@ def _inv12(t):
             r02, r12, r22, -(r02 * px + r12 * py + r22 * pz))
 
 
-def _ur_origins(d: list, a: list, tool_z: float, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(M, m), (24, 29) and (24, 1): the world coordinates of the origins of frames 0..6 and the TCP (tool `tool_z`
-    along z6) of a UR arm mounted at `base` as M · g + m (x of the 8 origins, then y, then z), with
-    g = (f·c1, c1, f·s1, s1, f) and f = (c2, c23, c234, c5, s2, s23, s234, s5·c234, s5·s234), c23 = cos(q2 + q3) …
+def _ur_planar(d: list, a: list, tool_z: float) -> np.ndarray:
+    """(3, 8, 10): the radial (along x1), lateral (along z1) and vertical (along z0) coordinates in frame 0 of the
+    origins of frames 0..6 and the TCP (tool `tool_z` along z6) of a UR arm, as coefficients of (f, 1) with
+    f = (c2, c23, c234, c5, s2, s23, s234, s5·c234, s5·s234), c23 = cos(q2 + q3) … (none depends on q1).
 
     In frame 0 with x1 = (c1, s1, 0) and z1 = (s1, -c1, 0) the planar chain has x2 = c2 x1 + s2 z0,
     x3 = c23 x1 + s23 z0, z3 = z1, z4 = s234 x1 - c234 z0 and z5 = z6 = c5 z1 - s5 (c234 x1 + s234 z0), so each
-    origin's radial (along x1), lateral (along z1) and vertical coordinates are linear in (f, 1)."""
+    origin's coordinates along x1, z1 and z0 are linear in (f, 1)."""
     d1, d2, d3, d4, d5, d6 = d
     a2, a3 = a[1], a[2]
     c2, c23, c234, c5, s2, s23, s234, s5c234, s5s234, one = range(10)
@@ -128,7 +128,14 @@ def _ur_origins(d: list, a: list, tool_z: float, base: np.ndarray) -> tuple[np.n
     step[0, 5, s234], step[2, 5, c234] = d5, -d5                                 # p5 = p4 + d5 z4
     for i, length in ((6, d6), (7, tool_z)):                                    # p6 = p5 + d6 z5, TCP = p6 + tool z6
         step[0, i, s5c234], step[1, i, c5], step[2, i, s5s234] = -length, length, -length
-    radial, lateral, up = np.cumsum(step, axis=1)                               # (8, 10) each
+    return np.cumsum(step, axis=1)
+
+
+def _ur_origins(planar: np.ndarray, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M, m), (24, 29) and (24, 1): the world coordinates of the origins of frames 0..6 and the TCP of a UR arm
+    mounted at `base` as M · g + m (x of the 8 origins, then y, then z), with g = (f·c1, c1, f·s1, s1, f) and f,
+    `planar`, as in _ur_planar."""
+    radial, lateral, up = planar
     # world = base + R (radial·x1 + lateral·z1 + up·z0): the x1, z1 parts split into terms in c1 and in s1
     R, p = base[:3, :3], base[:3, 3]
     # per world coordinate, (8, 30): the coefficients of (f, 1)·c1, (f, 1)·s1 and (f, 1)
@@ -136,6 +143,15 @@ def _ur_origins(d: list, a: list, tool_z: float, base: np.ndarray) -> tuple[np.n
               for i in range(3)]
     M = np.vstack(blocks)                       # its last column multiplies 1: a constant, as the base's position
     return np.ascontiguousarray(M[:, :29]), M[:, 29:] + np.repeat(p, 8)[:, None]
+
+
+def _ur_products(QT: np.ndarray) -> np.ndarray:
+    """f of _ur_planar, (9, n), from joints 2..5 of each configuration (rows of QT, (4, n))."""
+    angles = QT.copy()                          # q2, q2+q3, q2+q3+q4, q5
+    angles[1] += angles[0]
+    angles[2] += angles[1]
+    C, S = np.cos(angles), np.sin(angles)
+    return np.concatenate((C, S[:3], S[3] * C[2:3], S[3] * S[2:3]))
 
 
 def _floats(v, n: int = 6) -> list:
@@ -221,8 +237,15 @@ class SerialArm:
         # The UR's frame origins are linear in a few products of its joints' cosines and sines (_ur_origins): a
         # fraction of the chain's operations when frame_coordinates runs over a trajectory's samples.
         tx, ty, tz = self._tool_p
-        set_(self, "_ur_origins", _ur_origins(self.d.tolist(), self.a.tolist(), tz, self.base)
-             if ur and tx == ty == 0.0 else None)
+        planar = _ur_planar(self.d.tolist(), self.a.tolist(), tz) if ur and tx == ty == 0.0 else None
+        set_(self, "_ur_origins", None if planar is None else _ur_origins(planar, self.base))
+        # On a base that is not turned, frame 0's heights are the world's (less the base's) and its radial and
+        # lateral coordinates span the horizontal: heights and distances from the base axis follow from the
+        # planar chain alone, without q1 or the world's x and y (heights_and_radii).
+        unturned = planar is not None and np.array_equal(self.base[:3, :3], np.eye(3))
+        set_(self, "_ur_heights", None if not unturned else
+             (np.ascontiguousarray(planar[:, :, :9].reshape(24, 9)),
+              planar[:, :, 9:].reshape(24, 1) + np.repeat([0.0, 0.0, self.base[2, 3]], 8)[:, None]))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -396,13 +419,27 @@ class SerialArm:
     def _ur_frame_coordinates(self, QT: np.ndarray) -> np.ndarray:
         """frame_coordinates of a UR arm whose tool is along z6 (see _ur_origins), from Q transposed (6, n)."""
         M, m = self._ur_origins
-        angles = QT[:5].copy()                  # q1, q2, q2+q3, q2+q3+q4, q5
-        angles[2] += angles[1]
-        angles[3] += angles[2]
-        C, S = np.cos(angles), np.sin(angles)
-        f = np.concatenate((C[1:], S[1:4], S[4] * C[3:4], S[4] * S[3:4]))
-        g = np.concatenate((f * C[0], C[:1], f * S[0], S[:1], f))
+        f = _ur_products(QT[1:5])
+        C0, S0 = np.cos(QT[:1]), np.sin(QT[:1])
+        g = np.concatenate((f * C0, C0, f * S0, S0, f))
         return (M @ g + m).reshape(3, 8, -1).transpose(1, 0, 2)
+
+    def heights_and_radii(self, Q, axis_xy) -> tuple[np.ndarray, np.ndarray]:
+        """(z, r²), each (8, n): the world heights of the origins of frames 0..6 and the TCP and their squared
+        distances from the vertical axis through `axis_xy` (world x, y), per row of Q (n, 6): what a workspace
+        check asks of the frames."""
+        Q = np.asarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != 6:
+            raise ValueError(f"Q must be (n, 6), got {Q.shape}")
+        ax, ay = (float(v) for v in axis_xy)
+        if self._ur_heights is not None and (ax, ay) == (self._base12[3], self._base12[7]):
+            P, p = self._ur_heights
+            coords = P @ _ur_products(Q.T[1:5]) + p
+            radial, lateral, z = coords[:8], coords[8:16], coords[16:]
+            return z, radial * radial + lateral * lateral
+        pts = self.frame_coordinates(Q)
+        dx, dy = pts[:, 0] - ax, pts[:, 1] - ay
+        return pts[:, 2], dx * dx + dy * dy
 
     def jacobian(self, q) -> np.ndarray:
         """6x6 geometric Jacobian in world: rows 0-2 TCP linear velocity, rows 3-5 angular velocity."""

@@ -61,6 +61,9 @@ class ThrowSettings:
     tracking_lag_s: float         # calibrated: setpoint → measured motion
     release_delay_s: float        # calibrated: open command → object free
     prefer: str = "robust"        # "robust": least sensitive to release-time error; "sensitive": see SENSITIVE_DECEL
+    # Per arm, the release poses at heading 0 (_heading_zero_poses), made on first use: a memo, so it is neither
+    # compared nor shown, and dataclasses.replace starts an empty one (the poses depend on the settings).
+    _poses: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @cached_property
     def approach_motion(self) -> MotionLimits:
@@ -208,6 +211,88 @@ def release_pose(arm: SerialArm, seed_q: list, rotation: list, yaw: float,
 
 
 @dataclass(frozen=True)
+class _Pose:
+    """A release pose and what the ranking and the release state need of it, in plain floats."""
+
+    q: list               # joint positions
+    p: list               # TCP position
+    J: list               # linear Jacobian, 3 rows of 6
+    map: list             # TCP velocity -> joint velocity (limit-weighted minimum norm), 6 rows of 3
+
+
+def _solved_pose(arm: SerialArm, seed_q: list, rotation: list, yaw: float, point, vmax: list) -> _Pose | None:
+    """The release pose at `point` (release_pose) with its Jacobian and velocity map; None where the arm cannot
+    take it or it is singular."""
+    pose = release_pose(arm, seed_q, rotation, yaw, point)
+    if pose is None:
+        return None
+    q, p = pose
+    J = arm.jacobian_rows(q)[:3]
+    try:
+        return _Pose(q, p, J, weighted_min_norm_map(J, vmax))
+    except np.linalg.LinAlgError:                        # a singular pose: the TCP cannot move every way
+        return None
+
+
+def _solved_poses(arm: SerialArm, settings: ThrowSettings, yaw: float) -> list[_Pose | None]:
+    """Per release point, its pose at heading `yaw` from the base (_solved_pose)."""
+    vmax = settings.motion.velocity.tolist()
+    c, s = math.cos(yaw), math.sin(yaw)
+    r0, r1, r2 = arm.fk(settings.seed_q)[:3, :3].tolist()          # the seed pose's tool, turned to the heading
+    rotation = [[c * x - s * y for x, y in zip(r0, r1)], [s * x + c * y for x, y in zip(r0, r1)], r2]
+    seed_q = settings.seed_q.tolist()
+    seed_q[0] += yaw
+    return [_solved_pose(arm, seed_q, rotation, yaw, point, vmax) for point in settings.release_points.tolist()]
+
+
+def _turns_with_joint_1(arm: SerialArm, seed_1: float, yaw: float) -> bool:
+    """Whether the IK at heading `yaw` is the IK at heading 0 with joint 1 turned by yaw. Turning the pose about
+    joint 1's axis turns every closed-form branch's joint 1 alike, and ik_rows puts each branch's joint 1 on the
+    turn nearest the seed's (also turned), within π of it; unless that π-band crosses joint 1's limits (at
+    heading 0 or at yaw), no branch is shifted by a turn there, so each keeps its distance from the seed and the
+    nearest branch stays the nearest."""
+    lo, hi = float(arm.lower[0]), float(arm.upper[0])
+    return lo <= seed_1 + yaw - math.pi and seed_1 + yaw + math.pi <= hi
+
+
+def _heading_zero_poses(arm: SerialArm, settings: ThrowSettings) -> list[_Pose | None] | None:
+    """The release poses at heading 0 (_solved_poses), made once per arm and settings; None when other headings
+    do not follow from them by turning joint 1: a base whose axis is not vertical, or a seed too near joint 1's
+    limits (_turns_with_joint_1)."""
+    memo = settings._poses
+    if arm not in memo:
+        upright = arm.base[:3, 2].tolist() == [0.0, 0.0, 1.0]
+        memo[arm] = (_solved_poses(arm, settings, 0.0)
+                     if upright and _turns_with_joint_1(arm, float(settings.seed_q[0]), 0.0) else None)
+    return memo[arm]
+
+
+def _turned(pose: _Pose, yaw: float, point: list, base: list) -> _Pose:
+    """`pose` (at heading 0) turned to heading `yaw` about the base's vertical axis: joint 1 turns by yaw, the TCP
+    position (as release_pose puts it), the Jacobian's columns (per joint, a TCP velocity) and the map's rows turn
+    with it (J' = R J, so J'ᵀ(J'J'ᵀ)⁻¹ = Jᵀ(JJᵀ)⁻¹ Rᵀ)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    q = list(pose.q)
+    q[0] += yaw
+    fwd, up = point
+    jx, jy, jz = pose.J
+    return _Pose(q, [base[0] + fwd * c, base[1] + fwd * s, base[2] + up],
+                 [[c * x - s * y for x, y in zip(jx, jy)], [s * x + c * y for x, y in zip(jx, jy)], jz],
+                 [(c * x - s * y, s * x + c * y, z) for x, y, z in pose.map])
+
+
+def _poses_towards(arm: SerialArm, settings: ThrowSettings, yaw: float) -> list[_Pose | None]:
+    """The release poses at heading `yaw`: the heading-0 poses turned (a few float operations instead of an IK
+    solve, Jacobian and map per release point per plan) where they carry over, else solved at yaw."""
+    zero = _heading_zero_poses(arm, settings)
+    if zero is None or not _turns_with_joint_1(arm, float(settings.seed_q[0]), yaw):
+        return _solved_poses(arm, settings, yaw)
+    base = arm.base[:3, 3].tolist()
+    return [None if pose is None else _turned(pose, yaw, point, base)
+            for pose, point in zip(zero, settings.release_points.tolist())]
+
+
+@dataclass(frozen=True)
 class _Candidate:
     ratio: float          # peak joint speed / allowed speed (drag-free estimate, then exact)
     q: list               # joint positions (plain floats, as everything else here: 3- and 6-vectors)
@@ -228,33 +313,22 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
     aim = (target.position + radius * target.normal).tolist()      # the centre's position at touch-down
     base = arm.base[:3, 3].tolist()
     yaw = math.atan2(target.position[1] - base[1], target.position[0] - base[0])
-    c, s = math.cos(yaw), math.sin(yaw)
-    r0, r1, r2 = arm.fk(settings.seed_q)[:3, :3].tolist()          # the seed pose's tool, turned to the target
-    rotation = [[c * x - s * y for x, y in zip(r0, r1)], [s * x + c * y for x, y in zip(r0, r1)], r2]
-    seed_q = settings.seed_q.tolist()
-    seed_q[0] += yaw
     poses, dists, rises, unit_speeds = [], [], [], []
-    for point in settings.release_points.tolist():
-        pose = release_pose(arm, seed_q, rotation, yaw, point)
+    for pose in _poses_towards(arm, settings, yaw):
         if pose is None:
             continue
-        q, p = pose
-        J = arm.jacobian_rows(q)[:3]
-        try:
-            vmap = weighted_min_norm_map(J, vmax)
-        except np.linalg.LinAlgError:                    # a singular pose: the TCP cannot move every way
-            continue
+        p = pose.p
         dx, dy = aim[0] - p[0], aim[1] - p[1]
         dist = math.sqrt(dx * dx + dy * dy)
         if dist < 1e-6:
             continue
         ux, uy = dx / dist, dy / dist
-        poses.append((q, p, J, vmap))
+        poses.append(pose)
         dists.append(dist)
         rises.append(aim[2] - p[2])
         # joint speeds (shares of their limits) per m/s of TCP speed towards the target and upwards
-        unit_speeds.append(([(m[0] * ux + m[1] * uy) / v for m, v in zip(vmap, vmax)],
-                            [m[2] / v for m, v in zip(vmap, vmax)]))
+        unit_speeds.append(([(m[0] * ux + m[1] * uy) / v for m, v in zip(pose.map, vmax)],
+                            [m[2] / v for m, v in zip(pose.map, vmax)]))
     if not poses:
         return []
     dist = np.array(dists)[:, None]                      # (release points, 1) against (elevations,)
@@ -269,8 +343,8 @@ def _candidates(arm: SerialArm, settings: ThrowSettings, target: Target, radius:
     for b in np.argsort(scores, axis=None)[:keep].tolist():
         if math.isfinite(flat[b]):
             i, k = divmod(b, n_el)
-            q, p, J, vmap = poses[i]
-            out.append(_Candidate(flat[b], q, p, J, vmap, float(th[k])))
+            pose = poses[i]
+            out.append(_Candidate(flat[b], pose.q, pose.p, pose.J, pose.map, float(th[k])))
     return out
 
 

@@ -44,10 +44,20 @@ def arrival_problem(qd, qdd, limits: MotionLimits) -> str | None:
     return None
 
 
+# One Ruckig per number of joints, made once. Offline `calculate(input, trajectory)` keeps nothing between calls
+# (its calculator's buffers are scratch, overwritten by every calculation), and the bindings never release the
+# GIL, so threads planning at once cannot share a calculation; building one per segment cost a tenth of a solve.
+_RUCKIG: dict[int, ruckig.Ruckig] = {}
+
+
 def _solve(inp: ruckig.InputParameter, what: str) -> ruckig.Trajectory:
-    traj = ruckig.Trajectory(inp.degrees_of_freedom)
+    dof = inp.degrees_of_freedom
+    traj = ruckig.Trajectory(dof)
+    otg = _RUCKIG.get(dof)
+    if otg is None:
+        otg = _RUCKIG[dof] = ruckig.Ruckig(dof)
     try:
-        result = ruckig.Ruckig(inp.degrees_of_freedom).calculate(inp, traj)
+        result = otg.calculate(inp, traj)
     except ruckig.RuckigError as e:               # an input Ruckig refuses outright: its message, on one line
         said = " ".join(str(e).replace("[ruckig]", "").split())
         raise TrajectoryError(f"no jerk-limited trajectory {what}: {said}") from None
