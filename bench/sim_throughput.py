@@ -10,7 +10,7 @@ separately and are not in the rates; so is waiting for the recorder to drain its
 For comparison (`recording_off`): the same throws again, from home, on the same devices through an Executor
 with no `record` and no camera (what `Session.throw` executes, nothing recorded).
 
-    /work/venv/bin/python bench/sim_throughput.py [--quick]
+    /work/venv/bin/python bench/sim_throughput.py [--quick] [--timestep S]
 """
 from __future__ import annotations
 
@@ -37,7 +37,9 @@ def rates(wall, sim) -> dict:
 
 
 def main() -> int:
-    a = C.parser(__doc__.splitlines()[0]).parse_args()
+    p = C.parser(__doc__.splitlines()[0])
+    p.add_argument("--timestep", type=float, help="[sim] timestep_s (default: the built-in rig's)")
+    a = p.parse_args()
     C.claim_stdout()
     from throwctl.plan.throw import PlanRefused
     from throwctl.rig import Rig
@@ -47,7 +49,8 @@ def main() -> int:
     n = 4 if a.quick else 20
     # The throw simulation itself: the landing camera's 720p renders (~0.13 s wall each, 4 per throw) are left
     # out here; bench/landing_detect.py measures rendering and detection on their own.
-    rig = Rig.model_validate({"camera": {"type": "none"}})
+    rig = Rig.model_validate({"camera": {"type": "none"},
+                              **({} if a.timestep is None else {"sim": {"timestep_s": a.timestep}})})
     home = list(rig.arm.home_q_rad)
     targets = C.throw_targets(n)
     wall, sim, refused = [], [], []

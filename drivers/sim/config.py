@@ -24,7 +24,7 @@ class SimConfig(Section):
     release_delay_s: float = Field(0.030, ge=0.0, le=1.0)
     release_jitter_s: float = Field(0.002, ge=0.0, le=0.1, description="std of the per-throw release delay")
     servo_lag_s: float = Field(0.034, ge=0.0, le=0.5)
-    timestep_s: float = Field(0.0005, gt=0.0, le=0.002)
+    timestep_s: float = Field(0.001, gt=0.0, le=0.002, description="physics step (s)")
     grasp_shift_sd_m: float = Field(0.002, ge=0.0, le=0.01, description="a dart: std of where along its shaft it is "
                                     "grasped, per throw (the hidden variable the tactile probe reveals)")
     grasp_tilt_sd_deg: float = Field(1.5, ge=0.0, le=10.0, description="a dart: std of its tilt in the fingers, "
@@ -35,7 +35,7 @@ class SimConfig(Section):
 # each kind's truth where it differs from SimConfig's defaults
 SIM_DEFAULTS: dict[str, dict] = {
     "ur5e": {},
-    "delta": {"release_delay_s": 0.035, "release_jitter_s": 0.002, "servo_lag_s": 0.014},
+    "delta": {"release_delay_s": 0.035, "release_jitter_s": 0.002, "servo_lag_s": 0.014, "timestep_s": 0.0005},
 }
 
 

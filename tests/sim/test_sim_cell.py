@@ -188,7 +188,9 @@ def test_a_control_period_in_one_call_takes_the_same_steps_as_one_by_one(make_ce
     whole = make_cell(servo_lag_s=lag, release_jitter_s=0.0)
     single = make_cell(servo_lag_s=lag, release_jitter_s=0.0)
     q_whole, land_whole = stream_and_throw(whole, 1)
-    q_single, land_single = stream_and_throw(single, 4)
+    steps = round(single.arm.period_s / single.truth.model.opt.timestep)
+    assert steps >= 2
+    q_single, land_single = stream_and_throw(single, steps)
     np.testing.assert_allclose(q_whole, q_single, rtol=0, atol=1e-9)
     assert whole.truth.released_t == pytest.approx(single.truth.released_t, abs=1e-12)
     np.testing.assert_allclose(land_whole.point, land_single.point, rtol=0, atol=1e-9)
@@ -227,8 +229,9 @@ FLIGHTS = {
 
 @pytest.mark.parametrize("name", list(FLIGHTS))
 def test_free_flight_lands_where_the_planner_says(make_cell, name):
-    """MuJoCo steps the ball with (semi-implicit) Euler at 0.5 ms, the planner with RK4: their landings agree to
-    ~1 mm (measured 0.84–1.14 mm on these 0.48–0.83 s flights), MuJoCo's O(dt) error of ~g·dt·t/2 in height.
+    """MuJoCo steps the ball with (semi-implicit) Euler at the cell's 1 ms, the planner with RK4: their landings
+    agree to ~2 mm (measured 1.8–2.4 mm on these 0.48–0.83 s flights; 0.84–1.14 mm at 0.5 ms), MuJoCo's O(dt)
+    error of ~g·dt·t/2 in height.
     (The landing time is also compared, to 1 ms only: see test_landing_time_is_the_touch_down_instant.)"""
     p0, v0, (plane_point, normal) = FLIGHTS[name]
     on_floor = (plane_point, normal) == FLOOR
@@ -243,7 +246,8 @@ def test_free_flight_lands_where_the_planner_says(make_cell, name):
     assert planned is not None
     assert landing.surface == ("floor" if on_floor else "target")
     err = np.linalg.norm(landing.point - planned.landing)
-    assert err < 2e-3, f"sim {landing.point} vs planner {planned.landing}: {err * 1e3:.2f} mm"
+    assert world.model.opt.timestep == 0.001
+    assert err < 3e-3, f"sim {landing.point} vs planner {planned.landing}: {err * 1e3:.2f} mm"
     n = np.array(normal) / np.linalg.norm(normal)
     assert abs((landing.point - np.array(plane_point)) @ n) < 1e-9, "landing point not on the plane"
     assert landing.t - t0 == pytest.approx(planned.time_s, abs=1e-3)
