@@ -47,6 +47,8 @@ BACKENDS: dict[str, Backend] = {
     "kinect.k4a": Backend("sensor", "drivers.camera.config:CameraConfig", "drivers.camera.k4a:open_camera"),
     "camera.uvc": Backend("sensor", "drivers.camera.config:CameraConfig", "drivers.camera.uvc:open_camera"),
     "gelsight.uvc": Backend("sensor", "drivers.gelsight.config:GelSightConfig", "drivers.gelsight.uvc:open_sensor"),
+    "gelsight.sim": Backend("sensor", "drivers.gelsight.config:SimGelSightConfig", "drivers.gelsight.sim:open_sensor",
+                            simulated=True),
 }
 
 

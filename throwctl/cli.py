@@ -27,6 +27,7 @@ from throwctl.app.sweep import (SweepError, parse_objects, parse_targets, parse_
 from throwctl.plan.throw import PlanRefused
 from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
+from throwctl.probe import FRAMES, ProbeError
 from throwctl.replay import ReplayError
 from throwctl.scale.on_ray import RayMissing
 from throwctl.rig import CELLS, RigError, host_problem, load_rig
@@ -57,6 +58,7 @@ EXAMPLES = {
     "session": "throwctl session   # then: status, plan 1.7 0 0, throw 1.7 0 0, last, help, quit",
     "view": "throwctl view logs/20261212-101500-demo.mcap --save demo.rrd   # or --serve for a browser",
     "replay": "throwctl replay logs/20261212-101500-demo.mcap --throw 2 --json",
+    "probe": "throwctl probe --rig dart.toml --json   # a rig with a dart and [sensors.gel] type = \"gelsight.sim\"",
     "sweep": "throwctl sweep --targets 1.2:2.2:0.2,-0.6:0.6:0.3 --objects ball,box --seeds 3 --json",
 }
 
@@ -149,6 +151,11 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--host", help="the controller's address for --backend rtde or egm (default: the rig's)")
     t.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
     use_calibration(t)
+    pr = verb("probe", "the tactile probe: grasp, lift at 0°, tilt 90° about the gripper's x, the gel's marker "
+              "flow at each (DartBot's 20 tactile values); records the session")
+    common(pr)
+    pr.add_argument("--seed", type=int, help="simulation seed (picks the grasp and the gel's noise)")
+    pr.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
     pl = verb("plan", "plan and check a throw without moving anything")
     common(pl, out=False)
     target(pl)
@@ -350,6 +357,22 @@ def cmd_throw(a) -> int:
         _emit(out, True)
     else:
         _summary([r], s.path)
+    return 0
+
+
+def cmd_probe(a) -> int:
+    rig = load_rig(a.rig, a.cell)
+    if not rig.simulated:
+        _confirm_motion(rig, a.yes, "the tactile probe (grasp, lift, tilt 90°)")
+    with _session(rig, a.json, out_dir=a.out, verb="probe", seed=a.seed) as s:
+        probe = s.probe()
+    out = probe.to_dict() | {"frames_per_attitude": FRAMES, "session": str(s.path), "warnings": s.warnings}
+    if not a.json:
+        for att in out["attitudes"]:
+            err.print(f"{att['name']:>3}: ten largest displacements {' '.join(f'{v:.3f}' for v in att['top'])} px "
+                      f"({att['found']} markers)")
+        err.print(f"session: {s.path}")
+    _emit(out, a.json)
     return 0
 
 
@@ -655,7 +678,7 @@ def main(argv: list[str] | None = None) -> int:
     signals.install()                              # SIGTERM, SIGHUP: stop the arm, close the recording, leave
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
                "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
-               "session": cmd_session, "view": cmd_view, "sweep": cmd_sweep}[a.verb]
+               "session": cmd_session, "view": cmd_view, "sweep": cmd_sweep, "probe": cmd_probe}[a.verb]
     as_json = getattr(a, "json", False)
     if as_json:
         _keep_stdout_for_json()
@@ -674,7 +697,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(3)
-    except (SessionLogError, ReplayError, RecordError, SweepError, RayMissing) as e:
+    except (SessionLogError, ReplayError, RecordError, SweepError, RayMissing, ProbeError) as e:
         return _fail(str(e), 2, as_json)
     except (DeviceError, RecordingError, DeadlineMissed) as e:
         return _fail(f"{type(e).__name__}: {e}", 3, as_json)
@@ -689,7 +712,7 @@ def _moves(a) -> bool:
         return a.what == "release-delay" and not a.sessions
     if a.verb == "replay":
         return not a.perception
-    return a.verb in ("demo", "throw", "session")
+    return a.verb in ("demo", "throw", "session", "probe")
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from throwctl.record.writer import Recorder, RecordingError, RecordStats
 from throwctl.rig import Rig, parse_rig
 
 if TYPE_CHECKING:
+    from throwctl.probe import Probe
     from throwctl.replay import LoggedThrow
 
 
@@ -192,6 +193,20 @@ class Session:
             # the board is this cell's: it holds what lands on it as this rig says
             target = dataclasses.replace(logged.target, sticky=self.rig.target.sticky)
             return self._done(self.executor.throw(index, target, motion, replay=info))
+
+    def probe(self) -> "Probe":
+        """The tactile probe (throwctl.probe) for the next throw (the grasp it reveals is that throw's), its moves
+        recorded like any, what it measured on `/tactile/probe`."""
+        from throwctl.probe import run_probe, tactile_sensor
+        self._linked()
+        index = self.next_index
+        name, _ = tactile_sensor(self.devices)
+        with self._abort_logged(index, "the probe"):
+            probe = run_probe(self.devices, self.executor, self.planner, index, self.rig.arm.home_q_rad)
+        t = self.devices.clock.now()
+        self.recorder.write("/tactile/probe", t, probe.message(t, index, name))
+        self.recorder.flush()
+        return probe
 
     def move_to(self, q, what: str = "the move") -> None:
         """A checked rest-to-rest move (e.g. home) through the loop: recorded, and stopped by Ctrl-C."""

@@ -92,6 +92,7 @@ class SimWorld:
         self._hold = np.zeros(n)
         self._still = np.zeros(n)
         self.sticky = False
+        self.dart_grasp = (0.0, 0.0)           # a held dart's grasp: shift along its shaft (m), tilt (deg)
         self.release_at: float | None = None   # true instant the object will be free
         self.released_t: float | None = None
         self.landing: Landing | None = None
@@ -151,8 +152,9 @@ class SimWorld:
             return tcp, np.array([1.0, 0.0, 0.0, 0.0])
         t = self.truth
         shift, tilt = default_rng((t.seed, self._throw_index, 1)).normal(0.0, 1.0, 2)
-        grasp = darts.GRIP_LENGTH_M / 2 + t.grasp_shift_sd_m * shift      # from the tail
-        angle = math.radians(self.geometry.dart_hold_deg + t.grasp_tilt_sd_deg * tilt)
+        self.dart_grasp = (t.grasp_shift_sd_m * shift, t.grasp_tilt_sd_deg * tilt)
+        grasp = darts.GRIP_LENGTH_M / 2 + self.dart_grasp[0]                # from the tail
+        angle = math.radians(self.geometry.dart_hold_deg + self.dart_grasp[1])
         heading = np.array([0.0, -math.sin(angle), math.cos(angle)])      # the dart's body z in the tool frame
         quat = np.array([math.cos(angle / 2), math.sin(angle / 2), 0.0, 0.0])
         return tcp + heading * (self._dart.com_from_tail - grasp), quat
@@ -194,6 +196,22 @@ class SimWorld:
 
     def tcp_position(self) -> np.ndarray:
         return self.data.site_xpos[self._tcp_site].copy()
+
+    def grip_wrench(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the held object does to the gripper now: force (N) and torque (N·m) about the grasp point (the
+        TCP), in the tool frame; zeros when nothing is held. Read off the constraint force MuJoCo solves on the
+        object's free joint (the grip weld is all that holds it: the object touches nothing else), at the state
+        of the last step."""
+        if not self.holding:
+            return np.zeros(3), np.zeros(3)
+        d = self.data
+        a = self._ball_qvel
+        force = d.qfrc_constraint[a:a + 3]                           # on the object, world, at its frame's origin
+        rot = d.xmat[self._ball_body].reshape(3, 3)
+        torque = rot @ d.qfrc_constraint[a + 3:a + 6]               # (a free joint's spin dofs are body-local)
+        torque = torque + np.cross(d.xpos[self._ball_body] - d.site_xpos[self._tcp_site], force)
+        tool = d.xmat[self._tool_body].reshape(3, 3)
+        return -(tool.T @ force), -(tool.T @ torque)
 
     # ------------------------------------------------------------------ target
     def set_target(self, position, normal, radius: float, sticky: bool) -> None:

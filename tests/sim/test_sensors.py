@@ -41,7 +41,7 @@ def test_a_sensor_added_by_name_reaches_the_session_and_the_recording(tmp_path):
 
 def test_a_sensor_s_section_is_checked_like_any_device_s():
     with pytest.raises(RigError, match=r"sensors.probe.type: must be one of 'none', 'kinect.sim', 'kinect.k4a', "
-                                       r"'camera.uvc' or 'gelsight.uvc' \(got 'gelsight.mini'\)"):
+                                       r"'camera.uvc', 'gelsight.uvc' or 'gelsight.sim' \(got 'gelsight.mini'\)"):
         parse_rig({"sensors": {"probe": {"type": "gelsight.mini"}}})
     with pytest.raises(RigError, match=r"sensors.probe.widht: unknown key"):
         parse_rig({"sensors": {"probe": {"type": "camera.uvc", "widht": 3}}})

@@ -90,7 +90,7 @@ FOXGLOVE = {"/log": "foxglove.Log", "/camera/landing/image": "foxglove.Compresse
 
 
 def test_catalogue_is_namespaced_json_schema():
-    assert len(TOPICS) == 14
+    assert len(TOPICS) == 15
     for topic, (name, schema) in TOPICS.items():
         assert topic.startswith("/")
         # our own schemas are namespaced; standard data uses Foxglove's well-known names so Foxglove shows it

@@ -922,6 +922,10 @@ class DeltaPlanner:
         return check_joint_samples(self.geometry, self.base, ts, q, qd, qdd, self.workspace, self.velocity_limit,
                                    self.settings)
 
+    def turned(self, q, rotation: np.ndarray) -> np.ndarray | None:
+        """None: the platform stays level (it turns only about its vertical axis, which no probe asks)."""
+        return None
+
 
 def check_joint_samples(g: DeltaGeometry, base, ts, q, qd, qdd, ws: Workspace, velocity_limit,
                         settings: DeltaThrowSettings) -> EnvelopeReport:

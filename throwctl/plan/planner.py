@@ -68,6 +68,10 @@ class Planner(Protocol):
         """The TCP's position and velocity (world) at joint positions q and speeds qd: where an object let go
         there starts (release-delay calibration fits it to where the object landed)."""
 
+    def turned(self, q, rotation: np.ndarray) -> np.ndarray | None:
+        """Joint positions that turn the tool at q by `rotation` (3×3, in the tool's frame), its TCP kept (the
+        tactile probe's tilt); None when the arm cannot."""
+
 
 class SerialArmPlanner:
     """The UR5e's planner: its DH kinematics, joint limits, the rig's release candidates and the drag-aware
@@ -114,6 +118,11 @@ class SerialArmPlanner:
 
     def tcp_state(self, q, qd) -> tuple[np.ndarray, np.ndarray]:
         return self.arm.fk(q)[:3, 3], self.arm.tcp_velocity(q, qd)
+
+    def turned(self, q, rotation: np.ndarray) -> np.ndarray | None:
+        pose = self.arm.fk(q)
+        pose[:3, :3] = pose[:3, :3] @ rotation
+        return self.arm.ik(pose, np.asarray(q, float))
 
 
 def workspace_of(rig) -> Workspace:

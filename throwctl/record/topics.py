@@ -96,6 +96,21 @@ TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
             "result": {"type": "object", "description": "free-form"},
         }),
     ),
+    "/tactile/probe": (
+        "throwctl.TactileProbe",
+        _object("throwctl.TactileProbe", {
+            "t": _T,
+            "throw": {**_THROW, "description": "the throw whose grasp the probe measured"},
+            "sensor": {"type": "string", "description": "the rig's name for the tactile sensor"},
+            "features": {**_NUMBERS, "description": "the ten largest marker displacements at 0°, then at 90°, "
+                         "ascending, px"},
+            "attitudes": {"type": "array", "description": "per attitude: name, top, found, centroid, shear, "
+                          "twist_rad"},
+            "reference": {"type": "array", "description": "the reference markers, (x, y) px, row by row"},
+            "flow": {"type": "array", "description": "per attitude, each marker's (dx, dy) px from the "
+                     "reference (null: not found)"},
+        }),
+    ),
     "/loop/stats": (
         "throwctl.LoopStats",
         _object("throwctl.LoopStats", {
