@@ -343,7 +343,23 @@ def test_help_lists_the_commands_and_end_of_input_leaves(tmp_path, env):
     p = subprocess.run(EXE + ["session", "--out", str(tmp_path)], input=b"help\nresume\n", capture_output=True,
                        env=env, timeout=100)                          # no quit: Ctrl-D (end of input) leaves
     assert p.returncode == 0, p.stderr
-    listed = p.stdout.decode().split("=\n", 1)[1].split("\n", 1)[0].split()
-    assert listed == sorted(listed) and {"throw", "plan", "status", "resume", "quit", "help"} <= set(listed)
+    listed = p.stdout.decode().split("=\n", 1)[1].split("\n\n", 1)[0].split()       # (cmd wraps the list)
+    assert {"throw", "plan", "status", "resume", "probe", "quit", "help"} <= set(listed)
     assert "nothing to resume: this arm has no controller program" in p.stdout.decode()   # the sim arm
     assert "EOF" not in listed, listed                                # it was listed as a command
+
+
+@pytest.mark.timeout(120)
+def test_probe_in_the_console_prints_both_attitudes_and_without_a_gel_is_refused(tmp_path, env):
+    import subprocess
+    rig = tmp_path / "dart.toml"
+    rig.write_text('[projectile]\nshape = "dart"\ndart = 4\n\n[camera]\ntype = "none"\n\n'
+                   '[sensors.gel]\ntype = "gelsight.sim"\n')
+    p = subprocess.run(EXE + ["session", "--rig", str(rig), "--out", str(tmp_path)], input=b"probe\nquit\n",
+                       capture_output=True, env=env, timeout=100)
+    assert p.returncode == 0, p.stderr
+    lines = [x for x in p.stdout.decode().splitlines() if "markers)" in x]
+    assert len(lines) == 2 and "0°:" in lines[0] and "90°:" in lines[1] and "(63 markers)" in lines[1], lines
+    bare = subprocess.run(EXE + ["session", "--out", str(tmp_path)], input=b"probe\nquit\n", capture_output=True,
+                          env=env, timeout=100)
+    assert bare.returncode == 0 and "refused: the rig has no tactile sensor" in bare.stdout.decode()

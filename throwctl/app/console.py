@@ -21,6 +21,7 @@ from calibration.release_delay import ReleaseDelayError
 from drivers.base import DeviceError
 from throwctl.control.loop import DeadlineMissed
 from throwctl.plan.throw import PlanRefused, target_problem
+from throwctl.probe import ProbeError
 from throwctl.record.reader import SessionLogError
 from throwctl.rig import Rig
 from throwctl.signals import Terminated
@@ -62,7 +63,7 @@ class Console(cmd.Cmd):
         except KeyboardInterrupt:
             self.say("interrupted: the arm was stopped")
             self.s.log("console: interrupted, arm stopped", "warning")
-        except (PlanRefused, ValueError) as e:
+        except (PlanRefused, ProbeError, ValueError) as e:
             self.say(f"refused: {e}")
             self.s.log(f"console: refused: {e}", "error")
         except (DeviceError, DeadlineMissed, ReleaseDelayError, SessionLogError) as e:
@@ -166,6 +167,13 @@ class Console(cmd.Cmd):
         r = self.s.throw(target)
         self.say(_result_line(r))
         self.s.log(f"console: {_result_line(r)}")
+
+    def do_probe(self, _arg: str) -> None:
+        """probe — the tactile probe for the next throw: grasp, lift at 0°, tilt 90°; its 20 values (recorded)"""
+        p = self.s.probe()
+        for a in p.attitudes:
+            self.say(f"{a.name:>3}: {' '.join(f'{v:.3f}' for v in a.features.top)} px ({a.found} markers)")
+        self.s.log(f"console: probe {' '.join(f'{v:.3f}' for v in p.vector())}")
 
     def do_last(self, _arg: str) -> None:
         """last — the last throw's result"""
