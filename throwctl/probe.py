@@ -9,7 +9,7 @@ sits in the hand (which sets how the object pivots when the grip loosens).
 
 The probe belongs to a throw: `index` is the throw it reveals the grasp of (a simulated cell draws the grasp per
 throw). A session records what it measured (`Session.probe`: `/tactile/probe`, both attitudes' features and
-marker fields).
+marker fields, and `/tactile/image`, the reference frame and each attitude's last).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import Tactile
+from drivers.base import Frame, Tactile
 from throwctl.perception.tactile import TactileFeatures, detect, features, grid_order, track
 
 TILT_RAD = math.pi / 2
@@ -37,12 +37,14 @@ class Attitude:
     features: TactileFeatures
     flow: np.ndarray                  # (markers, 2) px, reference order; NaN where a marker was not found
     found: int                        # markers tracked (of rows × cols)
+    frame: Frame                      # the last of the frames averaged (what the record shows)
 
 
 @dataclass(frozen=True)
 class Probe:
     reference: np.ndarray             # the reference markers (rows·cols, 2) px
     attitudes: tuple[Attitude, Attitude]
+    reference_frame: Frame
 
     def vector(self) -> np.ndarray:
         """DartBot's 20 tactile values: the ten largest displacements at 0°, then at 90°."""
@@ -53,6 +55,10 @@ class Probe:
                 "attitudes": [{"name": a.name, "top": a.features.top.tolist(), "found": a.found,
                                "centroid": a.features.centroid.tolist(), "shear": a.features.shear.tolist(),
                                "twist_rad": a.features.twist_rad} for a in self.attitudes]}
+
+    def frames(self) -> list[tuple[str, Frame]]:
+        """(role, frame): the reference, then each attitude's."""
+        return [("reference", self.reference_frame)] + [(a.name, a.frame) for a in self.attitudes]
 
     def message(self, t: float, index: int, sensor: str) -> dict:
         """The `/tactile/probe` record."""
@@ -84,10 +90,9 @@ def flow_features(sensor: Tactile, reference: np.ndarray, name: str, frames: int
     """The marker flow from `reference`, the mean over `frames` consecutive frames (a 4 g dart moves the markers
     by a tenth of a pixel, about what one frame's tracking noise is: the mean of 8 cuts that noise ~2.8×), and
     its features. A marker counts when it was found in every frame."""
-    flows = np.stack([track(reference, detect(sensor.capture().color), MAX_FLOW_PX) - reference
-                      for _ in range(frames)])
-    flow = flows.mean(axis=0)
-    return Attitude(name, features(reference, flow), flow, int(np.isfinite(flow).all(axis=1).sum()))
+    shots = [sensor.capture() for _ in range(frames)]
+    flow = np.stack([track(reference, detect(f.color), MAX_FLOW_PX) - reference for f in shots]).mean(axis=0)
+    return Attitude(name, features(reference, flow), flow, int(np.isfinite(flow).all(axis=1).sum()), shots[-1])
 
 
 def run_probe(devices, executor, planner, index: int, q_home) -> Probe:
@@ -104,7 +109,8 @@ def run_probe(devices, executor, planner, index: int, q_home) -> Probe:
         executor.hold(devices.arm.state().q, SETTLE_S, index)
     gripper.grasp()
     layout = sensor.markers
-    reference = grid_order(detect(sensor.reference().color), layout.rows, layout.cols)
+    reference_frame = sensor.reference()
+    reference = grid_order(detect(reference_frame.color), layout.rows, layout.cols)
     attitudes = []
     for label, q in (("0°", np.asarray(q_home, float)), ("90°", q_tilt)):
         move = planner.move(devices.arm.state().q, q, f"the probe's move to {label}")
@@ -115,4 +121,4 @@ def run_probe(devices, executor, planner, index: int, q_home) -> Probe:
     back = planner.move(devices.arm.state().q, q_home, "the probe's move back")
     if back is not None:
         executor.move(back, index)
-    return Probe(reference, tuple(attitudes))
+    return Probe(reference, tuple(attitudes), reference_frame)

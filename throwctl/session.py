@@ -22,8 +22,10 @@ from throwctl.control.realtime import Realtime
 from throwctl.execute import Executor, ThrowResult
 from throwctl.paths import make_folder
 from throwctl.plan.planner import Timing, planner_for
+from throwctl.perception.messages import image_message
 from throwctl.plan.throw import PlanRefused, Target, ThrowPlan
 from throwctl.record.metadata import robot_metadata, versions
+from throwctl.record.topics import TACTILE_IMAGE_TOPIC
 from throwctl.record.writer import Recorder, RecordingError, RecordStats
 from throwctl.rig import Rig, parse_rig
 
@@ -203,6 +205,8 @@ class Session:
         name, _ = tactile_sensor(self.devices)
         with self._abort_logged(index, "the probe"):
             probe = run_probe(self.devices, self.executor, self.planner, index, self.rig.arm.home_q_rad)
+        for role, frame in probe.frames():
+            self.recorder.write(TACTILE_IMAGE_TOPIC, frame.t, image_message(frame, index, role, frame_id=name))
         t = self.devices.clock.now()
         self.recorder.write("/tactile/probe", t, probe.message(t, index, name))
         self.recorder.flush()

@@ -104,6 +104,10 @@ def test_the_probe_verb_prints_the_twenty_values(tmp_path):
     (recorded,) = open_session(out["session"]).messages("/tactile/probe")
     assert recorded["features"] == pytest.approx(out["features"], abs=1e-12)
     assert len(recorded["flow"][0]) == 63
+    from throwctl.perception.messages import decode_image
+    frames = open_session(out["session"]).messages("/tactile/image")
+    assert [(f["role"], f["frame_id"]) for f in frames] == [("reference", "gel"), ("0°", "gel"), ("90°", "gel")]
+    assert all(decode_image(f).shape == (240, 320, 3) for f in frames)
     no_gel = subprocess.run(EXE + ["probe", "--json", "--out", str(tmp_path)], capture_output=True, text=True,
                             timeout=60)
     assert no_gel.returncode == 2 and "no tactile sensor" in no_gel.stderr and "Traceback" not in no_gel.stderr

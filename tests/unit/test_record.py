@@ -86,11 +86,12 @@ def session(tmp_path):
 
 
 FOXGLOVE = {"/log": "foxglove.Log", "/camera/landing/image": "foxglove.CompressedImage",
+            "/tactile/image": "foxglove.CompressedImage",
             "/tf": "foxglove.FrameTransforms"}
 
 
 def test_catalogue_is_namespaced_json_schema():
-    assert len(TOPICS) == 15
+    assert len(TOPICS) == 17
     for topic, (name, schema) in TOPICS.items():
         assert topic.startswith("/")
         # our own schemas are namespaced; standard data uses Foxglove's well-known names so Foxglove shows it

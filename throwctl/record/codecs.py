@@ -4,12 +4,12 @@ JSON is written and read with orjson: the writer process encodes two joint state
 library's encoder was a third of its CPU time. JSON has no NaN or infinity: such floats are written as null.
 
 Standard data uses Foxglove's well-known protobuf schemas, the only encoding both Foxglove and Rerun decode
-natively: `/log` as `foxglove.Log`, camera frames as `foxglove.CompressedImage`, the robot's links as
+natively: `/log` as `foxglove.Log`, camera and tactile frames as `foxglove.CompressedImage`, the robot's links as
 `foxglove.FrameTransforms` on `/tf`. Everything else is JSON under a named `throwctl.*` JSON Schema.
 
 Callers never see protobuf: `write()` takes the same dicts for every topic and the reader gives them back.
 A camera frame dict carries throwctl's own fields too (throw, role, index); CompressedImage has no room for
-them, so they go to a JSON side channel (`IMAGE_META_TOPIC`) at the same log time and the reader joins them.
+them, so they go to a JSON side channel (`topics.IMAGE_META`) at the same log time and the reader joins them.
 """
 from __future__ import annotations
 
@@ -24,9 +24,11 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from google.protobuf import descriptor_pb2
 
-from throwctl.record.topics import IMAGE_META_TOPIC, IMAGE_TOPIC, SCHEMA_ENCODING, TF_TOPIC, TOPICS
+from throwctl.record.topics import (IMAGE_META, IMAGE_TOPIC, SCHEMA_ENCODING, TACTILE_IMAGE_TOPIC, TF_TOPIC,
+                                    TOPICS)
 
-PROTOBUF = {"/log": Log, IMAGE_TOPIC: CompressedImage, TF_TOPIC: FrameTransforms}
+PROTOBUF = {"/log": Log, IMAGE_TOPIC: CompressedImage, TACTILE_IMAGE_TOPIC: CompressedImage,
+            TF_TOPIC: FrameTransforms}
 LOG_NAME = "throwctl"
 
 TF_PERIOD_S = 0.02   # /tf is derived from the measured joint state at 50 Hz: enough to watch, cheap to store
@@ -72,10 +74,10 @@ _ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS   # numpy
 
 def split(topic: str, message: dict) -> list[tuple[str, dict]]:
     """The records one write() becomes: a camera frame also gives its side-channel metadata."""
-    if topic != IMAGE_TOPIC:
+    if topic not in IMAGE_META:
         return [(topic, message)]
     meta = {k: message[k] for k in ("throw", "role", "index") if k in message}
-    return [(IMAGE_TOPIC, message), (IMAGE_META_TOPIC, meta)]
+    return [(topic, message), (IMAGE_META[topic], meta)]
 
 
 def encode(topic: str, t: float, message: dict) -> bytes:
@@ -109,7 +111,7 @@ def _log(t: float, m: dict) -> Log:
 def _image(t: float, m: dict) -> CompressedImage:
     data = m["data"]
     if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise TypeError(f"{IMAGE_TOPIC}: data must be the encoded image bytes, got {type(data).__name__}")
+        raise TypeError(f"an image's data must be the encoded image bytes, got {type(data).__name__}")
     out = CompressedImage(frame_id=str(m.get("frame_id", "")), data=bytes(data), format=str(m["format"]))
     _stamp(out, t)
     return out
@@ -127,7 +129,8 @@ def _transforms(t: float, m: dict) -> FrameTransforms:
     return out
 
 
-_ENCODERS: dict[str, Callable[[float, dict], Any]] = {"/log": _log, IMAGE_TOPIC: _image, TF_TOPIC: _transforms}
+_ENCODERS: dict[str, Callable[[float, dict], Any]] = {"/log": _log, IMAGE_TOPIC: _image, TACTILE_IMAGE_TOPIC: _image,
+                                                       TF_TOPIC: _transforms}
 
 
 def tf_message(poses: np.ndarray, frames: Sequence[str], parents: Sequence[int]) -> dict:

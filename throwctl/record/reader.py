@@ -23,7 +23,7 @@ from ..paths import is_file, other_than_a_file
 from . import codecs
 from .errors import SessionLogError
 from .repair import needs_repair, repair as repair_file
-from .topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META_TOPIC, IMAGE_TOPIC, TOPICS
+from .topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META, TOPICS
 
 _MAGIC = b"\x89MCAP0\r\n"
 # what every message of throwctl's own JSON channels has (a throw's plan and result also say which throw),
@@ -69,9 +69,9 @@ class SessionLog:
 
     def _read(self, topic: str) -> list[dict[str, Any]]:
         out = self._decoded(topic)
-        if topic == IMAGE_TOPIC and IMAGE_META_TOPIC in self.schema_names:
+        if topic in IMAGE_META and IMAGE_META[topic] in self.schema_names:
             # a frame and its metadata share the write's sequence number (two frames can share a time)
-            meta = dict(self._decoded(IMAGE_META_TOPIC))
+            meta = dict(self._decoded(IMAGE_META[topic]))
             return [{**meta.get(seq, {}), **m} for seq, m in out]
         return [m for _, m in out]
 

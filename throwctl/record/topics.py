@@ -175,6 +175,26 @@ _CAMERA_TOPICS = {
 }
 TOPICS.update(_CAMERA_TOPICS)
 
+# A tactile sensor's frames (the probe's: reference, 0°, 90°), stored like the landing camera's.
+TACTILE_IMAGE_TOPIC = "/tactile/image"
+TACTILE_IMAGE_META_TOPIC = "/tactile/image_meta"
+_TACTILE_ROLE = {"type": "string", "enum": ["reference", "0°", "90°"]}
+TOPICS[TACTILE_IMAGE_TOPIC] = ("foxglove.CompressedImage", {
+    "title": "foxglove.CompressedImage", "type": "object",
+    "description": "stored as protobuf foxglove.CompressedImage (frame_id: the sensor's name); throw, role and "
+                   "index go to image_meta",
+    "properties": {"frame_id": {"type": "string"}, "data": {"description": "the encoded image (bytes)"},
+                   "format": {"type": "string", "description": "jpeg"}, "t": _T, "throw": _THROW,
+                   "role": _TACTILE_ROLE, "index": {"type": "integer", "description": "the sensor's frame counter"}},
+    "required": ["frame_id", "data", "format", "t", "throw", "role"],
+})
+TOPICS[TACTILE_IMAGE_META_TOPIC] = ("throwctl.ImageMeta", _object("throwctl.ImageMeta", {
+    "t": {**_T, "description": "the frame's capture time (= its image's log time)"},
+    "throw": _THROW, "role": _TACTILE_ROLE, "index": {"type": "integer", "description": "the sensor's frame counter"},
+}))
+# each image channel and the JSON side channel its throwctl fields go to
+IMAGE_META = {IMAGE_TOPIC: IMAGE_META_TOPIC, TACTILE_IMAGE_TOPIC: TACTILE_IMAGE_META_TOPIC}
+
 # The robot's links, derived by the writer from the measured joint state (stored as foxglove.FrameTransforms).
 TF_TOPIC = "/tf"
 TOPICS[TF_TOPIC] = ("foxglove.FrameTransforms", _object("foxglove.FrameTransforms", {
