@@ -111,3 +111,28 @@ def test_the_probe_verb_prints_the_twenty_values(tmp_path):
     no_gel = subprocess.run(EXE + ["probe", "--json", "--out", str(tmp_path)], capture_output=True, text=True,
                             timeout=60)
     assert no_gel.returncode == 2 and "no tactile sensor" in no_gel.stderr and "Traceback" not in no_gel.stderr
+
+
+def test_view_shows_the_gel_frames_and_the_flow_arrows_of_a_probe(tmp_path):
+    import rerun as rr
+
+    from throwctl.session import Session
+    from throwctl.view import view
+    rig = Rig.model_validate({"camera": {"type": "none"}, "projectile": {"shape": "dart", "dart": 1},
+                              "sensors": GEL})
+    with Session(rig, out_dir=tmp_path, verb="probe") as s:
+        probe = s.probe()
+    report = view(s.path, save=tmp_path / "probe.rrd")
+    assert report.rows["/tactile/image"] == 3 and report.rows["/tactile/image/flow"] == 2
+    assert not {"/tactile/image", "/tactile/image_meta", "/tactile/probe"} & set(report.skipped)
+    arrows = []
+    reader = rr.chunk.RrdReader(tmp_path / "probe.rrd")
+    (recording,) = reader.recordings()
+    for chunk in reader.stream(store=recording):
+        if chunk.entity_path == "/tactile/image/flow" and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            name = next(n for n in batch.schema.names if n.endswith("vectors"))
+            arrows += batch.column(name).to_pylist()
+    assert len(arrows) == 2 and all(len(a) == 63 for a in arrows)
+    drawn = np.array(arrows[0]) / 100.0                          # ARROW_GAIN
+    np.testing.assert_allclose(drawn, probe.attitudes[0].flow, atol=1e-5)

@@ -32,6 +32,7 @@ Entities (`k` = throw):
     /world/throws/k/landing/truth|camera  the sim's touch-down and the camera's landing
     /world/camera                       Transform3D + Pinhole from /camera/landing/calibration
     /world/camera/image                 EncodedImage per frame; /world/camera/image/landing: the detection pixel
+    /tactile/image                      the tactile probe's gel frames; /tactile/image/flow: its marker flow (×100)
     /arm/q|qd/<joint>/measured|commanded   Scalars per joint (measured and commanded in one plot per joint)
     /throws/k/q/<joint>                 measured q of throw k on throw_time (the lined-up plots)
     /gripper, /projectile/state         StateChange lanes (open/closed; in flight/landed)

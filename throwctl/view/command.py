@@ -12,7 +12,7 @@ from typing import Callable
 
 from throwctl.paths import other_than_a_file
 from throwctl.record.reader import open_session
-from throwctl.record.topics import IMAGE_META_TOPIC
+from throwctl.record.topics import IMAGE_META
 from throwctl.view.errors import ViewError
 from throwctl.view.mapping import build
 from throwctl.view.read import USED, read_session
@@ -70,7 +70,8 @@ def convert(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> ViewRe
         raise ViewError(f"{p}: a message is not as throwctl writes it ({type(e).__name__}: {e}); "
                         "was the file written by something else, or edited?") from e
     skipped = {t: c for t, c in log.summary.items()
-               if c and (t not in USED or (t not in messages and t not in columns and t != IMAGE_META_TOPIC))}
+               if c and (t not in USED or (t not in messages and t not in columns
+                                           and t not in IMAGE_META.values()))}
     return ViewReport(session=p, output=Path(out), url=None, messages=n, throws=len(d.throws), robot=d.robot,
                       rows=rows, skipped=skipped, seconds=time.perf_counter() - start)
 

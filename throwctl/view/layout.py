@@ -2,6 +2,7 @@
 them, the joint plots (measured vs commanded, throws lined up) and the events and log below."""
 from __future__ import annotations
 
+from throwctl.record.topics import TACTILE_IMAGE_TOPIC
 from throwctl.view.read import COMMANDED, MEASURED
 from throwctl.view.session_data import SessionData
 
@@ -24,7 +25,10 @@ def blueprint(d: SessionData):
     tabs = [rrb.Grid(*v, name=n) for v, n in ((plots("q", "rad"), "joint q: measured vs commanded"),
                                              (plots("qd", "rad/s"), "joint qd: measured vs commanded"),
                                              (lined_up, "throws lined up")) if v]
-    right = rrb.Vertical(rrb.Spatial2DView(origin="/world/camera", name="Landing camera"),
+    views = [rrb.Spatial2DView(origin="/world/camera", name="Landing camera")]
+    if TACTILE_IMAGE_TOPIC in d.columns:
+        views.append(rrb.Spatial2DView(origin="/tactile/image", name="Gel (marker flow ×100)"))
+    right = rrb.Vertical(rrb.Horizontal(*views),
                          rrb.StateTimelineView(origin="/", contents=["+ /gripper", "+ /projectile/state"],
                                                name="Gripper and object"), row_shares=[3, 1])
     top = rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="Cell"), right, column_shares=[3, 2])

@@ -11,6 +11,7 @@ from throwctl.view.joints import joint_plots
 from throwctl.view.robot import robot
 from throwctl.view.send import Send
 from throwctl.view.session_data import SessionData
+from throwctl.view.tactile import tactile
 from throwctl.view.throws_3d import throws_3d
 
 
@@ -23,5 +24,5 @@ def build(d: SessionData) -> Iterator[Send]:
     floor_z = float(d.rig.get("workspace", {}).get("floor_z_m", 0.0))
     yield Send("/world/floor", static=rr.Boxes3D(centers=[[1.0, 0.0, floor_z - 0.005]], half_sizes=[[2.0, 2.0, 0.005]],
                                                  colors=[(110, 110, 110, 255)], fill_mode="solid"))
-    for part in (camera, joint_plots, robot, throws_3d, events, session_log):
+    for part in (camera, tactile, joint_plots, robot, throws_3d, events, session_log):
         yield from part(d)

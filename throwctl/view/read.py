@@ -10,13 +10,14 @@ import numpy as np
 
 from throwctl.record import codecs
 from throwctl.record.reader import SessionLog, SessionLogError, check_messages
-from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META_TOPIC, IMAGE_TOPIC, TF_TOPIC
+from throwctl.record.topics import (CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_META, IMAGE_META_TOPIC, IMAGE_TOPIC,
+                                    TACTILE_IMAGE_META_TOPIC, TACTILE_IMAGE_TOPIC, TF_TOPIC)
 
 MEASURED, COMMANDED = "/arm/joint_state/measured", "/arm/joint_state/commanded"
 # topics the mapping reads; anything else in a file is counted in ViewReport.skipped
 USED = {MEASURED, COMMANDED, IMAGE_TOPIC, IMAGE_META_TOPIC, CALIBRATION_TOPIC, DETECTION_TOPIC, TF_TOPIC,
         "/gripper/command", "/gripper/release", "/projectile/pose", "/throw/plan", "/throw/result", "/loop/stats",
-        "/log"}
+        "/log", TACTILE_IMAGE_TOPIC, TACTILE_IMAGE_META_TOPIC, "/tactile/probe"}
 _JOINT_FIELDS = {MEASURED: ("q", "qd"), COMMANDED: ("q", "qd", "qdd")}
 
 
@@ -89,14 +90,15 @@ def read_session(log: SessionLog) -> tuple[dict[str, list[dict[str, Any]]], dict
         if counts.get(topic, 0) != n and (topic in USED or topic in counts):
             raise SessionLogError(f"{path}: {topic}: read {counts.get(topic, 0)} of the {n} messages the "
                                   "summary counts")
-    meta = messages.pop(IMAGE_META_TOPIC, None)
-    images = columns.get(IMAGE_TOPIC)
-    if images is not None:
-        joined = dict(zip(_rank_keys(stamps[IMAGE_META_TOPIC]), meta)) if meta else {}
-        rows = [joined.get(k, {}) for k in _rank_keys(stamps[IMAGE_TOPIC])]
-        for key in ("throw", "role", "index"):
-            if key not in images or any(key in r for r in rows):
-                images[key] = [r.get(key) for r in rows]
+    for image_topic, meta_topic in IMAGE_META.items():
+        meta = messages.pop(meta_topic, None)
+        images = columns.get(image_topic)
+        if images is not None:
+            joined = dict(zip(_rank_keys(stamps[meta_topic]), meta)) if meta else {}
+            rows = [joined.get(k, {}) for k in _rank_keys(stamps[image_topic])]
+            for key in ("throw", "role", "index"):
+                if key not in images or any(key in r for r in rows):
+                    images[key] = [r.get(key) for r in rows]
     return messages, columns
 
 
@@ -135,7 +137,7 @@ def _decode_topic(topic: str, schema_name: str, encoding: str, batches: list):
     if np.any(order != np.arange(len(order))):                   # (sorted already, as the recorder writes)
         parts = [pa.concat_arrays(parts).take(pa.array(order))]
     t = ns / 1e9
-    if schema_name == "foxglove.CompressedImage" and topic == IMAGE_TOPIC:
+    if schema_name == "foxglove.CompressedImage" and topic in IMAGE_META:
         # the frames stay in their chunks' buffers: one copy of every JPEG was a quarter of a 60 s session's view
         return "columns", {"t": t, "blob": [_blob_array(p.field("data")) for p in parts],
                            "format": [f for p in parts for f in p.field("format").to_pylist()],
