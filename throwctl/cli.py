@@ -150,6 +150,8 @@ def _parser() -> argparse.ArgumentParser:
                    "controller, egm: an ABB delta's; a controller is real or `throwctl emulate` (default: the rig's)")
     t.add_argument("--host", help="the controller's address for --backend rtde or egm (default: the rig's)")
     t.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
+    t.add_argument("--probe", action="store_true", help="first the tactile probe (the rig's tactile sensor): its "
+                   "20 values under \"probe\" in the JSON")
     use_calibration(t)
     pr = verb("probe", "the tactile probe: grasp, lift at 0°, tilt 90° about the gripper's x, the gel's marker "
               "flow at each (DartBot's 20 tactile values); records the session")
@@ -351,8 +353,11 @@ def cmd_throw(a) -> int:
         planner_for(rig).plan(target, rig.arm.home_q_rad)  # refuse an impossible target before asking anyone
         _confirm_motion(rig, a.yes, f"throw at {list(a.target)}")
     with _session(rig, a.json, out_dir=a.out, verb="throw", seed=a.seed, use_calibration=a.use_calibration) as s:
+        probe = s.probe() if a.probe else None        # the grasp it measures is the one the throw keeps
         r = s.throw(target)
     out = r.to_dict() | {"session": str(s.path), "warnings": s.warnings}
+    if probe is not None:
+        out["probe"] = probe.to_dict()
     if a.json:
         _emit(out, True)
     else:

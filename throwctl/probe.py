@@ -103,11 +103,13 @@ def run_probe(devices, executor, planner, index: int, q_home) -> Probe:
     truth = devices.truth
     if truth is not None:
         truth.begin_throw(index)
-    gripper = devices.gripper
+    gripper, record = devices.gripper, executor.record
     if gripper.state().holding:
-        gripper.release()
+        t = gripper.release()
+        record("/gripper/command", t, {"t": t, "throw": index, "command": "open"})
         executor.hold(devices.arm.state().q, SETTLE_S, index)
-    gripper.grasp()
+    t = gripper.grasp()
+    record("/gripper/command", t, {"t": t, "throw": index, "command": "close"})
     layout = sensor.markers
     reference_frame = sensor.reference()
     reference = grid_order(detect(reference_frame.color), layout.rows, layout.cols)

@@ -136,3 +136,21 @@ def test_view_shows_the_gel_frames_and_the_flow_arrows_of_a_probe(tmp_path):
     assert len(arrows) == 2 and all(len(a) == 63 for a in arrows)
     drawn = np.array(arrows[0]) / 100.0                          # ARROW_GAIN
     np.testing.assert_allclose(drawn, probe.attitudes[0].flow, atol=1e-5)
+
+
+def test_a_throw_can_probe_first_and_throws_the_grasp_it_probed(tmp_path):
+    rig = tmp_path / "dart.toml"
+    rig.write_text('[projectile]\nshape = "dart"\ndart = 5\n\n[camera]\ntype = "none"\n\n'
+                   '[sensors.gel]\ntype = "gelsight.sim"\n')
+    p = subprocess.run(EXE + ["throw", "--rig", str(rig), "--target", "1.7", "0", "0.9", "--normal", "-1", "0", "0",
+                              "--probe", "--json", "--out", str(tmp_path)], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert len(out["probe"]["features"]) == 20 and out["impact"]["surface"] in ("target", "floor")
+    from throwctl.record.reader import open_session
+    log = open_session(out["session"])
+    (probed,) = log.messages("/tactile/probe")
+    grasps = [m for m in log.messages("/gripper/command") if m["command"] == "close"]
+    assert probed["throw"] == out["throw"] == 0
+    assert len(grasps) == 1 and grasps[0]["t"] < probed["t"]        # the probe's: the throw kept that grasp
