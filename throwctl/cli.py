@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import sys
@@ -150,6 +151,9 @@ def _parser() -> argparse.ArgumentParser:
                    "controller, egm: an ABB delta's; a controller is real or `throwctl emulate` (default: the rig's)")
     t.add_argument("--host", help="the controller's address for --backend rtde or egm (default: the rig's)")
     t.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
+    t.add_argument("--release-offset", type=float, metavar="MS", help="simulation: the gripper opens MS later "
+                   "(negative: earlier, never before the command) than its true delay, the plan unchanged (how a "
+                   "throw forgives a gripper that drifted)")
     t.add_argument("--probe", action="store_true", help="first the tactile probe (the rig's tactile sensor): its "
                    "20 values under \"probe\" in the JSON")
     use_calibration(t)
@@ -352,7 +356,15 @@ def cmd_throw(a) -> int:
     if not rig.simulated:
         planner_for(rig).plan(target, rig.arm.home_q_rad)  # refuse an impossible target before asking anyone
         _confirm_motion(rig, a.yes, f"throw at {list(a.target)}")
+    if a.release_offset is not None and not (rig.simulated and math.isfinite(a.release_offset)
+                                             and abs(a.release_offset) <= 500):
+        raise Failed(f"--release-offset {a.release_offset}: a number of ms within ±500, on the simulated cell only "
+                     "(it moves the simulated gripper's opening)")
     with _session(rig, a.json, out_dir=a.out, verb="throw", seed=a.seed, use_calibration=a.use_calibration) as s:
+        if a.release_offset is not None:
+            s.devices.truth.release_offset_s = a.release_offset / 1e3
+            s.log(f"release offset {a.release_offset:+g} ms: the simulated gripper opens that much later than its "
+                  "true delay, the plan unchanged", "warning")
         probe = s.probe() if a.probe else None        # the grasp it measures is the one the throw keeps
         r = s.throw(target)
     out = r.to_dict() | {"session": str(s.path), "warnings": s.warnings}

@@ -93,6 +93,9 @@ class SimWorld:
         self._still = np.zeros(n)
         self.sticky = False
         self.dart_grasp = (0.0, 0.0)           # a held dart's grasp: shift along its shaft (m), tilt (deg)
+        # the gripper opens this much later (earlier if negative) than its true delay: a drifted gripper, the
+        # plan unchanged (throw --release-offset)
+        self.release_offset_s = 0.0
         self.release_at: float | None = None   # true instant the object will be free
         self.released_t: float | None = None
         self.landing: Landing | None = None
@@ -253,7 +256,7 @@ class SimWorld:
         # Each throw's draw comes from (seed, throw index), so a replay of throw N sees the same release.
         rng = default_rng((self.truth.seed, self._throw_index))
         jitter = rng.normal(0.0, self.truth.release_jitter_s) if self.truth.release_jitter_s > 0 else 0.0
-        self.release_at = t_command + max(0.0, self.truth.release_delay_s + jitter)
+        self.release_at = t_command + max(0.0, self.truth.release_delay_s + jitter + self.release_offset_s)
         return self.release_at
 
     # ------------------------------------------------------------------ stepping
