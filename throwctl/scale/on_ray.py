@@ -2,8 +2,9 @@
 (`batch.SimCell`, recording each throw into `record_dir` on its own machine when given), on this machine
 (`ray.init()` starts a local Ray) or on a cluster (`address`, or `RAY_ADDRESS`).
 
-Each actor has at most IN_FLIGHT throws queued at a time, so the next one is there when it finishes one and
-a dead actor takes few with it. A throw whose actor died (killed, out of memory, its node gone) is tried once
+A call gives an actor CHUNK throws, and each actor has at most IN_FLIGHT calls queued, so the next throws are
+there when it finishes some, a call's round trip is shared by several throws, and a dead actor takes few with
+it (at most CHUNK · IN_FLIGHT). A throw whose actor died (killed, out of memory, its node gone) is tried once
 more on a fresh actor, then reported as failed; the other outcomes stand, and every outcome reaches
 `progress` as it arrives, so a caller that writes them as they come loses nothing of what is done.
 Results come back in spec order and are the same on any number of workers (see `batch`).
@@ -15,7 +16,8 @@ from typing import Sequence
 
 from throwctl.scale.batch import Progress, SimCell, ThrowOutcome, ThrowSpec
 
-IN_FLIGHT = 2
+CHUNK = 4          # throws per call: a call's round trip costs ~10 ms against a ~100 ms throw
+IN_FLIGHT = 2      # calls queued per actor
 RETRIES = 1
 
 
@@ -38,8 +40,8 @@ class _Worker:
     def __init__(self, rig_data: dict, calibration: dict, record_dir: str | None):
         self.cell = SimCell(rig_data, calibration, record_dir)
 
-    def run(self, spec: ThrowSpec) -> ThrowOutcome:
-        return self.cell.run(spec)
+    def run(self, specs: list[ThrowSpec]) -> list[ThrowOutcome]:
+        return [self.cell.run(spec) for spec in specs]
 
 
 def connect(address: str | None = None) -> None:
@@ -74,8 +76,8 @@ def run_on_ray(specs: Sequence[ThrowSpec], rig_data: dict, calibration: dict, wo
 
     def feed(slot: int) -> None:
         while pending and sum(1 for s, _, _ in flying.values() if s == slot) < IN_FLIGHT:
-            spec = pending.popleft()
-            flying[pool[slot].run.remote(spec)] = (slot, pool[slot], spec)
+            chunk = [pending.popleft() for _ in range(min(CHUNK, len(pending)))]
+            flying[pool[slot].run.remote(chunk)] = (slot, pool[slot], chunk)
 
     def finish(outcome: ThrowOutcome) -> None:
         done[outcome.spec.index] = outcome
@@ -87,19 +89,21 @@ def run_on_ray(specs: Sequence[ThrowSpec], rig_data: dict, calibration: dict, wo
             feed(slot)
         while flying:
             (ref,), _ = ray.wait(list(flying), num_returns=1)
-            slot, handle, spec = flying.pop(ref)
+            slot, handle, chunk = flying.pop(ref)
             try:
-                finish(ray.get(ref))
+                for outcome in ray.get(ref):
+                    finish(outcome)
             except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as e:
-                if pool[slot] is handle:                   # the first of its throws to report the death
+                if pool[slot] is handle:                   # the first of its calls to report the death
                     ray.kill(handle, no_restart=True)
                     pool[slot] = actor.remote(rig_data, calibration, record_dir)
-                tries[spec.index] = tries.get(spec.index, 0) + 1
-                if tries[spec.index] > RETRIES:
-                    finish(ThrowOutcome(spec, "failed", reason=f"its worker died {tries[spec.index]} times "
-                                                              f"({type(e).__name__})"))
-                else:
-                    pending.appendleft(spec)
+                for spec in reversed(chunk):
+                    tries[spec.index] = tries.get(spec.index, 0) + 1
+                    if tries[spec.index] > RETRIES:
+                        finish(ThrowOutcome(spec, "failed", reason=f"its worker died {tries[spec.index]} times "
+                                                                  f"({type(e).__name__})"))
+                    else:
+                        pending.appendleft(spec)
             feed(slot)
     finally:
         for handle in pool:
