@@ -134,3 +134,20 @@ def test_a_thrown_dart_reports_its_attitude_at_impact_and_is_a_hit_only_when_it_
     assert impact["surface"] == "target" and 0.0 <= impact["face_angle_deg"] <= 180.0
     assert not impact["stuck"] or impact["face_angle_deg"] <= FACE_TOLERANCE_DEG
     assert r.error_m is not None and r.hit == (impact["stuck"] and r.error_m <= r.target.radius)
+
+
+@pytest.mark.parametrize("number", [1, 5])
+def test_the_grip_carries_the_held_darts_weight_and_its_moment(number):
+    """At rest, what the dart does to the gripper (SimWorld.grip_wrench, the grip constraint's force) is its
+    weight, and the moment of its weight about the grasp point: what the simulated GelSight is loaded with."""
+    world = dart_world(number)
+    world.step_until(world.time + 0.5)
+    force, torque = world.grip_wrench()                      # tool frame
+    d = world.data
+    tool = d.xmat[world.model.body("tool").id].reshape(3, 3)
+    weight = TABLE_III[number][0] * np.array([0.0, 0.0, -9.81])
+    np.testing.assert_allclose(tool @ force, weight, atol=1e-5)
+    lever = d.xpos[world.model.body("projectile").id] - d.site_xpos[world.model.site("tcp").id]
+    np.testing.assert_allclose(tool @ torque, np.cross(lever, weight), atol=1e-6)
+    world.launch_projectile((0.0, 0.0, 2.0))
+    assert [v.tolist() for v in world.grip_wrench()] == [[0.0] * 3, [0.0] * 3]
