@@ -266,6 +266,11 @@ class Gripper(Device):
         """Let go; returns the command's device time (the object leaves after the gripper's delay)."""
         raise NotImplementedError
 
+    def loosen(self) -> float:
+        """Ease the grip so the object pivots about the fingers' closing axis (DartBot's throw); returns the
+        command's device time. A gripper that only opens and closes cannot."""
+        raise DeviceError(f"{self.name} only opens and closes: it cannot loosen its grip")
+
     def state(self) -> GripperState:
         raise NotImplementedError
 

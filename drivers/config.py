@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 from typing import get_args
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator, model_validator
 
 Vec3 = tuple[float, float, float]
 
@@ -82,7 +82,15 @@ class ArmConfig(DeviceConfig):
 
 
 class GripperConfig(DeviceConfig):
-    pass
+    loosen_at_start: StrictBool = Field(False, description="ease the grip at the throw's start so the object "
+                                        "pivots in the fingers (a dart, as DartBot throws it); gripper.sim only: "
+                                        "the others only open and close")
+
+    @model_validator(mode="after")
+    def _loosens_only_in_simulation(self):
+        if self.loosen_at_start and self.type != "gripper.sim":
+            raise ValueError(f"loosen_at_start: {self.type} only opens and closes (gripper.sim can loosen)")
+        return self
 
 
 class SensorConfig(DeviceConfig):

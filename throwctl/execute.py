@@ -160,6 +160,9 @@ class Executor:
         if not dev.gripper.state().holding:
             t_close = dev.gripper.grasp()
             rec("/gripper/command", t_close, {"t": t_close, "throw": index, "command": "close"})
+        if self.rig.gripper.loosen_at_start:           # the object pivots in the fingers from here on
+            t_loose = dev.gripper.loosen()
+            rec("/gripper/command", t_loose, {"t": t_loose, "throw": index, "command": "loosen"})
         reference = None
         if cam is not None:                            # the target as it is before the throw
             reference = cam.capture()

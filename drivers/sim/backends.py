@@ -144,5 +144,9 @@ class SimGripper(Gripper):
         self.world.schedule_release(self._t_command)
         return self._t_command
 
+    def loosen(self) -> float:
+        self.world.loosen()
+        return self.world.time
+
     def state(self) -> GripperState:
         return GripperState(holding=self.world.holding, t_command=self._t_command)

@@ -29,6 +29,7 @@ from drivers.sim.models.cell import PLATE_HALF_SIZE_M, CellGeometry, cell_xml, q
 from drivers.sim.models.twin import Twin
 
 TIME_EPS = 1e-9      # times this close are the same instant (the clock is a sum of 0.5 ms steps)
+PIVOT_HALF_WIDTH_M = 0.005   # a loosened grip's hinge: two points this far either side of the grasp, on the tool's x
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,7 @@ class SimWorld:
         self._target_body = m.body("target").id
         self._target_mocap = m.body_mocapid[self._target_body]
         self._grip = m.equality("grip").id
+        self._pivots = (m.equality("pivot_a").id, m.equality("pivot_b").id)
         self._stick = m.equality("stick").id
         self._tool_body = m.body("tool").id
         self._tcp_site = m.site("tcp").id
@@ -139,6 +141,7 @@ class SimWorld:
         d.qpos[a:a + 3] = d.xpos[self._tool_body] + tool @ pos
         mujoco.mju_mulQuat(d.qpos[a + 3:a + 7], d.xquat[self._tool_body], quat)
         d.qvel[self._ball_qvel:self._ball_qvel + 6] = 0
+        self._let_go()
         d.eq_active[self._grip] = 1
         d.eq_active[self._stick] = 0
         d.xfrc_applied[self._ball_body] = 0
@@ -168,7 +171,7 @@ class SimWorld:
         world), out of the gripper (tests, benches)."""
         m, d = self.model, self.data
         a = self._ball_qpos
-        d.eq_active[self._grip] = 0
+        self._let_go()
         d.eq_active[self._stick] = 0
         d.qpos[a:a + 3] = position
         d.qpos[a + 3:a + 7] = np.asarray(quat, float) / np.linalg.norm(quat)
@@ -182,7 +185,25 @@ class SimWorld:
 
     @property
     def holding(self) -> bool:
-        return bool(self.data.eq_active[self._grip])
+        return bool(self.data.eq_active[self._grip] or self.data.eq_active[self._pivots[0]])
+
+    def loosen(self, damping: float = 1e-4) -> None:
+        """The fingers ease off: the object hangs on a hinge about the tool's x (the closing axis) through the
+        grasp point, turning against `damping` (N·m·s/rad), as a dart pivots in a loosened grip."""
+        m, d = self.model, self.data
+        if not d.eq_active[self._grip]:
+            return
+        mujoco.mj_kinematics(m, d)
+        tool_r, tool_p = d.xmat[self._tool_body].reshape(3, 3), d.xpos[self._tool_body]
+        obj_r, obj_p = d.xmat[self._ball_body].reshape(3, 3), d.xpos[self._ball_body]
+        for eq, side in zip(self._pivots, (1.0, -1.0)):
+            local = np.array([side * PIVOT_HALF_WIDTH_M, 0.0, self.twin.tcp_in_tool])
+            world = tool_p + tool_r @ local
+            m.eq_data[eq, 0:3] = local
+            m.eq_data[eq, 3:6] = obj_r.T @ (world - obj_p)
+            d.eq_active[eq] = 1
+        d.eq_active[self._grip] = 0
+        m.dof_damping[self._ball_qvel + 3:self._ball_qvel + 6] = damping
 
     def arm_state(self) -> tuple[float, np.ndarray, np.ndarray]:
         d = self.data
@@ -358,13 +379,20 @@ class SimWorld:
             first = self.release_at - d.time
             if first > 1e-9:
                 self._raw_step(first)
-            d.eq_active[self._grip] = 0
+            self._let_go()
             self.released_t = float(d.time)
             rest = dt - max(first, 0.0)
             if rest > 1e-9:
                 self._raw_step(rest)
             return
         self._raw_step(dt)
+
+    def _let_go(self) -> None:
+        d = self.data
+        d.eq_active[self._grip] = 0
+        for eq in self._pivots:
+            d.eq_active[eq] = 0
+        self.model.dof_damping[self._ball_qvel + 3:self._ball_qvel + 6] = 0.0
 
     def _raw_step(self, dt: float) -> None:
         m = self.model

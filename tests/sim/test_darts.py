@@ -151,3 +151,42 @@ def test_the_grip_carries_the_held_darts_weight_and_its_moment(number):
     np.testing.assert_allclose(tool @ torque, np.cross(lever, weight), atol=1e-6)
     world.launch_projectile((0.0, 0.0, 2.0))
     assert [v.tolist() for v in world.grip_wrench()] == [[0.0] * 3, [0.0] * 3]
+
+
+def test_a_loosened_grip_lets_the_dart_hang_from_the_fingers_and_a_firm_one_holds_it():
+    """At rest with the fingers eased (gripper.sim's loosen), the dart swings on the closing axis until its centre
+    of mass hangs below the grasp; held firmly it keeps the heading it was given."""
+    for loose in (False, True):
+        world = dart_world(2)
+        if loose:
+            world.loosen()
+        world.step_until(world.time + 3.0)
+        assert world.holding
+        d = world.data
+        lever = d.xpos[world.model.body("projectile").id] - d.site_xpos[world.model.site("tcp").id]
+        tool_x = d.xmat[world.model.body("tool").id].reshape(3, 3)[:, 0]
+        hanging = lever - (lever @ tool_x) * tool_x                   # in the plane the hinge lets it swing
+        down = math.degrees(math.acos(-hanging[2] / np.linalg.norm(hanging)))
+        if loose:
+            assert down < 2.0, f"{down:.1f}° from hanging straight down"
+        else:
+            assert down > 20.0, f"a firm grip let it swing to {down:.1f}° from down"
+
+
+def test_only_the_simulated_gripper_can_loosen(tmp_path):
+    with pytest.raises(RigError, match=r"loosen_at_start: gripper.ur_io only opens and closes"):
+        parse_rig({"arm": {"type": "ur5e.rtde", "host": "10.0.0.5"},
+                   "gripper": {"type": "gripper.ur_io", "loosen_at_start": True}}, "lab.toml")
+
+
+def test_a_throw_with_the_grip_loosened_at_its_start_records_it_and_reports_the_impact(tmp_path):
+    from throwctl.execute import target_from
+    from throwctl.record.reader import open_session
+    from throwctl.session import Session
+    rig = Rig.model_validate({"camera": {"type": "none"}, "projectile": {"shape": "dart", "dart": 3},
+                              "gripper": {"loosen_at_start": True}, "target": BOARD})
+    with Session(rig, out_dir=tmp_path, verb="test") as s:
+        r = s.throw(target_from(rig, BOARD["position_m"], BOARD["normal"], True))
+    commands = [m["command"] for m in open_session(s.path).messages("/gripper/command")]
+    assert commands == ["loosen", "open"]             # (the cell starts with the dart in the fingers)
+    assert r.to_dict()["impact"]["surface"] in ("target", "floor") and r.landing is not None

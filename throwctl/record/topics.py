@@ -60,7 +60,7 @@ TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
         _object("throwctl.GripperCommand", {
             "t": _T,
             "throw": _THROW,
-            "command": {"type": "string", "enum": ["open", "close"]},
+            "command": {"type": "string", "enum": ["open", "close", "loosen"]},
         }),
     ),
     "/gripper/release": (

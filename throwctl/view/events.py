@@ -34,7 +34,7 @@ def events(d: SessionData) -> list[Send]:
         cmd = str(m.get("command"))
         ev.append((float(m["t"]), m.get("throw"), "INFO", f"throw {m.get('throw')}: gripper {cmd}"
                    + (" (release command)" if cmd == "open" else "")))
-        grip.append((float(m["t"]), m.get("throw"), "open" if cmd == "open" else "closed"))
+        grip.append((float(m["t"]), m.get("throw"), {"open": "open", "loosen": "loose"}.get(cmd, "closed")))
     for m in d.messages.get("/gripper/release", []):
         ev.append((float(m["t"]), m.get("throw"), "INFO",
                    f"throw {m.get('throw')}: object released ({m.get('source', '?')})"))

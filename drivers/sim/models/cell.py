@@ -156,6 +156,8 @@ def cell_xml(g: CellGeometry, robot: Twin) -> str:
   <equality>
     <weld name="grip" body1="tool" body2="projectile" relpose="0 0 {robot.tcp_in_tool} 1 0 0 0" solref="0.002 1"/>
     <weld name="stick" body1="target" body2="projectile" relpose="0 0 0 1 0 0 0" active="false" solref="0.002 1"/>
+    <connect name="pivot_a" body1="tool" body2="projectile" anchor="0 0 0" active="false" solref="0.002 1"/>
+    <connect name="pivot_b" body1="tool" body2="projectile" anchor="0 0 0" active="false" solref="0.002 1"/>
     {robot.equality_xml(g.timestep)}
   </equality>
   {robot.actuators_xml()}
