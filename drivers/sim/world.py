@@ -224,8 +224,8 @@ class SimWorld:
     def grip_wrench(self) -> tuple[np.ndarray, np.ndarray]:
         """What the held object does to the gripper now: force (N) and torque (N·m) about the grasp point (the
         TCP), in the tool frame; zeros when nothing is held. Read off the constraint force MuJoCo solves on the
-        object's free joint (the grip weld is all that holds it: the object touches nothing else), at the state
-        of the last step."""
+        object's free joint (the grip, a weld or the loosened hinge, is all that holds it: the object touches
+        nothing else), at the state of the last step."""
         if not self.holding:
             return np.zeros(3), np.zeros(3)
         d = self.data
