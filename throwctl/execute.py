@@ -141,6 +141,14 @@ class Executor:
         """Stream a motion with no release (a move home, a replay's ease-in): `motion.sample`, `.duration`."""
         return self.loop.run(motion.sample, motion.duration, tag=tag)
 
+    def grip(self, command: str, tag: int) -> float:
+        """The gripper told to "close" (grasp), "open" (release) or "loosen", recorded; the command's time. (A
+        throw's release is the loop's, timed on the measured arm.)"""
+        gripper = self.devices.gripper
+        t = {"close": gripper.grasp, "open": gripper.release, "loosen": gripper.loosen}[command]()
+        self.record("/gripper/command", t, {"t": t, "throw": tag, "command": command})
+        return t
+
     def hold(self, q, seconds: float, tag: int, **run) -> LoopResult:
         """Keep the arm at rest at q for `seconds` at control rate (recorded like any run)."""
         zero = [0.0] * len(q)
@@ -158,11 +166,9 @@ class Executor:
             truth.set_target(target.position, target.normal, target.radius, target.sticky)
             truth.begin_throw(replay["throw"] if replay else index)
         if not dev.gripper.state().holding:
-            t_close = dev.gripper.grasp()
-            rec("/gripper/command", t_close, {"t": t_close, "throw": index, "command": "close"})
+            self.grip("close", index)
         if self.rig.gripper.loosen_at_start:           # the object pivots in the fingers from here on
-            t_loose = dev.gripper.loosen()
-            rec("/gripper/command", t_loose, {"t": t_loose, "throw": index, "command": "loosen"})
+            self.grip("loosen", index)
         reference = None
         if cam is not None:                            # the target as it is before the throw
             reference = cam.capture()

@@ -103,24 +103,22 @@ def run_probe(devices, executor, planner, index: int, q_home) -> Probe:
     truth = devices.truth
     if truth is not None:
         truth.begin_throw(index)
-    gripper, record = devices.gripper, executor.record
-    if gripper.state().holding:
-        t = gripper.release()
-        record("/gripper/command", t, {"t": t, "throw": index, "command": "open"})
+    def go(q, what: str) -> None:
+        move = planner.move(devices.arm.state().q, q, what)
+        if move is not None:
+            executor.move(move, index)
+
+    if devices.gripper.state().holding:
+        executor.grip("open", index)
         executor.hold(devices.arm.state().q, SETTLE_S, index)
-    t = gripper.grasp()
-    record("/gripper/command", t, {"t": t, "throw": index, "command": "close"})
+    executor.grip("close", index)
     layout = sensor.markers
     reference_frame = sensor.reference()
     reference = grid_order(detect(reference_frame.color), layout.rows, layout.cols)
     attitudes = []
     for label, q in (("0°", np.asarray(q_home, float)), ("90°", q_tilt)):
-        move = planner.move(devices.arm.state().q, q, f"the probe's move to {label}")
-        if move is not None:
-            executor.move(move, index)
+        go(q, f"the probe's move to {label}")
         executor.hold(q, SETTLE_S, index)
         attitudes.append(flow_features(sensor, reference, label))
-    back = planner.move(devices.arm.state().q, q_home, "the probe's move back")
-    if back is not None:
-        executor.move(back, index)
+    go(q_home, "the probe's move back")
     return Probe(reference, tuple(attitudes), reference_frame)

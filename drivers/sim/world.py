@@ -28,7 +28,7 @@ from drivers.sim.models import dart as darts
 from drivers.sim.models.cell import PLATE_HALF_SIZE_M, CellGeometry, cell_xml, quat_z_to
 from drivers.sim.models.twin import Twin
 
-TIME_EPS = 1e-9      # times this close are the same instant (the clock is a sum of 0.5 ms steps)
+TIME_EPS = 1e-9      # times this close are the same instant (the clock is a sum of physics steps)
 PIVOT_HALF_WIDTH_M = 0.005   # a loosened grip's hinge: two points this far either side of the grasp, on the tool's x
 
 
@@ -258,7 +258,7 @@ class SimWorld:
         if ref:
             last = ref[-1]
             last[2] = (x - last[1]) / (t - last[0])
-        ref.append([t, x, None])          # the last one's slope: q moves on at its qd (see _evaluate)
+        ref.append([t, x, None])          # the last one's slope: q moves on at its qd (see _piece)
 
     def hold(self, q) -> None:
         """Drop pending setpoints and hold q (the controller's own stop, no lag)."""
@@ -315,9 +315,9 @@ class SimWorld:
         object flies (its drag and touch-down are per step)."""
         d = self.data
         t_eff = float(d.time) - self.truth.servo_lag_s
-        start = self._evaluate(t_eff)
-        self._hold = start[0]
-        self._servo.ramp(d, *start, self._slope(t_eff))
+        q, qd, qdd, rate = self._piece(t_eff)
+        self._hold = q
+        self._servo.ramp(d, q, qd, qdd, rate)
         for k in range(steps):
             if not self._flying():
                 mujoco.mj_step(self.model, d, nstep=steps - k)
@@ -340,34 +340,25 @@ class SimWorld:
             return ref[0][0]
         return ref[1][0] if len(ref) >= 2 else math.inf
 
-    def _evaluate(self, t_eff: float):
-        """The reference (q, qd, qdd) at t_eff on the piece in force (after _drop_past); held before the first
-        setpoint (qd, qdd None)."""
+    def _piece(self, t_eff: float):
+        """The reference (q, qd, qdd) at t_eff on the piece in force (after _drop_past) and its rate there, d/dt
+        of (q, qd); held before the first setpoint (qd, qdd and the rate None)."""
         ref = self._ref
         if not ref or ref[0][0] > t_eff + TIME_EPS:
-            return self._hold, None, None
+            return self._hold, None, None, None
         t0, x0, slope = ref[0]
         n = self.dof
-        if slope is None:
-            return x0[:n] + x0[n:2 * n] * (t_eff - t0), x0[n:2 * n], x0[2 * n:]
+        if slope is None:                 # past the last setpoint: q moves on at its qd, qd and qdd stay
+            qd = x0[n:2 * n]
+            return x0[:n] + qd * (t_eff - t0), qd, x0[2 * n:], (qd, self._still)
         x = x0 + slope * (t_eff - t0)
-        return x[:n], x[n:2 * n], x[2 * n:]
-
-    def _slope(self, t_eff: float):
-        """d/dt of the reference's (q, qd) on the piece in force at t_eff; None while it is held."""
-        ref = self._ref
-        if not ref or ref[0][0] > t_eff + TIME_EPS:
-            return None
-        x0, slope, n = ref[0][1], ref[0][2], self.dof
-        if slope is None:
-            return x0[n:2 * n], self._still
-        return slope[:n], slope[n:2 * n]
+        return x[:n], x[n:2 * n], x[2 * n:], (slope[:n], slope[n:2 * n])
 
     def _reference(self, t_eff: float):
         self._drop_past(t_eff)
-        out = self._evaluate(t_eff)
-        self._hold = out[0]
-        return out
+        q, qd, qdd, _ = self._piece(t_eff)
+        self._hold = q
+        return q, qd, qdd
 
     def _apply_servo(self) -> None:
         d = self.data
