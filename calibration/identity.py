@@ -8,14 +8,15 @@ What identifies the devices depends on what a record calibrates:
   backend and output (`gripper.type`, `gripper.output`); for an in-process simulation its whole `[sim]` section
   (the simulated cell's truth: its delay, jitter, servo lag, time step, pacing) except `sim.seed`, which picks a
   run's random draws, not the cell (`--seed` on every verb would otherwise put every record out of force), and
-  how a dart sits in the fingers (`sim.grasp_*`: the object's, not the devices').
+  how a dart sits and pivots in the fingers (`sim.grasp_*`, `sim.loosened_grip_damping_nms`: the object's
+  hold, not what times the release).
 - camera: the camera's backend, device and resolution (`camera.type`, `.device`, `.width`, `.height`).
 """
 from __future__ import annotations
 
 import json
 
-SIM_NOT_DEVICE = ("seed", "grasp_shift_sd_m", "grasp_tilt_sd_deg")
+SIM_NOT_DEVICE = ("seed", "grasp_shift_sd_m", "grasp_tilt_sd_deg", "loosened_grip_damping_nms")
 CAMERA_KEYS = ("type", "device", "width", "height")
 
 

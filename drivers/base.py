@@ -271,6 +271,13 @@ class Gripper(Device):
         command's device time. A gripper that only opens and closes cannot."""
         raise DeviceError(f"{self.name} only opens and closes: it cannot loosen its grip")
 
+    def regrasp(self, shift_m: float, tilt_rad: float) -> float:
+        """Grasp the object again where it was last grasped, `shift_m` further along it (towards a dart's head)
+        and turned `tilt_rad` about the fingers' closing axis (DartBot's regrasp: the hand moves along the
+        sensor's y and turns about its x); returns the command's device time."""
+        raise DeviceError(f"{self.name} cannot regrasp: on this cell the object would have to be put down and "
+                          "picked up again, which it has no station for")
+
     def state(self) -> GripperState:
         raise NotImplementedError
 

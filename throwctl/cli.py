@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -30,8 +31,9 @@ from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
 from throwctl.probe import FRAMES, ProbeError
 from throwctl.replay import ReplayError
+from throwctl.learn import LearnMissing, TrainError
 from throwctl.scale.on_ray import RayMissing
-from throwctl.rig import CELLS, RigError, host_problem, load_rig
+from throwctl.rig import NAMED_CELLS, RigError, host_problem, load_rig
 from throwctl.session import Session
 
 err = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 120)
@@ -60,6 +62,8 @@ EXAMPLES = {
     "view": "throwctl view logs/20261212-101500-demo.mcap --save demo.rrd   # or --serve for a browser",
     "replay": "throwctl replay logs/20261212-101500-demo.mcap --throw 2 --json",
     "probe": "throwctl probe --rig dart.toml --json   # a rig with a dart and [sensors.gel] type = \"gelsight.sim\"",
+    "train": "throwctl train --darts 1,2 --throws 300 --out policies/dartbot",
+    "evaluate": "throwctl evaluate --policy policies/dartbot --throws 40 --json",
     "sweep": "throwctl sweep --targets 1.2:2.2:0.2,-0.6:0.6:0.3 --objects ball,box --seeds 3 --json",
 }
 
@@ -125,12 +129,13 @@ def _parser() -> argparse.ArgumentParser:
                            help="where the session's MCAP goes (logs/)")
 
     def cell(v: argparse.ArgumentParser) -> None:
-        v.add_argument("--cell", choices=list(CELLS), help="a built-in simulated cell instead of a rig file: "
-                       "ur5e (the default) or delta")
+        v.add_argument("--cell", choices=list(NAMED_CELLS), help="a built-in simulated cell instead of a rig "
+                       "file: ur5e (the default), delta, or dartbot (the UR5e with a GelSight, a dart and a board)")
 
-    def target(v: argparse.ArgumentParser) -> None:
-        v.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"), required=True,
-                       help="target centre in the world frame (m); floor at z=0")
+    def target(v: argparse.ArgumentParser, required: bool = True) -> None:
+        v.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"), required=required,
+                       help="target centre in the world frame (m); floor at z=0" + ("" if required else
+                                                                                     " (required without --policy)"))
         v.add_argument("--normal", nargs=3, type=float, metavar=("NX", "NY", "NZ"),
                        help="target plane normal (default: the rig's, +z for a floor bin)")
 
@@ -145,7 +150,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, help="simulation seed")
     t = verb("throw", "plan, check and execute one throw at a target; records the session")
     common(t)
-    target(t)
+    target(t, required=False)
     t.add_argument("--seed", type=int, help="simulation seed (same seed, same landing)")
     t.add_argument("--backend", choices=["sim", "rtde", "egm"], help="sim: in-process MuJoCo; rtde: a UR "
                    "controller, egm: an ABB delta's; a controller is real or `throwctl emulate` (default: the rig's)")
@@ -156,6 +161,8 @@ def _parser() -> argparse.ArgumentParser:
                    "throw forgives a gripper that drifted)")
     t.add_argument("--probe", action="store_true", help="first the tactile probe (the rig's tactile sensor): its "
                    "20 values under \"probe\" in the JSON")
+    t.add_argument("--policy", metavar="DIR", type=_name, help="DartBot's throw chosen by a trained policy "
+                   "(throwctl train --out DIR): probe, decide, throw at the rig's board (no --target)")
     use_calibration(t)
     pr = verb("probe", "the tactile probe: grasp, lift at 0°, tilt 90° about the gripper's x, the gel's marker "
               "flow at each (DartBot's 20 tactile values); records the session")
@@ -205,6 +212,30 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--address", help="a Ray cluster's address (default: RAY_ADDRESS, else a local Ray)")
     w.add_argument("--mcap", action="store_true", help="also record each throw as a session of its own, "
                    "DIR/<time>-sweep/<index>-throw.mcap (on the machine of the worker that threw it)")
+    tr = verb("train", "train DartBot's tactile policy (TD3, the paper's Table II) on the simulated dart cell; "
+              "every training throw is recorded")
+    common(tr, json_flag=True, out=False)
+    tr.add_argument("--darts", default="1,2", help="the training darts, from 1-5 (default 1,2: the paper's)")
+    tr.add_argument("--throws", type=_whole(1), default=1254, help="training throws (default 1254, the paper's "
+                    "budget)")
+    tr.add_argument("--out", metavar="DIR", type=_name, default="policies/dartbot", help="the training directory "
+                    "(policy, replay buffer, checkpoints, the throws' sessions)")
+    tr.add_argument("--resume", metavar="DIR", type=_name, help="continue a training directory's policy and replay "
+                    "buffer")
+    tr.add_argument("--seed", type=int, help="the TD3 seed (default 1, Table II's); the cells are seeded from it")
+    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a Table II value, "
+                    "e.g. learning_rate=3e-4, net_arch=256x256; repeatable")
+    ev = verb("evaluate", "the paper's evaluation: THROWS throws per dart at the board, success = the face stuck, "
+              "beside Table III and the baselines (analytic planner, tactile input zeroed, fixed action)")
+    common(ev, out=False)
+    ev.add_argument("--policy", metavar="DIR", type=_name, help="a training directory (throwctl train --out); "
+                    "without it only the fixed and analytic baselines run")
+    ev.add_argument("--darts", default="1,2,3,4,5", help="darts to evaluate (default all five)")
+    ev.add_argument("--throws", type=_whole(1), default=40, help="throws per dart (default 40, the paper's)")
+    ev.add_argument("--modes", help="comma-separated from policy, zeroed, fixed, analytic (default: all that "
+                    "apply)")
+    ev.add_argument("--out", metavar="DIR", type=_name, default="logs", help="where the evaluation's sessions go")
+    ev.add_argument("--seed", type=int, default=1, help="seeds the evaluation cells (apart from training's)")
     c = verb("calibrate", "calibrate the cell: camera (locate the landing camera against the target's markers) or "
              "release-delay (estimate the gripper's delay from throws the camera scores)")
     c.add_argument("what", choices=["camera", "release-delay"])
@@ -352,6 +383,10 @@ def _confirm_motion(rig, yes: bool, what: str) -> None:
 
 def cmd_throw(a) -> int:
     rig = load_rig(a.rig, a.cell).with_backend(a.backend, a.host)
+    if a.policy is not None:
+        return _policy_throw(a, rig)
+    if a.target is None:
+        raise Failed("throw: --target X Y Z is required (or --policy DIR for DartBot's throw at the rig's board)")
     target = target_from(rig, a.target, a.normal)
     if not rig.simulated:
         planner_for(rig).plan(target, rig.arm.home_q_rad)  # refuse an impossible target before asking anyone
@@ -374,6 +409,94 @@ def cmd_throw(a) -> int:
         _emit(out, True)
     else:
         _summary([r], s.path)
+    return 0
+
+
+def _policy_throw(a, rig) -> int:
+    """DartBot's throw as a trained policy chooses it: probe, decide (deterministic), throw at the rig's board."""
+    from throwctl.learn import require
+    require()
+    from throwctl.learn.policy import TactilePolicy
+    policy = TactilePolicy.load(Path(a.policy))            # a bad directory is refused before anything moves
+    if a.target is not None:
+        raise Failed("throw --policy throws at the rig's board ([target]); leave out --target")
+    if not rig.simulated:
+        planner_for(rig).dart_throw(target_from(rig), policy.centre)   # an impossible path is refused first
+        _confirm_motion(rig, a.yes, "DartBot's throw (probe, regrasp, throw)")
+    with _session(rig, a.json, out_dir=a.out, verb="throw", seed=a.seed, use_calibration=a.use_calibration) as s:
+        probe = s.probe()
+        action = policy.decide(probe.vector())
+        r = s.dart_throw(action)
+    out = r.to_dict() | {"session": str(s.path), "warnings": s.warnings, "probe": probe.to_dict(),
+                         "action": action.to_dict()}
+    if a.json:
+        _emit(out, True)
+    else:
+        err.print(f"policy {a.policy}: ψ {out['action']['psi_deg']:+.2f}°, h_o {out['action']['height_mm']:+.2f} mm, "
+                  f"α_o {out['action']['angle_deg']:.2f}°, release {out['action']['release_s']:.3f} s")
+        _summary([r], s.path)
+    return 0
+
+
+def _darts(text: str, what: str) -> tuple[int, ...]:
+    try:
+        darts = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        darts = ()
+    if not darts or any(d not in range(1, 6) for d in darts) or len(set(darts)) != len(darts):
+        raise Failed(f"{what} {text}: comma-separated dart numbers from 1 to 5, each once (e.g. 1,2)")
+    return darts
+
+
+def cmd_train(a) -> int:
+    from throwctl.learn import require
+    require()
+    from throwctl.learn.train import TrainSettings, train
+    rig = load_rig(a.rig, a.cell or ("dartbot" if a.rig is None else None))
+    if not rig.simulated:
+        raise Failed("train: the policy learns on the simulated cell (thousands of throws); deploy it on the "
+                     "real one with throw --policy")
+    settings = TrainSettings().with_overrides(a.set)
+    if a.seed is not None:
+        settings = dataclasses.replace(settings, seed=a.seed)
+    darts = _darts(a.darts, "--darts")
+    report = None if a.json else (lambda line: err.print(line, markup=False, highlight=False))
+    progress, path = train(rig, darts, a.throws, Path(a.out), settings,
+                           resume=Path(a.resume) if a.resume else None, report=report)
+    out = {"policy": str(path), "darts": list(darts), "throws": progress.throws, "episodes": progress.episodes,
+           "hit_rate": progress.hit_rate, "mean_error_m": progress.mean_error_m,
+           "wall_s": time.perf_counter() - progress.started}
+    if not a.json:
+        err.print(f"policy saved: {path}")
+    _emit(out, a.json)
+    return 0
+
+
+def cmd_evaluate(a) -> int:
+    from throwctl.learn import require
+    require()
+    from throwctl.learn.evaluate import MODES, evaluate, table_rows
+    rig = load_rig(a.rig, a.cell or ("dartbot" if a.rig is None else None))
+    if not rig.simulated:
+        raise Failed("evaluate: the protocol's 40 throws per dart run on the simulated cell")
+    modes = tuple(a.modes.split(",")) if a.modes else tuple(m for m in MODES if a.policy or m in ("fixed",
+                                                                                                   "analytic"))
+    bad = [m for m in modes if m not in MODES]
+    if bad or not modes:
+        raise Failed(f"--modes {a.modes}: comma-separated from {', '.join(MODES)}")
+    if a.policy is None and any(m in ("policy", "zeroed") for m in modes):
+        raise Failed("--modes policy and zeroed need --policy DIR (a training directory)")
+    report = evaluate(rig, _darts(a.darts, "--darts"), a.throws, Path(a.out),
+                      policy=Path(a.policy) if a.policy else None, modes=modes, seed=a.seed)
+    if not a.json:
+        table = Table(title=f"{a.throws} throws per dart: stuck, mean ± sd distance from the centre (cm)",
+                      title_style="bold")
+        for col in ("dart", "", "paper (Table III)", *report["modes"]):
+            table.add_column(col, justify="right")
+        for row in table_rows(report):
+            table.add_row(*row)
+        err.print(table)
+    _emit(report, a.json)
     return 0
 
 
@@ -695,7 +818,8 @@ def main(argv: list[str] | None = None) -> int:
     signals.install()                              # SIGTERM, SIGHUP: stop the arm, close the recording, leave
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
                "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
-               "session": cmd_session, "view": cmd_view, "sweep": cmd_sweep, "probe": cmd_probe}[a.verb]
+               "session": cmd_session, "view": cmd_view, "sweep": cmd_sweep, "probe": cmd_probe,
+               "train": cmd_train, "evaluate": cmd_evaluate}[a.verb]
     as_json = getattr(a, "json", False)
     if as_json:
         _keep_stdout_for_json()
@@ -714,7 +838,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(3)
-    except (SessionLogError, ReplayError, RecordError, SweepError, RayMissing, ProbeError) as e:
+    except (SessionLogError, ReplayError, RecordError, SweepError, RayMissing, ProbeError, LearnMissing,
+            TrainError) as e:
         return _fail(str(e), 2, as_json)
     except (DeviceError, RecordingError, DeadlineMissed) as e:
         return _fail(f"{type(e).__name__}: {e}", 3, as_json)
@@ -729,7 +854,7 @@ def _moves(a) -> bool:
         return a.what == "release-delay" and not a.sessions
     if a.verb == "replay":
         return not a.perception
-    return a.verb in ("demo", "throw", "session", "probe")
+    return a.verb in ("demo", "throw", "session", "probe", "train", "evaluate")
 
 
 if __name__ == "__main__":

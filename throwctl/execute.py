@@ -149,6 +149,14 @@ class Executor:
         self.record("/gripper/command", t, {"t": t, "throw": tag, "command": command})
         return t
 
+    def regrasp(self, shift_m: float, tilt_rad: float, tag: int) -> float:
+        """The object grasped again `shift_m` along it and turned `tilt_rad` about the closing axis from where it
+        was last grasped (Gripper.regrasp), recorded; the command's time."""
+        t = self.devices.gripper.regrasp(shift_m, tilt_rad)
+        self.record("/gripper/command", t, {"t": t, "throw": tag, "command": "regrasp", "shift_m": shift_m,
+                                            "tilt_rad": tilt_rad})
+        return t
+
     def hold(self, q, seconds: float, tag: int, **run) -> LoopResult:
         """Keep the arm at rest at q for `seconds` at control rate (recorded like any run)."""
         zero = [0.0] * len(q)

@@ -27,7 +27,7 @@ from drivers.sim.models.dart import AXIAL_CD, HEAD_RADIUS_M, TABLE_III, Dart
 from drivers.ur5e.config import OutputGripperConfig, UR5eArmConfig
 from throwctl.paths import other_than_a_file
 
-__all__ = ["CELLS", "Rig", "RigError", "host_problem", "load_rig", "parse_rig"]
+__all__ = ["CELLS", "NAMED_CELLS", "Rig", "RigError", "host_problem", "load_rig", "parse_rig"]
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
@@ -62,6 +62,36 @@ class ThrowConfig(_Section):
         lo, hi = self.elevation_range_deg
         n = int((hi - lo) / self.elevation_step_deg + 1e-9)
         return [lo + i * self.elevation_step_deg for i in range(n + 1)]
+
+
+# The built-in base throw (throwctl.plan.dart_throw): an overhand swing in the plane of joint 1 at 0.078 rad (the
+# board's centre seen past the shoulder's 13 cm offset), the wrist's x along the hinge the loosened dart pivots on.
+# From the wound-up first waypoint (hand behind the shoulder) the seven lie on a gentle curve in joint space up,
+# over and forward to the last, where the arm has braked. Found on the simulated cell by a cross-entropy search
+# over such curves (end points, a bend, the release time) scoring darts 1 and 2 sticking face first near the
+# board's centre with the release 20 ms early or late; what it gives every dart over the release window:
+# docs/dartbot.md.
+DART_WAYPOINTS: tuple[Vec6, ...] = (
+    (0.078, -0.705, 1.086, -1.16, 1.5708, 0.0),
+    (0.078, -1.0448, 0.7867, -1.1846, 1.5708, 0.0),
+    (0.078, -1.3587, 0.4833, -1.1714, 1.5708, 0.0),
+    (0.078, -1.6465, 0.176, -1.1205, 1.5708, 0.0),
+    (0.078, -1.9083, -0.1353, -1.0318, 1.5708, 0.0),
+    (0.078, -2.1442, -0.4507, -0.9053, 1.5708, 0.0),
+    (0.078, -2.354, -0.77, -0.741, 1.5708, 0.0),
+)
+
+
+class DartThrowConfig(_Section):
+    """DartBot's base throw (a UR5e's): seven joint waypoints passed at the joint speed, the corners rounded; a
+    policy turns joint 1 by ψ and chooses the release time (throwctl.plan.dart_throw)."""
+
+    waypoints_rad: tuple[Vec6, Vec6, Vec6, Vec6, Vec6, Vec6, Vec6] = Field(
+        DART_WAYPOINTS, description="the path's seven joint positions (rad), joint 1 at ψ = 0")
+    joint_speed_rad_s: float = Field(3.14, gt=0.0, le=math.pi, description="the pace of the path (the paper's "
+                                     "3.14 rad/s)")
+    settle_s: float = Field(0.45, ge=0.0, le=2.0, description="at the first waypoint with the grip loosened, before "
+                            "the path starts: the dart pivots to hang (the release time counts from the loosening)")
 
 
 class WorkspaceConfig(_Section):
@@ -162,9 +192,23 @@ def _device(kind: str, v):
 # ones, shaped by the planner (no [throw] section, which shapes a serial arm's release candidates).
 CELLS: dict[str, dict] = {
     "ur5e": {},
-    "delta": {"name": "sim-delta", "arm": {"type": "delta.sim"}, "throw": None,
+    "delta": {"name": "sim-delta", "arm": {"type": "delta.sim"}, "throw": None, "dart_throw": None,
               "sim": sim_defaults("delta").model_dump(), "target": {"position_m": (1.1, 0.0, 0.0)},
               "calibration": {"release_delay_s": 0.035, "tracking_lag_s": 0.014}},
+}
+
+
+# The rigs `--cell` names: each robot kind's built-in cell, and DartBot's (seed 001): the UR5e with a GelSight on a
+# finger and a dart in its loosened grip, a magnetic board of 15 cm radius 1.7 m out with its centre at a
+# dartboard's 1.73 m. No landing camera: the board says where a dart stuck (the simulation's contact), and a
+# dart is too thin for the landing detector's blob.
+NAMED_CELLS: dict[str, dict] = {
+    **CELLS,
+    "dartbot": {"name": "sim-dartbot", "projectile": {"shape": "dart", "dart": 1},
+                "gripper": {"loosen_at_start": True}, "camera": {"type": "none"},
+                "sensors": {"gel": {"type": "gelsight.sim"}},
+                "target": {"position_m": (1.7, 0.0, 1.73), "normal": (-1.0, 0.0, 0.0), "radius_m": 0.15,
+                           "sticky": True}},
 }
 
 
@@ -179,6 +223,7 @@ class Rig(_Section):
     arm: SerializeAsAny[ArmConfig] = UR5eArmConfig()
     gripper: SerializeAsAny[GripperConfig] = OutputGripperConfig()
     throw: ThrowConfig | None = ThrowConfig()
+    dart_throw: DartThrowConfig | None = DartThrowConfig()
     workspace: WorkspaceConfig = WorkspaceConfig()
     target: TargetConfig = TargetConfig()
     projectile: ProjectileConfig = ProjectileConfig()
@@ -216,6 +261,9 @@ class Rig(_Section):
         if kind != "ur5e" and data.get("throw") is not None:
             raise ValueError(f"[throw] shapes a serial arm's release candidates; a {kind}'s throws are planned "
                              "without it: remove the section")
+        if kind != "ur5e" and data.get("dart_throw") is not None:
+            raise ValueError(f"[dart_throw] is a UR5e's joint path; a {kind} has no DartBot throw: remove the "
+                             "section")
         out = {**{k: v for k, v in cell.items() if k != "arm"}, **data}
         for section in ("sim", "calibration", "target"):
             if isinstance(data.get(section), dict) and isinstance(cell.get(section), dict):
@@ -362,14 +410,14 @@ def parse_rig(data: dict, source: str = "rig") -> Rig:
 
 
 def load_rig(path: str | Path | None = None, cell: str | None = None) -> Rig:
-    """The rig in `path`, or the built-in simulated cell `cell` (a robot kind of CELLS; default the UR5e's)
-    when no path is given."""
+    """The rig in `path`, or the built-in simulated cell `cell` (one of NAMED_CELLS; default the UR5e's) when no
+    path is given."""
     if path is not None and cell is not None:
         raise RigError(f"--rig {path} and --cell {cell}: a rig file or a built-in cell, not both")
     if path is None:
-        if cell is not None and cell not in CELLS:
-            raise RigError(f"--cell {cell}: no such built-in cell (choose from {', '.join(CELLS)})")
-        return parse_rig(CELLS[cell or "ur5e"], f"the built-in {cell or 'ur5e'} cell")
+        if cell is not None and cell not in NAMED_CELLS:
+            raise RigError(f"--cell {cell}: no such built-in cell (choose from {', '.join(NAMED_CELLS)})")
+        return parse_rig(NAMED_CELLS[cell or "ur5e"], f"the built-in {cell or 'ur5e'} cell")
     p = Path(path)
     what = other_than_a_file(p)
     if what:

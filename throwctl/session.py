@@ -30,6 +30,7 @@ from throwctl.record.writer import Recorder, RecordingError, RecordStats
 from throwctl.rig import Rig, parse_rig
 
 if TYPE_CHECKING:
+    from throwctl.plan.dart_throw import DartAction
     from throwctl.probe import Probe
     from throwctl.replay import LoggedThrow
 
@@ -174,6 +175,30 @@ class Session:
         index = self._begin(t_now, {"plan": plan.to_dict()})
         with self._abort_logged(index):
             return self._done(self.executor.throw(index, target, plan, keep_states=keep_states))
+
+    def dart_throw(self, action: "DartAction", target: Target | None = None) -> ThrowResult:
+        """DartBot's throw (throwctl.plan.dart_throw) at the rig's board (or `target`): the dart regrasped by the
+        action's height and angle, the base throw turned by its ψ and released at its t, the grip loosened at
+        the start. Planned and checked whole before the regrasp; recorded like any throw."""
+        from throwctl.execute import target_from
+        self._linked()
+        if not self.rig.gripper.loosen_at_start:
+            raise PlanRefused("DartBot's throw lets the dart pivot in the fingers: set [gripper] "
+                              "loosen_at_start = true")
+        target = target if target is not None else target_from(self.rig)
+        t_now = self.devices.clock.now()
+        try:
+            plan = self.planner.dart_throw(target, action)
+            start = self._move(plan.sample(0.0)[0], "the move to the base throw's start")
+        except PlanRefused as e:
+            self.log(f"throw {self.next_index} refused: {e}", "error")
+            raise
+        index = self._begin(t_now, {"plan": plan.to_dict()})
+        with self._abort_logged(index):
+            self.executor.regrasp(action.height_m, action.angle_rad, index)
+            if start is not None:
+                self.executor.move(start, index)
+            return self._done(self.executor.throw(index, target, plan))
 
     def replay(self, logged: "LoggedThrow", rate: float = 1.0) -> ThrowResult:
         """Re-execute a logged throw's commanded setpoints (no re-planning) at `rate`, after easing in from the

@@ -2,12 +2,14 @@
 twin is), `gripper.sim`, and the simulation clock."""
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 import ruckig
 
-from drivers.base import Arm, Clock, Gripper, GripperState, JointLimits, JointState, RobotModel, SetpointRejected
+from drivers.base import (Arm, Clock, DeviceError, Gripper, GripperState, JointLimits, JointState, RobotModel,
+                          SetpointRejected)
 from drivers.sim.world import SimWorld
 
 
@@ -147,6 +149,14 @@ class SimGripper(Gripper):
     def loosen(self) -> float:
         self.world.loosen()
         return self.world.time
+
+    def regrasp(self, shift_m: float, tilt_rad: float) -> float:
+        try:
+            self.world.regrasp(shift_m, math.degrees(tilt_rad))
+        except ValueError as e:
+            raise DeviceError(f"{self.name}: {e}") from None
+        self._t_command = self.world.time
+        return self._t_command
 
     def state(self) -> GripperState:
         return GripperState(holding=self.world.holding, t_command=self._t_command)

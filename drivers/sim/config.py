@@ -29,6 +29,8 @@ class SimConfig(Section):
                                     "grasped, per throw (the hidden variable the tactile probe reveals)")
     grasp_tilt_sd_deg: float = Field(1.5, ge=0.0, le=10.0, description="a dart: std of its tilt in the fingers, "
                                      "per throw")
+    loosened_grip_damping_nms: float = Field(2e-3, ge=0.0, le=0.1, description="a loosened grip (gripper.sim's "
+                                             "loosen): the fingers' viscous friction on the pivoting object, N·m·s/rad")
     paced: StrictBool = Field(False, description="pace the simulation to the wall clock instead of lock-step")
 
 

@@ -36,7 +36,7 @@ def new_world(cell: Cell) -> SimWorld:
     sim = cell.sim
     truth = Truth(seed=sim.seed, release_delay_s=sim.release_delay_s, release_jitter_s=sim.release_jitter_s,
                   servo_lag_s=sim.servo_lag_s, grasp_shift_sd_m=sim.grasp_shift_sd_m,
-                  grasp_tilt_sd_deg=sim.grasp_tilt_sd_deg)
+                  grasp_tilt_sd_deg=sim.grasp_tilt_sd_deg, loosened_grip_damping_nms=sim.loosened_grip_damping_nms)
     world = SimWorld(cell.geometry, truth, robot=twin_of(cell), drag_coefficient=cell.drag_coefficient,
                      air_density=cell.air_density, home_q=cell.home_q)
     world.set_target(*cell.target)

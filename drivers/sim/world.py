@@ -43,6 +43,7 @@ class Truth:
     servo_lag_s: float = 0.034
     grasp_shift_sd_m: float = 0.002       # a dart: where along the shaft, and how tilted, it sits in the fingers
     grasp_tilt_sd_deg: float = 1.5
+    loosened_grip_damping_nms: float = 2e-3   # the eased fingers' viscous friction on a pivoting object
 
 
 class SimWorld:
@@ -95,6 +96,7 @@ class SimWorld:
         self._still = np.zeros(n)
         self.sticky = False
         self.dart_grasp = (0.0, 0.0)           # a held dart's grasp: shift along its shaft (m), tilt (deg)
+        self.drawn_grasp = (0.0, 0.0)          # the grasp the last pick drew (a regrasp moves from it)
         # the gripper opens this much later (earlier if negative) than its true delay: a drifted gripper, the
         # plan unchanged (throw --release-offset)
         self.release_offset_s = 0.0
@@ -130,9 +132,27 @@ class SimWorld:
         self.attach_projectile()
 
     def attach_projectile(self) -> None:
-        """Put the object back in the gripper (a pick is outside this cell) and hold it by the weld."""
+        """Put the object back in the gripper (a pick is outside this cell) and hold it by the weld; a dart's
+        grasp is drawn anew from (seed, throw): where along the shaft and how tilted it sits (the hidden variable
+        the tactile probe reveals)."""
+        if self._dart is not None:
+            t = self.truth
+            shift, tilt = default_rng((t.seed, self._throw_index, 1)).normal(0.0, 1.0, 2)
+            self.drawn_grasp = (t.grasp_shift_sd_m * shift, t.grasp_tilt_sd_deg * tilt)
+        self._seat(self.drawn_grasp)
+
+    def regrasp(self, shift_m: float, tilt_deg: float) -> None:
+        """A dart grasped again where it was last drawn, moved `shift_m` along its shaft (towards the head) and
+        turned `tilt_deg` about the closing axis (DartBot's regrasp; the table it is put down on and picked from
+        again is outside this cell, like the pick)."""
+        if self._dart is None:
+            raise ValueError("a regrasp moves a dart's grasp along its shaft: the object is not a dart")
+        self._seat((self.drawn_grasp[0] + shift_m, self.drawn_grasp[1] + tilt_deg))
+
+    def _seat(self, grasp: tuple[float, float]) -> None:
         m, d = self.model, self.data
         mujoco.mj_kinematics(m, d)
+        self.dart_grasp = grasp
         pos, quat = self._hold_pose()
         m.eq_data[self._grip, 3:6] = pos
         m.eq_data[self._grip, 6:10] = quat
@@ -151,14 +171,10 @@ class SimWorld:
 
     def _hold_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The object's pose in the tool frame as the gripper holds it: a ball or box centred on the grasp point;
-        a dart by its grasped end, heading `dart_hold_deg` about the tool's x, its grasp drawn per throw (where
-        along the shaft and how tilted: the hidden variable the tactile probe reveals) from (seed, throw)."""
+        a dart by its grasped end, heading `dart_hold_deg` about the tool's x, at its grasp `dart_grasp`."""
         tcp = np.array([0.0, 0.0, self.twin.tcp_in_tool])
         if self._dart is None:
             return tcp, np.array([1.0, 0.0, 0.0, 0.0])
-        t = self.truth
-        shift, tilt = default_rng((t.seed, self._throw_index, 1)).normal(0.0, 1.0, 2)
-        self.dart_grasp = (t.grasp_shift_sd_m * shift, t.grasp_tilt_sd_deg * tilt)
         grasp = darts.GRIP_LENGTH_M / 2 + self.dart_grasp[0]                # from the tail
         angle = math.radians(self.geometry.dart_hold_deg + self.dart_grasp[1])
         heading = np.array([0.0, -math.sin(angle), math.cos(angle)])      # the dart's body z in the tool frame
@@ -187,9 +203,13 @@ class SimWorld:
     def holding(self) -> bool:
         return bool(self.data.eq_active[self._grip] or self.data.eq_active[self._pivots[0]])
 
-    def loosen(self, damping: float = 1e-4) -> None:
+    def loosen(self) -> None:
         """The fingers ease off: the object hangs on a hinge about the tool's x (the closing axis) through the
-        grasp point, turning against `damping` (N·m·s/rad), as a dart pivots in a loosened grip."""
+        grasp point, turning against the fingers' friction (viscous, `loosened_grip_damping_nms`), as a dart
+        pivots in a loosened grip. At the default 2e-3 N·m·s/rad a 4 g dart pivoting 5 cm from its centre of mass
+        is overdamped: held level it turns down at ~1 rad/s (hanging within a few seconds), and it follows the
+        hand's turning ~5 ms behind (I/c), swinging out only under the throw's accelerations."""
+        damping = self.truth.loosened_grip_damping_nms
         m, d = self.model, self.data
         if not d.eq_active[self._grip]:
             return

@@ -154,13 +154,14 @@ def test_the_grip_carries_the_held_darts_weight_and_its_moment(number):
 
 
 def test_a_loosened_grip_lets_the_dart_hang_from_the_fingers_and_a_firm_one_holds_it():
-    """At rest with the fingers eased (gripper.sim's loosen), the dart swings on the closing axis until its centre
-    of mass hangs below the grasp; held firmly it keeps the heading it was given."""
+    """At rest with the fingers eased (gripper.sim's loosen), the dart turns on the closing axis until its centre
+    of mass hangs below the grasp (the fingers' friction makes it creep: from nearly upright, ~5 s); held firmly
+    it keeps the heading it was given."""
     for loose in (False, True):
         world = dart_world(2)
         if loose:
             world.loosen()
-        world.step_until(world.time + 3.0)
+        world.step_until(world.time + 6.0)
         assert world.holding
         d = world.data
         lever = d.xpos[world.model.body("projectile").id] - d.site_xpos[world.model.site("tcp").id]

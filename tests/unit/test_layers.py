@@ -89,6 +89,8 @@ def test_no_import_cycles():
     ("throwctl.record", "throwctl.session"), ("throwctl.view", "throwctl.session"),
     ("throwctl.scale", "throwctl.session"), ("throwctl.execute", "throwctl.scale"),
     ("throwctl.control", "throwctl.scale"), ("throwctl.plan", "throwctl.scale"),
+    ("throwctl.plan", "throwctl.learn"), ("throwctl.execute", "throwctl.learn"), ("throwctl.session", "throwctl.learn"),
+    ("throwctl.control", "throwctl.learn"), ("throwctl.record", "throwctl.learn"),
 ])
 def test_imports_point_down(lower, upper):
     wrong = sorted(f"{m} imports {n}" for m, deps in GRAPH.items() if m == lower or m.startswith(lower + ".")

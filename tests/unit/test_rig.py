@@ -143,7 +143,7 @@ def test_bad_delta_rigs_name_the_key(data, expected):
 def test_cell_and_rig_file_are_one_or_the_other(tmp_path):
     with pytest.raises(RigError, match="a rig file or a built-in cell, not both"):
         load_rig(tmp_path / "x.toml", "delta")
-    with pytest.raises(RigError, match=r"--cell ur10: no such built-in cell \(choose from ur5e, delta\)"):
+    with pytest.raises(RigError, match=r"--cell ur10: no such built-in cell \(choose from ur5e, delta, dartbot\)"):
         load_rig(None, "ur10")
 
 

@@ -926,6 +926,9 @@ class DeltaPlanner:
         """None: the platform stays level (it turns only about its vertical axis, which no probe asks)."""
         return None
 
+    def dart_throw(self, target, action):
+        raise PlanRefused("DartBot's base throw is a UR5e's joint path: a delta has none")
+
 
 def check_joint_samples(g: DeltaGeometry, base, ts, q, qd, qdd, ws: Workspace, velocity_limit,
                         settings: DeltaThrowSettings) -> EnvelopeReport:

@@ -17,12 +17,13 @@ import numpy as np
 
 from drivers.registry import robot_kind
 from throwctl.plan import envelope
+from throwctl.plan.dart_throw import BaseThrow, DartAction, DartPlan, plan_dart_throw
 from throwctl.plan.delta_throw import DeltaPlanner
 from throwctl.plan.envelope import EnvelopeReport, Workspace
 from throwctl.plan.flight import Projectile
 from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.moves import SettledMove, rest_to_rest
-from throwctl.plan.throw import Target, ThrowPlan, ThrowSettings, plan_throw
+from throwctl.plan.throw import PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw
 from throwctl.plan.trajectory import MotionLimits
 
 
@@ -72,6 +73,10 @@ class Planner(Protocol):
         """Joint positions that turn the tool at q by `rotation` (3×3, in the tool's frame), its TCP kept (the
         tactile probe's tilt); None when the arm cannot."""
 
+    def dart_throw(self, target: Target, action: DartAction) -> DartPlan:
+        """DartBot's base throw with `action` applied (throwctl.plan.dart_throw), checked whole, or PlanRefused
+        (a robot kind without one refuses)."""
+
 
 class SerialArmPlanner:
     """The UR5e's planner: its DH kinematics, joint limits, the rig's release candidates and the drag-aware
@@ -95,6 +100,9 @@ class SerialArmPlanner:
             tracking_lag_s=timing.tracking_lag_s, release_delay_s=timing.release_delay_s)
         self.workspace = workspace_of(rig)
         self.projectile = projectile_of(rig)
+        d = rig.dart_throw
+        self.base_throw = None if d is None else BaseThrow(np.array(d.waypoints_rad), d.joint_speed_rad_s,
+                                                           self.settings.motion, d.settle_s)
 
     def plan(self, target: Target, q_now, timing: Timing | None = None, *, prefer: str | None = None) -> ThrowPlan:
         settings = self.settings
@@ -118,6 +126,13 @@ class SerialArmPlanner:
 
     def tcp_state(self, q, qd) -> tuple[np.ndarray, np.ndarray]:
         return self.arm.fk(q)[:3, 3], self.arm.tcp_velocity(q, qd)
+
+    def dart_throw(self, target: Target, action: DartAction) -> DartPlan:
+        if self.base_throw is None:
+            raise PlanRefused("the rig has no [dart_throw] section: DartBot's base throw needs its waypoints")
+        return plan_dart_throw(self.base_throw, action, target, check=self.check_samples, tcp_state=self.tcp_state,
+                               projectile=self.projectile, tracking_lag_s=self.timing.tracking_lag_s,
+                               release_delay_s=self.timing.release_delay_s)
 
     def turned(self, q, rotation: np.ndarray) -> np.ndarray | None:
         pose = self.arm.fk(q)

@@ -1,0 +1,134 @@
+"""DartBot's tactile policy end to end on the simulated dart cell: real MuJoCo, real SB3 TD3 training (a short
+run), the policy saved, reloaded and acting deterministically, the paper's evaluation as JSON, `throw --policy`.
+"""
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from throwctl.learn import LearnMissing, TrainError, require
+from throwctl.learn.env import DartCells, DartEnv, reward_of
+from throwctl.learn.policy import TactilePolicy
+from throwctl.learn.train import TrainSettings, read_meta, train
+from throwctl.plan.dart_throw import RANGES
+from throwctl.record.reader import open_session
+from throwctl.rig import load_rig
+
+EXE = [shutil.which("throwctl")] if shutil.which("throwctl") else [sys.executable, "-m", "throwctl"]
+SHORT = TrainSettings(learning_starts=16, train_freq_episodes=1, batch_size=16)
+
+
+def run(*args, cwd=None):
+    return subprocess.run(EXE + list(args), capture_output=True, text=True, timeout=300, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A policy trained for 40 throws on darts 1 and 2 (its first 16 random, then TD3 updating every episode)."""
+    out = tmp_path_factory.mktemp("policy")
+    lines = []
+    progress, path = train(load_rig(cell="dartbot"), (1, 2), 40, out, SHORT, report=lines.append)
+    return out, progress, lines
+
+
+def test_the_environment_passes_gymnasiums_and_sb3s_checkers(tmp_path):
+    from gymnasium.utils.env_checker import check_env as gymnasium_check
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+    env = DartEnv(DartCells(load_rig(cell="dartbot"), (1, 2), tmp_path, 1, "check"))
+    try:
+        gymnasium_check(env, skip_render_check=True)      # includes: the same seed gives the same episode
+        sb3_check(env, warn=True)
+        obs, info = env.reset(seed=3)
+        assert obs.shape == (24,) and np.all(obs[20:] == 0.0) and info["dart"] in (1, 2)
+        assert np.all(obs[:20] > 0.0) and np.all(np.diff(obs[:10]) >= 0.0)     # ten largest, ascending
+        obs2, reward, terminated, truncated, step = env.step(np.array([0.5, -0.5, 0.0, 1.0], np.float32))
+        np.testing.assert_allclose(obs2[20:], [0.5, -0.5, 0.0, 1.0])            # the action it just took
+        np.testing.assert_allclose(obs2[:20], obs[:20])                          # the episode's one probe
+        assert reward == reward_of(env.last_result) and not truncated and not terminated
+        assert step["action"]["release_s"] == pytest.approx(0.84)
+    finally:
+        env.close()
+
+
+def test_a_short_training_records_every_throw_and_saves_what_resuming_needs(trained):
+    out, progress, lines = trained
+    assert progress.throws == 40 and progress.episodes >= 4
+    assert lines and lines[-1].startswith("throws 40/40")
+    meta = read_meta(out)
+    assert meta["throws"] == 40 and meta["darts"] == [1, 2] and meta["settings"]["net_arch"] == [256, 256]
+    assert (out / "policy.zip").stat().st_size > 0 and (out / "replay_buffer.pkl").stat().st_size > 0
+    sessions = sorted((out / "throws").glob("*.mcap"))
+    assert {p.name.split("-train-")[1] for p in sessions} == {"dart1.mcap", "dart2.mcap"}
+    throws = sum(len(list(open_session(p).messages("/throw/result"))) for p in sessions)
+    probes = sum(len(list(open_session(p).messages("/tactile/probe"))) for p in sessions)
+    # one probe per episode (the last one may still have been running when the budget ran out)
+    assert throws == 40 and probes in (progress.episodes, progress.episodes + 1)
+
+
+def test_the_saved_policy_reloads_and_acts_deterministically_within_table_i(trained):
+    out, _, _ = trained
+    policy = TactilePolicy.load(out)
+    touch = np.linspace(0.05, 0.15, 20)
+    a, b = policy.decide(touch), TactilePolicy.load(out / "policy.zip").decide(touch)
+    assert a == b
+    for value, (lo, hi) in zip((a.psi_rad, a.height_m, a.angle_rad, a.release_s), RANGES):
+        assert lo <= value <= hi
+    # its observation is the training's: the values over the tactile scale, then the previous action
+    obs = policy.observation(touch, [0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_allclose(obs, np.r_[touch / policy.tactile_scale_px, 0.1, 0.2, 0.3, 0.4], rtol=1e-6)
+
+
+def test_training_resumes_from_its_directory(trained, tmp_path):
+    out, _, _ = trained
+    progress, _ = train(load_rig(cell="dartbot"), (1, 2), 6, tmp_path, resume=out)
+    assert progress.throws == 6 and read_meta(tmp_path)["throws"] == 46
+    with pytest.raises(TrainError, match="not a training directory"):
+        train(load_rig(cell="dartbot"), (1, 2), 6, tmp_path / "x", resume=tmp_path / "nothing")
+
+
+def test_evaluate_json_gives_each_mode_per_dart_beside_the_paper(trained, tmp_path):
+    out, _, _ = trained
+    p = run("evaluate", "--policy", str(out), "--darts", "1,3", "--throws", "3", "--json", "--out", str(tmp_path),
+            cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    report = json.loads(p.stdout)
+    assert list(report["modes"]) == ["policy", "zeroed", "fixed", "analytic"] and report["trained_on"] == [1, 2]
+    for mode, res in report["modes"].items():
+        assert set(res["per_dart"]) == {"1", "3"} and res["wall_per_throw_s"] > 0.0
+        assert set(res["groups"]) == {"seen", "unseen"}
+        for d in res["per_dart"].values():
+            assert d["throws"] == 3 and 0 <= d["stuck"] <= 3 and d["success_rate"] == pytest.approx(d["stuck"] / 3)
+            assert (d["mean_error_m"] is None) == (d["stuck"] == 0)
+            if d["stuck"]:
+                assert 0.0 <= d["mean_error_m"] <= 0.15 and d["sd_m"] >= 0.0
+    assert report["paper"]["2"] == {"success_rate": 31 / 40, "mean_error_m": 0.025, "sd_m": 0.0138}
+
+
+def test_throw_with_a_policy_probes_decides_and_throws_at_the_board(trained, tmp_path):
+    out, _, _ = trained
+    p = run("throw", "--cell", "dartbot", "--policy", str(out), "--json", "--out", str(tmp_path), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert len(r["probe"]["features"]) == 20
+    assert -2.0 <= r["action"]["psi_deg"] <= 2.0 and 0.76 <= r["action"]["release_s"] <= 0.84
+    assert r["impact"]["surface"] in ("target", "floor") and r["target"] == [1.7, 0.0, 1.73]
+    commands = [m["command"] for m in open_session(r["session"]).messages("/gripper/command")]
+    assert commands[-3:] == ["regrasp", "loosen", "open"]
+
+
+def test_bad_training_input_is_one_line_before_anything_runs(tmp_path):
+    p = run("train", "--set", "learning_rat=1", "--out", str(tmp_path), cwd=tmp_path)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "KEY one of learning_rate" in p.stderr
+    p = run("train", "--darts", "1,7", "--out", str(tmp_path), cwd=tmp_path)
+    assert p.returncode == 2 and "--darts 1,7: comma-separated dart numbers from 1 to 5" in p.stderr
+    p = run("throw", "--cell", "dartbot", "--policy", str(tmp_path), cwd=tmp_path)
+    assert p.returncode == 2 and "not a training directory" in p.stderr
+
+
+def test_a_missing_learn_extra_is_named_in_one_line(monkeypatch):
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)          # as if not installed
+    with pytest.raises(LearnMissing, match=r"stable_baselines3 not installed: pip install -e '\.\[learn\]'"):
+        require()

@@ -1,0 +1,163 @@
+"""DartBot's task as a Gymnasium environment, on throwctl's own cell: every step is a real throw through the
+session (regrasp, the base throw streamed by the loop, the release timer, the simulated or real landing), every
+episode starts with the tactile probe, and everything is recorded.
+
+The paper's definitions (seed 001, §III-B), and what it leaves open decided here:
+
+- **Observation** R^24: the probe's ten largest marker displacements at 0° and at 90° (px), divided by
+  `tactile_scale_px` (the largest displacement the cell's darts give, so the values sit in ~[0, 1]; the paper
+  does not say how it normalised), then the four previous actions as the policy gave them, in [-1, 1] (all 0 before
+  an episode's first throw). With `tactile=False` the twenty tactile values are 0: the ablation the paper lacks.
+- **Action** Box(-1, 1)^4 mapped linearly onto Table I (throwctl.plan.dart_throw.DartAction).
+- **Reward** 150·(1 − d/r) when the dart's face stuck to the board (d from the centre, r the board's radius), −10
+  when it missed, bounced off, or the throw was refused before it moved.
+- **Episode**: a dart drawn from the set, grasped and probed once; then up to 10 throws, each regrasped from that
+  grasp by the action. From the third throw on it ends (`terminated`) when the last reward is ≥ 135 (it is
+  there), ≤ 20 (refining has failed: a new grasp teaches more), or changed by ≤ 20 from the throw before (it has
+  settled) — the paper's "change in reward is 20" read as a change of at most 20; the tenth throw truncates it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from throwctl.execute import ThrowResult, target_from
+from throwctl.plan.dart_throw import DartAction
+from throwctl.plan.throw import PlanRefused
+from throwctl.rig import Rig, parse_rig
+
+TACTILE_VALUES = 20
+TACTILE_SCALE_PX = 0.2         # the largest of the cell's dart displacements is ~0.15 px (bench/tactile_probe.py)
+TACTILE_CLIP = 10.0            # an observation's tactile value is at most this (a misread frame cannot blow it up)
+MISS_REWARD = -10.0
+CENTRE_REWARD = 150.0
+
+
+@dataclass(frozen=True)
+class EpisodeRule:
+    max_throws: int = 10
+    review_from: int = 3
+    good: float = 135.0
+    poor: float = 20.0
+    settled: float = 20.0
+
+    def ends(self, rewards: list[float]) -> bool:
+        """Whether the episode is over after these throws' rewards (before the cap)."""
+        if len(rewards) < self.review_from:
+            return False
+        last = rewards[-1]
+        return last >= self.good or last <= self.poor or abs(last - rewards[-2]) <= self.settled
+
+
+def reward_of(result: ThrowResult | None) -> float:
+    """The paper's reward of one throw (None: refused before it moved)."""
+    if result is None or not result.hit or result.error_m is None:
+        return MISS_REWARD
+    return CENTRE_REWARD * (1.0 - result.error_m / result.target.radius)
+
+
+def dart_rig(rig: Rig, dart: int, seed: int) -> Rig:
+    """`rig` with dart `dart` in the fingers and the simulation seeded per dart (so each dart's grasps differ)."""
+    data = rig.model_dump()
+    data["projectile"] = {**data["projectile"], "dart": dart}
+    for key in ("mass_kg", "radius_m", "drag_coefficient"):      # the dart's own (rig.py fills them in)
+        data["projectile"].pop(key, None)
+    if data.get("sim") is not None:
+        data["sim"]["seed"] = seed * 1000 + dart
+    return parse_rig(data, f"dart {dart}")
+
+
+class DartCells:
+    """One recording session per dart (each dart is its own cell: its model differs), opened when first asked."""
+
+    def __init__(self, rig: Rig, darts: tuple[int, ...], out_dir: Path | str, seed: int, verb: str):
+        self.rig, self.darts, self.out_dir, self.seed, self.verb = rig, tuple(darts), Path(out_dir), seed, verb
+        self._sessions: dict = {}
+
+    def session(self, dart: int):
+        from throwctl.session import Session
+        if dart not in self._sessions:
+            self._sessions[dart] = Session(dart_rig(self.rig, dart, self.seed), out_dir=self.out_dir,
+                                           verb=f"{self.verb}-dart{dart}")
+        return self._sessions[dart]
+
+    def sessions(self) -> list:
+        return list(self._sessions.values())
+
+    def reseed(self, seed: int) -> None:
+        """The cells opened afresh from `seed` when next asked (their throws counted from 0 again), so that the
+        same seed gives the same grasps, gel noise and releases."""
+        self.close()
+        self.seed = int(seed)
+
+    def close(self) -> None:
+        for s in self._sessions.values():
+            s.close()
+        self._sessions.clear()
+
+
+class DartEnv(gym.Env):
+    """The paper's task; `cells` (DartCells) are the cell, `darts` the set an episode's dart is drawn from."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, cells: DartCells, *, darts: tuple[int, ...] | None = None, tactile: bool = True,
+                 tactile_scale_px: float = TACTILE_SCALE_PX, rule: EpisodeRule = EpisodeRule()):
+        super().__init__()
+        if not cells.rig.gripper.loosen_at_start:
+            raise PlanRefused("DartBot's throw lets the dart pivot in the fingers: set [gripper] "
+                              "loosen_at_start = true")
+        self.cells, self.darts = cells, tuple(darts or cells.darts)
+        self.tactile, self.tactile_scale_px, self.rule = tactile, tactile_scale_px, rule
+        self.target = target_from(cells.rig)
+        low = np.concatenate([np.zeros(TACTILE_VALUES), -np.ones(4)]).astype(np.float32)
+        high = np.concatenate([np.full(TACTILE_VALUES, TACTILE_CLIP), np.ones(4)]).astype(np.float32)
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.dart: int | None = None
+        self._touch = np.zeros(TACTILE_VALUES)
+        self._previous = np.zeros(4)
+        self._rewards: list[float] = []
+        self.last_result: ThrowResult | None = None
+
+    def _observation(self) -> np.ndarray:
+        touch = self._touch if self.tactile else np.zeros(TACTILE_VALUES)
+        return np.concatenate([touch, self._previous]).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.cells.reseed(seed)
+        self.dart = int((options or {}).get("dart") or self.np_random.choice(self.darts))
+        probe = self.cells.session(self.dart).probe()
+        self._touch = np.clip(probe.vector() / self.tactile_scale_px, 0.0, TACTILE_CLIP)
+        self._previous = np.zeros(4)
+        self._rewards = []
+        return self._observation(), {"dart": self.dart, "tactile_px": probe.vector().tolist()}
+
+    def step(self, action):
+        unit = np.clip(np.asarray(action, float).reshape(4), -1.0, 1.0)
+        chosen = DartAction.from_unit(unit)
+        session = self.cells.session(self.dart)
+        try:
+            result = session.dart_throw(chosen, self.target)
+            why = None
+        except PlanRefused as e:
+            result, why = None, str(e)
+        self.last_result = result
+        reward = reward_of(result)
+        self._rewards.append(reward)
+        self._previous = unit
+        truncated = len(self._rewards) >= self.rule.max_throws
+        terminated = not truncated and self.rule.ends(self._rewards)
+        info = {"dart": self.dart, "action": chosen.to_dict(), "refused": why,
+                "stuck": bool(result is not None and result.impact is not None and result.impact.held),
+                "hit": bool(result is not None and result.hit),
+                "error_m": None if result is None else result.error_m}
+        return self._observation(), float(reward), terminated, truncated, info
+
+    def close(self) -> None:
+        self.cells.close()

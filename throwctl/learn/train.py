@@ -1,0 +1,178 @@
+"""TD3 on DartBot's task (throwctl.learn.env), with the paper's Table II as the defaults.
+
+A training directory holds `policy.zip` (SB3's TD3), `replay_buffer.pkl`, `training.json` (the settings, the
+darts, the throws so far, the tactile scale and the rig's name: what `evaluate` and `throw --policy` need to use
+the policy as it was trained), `checkpoints/` (policy and replay buffer every `checkpoint_every` throws) and
+`throws/` (every training throw's session, one MCAP per dart, viewable and replayable like any). `--resume DIR`
+continues from a directory's policy and replay buffer, into that directory.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from throwctl.learn import TrainError
+from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv
+from throwctl.paths import make_folder
+from throwctl.rig import Rig
+
+POLICY_FILE = "policy.zip"
+BUFFER_FILE = "replay_buffer.pkl"
+META_FILE = "training.json"
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Table II of the paper; every value can be overridden (`throwctl train --set KEY=VALUE`)."""
+
+    learning_rate: float = 1e-4
+    batch_size: int = 128
+    learning_starts: int = 300
+    train_freq_episodes: int = 5
+    gradient_steps: int = 1
+    gamma: float = 0.99
+    tau: float = 0.005
+    action_noise: float = 0.05
+    policy_delay: int = 2
+    target_policy_noise: float = 0.2
+    target_noise_clip: float = 0.5
+    buffer_size: int = 1_000_000
+    net_arch: tuple[int, ...] = (256, 256)
+    seed: int = 1
+
+    def with_overrides(self, pairs: list[str]) -> "TrainSettings":
+        """KEY=VALUE pairs (net_arch as 256x256), each checked against the field's type."""
+        kinds = {f.name: f.type for f in fields(self)}
+        changes = {}
+        for pair in pairs:
+            key, sep, text = pair.partition("=")
+            if not sep or key not in kinds:
+                raise TrainError(f"--set {pair}: KEY=VALUE with KEY one of {', '.join(kinds)}")
+            try:
+                if key == "net_arch":
+                    value = tuple(int(x) for x in text.lower().split("x"))
+                    if not value or min(value) < 1:
+                        raise ValueError
+                else:
+                    value = (int if kinds[key] == "int" else float)(text)
+            except ValueError:
+                raise TrainError(f"--set {pair}: {key} takes {'e.g. 256x256' if key == 'net_arch' else kinds[key]}"
+                                 ) from None
+            changes[key] = value
+        return replace(self, **changes)
+
+
+@dataclass
+class Progress:
+    """What training has done so far (the progress line, the final report)."""
+
+    throws: int = 0
+    episodes: int = 0
+    hits: int = 0
+    errors_m: list[float] = field(default_factory=list)
+    started: float = field(default_factory=time.perf_counter)
+
+    @property
+    def hit_rate(self) -> float:
+        return self.hits / self.throws if self.throws else 0.0
+
+    @property
+    def mean_error_m(self) -> float | None:
+        return float(np.mean(self.errors_m)) if self.errors_m else None
+
+    def line(self, total: int) -> str:
+        err = "—" if self.mean_error_m is None else f"{self.mean_error_m * 100:.1f} cm"
+        return (f"throws {self.throws}/{total}  episodes {self.episodes}  hit {self.hit_rate * 100:.0f} %  "
+                f"mean error (hits) {err}  {time.perf_counter() - self.started:.0f} s")
+
+
+def _callback(progress: Progress, total: int, report: Callable[[str], None] | None, every: int, out: Path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _Watch(BaseCallback):
+        """Counts throws, hits and errors; says the progress line; saves checkpoints with the replay buffer; stops
+        at the budget."""
+
+        def _on_step(self) -> bool:
+            for info, done in zip(self.locals["infos"], self.locals["dones"]):
+                progress.throws += 1
+                if info.get("hit"):
+                    progress.hits += 1
+                    progress.errors_m.append(info["error_m"])
+                progress.episodes += int(done)
+                if report is not None and (done or progress.throws == total):
+                    report(progress.line(total))
+                if every and progress.throws % every == 0:
+                    where = out / "checkpoints" / f"throw-{progress.throws}"
+                    self.model.save(where / POLICY_FILE)
+                    self.model.save_replay_buffer(where / BUFFER_FILE)
+            # SB3 collects whole episodes when it trains per episode: the budget is a hard stop, mid-episode
+            return progress.throws < total
+
+    return _Watch()
+
+
+def _model(env, settings: TrainSettings):
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.noise import NormalActionNoise
+    noise = NormalActionNoise(np.zeros(4), np.full(4, settings.action_noise))
+    return TD3("MlpPolicy", env, learning_rate=settings.learning_rate, buffer_size=settings.buffer_size,
+               learning_starts=settings.learning_starts, batch_size=settings.batch_size, tau=settings.tau,
+               gamma=settings.gamma, train_freq=(settings.train_freq_episodes, "episode"),
+               gradient_steps=settings.gradient_steps, action_noise=noise, policy_delay=settings.policy_delay,
+               target_policy_noise=settings.target_policy_noise, target_noise_clip=settings.target_noise_clip,
+               policy_kwargs={"net_arch": list(settings.net_arch)}, seed=settings.seed, verbose=0, device="cpu")
+
+
+def read_meta(folder: Path) -> dict:
+    path = Path(folder) / META_FILE
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise TrainError(f"{folder}: not a training directory (no {META_FILE}; `throwctl train --out` makes one)"
+                         ) from None
+    except (OSError, ValueError) as e:
+        raise TrainError(f"{path}: unreadable ({e})") from None
+
+
+def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: TrainSettings = TrainSettings(), *,
+          resume: Path | None = None, checkpoint_every: int = 250,
+          report: Callable[[str], None] | None = None) -> tuple[Progress, Path]:
+    """Train for `throws` more throws (from `resume`'s policy and buffer when given) into `out`; the progress and
+    the saved policy's path."""
+    from stable_baselines3 import TD3
+    out = Path(out)
+    if why := make_folder(out):
+        raise TrainError(f"cannot create {out}: {why}")
+    before = 0
+    if resume is not None:
+        meta = read_meta(resume)
+        before = int(meta["throws"])
+        settings = TrainSettings(**{**meta["settings"], "net_arch": tuple(meta["settings"]["net_arch"])})
+        darts = tuple(meta["darts"])
+    cells = DartCells(rig, darts, out / "throws", settings.seed, "train")
+    env = DartEnv(cells)
+    progress = Progress()
+    try:
+        if resume is not None:
+            model = TD3.load(Path(resume) / POLICY_FILE, env=env, device="cpu")
+            model.load_replay_buffer(Path(resume) / BUFFER_FILE)
+        else:
+            model = _model(env, settings)
+        model.learn(total_timesteps=throws, callback=_callback(progress, throws, report, checkpoint_every, out),
+                    reset_num_timesteps=resume is None)
+        model.save(out / POLICY_FILE)
+        model.save_replay_buffer(out / BUFFER_FILE)
+    finally:
+        env.close()
+    meta = {"darts": list(darts), "throws": before + progress.throws, "episodes": progress.episodes,
+            "settings": asdict(settings), "tactile_scale_px": TACTILE_SCALE_PX, "rig": rig.name,
+            "hit_rate": progress.hit_rate, "mean_error_m": progress.mean_error_m,
+            "wall_s": time.perf_counter() - progress.started}
+    (out / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+    return progress, out / POLICY_FILE

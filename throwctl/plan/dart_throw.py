@@ -1,0 +1,158 @@
+"""DartBot's base throw and the four numbers its policy chooses (the paper's Table I).
+
+The throw is a fixed joint-space path, the same for every dart: seven waypoints passed at the paper's 3.14 rad/s
+(throwctl.plan.waypoints), the base joint turned by ψ, the gripper told to open `t` after the grip was loosened.
+The path waits `settle_s` at its first waypoint with the grip loosened (the dart starts to pivot), then runs; its
+waypoints are the rig's ([dart_throw]). The built-in cell's are an overhand swing from a wound-up pose, the hand
+up, over the shoulder and forward, braking hard before the release window, so that a dart pivoting in the
+loosened fingers has swung round to lead with its head and spins little when let go. On it, t mostly sets the
+height on the board (≈ 6 cm lower per 10 ms later, past the window's middle) and decides whether a heavier dart
+has swung round yet; ψ aims sideways (±2° ≈ ±6 cm at 1.7 m); h_o and α_o move the dart in the fingers (the
+regrasp), which changes how it pivots.
+
+Pure: the plan is checked against the arm's envelope by the caller's planner (`check`), and refused in one line.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from throwctl.plan.envelope import EnvelopeReport
+from throwctl.plan.flight import Projectile, fly
+from throwctl.plan.throw import PlanRefused, Target
+from throwctl.plan.trajectory import JointTrajectory, MotionLimits, TrajectoryError
+from throwctl.plan.waypoints import through
+
+# Table I: each action component's range, the policy's [-1, 1] mapped linearly onto it
+PSI_RANGE_RAD = (math.radians(-2.0), math.radians(2.0))
+HEIGHT_RANGE_M = (-0.001, 0.001)
+ANGLE_RANGE_RAD = (0.0, math.radians(3.0))
+RELEASE_RANGE_S = (0.76, 0.84)
+RANGES = (PSI_RANGE_RAD, HEIGHT_RANGE_M, ANGLE_RANGE_RAD, RELEASE_RANGE_S)
+ENVELOPE_STEP_S = 0.005        # the path is sampled this finely for the envelope check (≤ 0.3 mm between samples)
+
+
+@dataclass(frozen=True)
+class DartAction:
+    """One throw's choice: ψ the base joint's offset (rad), the regrasp's height h_o (m) along the sensor's y and
+    angle α_o (rad) about its x, and the release time t (s from the path's start)."""
+
+    psi_rad: float
+    height_m: float
+    angle_rad: float
+    release_s: float
+
+    @classmethod
+    def from_unit(cls, a) -> "DartAction":
+        """The action from the policy's Box(-1, 1)^4 (values outside are clipped onto Table I's ranges)."""
+        a = np.clip(np.asarray(a, float).reshape(4), -1.0, 1.0)
+        return cls(*(lo + (x + 1.0) * (hi - lo) / 2 for x, (lo, hi) in zip(a.tolist(), RANGES)))
+
+    def unit(self) -> np.ndarray:
+        """The policy's view of this action, in [-1, 1]^4."""
+        v = (self.psi_rad, self.height_m, self.angle_rad, self.release_s)
+        return np.array([2 * (x - lo) / (hi - lo) - 1.0 for x, (lo, hi) in zip(v, RANGES)])
+
+    def to_dict(self) -> dict:
+        return {"psi_deg": math.degrees(self.psi_rad), "height_mm": self.height_m * 1e3,
+                "angle_deg": math.degrees(self.angle_rad), "release_s": self.release_s}
+
+
+CENTRE = DartAction.from_unit(np.zeros(4))      # the middle of every range: the base throw as it is
+
+
+@dataclass(frozen=True)
+class BaseThrow:
+    waypoints: np.ndarray          # (7, dof) joint positions at ψ = 0
+    joint_speed: float             # rad/s the path is paced at
+    motion: MotionLimits           # the arm's acceleration and jerk limits (velocity: joint_speed)
+    settle_s: float                # at the first waypoint, the grip loosened, before the path starts (t from 0)
+
+
+@dataclass(frozen=True)
+class DartPlan:
+    """A base throw with its action applied: what the executor streams (the `Motion` shape)."""
+
+    target: Target
+    action: DartAction
+    trajectory: JointTrajectory
+    t_release_command: float
+    tracking_lag_s: float
+    release_delay_s: float
+    release_q: np.ndarray
+    release_qd: np.ndarray
+    release_position: np.ndarray
+    release_velocity: np.ndarray
+    predicted_landing: np.ndarray      # the hand's point flown from its release state (a dart pivots: a guide)
+    flight_time_s: float
+    envelope: EnvelopeReport
+
+    @property
+    def duration(self) -> float:
+        return self.trajectory.duration
+
+    @property
+    def t_release_measured(self) -> float:
+        return self.t_release_command + self.release_delay_s
+
+    def sample(self, t: float) -> tuple:
+        return self.trajectory.sample(t)
+
+    def to_dict(self) -> dict:
+        v = self.release_velocity
+        speed = float(np.linalg.norm(v))
+        return {
+            "kind": "dart_throw", "action": self.action.to_dict(),
+            "target": {"position": self.target.position.tolist(), "normal": self.target.normal.tolist(),
+                       "radius": self.target.radius},
+            "release": {"q": self.release_q.tolist(), "qd": self.release_qd.tolist(),
+                        "position": self.release_position.tolist(), "velocity": v.tolist(), "speed": speed,
+                        "elevation_deg": math.degrees(math.atan2(v[2], math.hypot(v[0], v[1]))),
+                        "accel_match": None},
+            "predicted_landing": self.predicted_landing.tolist(), "flight_time_s": self.flight_time_s,
+            "segments": [{"name": n, "start_s": s, "end_s": self.trajectory.end_of(n)}
+                         for n, s in zip(self.trajectory.names, self.trajectory.starts)],
+            "hold_s": self.trajectory.hold_s, "duration_s": self.duration, "t_release_command": self.t_release_command,
+            "t_release_measured": self.t_release_measured, "tracking_lag_s": self.tracking_lag_s,
+            "release_delay_s": self.release_delay_s, "envelope": self.envelope.to_dict(),
+        }
+
+
+def waypoints_at(base: BaseThrow, psi_rad: float) -> np.ndarray:
+    w = np.array(base.waypoints, float)
+    w[:, 0] += psi_rad
+    return w
+
+
+def plan_dart_throw(base: BaseThrow, action: DartAction, target: Target, *, check, tcp_state,
+                    projectile: Projectile, tracking_lag_s: float, release_delay_s: float) -> DartPlan:
+    """The base throw turned by ψ, its release at t, checked whole (`check(ts, q, qd, qdd)` → EnvelopeReport)
+    before anything moves; `tcp_state(q, qd)` → (position, velocity) of the grasp point."""
+    limits = MotionLimits(np.full(len(base.waypoints[0]), base.joint_speed), base.motion.acceleration,
+                          base.motion.jerk)
+    try:
+        traj = through(waypoints_at(base, action.psi_rad), base.joint_speed, limits,
+                       names=[f"leg {i}" for i in range(1, len(base.waypoints))], hold_s=base.settle_s)
+    except TrajectoryError as e:
+        raise PlanRefused(f"the base throw: {e}") from None
+    if not 0.0 < action.release_s < traj.duration:
+        raise PlanRefused(f"release at {action.release_s:.3f} s: the base throw lasts {traj.duration:.3f} s")
+    ts = np.append(np.arange(0.0, traj.duration, ENVELOPE_STEP_S), traj.duration)
+    q, qd = traj.sample_many(ts)
+    qdd = np.gradient(qd, ts, axis=0)
+    report = check(ts, q, qd, qdd)
+    if not report.ok:
+        raise PlanRefused(f"the base throw leaves the envelope: {report.reason}")
+    t_free = action.release_s + release_delay_s        # the object leaves the measured hand then
+    q_r, qd_r, _ = traj.sample(t_free - tracking_lag_s)
+    q_r, qd_r = np.array(q_r), np.array(qd_r)
+    p, v = tcp_state(q_r, qd_r)
+    flight = fly(np.asarray(p, float), np.asarray(v, float), projectile, target.plane)
+    landing = flight.landing if flight is not None else np.full(3, np.nan)
+    return DartPlan(target=target, action=action, trajectory=traj, t_release_command=action.release_s,
+                    tracking_lag_s=tracking_lag_s, release_delay_s=release_delay_s, release_q=q_r,
+                    release_qd=qd_r, release_position=np.asarray(p, float), release_velocity=np.asarray(v, float),
+                    predicted_landing=landing, flight_time_s=flight.time_s if flight is not None else 1.0,
+                    envelope=report)
