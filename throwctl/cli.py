@@ -34,7 +34,7 @@ from throwctl.replay import ReplayError
 from throwctl.learn import LearnMissing, TrainError
 from throwctl.scale.on_ray import RayMissing
 from throwctl.rig import NAMED_CELLS, RigError, host_problem, load_rig
-from throwctl.session import Session
+from throwctl.session import Session, dart_throw_problem
 
 err = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 120)
 
@@ -420,6 +420,8 @@ def _policy_throw(a, rig) -> int:
     policy = TactilePolicy.load(Path(a.policy))            # a bad directory is refused before anything moves
     if a.target is not None:
         raise Failed("throw --policy throws at the rig's board ([target]); leave out --target")
+    if why := dart_throw_problem(rig):
+        raise PlanRefused(why)
     if not rig.simulated:
         planner_for(rig).dart_throw(target_from(rig), policy.centre)   # an impossible path is refused first
         _confirm_motion(rig, a.yes, "DartBot's throw (probe, regrasp, throw)")

@@ -199,12 +199,12 @@ CELLS: dict[str, dict] = {
 
 
 # The rigs `--cell` names: each robot kind's built-in cell, and DartBot's (seed 001): the UR5e with a GelSight on a
-# finger and a dart in its loosened grip, a magnetic board of 15 cm radius 1.7 m out with its centre at a
+# finger and a dart in its loosened grip, allowed the joints' full 180°/s (the paper's 3.14 rad/s), a magnetic board of 15 cm radius 1.7 m out with its centre at a
 # dartboard's 1.73 m. No landing camera: the board says where a dart stuck (the simulation's contact), and a
 # dart is too thin for the landing detector's blob.
 NAMED_CELLS: dict[str, dict] = {
     **CELLS,
-    "dartbot": {"name": "sim-dartbot", "projectile": {"shape": "dart", "dart": 1},
+    "dartbot": {"name": "sim-dartbot", "arm": {"speed_fraction": 1.0}, "projectile": {"shape": "dart", "dart": 1},
                 "gripper": {"loosen_at_start": True}, "camera": {"type": "none"},
                 "sensors": {"gel": {"type": "gelsight.sim"}},
                 "target": {"position_m": (1.7, 0.0, 1.73), "normal": (-1.0, 0.0, 0.0), "radius_m": 0.15,

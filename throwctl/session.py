@@ -50,6 +50,14 @@ def session_path(out_dir: Path, verb: str) -> Path:
     raise AssertionError("unreachable")
 
 
+def dart_throw_problem(rig: Rig) -> str | None:
+    """Why DartBot's throw cannot run on `rig`, or None: it lets the dart pivot in eased fingers."""
+    if not rig.gripper.loosen_at_start:
+        return ("DartBot's throw lets the dart pivot in eased fingers: set [gripper] loosen_at_start = true (a "
+                "gripper that can ease its grip; gripper.sim can)")
+    return None
+
+
 class Session:
     def __init__(self, rig: Rig, *, out_dir: Path | str = "logs", verb: str = "session",
                  seed: int | None = None, profile: bool = False, use_calibration: Path | str | None = None):
@@ -182,9 +190,8 @@ class Session:
         the start. Planned and checked whole before the regrasp; recorded like any throw."""
         from throwctl.execute import target_from
         self._linked()
-        if not self.rig.gripper.loosen_at_start:
-            raise PlanRefused("DartBot's throw lets the dart pivot in the fingers: set [gripper] "
-                              "loosen_at_start = true")
+        if why := dart_throw_problem(self.rig):
+            raise PlanRefused(why)
         target = target if target is not None else target_from(self.rig)
         t_now = self.devices.clock.now()
         try:

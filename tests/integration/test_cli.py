@@ -129,7 +129,8 @@ def test_malformed_rig_names_the_key(tmp_path):
 
 
 def test_every_verb_has_help_with_an_example():
-    for verb in ("demo", "throw", "plan", "rig", "emulate", "doctor", "calibrate", "session", "view", "replay"):
+    for verb in ("demo", "throw", "plan", "rig", "emulate", "doctor", "calibrate", "session", "view", "replay",
+                 "probe", "sweep", "train", "evaluate"):
         p = run(verb, "--help")
         assert p.returncode == 0 and "example: throwctl" in p.stdout
 

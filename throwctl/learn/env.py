@@ -28,6 +28,7 @@ from throwctl.execute import ThrowResult, target_from
 from throwctl.plan.dart_throw import DartAction
 from throwctl.plan.throw import PlanRefused
 from throwctl.rig import Rig, parse_rig
+from throwctl.session import Session, dart_throw_problem
 
 TACTILE_VALUES = 20
 TACTILE_SCALE_PX = 0.2         # the largest of the cell's dart displacements is ~0.15 px (bench/tactile_probe.py)
@@ -50,6 +51,14 @@ class EpisodeRule:
             return False
         last = rewards[-1]
         return last >= self.good or last <= self.poor or abs(last - rewards[-2]) <= self.settled
+
+
+def observation(tactile_px, previous, scale_px: float, tactile: bool = True) -> np.ndarray:
+    """The policy's input: the probe's twenty values over `scale_px` (clipped to [0, TACTILE_CLIP]; all 0 when
+    `tactile` is off), then the previous action in [-1, 1]^4."""
+    touch = np.clip(np.asarray(tactile_px, float) / scale_px, 0.0, TACTILE_CLIP) if tactile else \
+        np.zeros(TACTILE_VALUES)
+    return np.concatenate([touch, np.asarray(previous, float)]).astype(np.float32)
 
 
 def reward_of(result: ThrowResult | None) -> float:
@@ -77,8 +86,7 @@ class DartCells:
         self.rig, self.darts, self.out_dir, self.seed, self.verb = rig, tuple(darts), Path(out_dir), seed, verb
         self._sessions: dict = {}
 
-    def session(self, dart: int):
-        from throwctl.session import Session
+    def session(self, dart: int) -> Session:
         if dart not in self._sessions:
             self._sessions[dart] = Session(dart_rig(self.rig, dart, self.seed), out_dir=self.out_dir,
                                            verb=f"{self.verb}-dart{dart}")
@@ -107,9 +115,8 @@ class DartEnv(gym.Env):
     def __init__(self, cells: DartCells, *, darts: tuple[int, ...] | None = None, tactile: bool = True,
                  tactile_scale_px: float = TACTILE_SCALE_PX, rule: EpisodeRule = EpisodeRule()):
         super().__init__()
-        if not cells.rig.gripper.loosen_at_start:
-            raise PlanRefused("DartBot's throw lets the dart pivot in the fingers: set [gripper] "
-                              "loosen_at_start = true")
+        if why := dart_throw_problem(cells.rig):
+            raise PlanRefused(why)
         self.cells, self.darts = cells, tuple(darts or cells.darts)
         self.tactile, self.tactile_scale_px, self.rule = tactile, tactile_scale_px, rule
         self.target = target_from(cells.rig)
@@ -118,14 +125,13 @@ class DartEnv(gym.Env):
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.dart: int | None = None
-        self._touch = np.zeros(TACTILE_VALUES)
+        self._touch_px = np.zeros(TACTILE_VALUES)
         self._previous = np.zeros(4)
         self._rewards: list[float] = []
         self.last_result: ThrowResult | None = None
 
     def _observation(self) -> np.ndarray:
-        touch = self._touch if self.tactile else np.zeros(TACTILE_VALUES)
-        return np.concatenate([touch, self._previous]).astype(np.float32)
+        return observation(self._touch_px, self._previous, self.tactile_scale_px, self.tactile)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -133,7 +139,7 @@ class DartEnv(gym.Env):
             self.cells.reseed(seed)
         self.dart = int((options or {}).get("dart") or self.np_random.choice(self.darts))
         probe = self.cells.session(self.dart).probe()
-        self._touch = np.clip(probe.vector() / self.tactile_scale_px, 0.0, TACTILE_CLIP)
+        self._touch_px = probe.vector()
         self._previous = np.zeros(4)
         self._rewards = []
         return self._observation(), {"dart": self.dart, "tactile_px": probe.vector().tolist()}

@@ -5,7 +5,8 @@ baselines run in the same call on the same cells:
 - `policy`: the trained policy, deterministic, episodes as in training (probe, then refine throw by throw);
 - `zeroed`: the same policy with its twenty tactile inputs set to 0 (what touch adds: the paper has no such test);
 - `fixed`: the base throw as it is (every action at the middle of Table I's ranges), no policy;
-- `analytic`: throwctl's own planner aiming the dart at the board's centre (no pivoting, no tactile).
+- `analytic`: throwctl's own planner aiming the dart at the board's centre (no pivoting, no tactile); a throw it
+  refuses before moving (the board out of its release candidates' reach) counts as a miss and is reported.
 
 Every throw counts, refinement throws too. The cells are seeded apart from training's, so the grasps are new.
 """
@@ -19,8 +20,8 @@ import numpy as np
 
 from drivers.sim.models.dart import TABLE_III
 from throwctl.execute import ThrowResult, target_from
-from throwctl.learn.env import DartCells, DartEnv
-from throwctl.learn.train import POLICY_FILE, read_meta
+from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv
+from throwctl.learn.policy import TactilePolicy
 from throwctl.plan.throw import PlanRefused
 from throwctl.rig import Rig
 
@@ -38,6 +39,7 @@ class DartScore:
     throws: int
     stuck: int
     errors_m: tuple[float, ...]       # the stuck darts' distances from the centre
+    refused: int = 0                  # planned and refused before anything moved (counted as throws that missed)
 
     @property
     def success_rate(self) -> float:
@@ -45,13 +47,14 @@ class DartScore:
 
     def to_dict(self) -> dict:
         e = np.array(self.errors_m)
-        return {"throws": self.throws, "stuck": self.stuck, "success_rate": self.success_rate,
+        return {"throws": self.throws, "stuck": self.stuck, "refused": self.refused, "success_rate": self.success_rate,
                 "mean_error_m": float(e.mean()) if e.size else None, "sd_m": float(e.std()) if e.size else None}
 
 
 def _score(dart: int, results: list[ThrowResult | None]) -> DartScore:
     stuck = [r for r in results if r is not None and r.hit]
-    return DartScore(dart, len(results), len(stuck), tuple(float(r.error_m) for r in stuck))
+    return DartScore(dart, len(results), len(stuck), tuple(float(r.error_m) for r in stuck),
+                     sum(r is None for r in results))
 
 
 def _episodes(env: DartEnv, dart: int, throws: int, act) -> list[ThrowResult | None]:
@@ -81,22 +84,20 @@ def _analytic(cells: DartCells, dart: int, throws: int) -> list[ThrowResult | No
 def evaluate(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, *, policy: Path | None = None,
              modes: tuple[str, ...] = MODES, seed: int = 1) -> dict:
     """Each mode's scores per dart, the wall time per throw, and the paper's Table III; `policy` is a training
-    directory (or its policy.zip) for the modes that need it."""
-    model = meta = None
-    if any(m in ("policy", "zeroed") for m in modes):
-        from stable_baselines3 import TD3
-        folder = Path(policy) if Path(policy).is_dir() else Path(policy).parent
-        meta = read_meta(folder)
-        model = TD3.load(folder / POLICY_FILE, device="cpu")
-    report: dict = {"darts": list(darts), "throws_per_dart": throws, "trained_on": meta["darts"] if meta else None,
+    directory (or its policy.zip) for the modes that need it. In the zeroed mode the environment gives the
+    policy zeros for its tactile values (the observation is otherwise the same)."""
+    trained = TactilePolicy.load(Path(policy)) if any(m in ("policy", "zeroed") for m in modes) else None
+    seen = trained.darts if trained else PAPER_SEEN
+    report: dict = {"darts": list(darts), "throws_per_dart": throws,
+                    "trained_on": list(trained.darts) if trained else None,
                     "modes": {}, "paper": {str(d): {"success_rate": s / 40, "mean_error_m": m / 100, "sd_m": sd / 100}
                                            for d, (s, m, sd) in PAPER.items()}}
     for mode in modes:
         cells = DartCells(rig, darts, Path(out) / mode, seed + EVALUATION_SEED_OFFSET, f"evaluate-{mode}")
-        env = None if mode == "analytic" else DartEnv(cells, tactile=mode != "zeroed",
-                                                      tactile_scale_px=meta["tactile_scale_px"] if meta else 0.2)
-        act = ((lambda obs: model.predict(obs, deterministic=True)[0]) if mode in ("policy", "zeroed")
-               else (lambda obs: np.zeros(4)))
+        env = None if mode == "analytic" else DartEnv(
+            cells, tactile=mode != "zeroed",
+            tactile_scale_px=trained.tactile_scale_px if trained else TACTILE_SCALE_PX)
+        act = trained.act if mode in ("policy", "zeroed") else (lambda obs: np.zeros(4))
         w0 = time.perf_counter()
         scores = {}
         try:
@@ -107,7 +108,7 @@ def evaluate(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, *, policy
             (env.close() if env is not None else cells.close())
         wall = time.perf_counter() - w0
         report["modes"][mode] = {"per_dart": {str(d): s.to_dict() for d, s in scores.items()},
-                                 "groups": _groups(scores, meta["darts"] if meta else PAPER_SEEN),
+                                 "groups": _groups(scores, seen),
                                  "wall_per_throw_s": wall / max(1, sum(s.throws for s in scores.values()))}
     return report
 
@@ -116,9 +117,9 @@ def _groups(scores: dict[int, DartScore], seen: tuple[int, ...]) -> dict:
     out = {}
     for name, members in (("seen", [d for d in scores if d in seen]), ("unseen", [d for d in scores if d not in seen])):
         if members:
-            out[name] = _score(0, []).to_dict() if not members else DartScore(
-                0, sum(scores[d].throws for d in members), sum(scores[d].stuck for d in members),
-                tuple(e for d in members for e in scores[d].errors_m)).to_dict() | {"darts": members}
+            out[name] = DartScore(0, sum(scores[d].throws for d in members), sum(scores[d].stuck for d in members),
+                                  tuple(e for d in members for e in scores[d].errors_m),
+                                  sum(scores[d].refused for d in members)).to_dict() | {"darts": members}
     return out
 
 
@@ -132,7 +133,7 @@ def table_rows(report: dict) -> list[list[str]]:
         for mode, res in report["modes"].items():
             x = res["per_dart"][str(d)]
             err = "—" if x["mean_error_m"] is None else f"{x['mean_error_m'] * 100:.2f} ± {x['sd_m'] * 100:.2f}"
-            row.append(f"{x['stuck']}/{x['throws']}  {err}")
+            row.append(f"{x['stuck']}/{x['throws']}  {err}" + (f"  ({x['refused']} refused)" if x["refused"] else ""))
         rows.append(row)
     return rows
 

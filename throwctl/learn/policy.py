@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from throwctl.learn import TrainError
-from throwctl.learn.env import TACTILE_CLIP
+from throwctl.learn.env import observation
 from throwctl.learn.train import POLICY_FILE, read_meta
 from throwctl.plan.dart_throw import CENTRE, DartAction
 
@@ -35,10 +35,8 @@ class TactilePolicy:
             raise TrainError(f"{folder / POLICY_FILE}: not a saved policy ({e})") from None
         return cls(model, float(meta["tactile_scale_px"]), tuple(meta["darts"]))
 
-    def observation(self, tactile_px, previous=None, tactile: bool = True) -> np.ndarray:
-        touch = np.clip(np.asarray(tactile_px, float) / self.tactile_scale_px, 0.0, TACTILE_CLIP)
-        prev = np.zeros(4) if previous is None else np.asarray(previous, float)
-        return np.concatenate([touch if tactile else np.zeros_like(touch), prev]).astype(np.float32)
+    def observation(self, tactile_px, previous=None) -> np.ndarray:
+        return observation(tactile_px, np.zeros(4) if previous is None else previous, self.tactile_scale_px)
 
     def act(self, observation) -> np.ndarray:
         return self.model.predict(observation, deterministic=True)[0]

@@ -67,7 +67,7 @@ CENTRE = DartAction.from_unit(np.zeros(4))      # the middle of every range: the
 class BaseThrow:
     waypoints: np.ndarray          # (7, dof) joint positions at ψ = 0
     joint_speed: float             # rad/s the path is paced at
-    motion: MotionLimits           # the arm's acceleration and jerk limits (velocity: joint_speed)
+    motion: MotionLimits           # what throws may use (the path's pace must be within its velocity)
     settle_s: float                # at the first waypoint, the grip loosened, before the path starts (t from 0)
 
 
@@ -130,6 +130,10 @@ def plan_dart_throw(base: BaseThrow, action: DartAction, target: Target, *, chec
                     projectile: Projectile, tracking_lag_s: float, release_delay_s: float) -> DartPlan:
     """The base throw turned by ψ, its release at t, checked whole (`check(ts, q, qd, qdd)` → EnvelopeReport)
     before anything moves; `tcp_state(q, qd)` → (position, velocity) of the grasp point."""
+    allowed = float(np.min(base.motion.velocity))
+    if base.joint_speed > allowed + 1e-9:
+        raise PlanRefused(f"the base throw's {base.joint_speed:.2f} rad/s is above the {allowed:.2f} rad/s throws "
+                          "may use here ([arm] speed_fraction of the joints' limit)")
     limits = MotionLimits(np.full(len(base.waypoints[0]), base.joint_speed), base.motion.acceleration,
                           base.motion.jerk)
     try:
