@@ -19,7 +19,7 @@ from drivers.base import DeviceError
 from drivers.registry import Devices, open_devices
 from throwctl.control.loop import RunRefused
 from throwctl.control.realtime import Realtime
-from throwctl.execute import Executor, ThrowResult
+from throwctl.execute import Executor, ThrowResult, target_from
 from throwctl.paths import make_folder
 from throwctl.plan.planner import Timing, planner_for
 from throwctl.perception.messages import image_message
@@ -188,7 +188,6 @@ class Session:
         """DartBot's throw (throwctl.plan.dart_throw) at the rig's board (or `target`): the dart regrasped by the
         action's height and angle, the base throw turned by its ψ and released at its t, the grip loosened at
         the start. Planned and checked whole before the regrasp; recorded like any throw."""
-        from throwctl.execute import target_from
         self._linked()
         if why := dart_throw_problem(self.rig):
             raise PlanRefused(why)

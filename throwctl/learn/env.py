@@ -25,7 +25,8 @@ import gymnasium as gym
 import numpy as np
 
 from throwctl.execute import ThrowResult, target_from
-from throwctl.plan.dart_throw import DartAction
+from throwctl.plan.dart_throw import CENTRE, DartAction
+from throwctl.plan.planner import planner_for
 from throwctl.plan.throw import PlanRefused
 from throwctl.rig import Rig, parse_rig
 from throwctl.session import Session, dart_throw_problem
@@ -120,6 +121,7 @@ class DartEnv(gym.Env):
         self.cells, self.darts = cells, tuple(darts or cells.darts)
         self.tactile, self.tactile_scale_px, self.rule = tactile, tactile_scale_px, rule
         self.target = target_from(cells.rig)
+        planner_for(cells.rig).dart_throw(self.target, CENTRE)    # a base throw that cannot run: refused now
         low = np.concatenate([np.zeros(TACTILE_VALUES), -np.ones(4)]).astype(np.float32)
         high = np.concatenate([np.full(TACTILE_VALUES, TACTILE_CLIP), np.ones(4)]).astype(np.float32)
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
