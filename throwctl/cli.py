@@ -221,7 +221,7 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", metavar="DIR", type=_name, default="policies/dartbot", help="the training directory "
                     "(policy, replay buffer, checkpoints, the throws' sessions)")
     tr.add_argument("--resume", metavar="DIR", type=_name, help="continue a training directory's policy and replay "
-                    "buffer")
+                    "buffer, with its settings and darts, into --out")
     tr.add_argument("--seed", type=int, help="the TD3 seed (default 1, Table II's); the cells are seeded from it")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a Table II value, "
                     "e.g. learning_rate=3e-4, net_arch=256x256; repeatable")
@@ -458,6 +458,9 @@ def cmd_train(a) -> int:
     if not rig.simulated:
         raise Failed("train: the policy learns on the simulated cell (thousands of throws); deploy it on the "
                      "real one with throw --policy")
+    if a.resume and (a.set or a.seed is not None):
+        raise Failed("train --resume continues with the training's own settings and seed (its training.json): "
+                     "leave out --set and --seed")
     settings = TrainSettings().with_overrides(a.set)
     if a.seed is not None:
         settings = dataclasses.replace(settings, seed=a.seed)

@@ -30,7 +30,8 @@ def trained(tmp_path_factory):
     """A policy trained for 40 throws on darts 1 and 2 (its first 16 random, then TD3 updating every episode)."""
     out = tmp_path_factory.mktemp("policy")
     lines = []
-    progress, path = train(load_rig(cell="dartbot"), (1, 2), 40, out, SHORT, report=lines.append)
+    progress, path = train(load_rig(cell="dartbot"), (1, 2), 40, out, SHORT, report=lines.append,
+                           checkpoint_every=16)
     return out, progress, lines
 
 
@@ -60,6 +61,9 @@ def test_a_short_training_records_every_throw_and_saves_what_resuming_needs(trai
     meta = read_meta(out)
     assert meta["throws"] == 40 and meta["darts"] == [1, 2] and meta["settings"]["net_arch"] == [256, 256]
     assert (out / "policy.zip").stat().st_size > 0 and (out / "replay_buffer.pkl").stat().st_size > 0
+    # a policy every 16 throws, the replay buffer (hundreds of MB at Table II's size) with the newest only
+    kept = sorted(str(p.relative_to(out / "checkpoints")) for p in (out / "checkpoints").rglob("*.*"))
+    assert kept == ["throw-16/policy.zip", "throw-32/policy.zip", "throw-32/replay_buffer.pkl"]
     sessions = sorted((out / "throws").glob("*.mcap"))
     assert {p.name.split("-train-")[1] for p in sessions} == {"dart1.mcap", "dart2.mcap"}
     throws = sum(len(list(open_session(p).messages("/throw/result"))) for p in sessions)
@@ -124,6 +128,8 @@ def test_bad_training_input_is_one_line_before_anything_runs(tmp_path):
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "KEY one of learning_rate" in p.stderr
     p = run("train", "--darts", "1,7", "--out", str(tmp_path), cwd=tmp_path)
     assert p.returncode == 2 and "--darts 1,7: comma-separated dart numbers from 1 to 5" in p.stderr
+    p = run("train", "--resume", str(tmp_path), "--set", "gamma=0", "--out", str(tmp_path / "more"), cwd=tmp_path)
+    assert p.returncode == 2 and "continues with the training's own settings" in p.stderr
     p = run("throw", "--cell", "dartbot", "--policy", str(tmp_path), cwd=tmp_path)
     assert p.returncode == 2 and "not a training directory" in p.stderr
 

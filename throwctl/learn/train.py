@@ -1,9 +1,10 @@
 """TD3 on DartBot's task (throwctl.learn.env), with the paper's Table II as the defaults.
 
-A training directory holds `policy.zip` (SB3's TD3), `replay_buffer.pkl`, `training.json` (the settings, the
-darts, the throws so far, the tactile scale and the rig's name: what `evaluate` and `throw --policy` need to use
-the policy as it was trained), `checkpoints/` (policy and replay buffer every `checkpoint_every` throws) and
-`throws/` (every training throw's session, one MCAP per dart, viewable and replayable like any). `--resume DIR`
+A training directory holds `policy.zip` (SB3's TD3), `replay_buffer.pkl` (~210 MB at Table II's 1e6 buffer:
+SB3 allocates it whole), `training.json` (the settings, the darts, the throws so far, the tactile scale and the
+rig's name: what `evaluate` and `throw --policy` need to use the policy as it was trained), `checkpoints/` (the
+policy every `checkpoint_every` throws, the newest with its replay buffer) and `throws/` (every training throw's
+session, one MCAP per dart, viewable and replayable like any: ~0.8 MB per throw). `--resume DIR`
 continues from a directory's policy and replay buffer, into that directory.
 """
 from __future__ import annotations
@@ -95,8 +96,10 @@ def _callback(progress: Progress, total: int, report: Callable[[str], None] | No
     from stable_baselines3.common.callbacks import BaseCallback
 
     class _Watch(BaseCallback):
-        """Counts throws, hits and errors; says the progress line; saves checkpoints with the replay buffer; stops
-        at the budget."""
+        """Counts throws, hits and errors; says the progress line; saves checkpoints (the replay buffer with the
+        newest); stops at the budget."""
+
+        last: Path | None = None
 
         def _on_step(self) -> bool:
             for info, done in zip(self.locals["infos"], self.locals["dones"]):
@@ -109,8 +112,12 @@ def _callback(progress: Progress, total: int, report: Callable[[str], None] | No
                     report(progress.line(total))
                 if every and progress.throws % every == 0:
                     where = out / "checkpoints" / f"throw-{progress.throws}"
+                    where.mkdir(parents=True, exist_ok=True)
                     self.model.save(where / POLICY_FILE)
                     self.model.save_replay_buffer(where / BUFFER_FILE)
+                    if self.last is not None:        # ~210 MB at Table II's buffer size: the newest one only
+                        (self.last / BUFFER_FILE).unlink(missing_ok=True)
+                    self.last = where
             # SB3 collects whole episodes when it trains per episode: the budget is a hard stop, mid-episode
             return progress.throws < total
 
