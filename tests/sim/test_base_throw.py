@@ -115,3 +115,12 @@ def test_the_plan_releases_at_its_t_moving_forward_and_is_checked_whole():
     assert d["kind"] == "dart_throw" and d["action"]["release_s"] == pytest.approx(0.80)
     assert [s["name"] for s in d["segments"]] == [f"leg {i}" for i in range(1, 7)]
     assert d["hold_s"] == pytest.approx(rig.dart_throw.settle_s)
+
+
+def test_a_plan_whose_hands_flight_misses_the_targets_plane_predicts_no_landing_and_records_as_json():
+    import json
+    rig = load_rig(cell="dartbot")
+    behind = target_from(rig, (-3.0, 0.0, 1.73), (1.0, 0.0, 0.0))
+    plan = planner_for(rig).dart_throw(behind, CENTRE)
+    assert plan.predicted_landing is None and plan.flight_time_s > 0.0
+    assert json.loads(json.dumps(plan.to_dict(), allow_nan=False))["predicted_landing"] is None

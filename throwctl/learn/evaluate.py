@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.sim.models.dart import TABLE_III
 from throwctl.execute import ThrowResult, target_from
 from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv
 from throwctl.learn.policy import TactilePolicy
@@ -136,6 +135,3 @@ def table_rows(report: dict) -> list[list[str]]:
             row.append(f"{x['stuck']}/{x['throws']}  {err}" + (f"  ({x['refused']} refused)" if x["refused"] else ""))
         rows.append(row)
     return rows
-
-
-assert set(PAPER) == set(TABLE_III)

@@ -31,6 +31,8 @@ HEIGHT_RANGE_M = (-0.001, 0.001)
 ANGLE_RANGE_RAD = (0.0, math.radians(3.0))
 RELEASE_RANGE_S = (0.76, 0.84)
 RANGES = (PSI_RANGE_RAD, HEIGHT_RANGE_M, ANGLE_RANGE_RAD, RELEASE_RANGE_S)
+NO_FLIGHT_S = 1.0              # the flight time a plan assumes when the hand's path misses the target's plane (the
+#                                executor still waits for the landing itself)
 ENVELOPE_STEP_S = 0.005        # the path is sampled this finely for the envelope check (≤ 0.3 mm between samples)
 
 
@@ -85,7 +87,8 @@ class DartPlan:
     release_qd: np.ndarray
     release_position: np.ndarray
     release_velocity: np.ndarray
-    predicted_landing: np.ndarray      # the hand's point flown from its release state (a dart pivots: a guide)
+    predicted_landing: np.ndarray | None   # the hand's point flown from its release state (a dart pivots: a
+    #                                        guide); None: that flight never reaches the target's plane
     flight_time_s: float
     envelope: EnvelopeReport
 
@@ -111,7 +114,8 @@ class DartPlan:
                         "position": self.release_position.tolist(), "velocity": v.tolist(), "speed": speed,
                         "elevation_deg": math.degrees(math.atan2(v[2], math.hypot(v[0], v[1]))),
                         "accel_match": None},
-            "predicted_landing": self.predicted_landing.tolist(), "flight_time_s": self.flight_time_s,
+            "predicted_landing": None if self.predicted_landing is None else self.predicted_landing.tolist(),
+            "flight_time_s": self.flight_time_s,
             "segments": [{"name": n, "start_s": s, "end_s": self.trajectory.end_of(n)}
                          for n, s in zip(self.trajectory.names, self.trajectory.starts)],
             "hold_s": self.trajectory.hold_s, "duration_s": self.duration, "t_release_command": self.t_release_command,
@@ -154,9 +158,8 @@ def plan_dart_throw(base: BaseThrow, action: DartAction, target: Target, *, chec
     q_r, qd_r = np.array(q_r), np.array(qd_r)
     p, v = tcp_state(q_r, qd_r)
     flight = fly(np.asarray(p, float), np.asarray(v, float), projectile, target.plane)
-    landing = flight.landing if flight is not None else np.full(3, np.nan)
     return DartPlan(target=target, action=action, trajectory=traj, t_release_command=action.release_s,
                     tracking_lag_s=tracking_lag_s, release_delay_s=release_delay_s, release_q=q_r,
                     release_qd=qd_r, release_position=np.asarray(p, float), release_velocity=np.asarray(v, float),
-                    predicted_landing=landing, flight_time_s=flight.time_s if flight is not None else 1.0,
-                    envelope=report)
+                    predicted_landing=None if flight is None else flight.landing,
+                    flight_time_s=NO_FLIGHT_S if flight is None else flight.time_s, envelope=report)
