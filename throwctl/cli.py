@@ -27,6 +27,7 @@ from throwctl.plan.planner import planner_for
 from throwctl.app.sweep import (SweepError, parse_objects, parse_targets, parse_variations, resolve_workers,
                                  run_sweep)
 from throwctl.plan.throw import PlanRefused
+from throwctl.plan.robust_map import MapError
 from throwctl.record.reader import SessionLogError
 from throwctl.record.writer import RecordingError
 from throwctl.probe import FRAMES, ProbeError
@@ -65,6 +66,7 @@ EXAMPLES = {
     "train": "throwctl train --darts 1,2 --throws 300 --out policies/dartbot",
     "evaluate": "throwctl evaluate --policy policies/dartbot --throws 40 --json",
     "sweep": "throwctl sweep --targets 1.2:2.2:0.2,-0.6:0.6:0.3 --objects ball,box --seeds 3 --json",
+    "robust-map": "throwctl robust-map --out robust.json   # then in the rig: [throw] robust_map = \"robust.json\"",
 }
 
 
@@ -196,6 +198,21 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--realtime", type=int, metavar="PRIO", help="run the emulator's control thread under "
                    "SCHED_FIFO at PRIO (when permitted), as a real controller's is")
     e.add_argument("--cpu", type=int, help="pin the emulator's control thread to this CPU")
+    rm = verb("robust-map", "solve release windows on a grid of targets (the seed deck's Method II): throws at "
+              "them then forgive the gripper opening early or late; written for [throw] robust_map")
+    common(rm, out=False)
+    rm.add_argument("--out", metavar="FILE", type=_name, default="robust-map.json", help="the map (JSON)")
+    rm.add_argument("--png", metavar="FILE", type=_name, help="a heat map of the worst landing error per target "
+                    "(default: the map's name with .png)")
+    rm.add_argument("--grid", type=float, default=0.1, metavar="M", help="grid step (m; 0.05–0.5)")
+    rm.add_argument("--distances", default="1.2,2.2", metavar="NEAR,FAR", help="target distances from the base "
+                    "axis (m)")
+    rm.add_argument("--heights", default="0.5,1.0", metavar="LOW,HIGH|none", help="board centre heights (m), or "
+                    "none for floor targets only")
+    rm.add_argument("--no-floor", action="store_true", help="board targets only")
+    rm.add_argument("--window", metavar="EARLY,LATE", help="ms the gripper may open early (negative) and late "
+                    "(default: the rig's [throw] release_window_ms, -30,70)")
+    rm.add_argument("--object", help="the object the windows are solved for: ball or box (default: the rig's)")
     w = verb("sweep", "a batch of simulated throws (targets × objects × seeds) on Ray workers or in this "
              "process; each throw's outcome written as a JSON line as it arrives")
     common(w)
@@ -598,6 +615,49 @@ def _emulate_delta(a) -> int:
     return emulator(argv)
 
 
+def cmd_robust_map(a) -> int:
+    from throwctl.app import robust_map as rmap
+    from throwctl.plan.robust_map import GridSpec
+    rig = load_rig(a.rig, a.cell)
+    if not (math.isfinite(a.grid) and 0.05 <= a.grid <= 0.5):
+        raise Failed(f"--grid {a.grid:g}: a step from 0.05 to 0.5 m")
+    if robot_kind(rig.arm.type) != "ur5e":
+        raise Failed(f"robust-map: release windows are the UR5e's ([arm] type {rig.arm.type}); the delta's "
+                     f"Cartesian throw has its own release phase")
+    try:
+        spec = GridSpec(distances_m=rmap.parse_pair("--distances", a.distances, 0.3, 10.0),
+                        board_heights_m=None if a.heights == "none" else rmap.parse_pair("--heights", a.heights,
+                                                                                           0.0, 3.0),
+                        step_m=a.grid, floor=not a.no_floor)
+        window = None if a.window is None else rmap.parse_pair("--window", a.window, -200.0, 200.0)
+        rig = rmap.map_rig(rig, window, a.object)
+    except rmap.RobustMapError as e:
+        raise Failed(str(e)) from None
+    n = len(spec.points(rig.workspace.floor_z_m))
+    if n == 0:
+        raise Failed("robust-map: no grid points (--no-floor with --heights none)")
+    if a.json:
+        m = rmap.solve(rig, spec)
+    else:
+        with _progress("robust map", n) as update:
+            m = rmap.solve(rig, spec, lambda i, total, _e: update(i, total))
+    digest = m.write(a.out)
+    png = Path(a.png) if a.png else Path(a.out).with_suffix(".png")
+    rmap.write_heat_map(m, png)
+    summary = rmap.summary(m)
+    _emit({"map": str(a.out), "sha256": digest, "png": str(png), "surfaces": summary}, a.json)
+    if not a.json:
+        for surface, s in summary.items():
+            med = s["median_sensitivity_mm_per_ms"]
+            err.print(f"{surface}: {s['windows']}/{s['points']} targets with a window"
+                      + ("" if med is None else f"; sensitivity median {med:.3f} mm/ms, worst landing error "
+                                                f"{s['worst_m'] * 1e3:.1f} mm over the window"))
+            for w in s["without"][:5]:
+                err.print(f"  none at {w['distance_m']:.2f} m, {w['height_m']:.2f} m: {w['why']}")
+        err.print(f"wrote {a.out} (sha256 {digest[:12]}…) and {png}; in the rig: [throw] robust_map = \"{a.out}\"")
+    return 0
+
+
 def cmd_sweep(a) -> int:
     rig = load_rig(a.rig, a.cell)
     targets, objects = parse_targets(a.targets), parse_objects(a.objects)
@@ -823,7 +883,7 @@ def main(argv: list[str] | None = None) -> int:
     signals.install()                              # SIGTERM, SIGHUP: stop the arm, close the recording, leave
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
                "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
-               "session": cmd_session, "view": cmd_view, "sweep": cmd_sweep, "probe": cmd_probe,
+               "session": cmd_session, "view": cmd_view, "sweep": cmd_sweep, "robust-map": cmd_robust_map, "probe": cmd_probe,
                "train": cmd_train, "evaluate": cmd_evaluate}[a.verb]
     as_json = getattr(a, "json", False)
     if as_json:
@@ -844,7 +904,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.flush()
         os._exit(3)
     except (SessionLogError, ReplayError, RecordError, SweepError, RayMissing, ProbeError, LearnMissing,
-            TrainError) as e:
+            TrainError, MapError) as e:
         return _fail(str(e), 2, as_json)
     except (DeviceError, RecordingError, DeadlineMissed) as e:
         return _fail(f"{type(e).__name__}: {e}", 3, as_json)

@@ -48,7 +48,18 @@ class ThrowConfig(_Section):
     elevation_step_deg: float = Field(2.0, ge=0.1, le=30.0)
     approach_speed: float = Field(0.7, gt=0.0, le=1.0, description="share of the throw limits for the wind-up move")
     windup_margin: float = Field(1.3, ge=1.0, le=3.0)
+    release_window_ms: tuple[float, float] = Field(
+        (-30.0, 70.0), description="how early and late the gripper may open against the plan, for a robust map's "
+                                   "windows (throwctl robust-map)")
+    robust_map: str | None = Field(None, description="a robust map file (throwctl robust-map): throws ride its "
+                                                     "release windows")
 
+    @field_validator("release_window_ms")
+    @classmethod
+    def _around_zero(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not (-200.0 <= v[0] <= 0.0 <= v[1] <= 200.0 and v[1] - v[0] >= 10.0):
+            raise ValueError("must be [early, late] ms with -200 ≤ early ≤ 0 ≤ late ≤ 200, at least 10 ms apart")
+        return v
 
     @field_validator("elevation_range_deg")
     @classmethod
@@ -371,7 +382,7 @@ class Rig(_Section):
                     continue
                 if info.description:
                     lines.append(f"# {info.description}")
-                lines.append(f"{key} = {_toml_value(v)}")
+                lines.append(f"# {key} = (not set)" if v is None else f"{key} = {_toml_value(v)}")   # TOML has no null
             tables[:0] = inner
         return "\n".join(lines) + "\n"
 

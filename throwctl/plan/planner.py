@@ -23,7 +23,10 @@ from throwctl.plan.envelope import EnvelopeReport, Workspace
 from throwctl.plan.flight import Projectile
 from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.moves import SettledMove, rest_to_rest
-from throwctl.plan.throw import PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw
+from throwctl.plan.release_window import ReleaseWindow, WindowState
+from throwctl.plan.robust_map import GridSpec, MapError, RobustMap, build
+from throwctl.plan.throw import (PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw, plan_window_throw,
+                                 release_states)
 from throwctl.plan.trajectory import MotionLimits
 
 
@@ -103,15 +106,75 @@ class SerialArmPlanner:
         d = rig.dart_throw
         self.base_throw = None if d is None else BaseThrow(np.array(d.waypoints_rad), d.joint_speed_rad_s,
                                                            self.settings.motion, d.settle_s)
+        early, late = t.release_window_ms
+        self.window = ReleaseWindow(-early / 1e3, late / 1e3)
+        self.robust_map = None
+        if t.robust_map is not None:
+            m = RobustMap.read(t.robust_map)
+            if why := m.mismatch(self.map_identity()):
+                raise MapError(f"[throw] robust_map {t.robust_map} was solved for {why}: run throwctl robust-map "
+                               f"for this rig")
+            self.robust_map = m
 
-    def plan(self, target: Target, q_now, timing: Timing | None = None, *, prefer: str | None = None) -> ThrowPlan:
+    def _settings(self, timing: Timing | None, prefer: str | None) -> ThrowSettings:
         settings = self.settings
         if (timing is not None and timing != self.timing) or (prefer is not None and prefer != settings.prefer):
             t = timing or self.timing
             settings = dataclasses.replace(settings, release_delay_s=t.release_delay_s,
                                            tracking_lag_s=t.tracking_lag_s, prefer=prefer or settings.prefer)
-        return plan_throw(self.arm, target, np.asarray(q_now, float), settings, self.projectile,
-                          self.workspace, self.velocity_limit)
+        return settings
+
+    def plan(self, target: Target, q_now, timing: Timing | None = None, *, prefer: str | None = None) -> ThrowPlan:
+        """With a robust map in force, a robust throw rides a release window fitted from the map's; where that
+        cannot be had, the throw the planner makes without one, its plan saying why (`robustness.note`)."""
+        settings, q_now = self._settings(timing, prefer), np.asarray(q_now, float)
+        note = ""
+        if self.robust_map is not None and settings.prefer == "robust":
+            seed, where = self.robust_map.seed(target.position, target.normal, self.workspace.base_position)
+            if seed is None:
+                note = f"robust map not used: {where}"
+            else:
+                try:
+                    return plan_window_throw(self.arm, target, q_now, settings, self.projectile, self.workspace,
+                                             self.velocity_limit, seed, self.robust_map.window,
+                                             f"robust map {self.robust_map.source} ({where})")
+                except PlanRefused as e:
+                    note = f"robust map not used: {e}"
+        plan = plan_throw(self.arm, target, q_now, settings, self.projectile, self.workspace, self.velocity_limit)
+        return dataclasses.replace(plan, robustness=plan.robustness.noted(note)) if note else plan
+
+    # ------------------------------------------------------------------ the robust map (throwctl robust-map)
+    def map_identity(self) -> dict:
+        """What a robust map's windows depend on: the arm, its throw limits, the object, the workspace and the
+        window. A map made with any of them otherwise is not used (RobustMap.mismatch)."""
+        def floats(x):
+            return [round(float(v), 9) for v in np.asarray(x, float).reshape(-1)]
+        m, p, w = self.settings.motion, self.projectile, self.workspace
+        return {"arm": "ur5e", "base_m": floats(self.arm.base[:3, 3]), "tool_m": floats(self.arm.tool[:3, 3]),
+                "velocity_rad_s": floats(m.velocity), "acceleration_rad_s2": floats(m.acceleration),
+                "jerk_rad_s3": floats(m.jerk),
+                "projectile": floats([p.mass_kg, p.radius_m, p.drag_coefficient, p.air_density_kg_m3,
+                                      p.drag_area_m2 or 0.0]),
+                "workspace": floats([w.floor_z, w.min_clearance, w.fence_radius, w.base_keepout_radius]),
+                "window_ms": floats([-self.window.early_s * 1e3, self.window.late_s * 1e3])}
+
+    def build_robust_map(self, spec: GridSpec, q_start, progress=None) -> RobustMap:
+        """The seed deck's Method II on `spec` for this rig (throwctl.plan.robust_map.build), each window checked
+        as a whole throw from rest at `q_start`."""
+        q_start = np.asarray(q_start, float)
+
+        def target(position, normal) -> Target:
+            return Target(position, normal, 0.1, sticky=False)
+
+        def plan_window(position, normal, state: WindowState, steps: int) -> ThrowPlan:
+            return plan_window_throw(self.arm, target(position, normal), q_start, self.settings, self.projectile,
+                                     self.workspace, self.velocity_limit, state, self.window, "robust map build",
+                                     fit_steps=steps)
+
+        def releases(position, normal) -> list[WindowState]:
+            return release_states(self.arm, target(position, normal), self.settings, self.projectile, 4)
+        return build(spec, self.workspace.base_position, self.workspace.floor_z, plan_window, releases, self.window,
+                     self.map_identity(), progress)
 
     @property
     def dof(self) -> int:

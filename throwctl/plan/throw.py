@@ -24,7 +24,9 @@ from throwctl.plan import envelope
 from throwctl.plan.envelope import EnvelopeReport, Workspace
 from throwctl.plan.flight import G, Plane, Projectile, ReleaseVelocity, fly, solve_velocity
 from throwctl.plan.kinematics import SerialArm
-from throwctl.plan.trajectory import JointTrajectory, MotionLimits, TrajectoryError, brake, reach
+from throwctl.plan.release_window import ReleaseWindow, WindowScore, WindowState, fit, score
+from throwctl.plan.trajectory import (ConstantAcceleration, JointTrajectory, MotionLimits, TrajectoryError,
+                                      arrival_problem, brake, reach)
 
 
 # Farther than any arm throws, by orders of magnitude; refused by name here rather than as "out of reach"
@@ -92,6 +94,30 @@ class ReleaseState:
 
 
 @dataclass(frozen=True)
+class Robustness:
+    """How a plan forgives the gripper's timing, and where its release came from."""
+
+    source: str                       # "release candidate", or "robust map FILE"
+    note: str                         # why a robust map in force was not used, else ""
+    window: ReleaseWindow | None      # the window the release rides; None: one release state (see the module)
+    score: WindowScore | None         # what the window gives, over its whole length
+
+    def noted(self, note: str) -> "Robustness":
+        return Robustness(self.source, note, self.window, self.score)
+
+    def to_dict(self) -> dict:
+        w = self.window
+        return {"source": self.source, "note": self.note,
+                "window_ms": None if w is None else [-w.early_s * 1e3, w.late_s * 1e3],
+                **({} if self.score is None else self.score.to_dict())}
+
+
+ROBUST_BY_RELEASE = Robustness("release candidate", "", None, None)
+WINDOW_FIT_STEPS = 6          # Levenberg–Marquardt steps from a robust map's seed (a neighbour's window)
+WINDOW_ON_TIME_M = 0.002      # a window whose on-time landing is farther from the target is not used
+
+
+@dataclass(frozen=True)
 class ThrowPlan:
     target: Target
     release: ReleaseState
@@ -104,6 +130,7 @@ class ThrowPlan:
     tracking_lag_s: float
     release_delay_s: float
     envelope: EnvelopeReport
+    robustness: Robustness
 
     @property
     def duration(self) -> float:
@@ -140,7 +167,7 @@ class ThrowPlan:
             "t_release": self.t_release, "t_release_measured": self.t_release_measured,
             "t_release_command": self.t_release_command,
             "tracking_lag_s": self.tracking_lag_s, "release_delay_s": self.release_delay_s,
-            "envelope": self.envelope.to_dict(),
+            "envelope": self.envelope.to_dict(), "robustness": self.robustness.to_dict(),
         }
 
 
@@ -461,6 +488,19 @@ def _options(arm: SerialArm, settings: ThrowSettings, target: Target, projectile
             yield o
 
 
+def release_states(arm: SerialArm, target: Target, settings: ThrowSettings, projectile: Projectile,
+                   n: int) -> list[WindowState]:
+    """The joint states (q, q̇, q̈) of up to `n` of the releases plan_throw would try at `target`, in its order:
+    where a release window's fit can start."""
+    ranked = _candidates(arm, settings, target, projectile.radius_m, CANDIDATES_SOLVED)
+    out = []
+    for option in _options(arm, settings, target, projectile, ranked):
+        out.append(WindowState(np.array(option.candidate.q), np.array(option.qd), np.array(option.qdd)))
+        if len(out) == n:
+            break
+    return out
+
+
 def plan_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: ThrowSettings,
                projectile: Projectile, ws: Workspace, joint_velocity_limit: np.ndarray) -> ThrowPlan:
     """The throw at `target`, from rest at `q_now`, through the first release (see _options) whose trajectory
@@ -493,38 +533,102 @@ def _segment(name: str, solve, *args):
         raise PlanRefused(f"{name}: {e}") from None
 
 
+@dataclass(frozen=True)
+class _Motion:
+    """The throw's trajectory from rest at q_now: wind-up, swing, the release window (if any), brake."""
+
+    trajectory: JointTrajectory
+    q_windup: list
+    t_release: float          # trajectory time at which the commanded state is the nominal release
+    envelope: EnvelopeReport
+
+
+def _throw_motion(arm: SerialArm, q_now: np.ndarray, settings: ThrowSettings, ws: Workspace,
+                  joint_velocity_limit: np.ndarray, arrive: tuple, window: ConstantAcceleration | None,
+                  release_in_window_s: float) -> _Motion:
+    """Wind-up, the swing to `arrive` = (q, q̇, q̈), `window` from there (None: the release is `arrive` itself),
+    the brake from where it ends, a hold so the release command falls on a control cycle, and the envelope
+    check; PlanRefused naming the segment or the limit that fails."""
+    q_a, qd_a, qdd_a = (list(x) for x in arrive)
+    # Wind-up: back along the arrival velocity, far enough to reach it under the acceleration limits.
+    t_acc = max(abs(v) / a + a / j for v, a, j in zip(qd_a, settings.motion.acceleration.tolist(),
+                                                       settings.motion.jerk.tolist()))
+    back = 0.5 * t_acc * settings.windup_margin
+    q_w = [q - v * back for q, v in zip(q_a, qd_a)]
+    zero = [0.0] * len(q_a)
+    approach = _segment("approach", reach, q_now, q_w, zero, zero, settings.approach_motion)
+    swing = _segment("swing", reach, q_w, q_a, qd_a, qdd_a, settings.motion)
+    leave = arrive if window is None else window.at_time(window.duration)
+    stop = _segment("brake", brake, *leave, settings.motion)
+    t_rel = approach.duration + swing.duration + release_in_window_s
+    t_cmd = t_rel + settings.tracking_lag_s - settings.release_delay_s
+    hold = (-t_cmd) % settings.period_s
+    if t_cmd + hold < 0:
+        raise PlanRefused("release delay is longer than the whole throw")
+    middle = [] if window is None else [("window", window)]
+    traj = JointTrajectory([("approach", approach), ("swing", swing), *middle, ("brake", stop)], hold_s=hold)
+    report = envelope.check(traj, arm, joint_velocity_limit, ws)
+    if not report.ok:
+        raise PlanRefused(f"unsafe: {report.reason}")
+    return _Motion(traj, q_w, hold + t_rel, report)
+
+
 def _plan_release(arm: SerialArm, target: Target, q_now: np.ndarray, settings: ThrowSettings, ws: Workspace,
                   joint_velocity_limit: np.ndarray, option: _Option) -> ThrowPlan:
     """The throw through one release: wind-up, swing, brake and the envelope check; PlanRefused saying why not."""
     if option.ratio > SPEED_MAX:
         raise PlanRefused(f"the target needs {option.rv.speed:.2f} m/s at release, {option.ratio:.0%} of what the "
                           f"joints may give there (out of reach)")
-    c, rv, qd_r, qdd_r, share = option.candidate, option.rv, option.qd, option.qdd, option.share
-    q_r, p_r = c.q, c.p
+    c, rv = option.candidate, option.rv
+    motion = _throw_motion(arm, q_now, settings, ws, joint_velocity_limit, (c.q, option.qd, option.qdd), None, 0.0)
+    release = ReleaseState(q=np.array(c.q), qd=np.array(option.qd), qdd=np.array(option.qdd), position=np.array(c.p),
+                           velocity=rv.velocity, speed=rv.speed, elevation_rad=rv.elevation_rad,
+                           accel_match=option.share, timing_sensitivity_mm_per_ms=option.sensitivity)
+    return _throw_plan(target, release, rv.flight, q_now, settings, motion, ROBUST_BY_RELEASE)
 
-    # Wind-up: back along the release velocity, far enough to reach it under the acceleration limits.
-    t_acc = max(abs(v) / a + a / j for v, a, j in zip(qd_r, settings.motion.acceleration.tolist(),
-                                                       settings.motion.jerk.tolist()))
-    back = 0.5 * t_acc * settings.windup_margin
-    q_w = [q - v * back for q, v in zip(q_r, qd_r)]
-    zero = [0.0] * len(q_r)
-    approach = _segment("approach", reach, q_now, q_w, zero, zero, settings.approach_motion)
-    swing = _segment("swing", reach, q_w, q_r, qd_r, qdd_r, settings.motion)
-    stop = _segment("brake", brake, q_r, qd_r, qdd_r, settings.motion)
-    # Pad with a short hold so the release command falls exactly on a control cycle.
-    t_rel = approach.duration + swing.duration
-    t_cmd = t_rel + settings.tracking_lag_s - settings.release_delay_s
-    hold = (-t_cmd) % settings.period_s
-    if t_cmd + hold < 0:
-        raise PlanRefused("release delay is longer than the whole throw")
-    traj = JointTrajectory([("approach", approach), ("swing", swing), ("brake", stop)], hold_s=hold)
-    report = envelope.check(traj, arm, joint_velocity_limit, ws)
-    if not report.ok:
-        raise PlanRefused(f"unsafe: {report.reason}")
-    release = ReleaseState(q=np.array(q_r), qd=np.array(qd_r), qdd=np.array(qdd_r), position=np.array(p_r),
-                           velocity=rv.velocity, speed=rv.speed, elevation_rad=rv.elevation_rad, accel_match=share,
-                           timing_sensitivity_mm_per_ms=option.sensitivity)
-    return ThrowPlan(target=target, release=release, predicted_landing=rv.flight.landing,
-                     flight_time_s=rv.flight.time_s, q_start=np.asarray(q_now, float), q_windup=np.array(q_w),
-                     trajectory=traj, t_release=hold + t_rel, tracking_lag_s=settings.tracking_lag_s,
-                     release_delay_s=settings.release_delay_s, envelope=report)
+
+def _throw_plan(target: Target, release: ReleaseState, flight, q_now, settings: ThrowSettings, motion: _Motion,
+                robustness: Robustness) -> ThrowPlan:
+    return ThrowPlan(target=target, release=release, predicted_landing=flight.landing, flight_time_s=flight.time_s,
+                     q_start=np.asarray(q_now, float), q_windup=np.array(motion.q_windup),
+                     trajectory=motion.trajectory, t_release=motion.t_release, tracking_lag_s=settings.tracking_lag_s,
+                     release_delay_s=settings.release_delay_s, envelope=motion.envelope, robustness=robustness)
+
+
+def plan_window_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: ThrowSettings,
+                      projectile: Projectile, ws: Workspace, joint_velocity_limit: np.ndarray, state: WindowState,
+                      window: ReleaseWindow, source: str, fit_steps: int = WINDOW_FIT_STEPS) -> ThrowPlan:
+    """The throw whose release rides `window` (fitted from `state` onto this target), or PlanRefused saying why
+    not: the fit misses the target, the window needs more than the joints may give, or its trajectory cannot
+    be had inside the envelope."""
+    _check_target(target, ws, projectile)
+    plane = target.plane
+    state = fit(arm, state, target.position, plane, projectile, settings.motion, window, iterations=fit_steps)
+    got = score(arm, state.at, target.position, plane, projectile, window)
+    if got.on_time_m > WINDOW_ON_TIME_M:
+        raise PlanRefused(f"the release window's fit lands {got.on_time_m * 100:.1f} cm from the target on time")
+    start = state.at(window.start)
+    seg = ConstantAcceleration(*start, state.qdd, window.end - window.start)
+    for name, (q, qd) in (("start", start), ("end", state.at(window.end))):
+        over = [abs(v) / m for v, m in zip(qd.tolist(), settings.motion.velocity.tolist())]
+        if max(over) > 1.0:
+            raise PlanRefused(f"the release window's {name} needs joint {int(np.argmax(over)) + 1} at "
+                              f"{max(over):.0%} of its speed limit")
+    why = arrival_problem(start[1], state.qdd, settings.motion)
+    if why:
+        raise PlanRefused(f"the release window's start: {why}")
+    if np.any(np.abs(state.qdd) > settings.motion.acceleration):
+        i = int(np.argmax(np.abs(state.qdd) / settings.motion.acceleration))
+        raise PlanRefused(f"the release window needs joint {i + 1} at {abs(state.qdd[i]):.1f} rad/s², above "
+                          f"{settings.motion.acceleration[i]:.1f}")
+    motion = _throw_motion(arm, q_now, settings, ws, joint_velocity_limit, (start[0], start[1], state.qdd), seg,
+                           -window.start)
+    p, v = arm.fk(state.q)[:3, 3], arm.tcp_velocity(state.q, state.qd)
+    a_tcp = arm.tcp_acceleration(state.q, state.qd, state.qdd)
+    speed = float(np.linalg.norm(v))
+    flight = fly(p, v, projectile, plane)
+    release = ReleaseState(q=state.q, qd=state.qd, qdd=state.qdd, position=p, velocity=v, speed=speed,
+                           elevation_rad=math.asin(max(-1.0, min(1.0, v[2] / speed))),
+                           accel_match=float(min(1.0, max(0.0, -a_tcp[2] / G))),
+                           timing_sensitivity_mm_per_ms=got.sensitivity_mm_per_ms)
+    return _throw_plan(target, release, flight, q_now, settings, motion, Robustness(source, "", window, got))

@@ -1,6 +1,8 @@
 """Jerk-limited joint trajectories (Ruckig): reach a state *with velocity and acceleration*, brake to rest.
 
-A `JointTrajectory` is a sequence of Ruckig segments (plus an optional leading hold) sampled on one time axis.
+A `JointTrajectory` is a sequence of segments (plus an optional leading hold) sampled on one time axis: Ruckig's,
+and `ConstantAcceleration` (a throw's release window, every joint at a constant acceleration, which Ruckig joins
+at both ends).
 """
 from __future__ import annotations
 
@@ -103,6 +105,49 @@ def brake(q0, qd0, qdd0, limits: MotionLimits) -> ruckig.Trajectory:
     return _solve(inp, "to brake")
 
 
+class ConstantAcceleration:
+    """Every joint at constant acceleration for `duration` s from (q0, q̇0): what Ruckig's trajectories offer the
+    samplers below (duration, at_time, the phases as rows), for one phase of zero jerk."""
+
+    def __init__(self, q0, qd0, qdd, duration: float):
+        self.q0, self.qd0, self.qdd = (np.asarray(x, float) for x in (q0, qd0, qdd))
+        self.duration = float(duration)
+
+    def at_time(self, t: float) -> tuple[list, list, list]:
+        q, qd, qdd = self.q0, self.qd0, self.qdd
+        return (q + qd * t + 0.5 * qdd * t * t).tolist(), (qd + qdd * t).tolist(), qdd.tolist()
+
+    def rows(self) -> list[tuple]:
+        """Per joint, the 40 numbers a Ruckig profile gives `_Profiles`: 0, seven phase durations, eight phase-start
+        positions, speeds and accelerations, seven jerks, 0 (the one phase first, then the end state held)."""
+        q1, qd1, _ = self.at_time(self.duration)
+        return [(0.0, self.duration, *[0.0] * 6, p, *[p1] * 7, v, *[v1] * 7, *[a] * 8, *[0.0] * 8)
+                for p, v, a, p1, v1 in zip(self.q0.tolist(), self.qd0.tolist(), self.qdd.tolist(), q1, qd1)]
+
+    def extrema(self) -> tuple[list, list]:
+        """Per joint, the lowest and highest position: at an end, or where the speed passes zero inside."""
+        ts = [0.0, self.duration]
+        lo, hi = [], []
+        for p, v, a in zip(self.q0.tolist(), self.qd0.tolist(), self.qdd.tolist()):
+            stops = ts + ([-v / a] if a != 0.0 and 0.0 < -v / a < self.duration else [])
+            xs = [p + v * t + 0.5 * a * t * t for t in stops]
+            lo.append(min(xs))
+            hi.append(max(xs))
+        return lo, hi
+
+
+def _rows(traj) -> list[tuple]:
+    if isinstance(traj, ConstantAcceleration):
+        return traj.rows()
+    return [(0.0, *p.t, *p.p, *p.v, *p.a, *p.j, 0.0) for p in traj.profiles[0]]
+
+
+def _extrema(traj) -> tuple[list, list]:
+    if isinstance(traj, ConstantAcceleration):
+        return traj.extrema()
+    return [e.min for e in traj.position_extrema], [e.max for e in traj.position_extrema]
+
+
 class _Profiles:
     """The jerk profiles of a trajectory's segments as one table, evaluated for many (segment, time) pairs at once.
 
@@ -111,11 +156,11 @@ class _Profiles:
     expression, so the values are the same."""
 
     def __init__(self, trajs: list[ruckig.Trajectory]):
-        profiles = [traj.profiles[0] for traj in trajs]
-        dof = len(profiles[0])
+        per_segment = [_rows(traj) for traj in trajs]
+        dof = len(per_segment[0])
         # per joint profile: 0 and its phase durations, then its phase start p, v, a and its jerks (0 after the last
         # phase: a joint that has arrived keeps its final state)
-        rows = [(0.0, *p.t, *p.p, *p.v, *p.a, *p.j, 0.0) for profs in profiles for p in profs]
+        rows = [row for seg in per_segment for row in seg]
         table = np.fromiter(chain.from_iterable(rows), float, 40 * len(rows)).reshape(len(trajs), dof, 5, 8)
         table[:, :, 0] = np.cumsum(table[:, :, 0], axis=2)          # the phases' start times
         # the first phase start after t is where a time's phase ends; +inf: the last phase has no end
@@ -126,8 +171,8 @@ class _Profiles:
         self.field_offsets = np.arange(0, 40, 8)[:, None, None]
         self.trajs = trajs
         # Pre-braking phases (an initial state beyond the limits) are rare: those segments sample Ruckig itself.
-        self.exact = [i for i, profs in enumerate(profiles)
-                      if any(p.brake.duration > 0 or p.accel.duration > 0 for p in profs)]
+        self.exact = [i for i, traj in enumerate(trajs) if not isinstance(traj, ConstantAcceleration)
+                      and any(p.brake.duration > 0 or p.accel.duration > 0 for p in traj.profiles[0])]
 
     def __call__(self, seg: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(q, qd), (n, dof), at times `local` (n,) from the start of segments `seg` (n,), 0 ≤ local."""
@@ -147,7 +192,7 @@ class _Profiles:
 class JointTrajectory:
     """Segments back to back; `hold_s` of standing still at the first segment's start comes first."""
 
-    def __init__(self, segments: list[tuple[str, ruckig.Trajectory]], hold_s: float = 0.0):
+    def __init__(self, segments: list[tuple[str, "ruckig.Trajectory | ConstantAcceleration"]], hold_s: float = 0.0):
         self.names = [name for name, _ in segments]
         self._trajs = [t for _, t in segments]
         self.hold_s = hold_s
@@ -211,6 +256,5 @@ class JointTrajectory:
 
     def position_range(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact per-joint extrema over the whole trajectory (Ruckig's analytic extrema)."""
-        per_joint = zip(*(t.position_extrema for t in self._trajs))
-        lo, hi = zip(*((min(e.min for e in bounds), max(e.max for e in bounds)) for bounds in per_joint))
-        return np.array(lo), np.array(hi)
+        lows, highs = zip(*(_extrema(t) for t in self._trajs))
+        return np.min(lows, axis=0), np.max(highs, axis=0)

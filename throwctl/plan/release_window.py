@@ -1,0 +1,222 @@
+"""A release window: a stretch of the throw over which the gripper may open anywhere and the object still lands
+on the target.
+
+A gripper opens tens of milliseconds early or late, and releasing δt late changes the release velocity by
+(a_tcp − a_object)·δt: whatever the tool does besides following the object's own flight moves the landing. The
+window is the motion the arm makes while the gripper may open: every joint at constant acceleration (q, q̇ and q̈
+at the nominal release instant τ = 0), the simplest motion Ruckig can join at both ends (it reaches a state with
+velocity and acceleration, and brakes from one). Its 18 numbers are chosen so that an object let go anywhere in
+the window lands on the target: least squares on the landing errors at instants spread over the window, with
+the joint speed and acceleration limits as penalties (`fit`). The seed deck's Method I (`method_one`) is the same
+window with q̈ = 0, found by its own averaging iteration; both are scored the same way (`score`).
+
+Pure: kinematics and the flight model in, arrays and dataclasses out.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from throwctl.plan.flight import Plane, Projectile, fly, solve_velocity
+from throwctl.plan.kinematics import SerialArm
+from throwctl.plan.trajectory import MotionLimits
+
+
+@dataclass(frozen=True)
+class ReleaseWindow:
+    """How early and how late (s, both ≥ 0) the gripper may open against the plan."""
+
+    early_s: float = 0.030
+    late_s: float = 0.070
+    pad_s: float = 0.005      # the motion rides on this much beyond both ends (release jitter, a cycle's rounding)
+
+    @property
+    def start(self) -> float:
+        return -self.early_s - self.pad_s
+
+    @property
+    def end(self) -> float:
+        return self.late_s + self.pad_s
+
+    def instants(self, n: int) -> np.ndarray:
+        """`n` instants (s, from the nominal release) evenly over the window, its ends included."""
+        return np.linspace(-self.early_s, self.late_s, n)
+
+
+@dataclass(frozen=True)
+class WindowState:
+    """The arm at the nominal release: joint positions, speeds and the constant acceleration of the window."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+    def at(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        """(q, q̇) at `tau` seconds from the nominal release."""
+        return self.q + self.qd * tau + 0.5 * self.qdd * tau * tau, self.qd + self.qdd * tau
+
+    def vector(self) -> np.ndarray:
+        return np.concatenate([self.q, self.qd, self.qdd])
+
+    @classmethod
+    def of(cls, x) -> "WindowState":
+        x = np.asarray(x, float)
+        n = len(x) // 3
+        return cls(x[:n].copy(), x[n:2 * n].copy(), x[2 * n:].copy())
+
+    def turned(self, yaw: float) -> "WindowState":
+        """The same window about the base's vertical axis by `yaw` (joint 1 turned; an upright base)."""
+        q = self.q.copy()
+        q[0] += yaw
+        return WindowState(q, self.qd.copy(), self.qdd.copy())
+
+    def to_dict(self) -> dict:
+        return {"q": self.q.tolist(), "qd": self.qd.tolist(), "qdd": self.qdd.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "WindowState":
+        return cls(np.array(d["q"], float), np.array(d["qd"], float), np.array(d["qdd"], float))
+
+
+MISSED = 10.0      # m: the error a release that never reaches the target's plane counts as
+
+
+def landing_of(arm: SerialArm, q, qd, projectile: Projectile, plane: Plane) -> np.ndarray | None:
+    """Where an object let go at joint state (q, q̇) lands on `plane` (drag-aware flight), or None."""
+    f = fly(arm.fk(q)[:3, 3], arm.tcp_velocity(q, qd), projectile, plane)
+    return None if f is None else f.landing
+
+
+@dataclass(frozen=True)
+class WindowScore:
+    """What a window gives: the landing at the nominal release, the worst distance from the target over the
+    window, and the steepest average slope from the on-time landing (mm per ms of release-time error)."""
+
+    on_time_m: float            # on-time landing's distance from the target
+    worst_m: float              # worst landing's distance from the target over the window
+    sensitivity_mm_per_ms: float
+    landing: np.ndarray         # the on-time landing
+
+    def to_dict(self) -> dict:
+        return {"on_time_m": self.on_time_m, "worst_m": self.worst_m,
+                "sensitivity_mm_per_ms": self.sensitivity_mm_per_ms, "landing": self.landing.tolist()}
+
+
+Sampler = Callable[[float], tuple]     # seconds from the nominal release -> (q, q̇) of the arm then
+
+
+def score(arm: SerialArm, at: Sampler, target: np.ndarray, plane: Plane, projectile: Projectile,
+          window: ReleaseWindow, step_ms: int = 5) -> WindowScore:
+    """Landings every `step_ms` over the window (and on time) of the arm's motion `at` (a WindowState's `at`,
+    or a planned trajectory's states around its release), against `target`."""
+    ms = sorted(set(range(-round(window.early_s * 1e3), round(window.late_s * 1e3) + 1, step_ms)) | {0})
+    land = {m: landing_of(arm, *at(m / 1e3), projectile, plane) for m in ms}
+    on = land[0]
+    if on is None or any(x is None for x in land.values()):
+        return WindowScore(MISSED, MISSED, math.inf, np.full(3, np.nan) if on is None else on)
+    worst = max(float(np.linalg.norm(x - target)) for x in land.values())
+    slope = max(float(np.linalg.norm(x - on)) * 1e3 / abs(m) for m, x in land.items() if m != 0)   # mm per ms
+    return WindowScore(float(np.linalg.norm(on - target)), worst, slope, on)
+
+
+# --------------------------------------------------------------------------------------------- the fit
+SAMPLES = 9               # instants over the window the fit weighs the landing at, besides the nominal release
+ON_TIME_WEIGHT = 4.0      # the nominal release's landing counts this many times: where the limits do not allow
+                          # the whole window, the throw still lands on time and the window's ends give way
+SPEED_SHARE = 0.98        # of the throw's joint speed limit, at the window's ends (the speed peaks at one of them)
+ACCEL_SHARE = 0.95        # of the joint acceleration limit
+PENALTY_SPEED = 0.3       # m of landing error per rad/s over the limit: the fit treats an excess like a miss
+PENALTY_ACCEL = 0.03      # m per rad/s² over
+
+
+def _residuals(arm: SerialArm, x: np.ndarray, target: np.ndarray, plane: Plane, projectile: Projectile,
+               taus: np.ndarray, motion: MotionLimits) -> np.ndarray:
+    s = WindowState.of(x)
+    out = []
+    for t in taus.tolist():
+        land = landing_of(arm, *s.at(t), projectile, plane)
+        out.append(np.full(3, MISSED) if land is None else land - target)
+    out[-1] = out[-1] * ON_TIME_WEIGHT
+    vmax, amax = motion.velocity * SPEED_SHARE, motion.acceleration * ACCEL_SHARE
+    # the speed peaks at an end of the window, or just beyond it: Ruckig's swing builds the acceleration up at
+    # the jerk limit before the start, its brake takes it down after the end (trajectory.arrival_problem)
+    ramp = s.qdd * np.abs(s.qdd) / (2.0 * motion.jerk)
+    ends = np.concatenate([s.at(taus[0])[1] - ramp, s.at(taus[-2])[1] + ramp])
+    out.append(np.maximum(0.0, np.abs(ends) - np.tile(vmax, 2)) * PENALTY_SPEED)
+    out.append(np.maximum(0.0, np.abs(s.qdd) - amax) * PENALTY_ACCEL)
+    return np.concatenate(out)
+
+
+def fit(arm: SerialArm, start: WindowState, target: np.ndarray, plane: Plane, projectile: Projectile,
+        motion: MotionLimits, window: ReleaseWindow, iterations: int = 30, tol_m: float = 2e-4) -> WindowState:
+    """The window near `start` whose releases land on `target` (Levenberg–Marquardt on the landing errors at
+    SAMPLES instants over the window, with the limits as penalties). Stops after `iterations`, when no step
+    lowers the cost, or when every sampled landing is within `tol_m`."""
+    taus = np.append(np.linspace(window.start, window.end, SAMPLES), 0.0)     # the nominal release last
+    x = start.vector()
+    r = _residuals(arm, x, target, plane, projectile, taus, motion)
+    cost, damping, eps = float(r @ r), 1e-3, 1e-6
+    for _ in range(iterations):
+        if np.max(np.abs(r[:3 * SAMPLES])) < tol_m / math.sqrt(3) and not np.any(r[3 * SAMPLES + 3:]):
+            break
+        jac = np.empty((len(r), len(x)))
+        for i in range(len(x)):
+            dx = np.zeros(len(x))
+            dx[i] = eps
+            jac[:, i] = (_residuals(arm, x + dx, target, plane, projectile, taus, motion) - r) / eps
+        a, g = jac.T @ jac, jac.T @ r
+        while True:
+            step = -np.linalg.solve(a + damping * np.diag(np.diag(a) + 1e-12), g)
+            r_new = _residuals(arm, x + step, target, plane, projectile, taus, motion)
+            c_new = float(r_new @ r_new)
+            if c_new < cost:
+                x, r, cost, damping = x + step, r_new, c_new, damping * 0.3
+                break
+            damping *= 10.0
+            if damping > 1e8:
+                return WindowState.of(x)
+    return WindowState.of(x)
+
+
+# --------------------------------------------------------------------------------------------- Method I
+def _hitting_qd(arm: SerialArm, q: np.ndarray, target: np.ndarray, plane: Plane, projectile: Projectile,
+                elevation_rad: float, weights: np.ndarray) -> np.ndarray | None:
+    """The joint speeds (limit-weighted least norm) that give the TCP at q the release velocity that lands on
+    `target` at `elevation_rad`, or None."""
+    rv = solve_velocity(arm.fk(q)[:3, 3], target, plane, projectile, elevation_rad)
+    if rv is None:
+        return None
+    jv = arm.jacobian(q)[:3] * weights
+    return weights * (jv.T @ np.linalg.solve(jv @ jv.T, rv.velocity))
+
+
+def method_one(arm: SerialArm, q: np.ndarray, target: np.ndarray, plane: Plane, projectile: Projectile,
+               elevation_rad: float, window: ReleaseWindow, weights: np.ndarray,
+               iterations: int = 40) -> WindowState | None:
+    """The seed deck's Method I: from q, the q̇ that hits; q_rt = q + q̇·rt and its own q̇_rt; q ← q_mean −
+    q̇_mean·rt/2; scored by the landings at both ends of the window with q̇_mean, kept while the score falls
+    (stopping at the first iteration that does not lower it, or after `iterations`). rt is the window's
+    length; the window starts at q, so the nominal release is `early_s` into it. None when no q̇ hits."""
+    rt = window.end - window.start
+    best, best_score = None, math.inf
+    q = np.asarray(q, float)
+    for _ in range(iterations):
+        qd = _hitting_qd(arm, q, target, plane, projectile, elevation_rad, weights)
+        if qd is None:
+            break
+        q_rt = q + qd * rt
+        qd_rt = _hitting_qd(arm, q_rt, target, plane, projectile, elevation_rad, weights)
+        if qd_rt is None:
+            break
+        q_mean, qd_mean = 0.5 * (q + q_rt), 0.5 * (qd + qd_rt)
+        q = q_mean - qd_mean * rt / 2
+        ends = [landing_of(arm, q, qd_mean, projectile, plane),
+                landing_of(arm, q + qd_mean * rt, qd_mean, projectile, plane)]
+        s = sum(MISSED if e is None else float(np.linalg.norm(e - target)) for e in ends)
+        if s >= best_score:
+            break
+        best, best_score = WindowState(q + qd_mean * -window.start, qd_mean, np.zeros_like(q)), s
+    return best
