@@ -554,6 +554,12 @@ def cmd_plan(a) -> int:
         err.print(f"predicted landing {[round(x, 3) for x in d['predicted_landing']]} m after "
                   f"{d['flight_time_s']:.2f} s; trajectory {d['duration_s']:.2f} s; envelope ok "
                   f"(lowest point {d['envelope']['min_height_m']:.2f} m above the floor)")
+        rb = d["robustness"]
+        if rb["window_ms"] is not None:
+            err.print(f"release window {rb['window_ms'][0]:+.0f}…{rb['window_ms'][1]:+.0f} ms ({rb['source']}): "
+                      f"worst landing {rb['worst_m'] * 1e3:.1f} mm off, {rb['sensitivity_mm_per_ms']:.3f} mm/ms")
+        elif rb["note"]:
+            err.print(rb["note"])
     return 0
 
 

@@ -169,7 +169,10 @@ def fit(arm: SerialArm, start: WindowState, target: np.ndarray, plane: Plane, pr
             jac[:, i] = (_residuals(arm, x + dx, target, plane, projectile, taus, motion) - r) / eps
         a, g = jac.T @ jac, jac.T @ r
         while True:
-            step = -np.linalg.solve(a + damping * np.diag(np.diag(a) + 1e-12), g)
+            try:
+                step = -np.linalg.solve(a + damping * np.diag(np.diag(a) + 1e-12), g)
+            except np.linalg.LinAlgError:           # a degenerate start (no landing anywhere): keep what there is
+                return WindowState.of(x)
             r_new = _residuals(arm, x + step, target, plane, projectile, taus, motion)
             c_new = float(r_new @ r_new)
             if c_new < cost:

@@ -9,6 +9,11 @@ largest feasible share is used and reported as `accel_match`.
 
 The preferred release is planned first; only when its trajectory cannot be had inside the envelope are the other
 release candidates tried, so that a target some release reaches is thrown, and one none reaches is refused.
+
+That matching holds at the release instant only: the brake follows at once, so a gripper opening tens of
+milliseconds late throws from a decelerating hand. `plan_window_throw` instead rides a release window
+(throwctl.plan.release_window) between the swing and the brake, fitted from a seed (a robust map's); each plan's
+`robustness` says which of the two it is and, for a planner with a map, why the map was not used.
 """
 from __future__ import annotations
 
@@ -602,6 +607,8 @@ def plan_window_throw(arm: SerialArm, target: Target, q_now: np.ndarray, setting
     not: the fit misses the target, the window needs more than the joints may give, or its trajectory cannot
     be had inside the envelope."""
     _check_target(target, ws, projectile)
+    if not all(map(math.isfinite, np.asarray(q_now, float).tolist())):
+        raise PlanRefused(f"the arm's joint positions ({', '.join(f'{x:g}' for x in q_now)}) rad are not numbers")
     plane = target.plane
     state = fit(arm, state, target.position, plane, projectile, settings.motion, window, iterations=fit_steps)
     got = score(arm, state.at, target.position, plane, projectile, window)
