@@ -11,6 +11,8 @@ What identifies the devices depends on what a record calibrates:
   how a dart sits and pivots in the fingers (`sim.grasp_*`, `sim.loosened_grip_damping_nms`: the object's
   hold, not what times the release).
 - camera: the camera's backend, device and resolution (`camera.type`, `.device`, `.width`, `.height`).
+- residual: what release_delay's are, and the object thrown (`projectile.*`): a residual is what the flight
+  model misses for that object on those devices.
 """
 from __future__ import annotations
 
@@ -31,7 +33,9 @@ def device_identity(rig, kind: str = "release_delay") -> dict:
     out |= {f"gripper.{k}": d["gripper"][k] for k in ("type", "output") if k in d["gripper"]}
     if rig.simulated:
         out |= {f"sim.{k}": v for k, v in d["sim"].items() if k not in SIM_NOT_DEVICE}
-    return out
+    if kind == "residual":
+        out |= {f"projectile.{k}": v for k, v in d["projectile"].items()}
+    return json.loads(json.dumps(out))          # as a record holds it (a tuple is a list there)
 
 
 def differences(recorded: dict, current: dict) -> list[tuple[str, object, object]]:

@@ -31,11 +31,13 @@ class InForce:
     warnings: tuple = ()          # one line each, for the session's /log and the CLI
     sources: dict = field(default_factory=dict)   # value name → record path or "rig file"
     chosen: str | None = None     # the record the operator put in force (use_calibration), else None
+    residual: rec.Record | None = None   # the residual record in force (the planner's aim), else None
 
     def metadata(self) -> dict:
         """JSON-ready: what a session writes into its `calibration` metadata record."""
         return {"hash": self.hash, "records": [r.summary() for r in self.records], **self.values,
-                "sources": dict(self.sources), "use_calibration": self.chosen}
+                "sources": dict(self.sources), "use_calibration": self.chosen,
+                "residual": None if self.residual is None else self.residual.summary()}
 
 
 def mismatch(record: rec.Record, rig) -> str | None:
@@ -61,9 +63,9 @@ def _chosen_warning(record: rec.Record, rig) -> str:
     return text + (f", although it was {'; '.join(why)}" if why else ": made on this rig's devices")
 
 
-def _newest_matching(rig, d: Path, warnings: list[str]) -> rec.Record | None:
-    """The newest intact release-delay record in `d` for `rig`'s name and devices; what was passed over is said."""
-    found, problems = rec.scan(d, "release_delay", rig.name)
+def _newest_matching(rig, d: Path, warnings: list[str], kind: str = "release_delay") -> rec.Record | None:
+    """The newest intact record of `kind` in `d` for `rig`'s name and devices; what was passed over is said."""
+    found, problems = rec.scan(d, kind, rig.name)
     warnings += [f"{p}: ignored" for p in problems]
     matching = [r for r in found if mismatch(r, rig) is None]
     if found and (m := mismatch(found[-1], rig)) is not None:
@@ -100,6 +102,11 @@ def in_force(rig, records_dir: Path | str | None = None, use_calibration: Path |
         if r is not None and k in r.values:
             values[k] = float(r.values[k])
             sources[k] = str(r.path)
-    digest = rec.content_hash({"values": values, "records": [u.sha256 for u in used]})
+    # a residual only from the records (never by --use-calibration, which names a release-delay record); none
+    # is not worth a warning: physics alone is the planner's default
+    residual = (_newest_matching(rig, Path(records_dir if records_dir is not None else cal.records_dir), warnings,
+                                 "residual") if cal.use_records else None)
+    digest = rec.content_hash({"values": values, "records": [u.sha256 for u in used],
+                               **({} if residual is None else {"residual": residual.sha256})})
     return InForce(values=values, records=tuple(used), hash=digest, warnings=tuple(warnings), sources=sources,
-                   chosen=None if use_calibration is None else str(r.path))
+                   chosen=None if use_calibration is None else str(r.path), residual=residual)

@@ -31,7 +31,7 @@ from throwctl.paths import make_folder
 FORMAT_VERSION = 2
 READABLE_FORMATS = (1, 2)          # 1: before `devices`
 RECORDS_DIR = Path("calibration/records")
-KINDS = ("release_delay", "camera")
+KINDS = ("release_delay", "camera", "residual")
 
 
 class RecordError(ValueError):

@@ -253,14 +253,15 @@ def _parser() -> argparse.ArgumentParser:
                     "apply)")
     ev.add_argument("--out", metavar="DIR", type=_name, default="logs", help="where the evaluation's sessions go")
     ev.add_argument("--seed", type=int, default=1, help="seeds the evaluation cells (apart from training's)")
-    c = verb("calibrate", "calibrate the cell: camera (locate the landing camera against the target's markers) or "
-             "release-delay (estimate the gripper's delay from throws the camera scores)")
-    c.add_argument("what", choices=["camera", "release-delay"])
+    c = verb("calibrate", "calibrate the cell: camera (locate the landing camera against the target's markers), "
+             "release-delay (estimate the gripper's delay from throws the camera scores) or residual (learn what "
+             "the flight model misses from where throws land)")
+    c.add_argument("what", choices=["camera", "release-delay", "residual"])
     common(c)
     c.add_argument("--frames", type=_whole(1), default=3, help="camera: frames to calibrate on (the best is kept)")
-    c.add_argument("--throws", type=int, default=10, help="release-delay: calibration throws to make")
-    c.add_argument("--from", dest="sessions", nargs="+", metavar="SESSION", help="release-delay: estimate from "
-                   "these recorded sessions instead of throwing")
+    c.add_argument("--throws", type=int, default=10, help="release-delay, residual: calibration throws to make")
+    c.add_argument("--from", dest="sessions", nargs="+", metavar="SESSION", help="release-delay, residual: "
+                   "estimate from these recorded sessions instead of throwing")
     c.add_argument("--records", metavar="DIR", type=_name, help="where records are read and written (default: the "
                    "rig's [calibration] records_dir, calibration/records)")
     c.add_argument("--yes", action="store_true", help="do not ask before moving real hardware")
@@ -719,6 +720,8 @@ def cmd_calibrate(a) -> int:
         raise Failed("--use-calibration: only for live calibrate release-delay (the one that plans throws)")
     if a.what == "release-delay":
         return _calibrate_release_delay(a, rig)
+    if a.what == "residual":
+        return _calibrate_residual(a, rig)
     from drivers.registry import Context, open_sensor
     from throwctl.app.calibrate_camera import CalibrationError, run_calibration
     cam = open_sensor(rig.camera, Context(rig.device_set().cell))    # the camera only: the arm is not needed
@@ -827,6 +830,33 @@ def _check_calibration(log, rig, force: bool, use_calibration: str | None = None
                           f"({(recorded or 'none')[:12]}); pass --force to replay anyway")
 
 
+def _calibrate_residual(a, rig) -> int:
+    from throwctl.app.calibrate_residual import ResidualError, calibrate_from_sessions, run_live
+    try:
+        if a.sessions:
+            out = calibrate_from_sessions([_opened(p).path for p in a.sessions], rig)
+        else:
+            if robot_kind(rig.arm.type) != "ur5e":
+                raise Failed(f"calibrate residual: the residual corrects the UR5e planner's aim ([arm] type "
+                             f"{rig.arm.type})")
+            if a.throws < 3:
+                raise Failed(f"--throws {a.throws}: a residual needs at least 3")
+            _confirm_motion(rig, a.yes, f"{a.throws} calibration throws")
+            with _progress("residual throws", a.throws) as update:
+                out = run_live(rig, a.throws, a.out, progress=update)
+    except ResidualError as e:
+        raise Failed(f"residual calibration failed: {e}", 4) from None
+    if a.json:
+        _emit(out, True)
+    else:
+        err.print(f"residual from {out['throws']} throws (landings: "
+                  f"{', '.join(f'{n} {k}' for k, n in out['landing_sources'].items())}): physics alone missed by "
+                  f"{out['mean_miss_m'] * 100:.1f} cm on average, {out['max_miss_m'] * 100:.1f} cm at most; kernel "
+                  f"length {out['length_m']:g} m, noise {out['noise_m'] * 1e3:g} mm")
+        err.print(f"record {out['record']}: the planner aims with it from the next session (old records are kept)")
+    return 0
+
+
 def _calibrate_release_delay(a, rig) -> int:
     from throwctl.app.calibrate_release import ReleaseDelayError, calibrate_from_sessions, require_calibration, run_live
     try:
@@ -922,7 +952,7 @@ def main(argv: list[str] | None = None) -> int:
 def _moves(a) -> bool:
     """Whether the verb as given moves the arm (what an interruption then stopped)."""
     if a.verb == "calibrate":
-        return a.what == "release-delay" and not a.sessions
+        return a.what in ("release-delay", "residual") and not a.sessions
     if a.verb == "replay":
         return not a.perception
     return a.verb in ("demo", "throw", "session", "probe", "train", "evaluate")

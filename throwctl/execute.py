@@ -87,6 +87,7 @@ class ThrowResult:
             "unseen_reason": self.unseen_reason(),
             "predicted_landing": self.plan["predicted_landing"],
             "robustness": self.plan.get("robustness"),        # None: a plan without (DartBot's base throw)
+            "aim": self.plan.get("aim"),
             "release": {"planned_t": self.planned_t, "commanded_t": self.commanded_t, "actual_t": self.actual_t,
                         "shift_s": self.loop.release_shift_s,     # + : commanded later, the arm ran behind
                         **{k: r[k] for k in ("q", "qd", "velocity", "speed", "elevation_deg", "accel_match")}},

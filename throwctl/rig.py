@@ -357,7 +357,8 @@ class Rig(_Section):
                                 floor_z=w.floor_z_m, projectile_radius=p.radius_m, projectile_mass=p.mass_kg,
                                 timestep=self.sim.timestep_s, projectile_shape=p.shape,
                                 projectile_size=tuple(p.size_m), dart=p.dart, dart_hold_deg=p.dart_hold_deg)
-        return Cell(geometry=geometry, sim=self.sim, drag_coefficient=p.drag_coefficient,
+        true_drag = p.drag_coefficient if self.sim.drag_coefficient is None else self.sim.drag_coefficient
+        return Cell(geometry=geometry, sim=self.sim, drag_coefficient=true_drag,
                     air_density=w.air_density_kg_m3, home_q=tuple(a.home_q_rad),
                     target=(t.position_m, t.normal, t.radius_m, t.sticky), robot=a.model())
 

@@ -22,6 +22,7 @@ from throwctl.control.realtime import Realtime
 from throwctl.execute import Executor, ThrowResult, target_from
 from throwctl.paths import make_folder
 from throwctl.plan.planner import Timing, planner_for
+from throwctl.plan.residual import Residual
 from throwctl.perception.messages import image_message
 from throwctl.plan.throw import PlanRefused, Target, ThrowPlan
 from throwctl.record.metadata import robot_metadata, versions
@@ -58,6 +59,12 @@ def dart_throw_problem(rig: Rig) -> str | None:
     return None
 
 
+def residual_of(calibration: InForce) -> Residual | None:
+    """The residual model of the record in force, if any, named by its file."""
+    r = calibration.residual
+    return None if r is None else Residual.from_dict(r.values["model"], str(r.path))
+
+
 class Session:
     def __init__(self, rig: Rig, *, out_dir: Path | str = "logs", verb: str = "session",
                  seed: int | None = None, profile: bool = False, use_calibration: Path | str | None = None):
@@ -68,7 +75,7 @@ class Session:
         self.rig = rig
         self.calibration = in_force(rig, use_calibration=use_calibration)   # latest matching record, else rig file
         self.warnings: list[str] = list(self.calibration.warnings)   # for the CLI to print at start
-        self.planner = planner_for(rig, self.calibration.values)
+        self.planner = planner_for(rig, self.calibration.values, residual_of(self.calibration))
         self.devices: Devices = open_devices(rig.device_set())
         meta = {
             "session": {"verb": verb, "rig": rig.name, "started": datetime.now().isoformat(timespec="seconds"),
@@ -150,7 +157,7 @@ class Session:
     def switch_calibration(self, calibration: InForce) -> None:
         """Plan from now on with `calibration` (the record a calibration in this session just wrote)."""
         self.calibration = calibration
-        self.planner = planner_for(self.rig, calibration.values)
+        self.planner = planner_for(self.rig, calibration.values, residual_of(calibration))
 
     # ------------------------------------------------------------------ verbs
     @property

@@ -31,6 +31,9 @@ class SimConfig(Section):
                                      "per throw")
     loosened_grip_damping_nms: float = Field(2e-3, ge=0.0, le=0.1, description="a loosened grip (gripper.sim's "
                                              "loosen): the fingers' viscous friction on the pivoting object, N·m·s/rad")
+    drag_coefficient: float | None = Field(None, ge=0.0, le=2.0, description="the object's true drag coefficient, "
+                                           "when it is not what [projectile] says (a light object the planner's "
+                                           "drag model gets wrong); not set: the projectile's")
     paced: StrictBool = Field(False, description="pace the simulation to the wall clock instead of lock-step")
 
 

@@ -19,7 +19,7 @@ from throwctl.plan.envelope import EnvelopeReport
 from throwctl.plan.flight import fly
 from throwctl.plan.moves import SettledMove
 from throwctl.plan.planner import Timing, projectile_of, workspace_of
-from throwctl.plan.throw import ROBUST_BY_RELEASE, PlanRefused, ReleaseState, Target, ThrowPlan
+from throwctl.plan.throw import PHYSICS_AIM, ROBUST_BY_RELEASE, PlanRefused, ReleaseState, Target, ThrowPlan
 from throwctl.plan.trajectory import JointTrajectory, MotionLimits, TrajectoryError, brake, reach
 
 LINKS = (0.5, 0.4)
@@ -150,7 +150,7 @@ class PlanarPlanner:
                          t_release=traj.end_of("swing"), tracking_lag_s=t.tracking_lag_s,
                          release_delay_s=t.release_delay_s,
                          envelope=EnvelopeReport(True, "", float(p[2]), float(sum(LINKS)), 0.0, 0.6),
-                         robustness=ROBUST_BY_RELEASE)
+                         robustness=ROBUST_BY_RELEASE, aim=PHYSICS_AIM)
 
 
     dof = 2

@@ -58,7 +58,7 @@ def test_identity_names_the_devices_and_the_simulations_truth():
     here = device_identity(RIG)
     assert here == {"arm.type": "ur5e.sim", "gripper.type": "gripper.sim", "gripper.output": "tool:0",
                     "sim.release_delay_s": 0.03, "sim.release_jitter_s": 0.002, "sim.servo_lag_s": 0.034,
-                    "sim.timestep_s": 0.001, "sim.paced": False}
+                    "sim.timestep_s": 0.001, "sim.drag_coefficient": None, "sim.paced": False}
     # the seed picks a run's random draws (--seed on every verb), not the cell
     assert device_identity(cell(".", seed=7)) == here
     ur = device_identity(RIG.with_backend("rtde", "10.0.0.5"))

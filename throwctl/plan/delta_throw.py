@@ -41,8 +41,8 @@ from drivers.delta.kinematics import DeltaGeometry
 from throwctl.plan.envelope import EnvelopeReport, Workspace
 from throwctl.plan.flight import G, Plane, Projectile, fly
 from throwctl.plan.sampled import SampledTrajectory
-from throwctl.plan.throw import (FARTHEST_TARGET_M, ROBUST_BY_RELEASE, PlanRefused, ReleaseState, Target, ThrowPlan,
-                                 target_problem)
+from throwctl.plan.throw import (FARTHEST_TARGET_M, PHYSICS_AIM, ROBUST_BY_RELEASE, PlanRefused, ReleaseState,
+                                 Target, ThrowPlan, target_problem)
 
 # How long `fly` may look for the touch-down while the duration is bisected: a throw from a delta at ≤ 10 m/s
 # comes down within ~2 s; a flight that needs longer falls short (its duration is too short).
@@ -832,7 +832,8 @@ def _assemble(g, pb: _Problem, target, projectile, settings, delay, lag, q_now, 
     return DeltaThrowPlan(target=target, release=release, predicted_landing=flight.landing,
                           flight_time_s=flight.time_s, q_start=q_now, q_windup=c.q[n_move].copy(),
                           trajectory=traj, t_release=t_release, tracking_lag_s=lag, release_delay_s=delay,
-                          envelope=c.report, robustness=ROBUST_BY_RELEASE, throw=throw)
+                          envelope=c.report, robustness=ROBUST_BY_RELEASE, aim=PHYSICS_AIM,
+                          throw=throw)
 
 
 # ------------------------------------------------------------------------------------------ the planner

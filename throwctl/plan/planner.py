@@ -25,7 +25,8 @@ from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.moves import SettledMove, rest_to_rest
 from throwctl.plan.release_window import ReleaseWindow, WindowState
 from throwctl.plan.robust_map import GridSpec, MapError, RobustMap, build
-from throwctl.plan.throw import (PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw, plan_window_throw,
+from throwctl.plan.residual import Residual
+from throwctl.plan.throw import (Aim, PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw, plan_window_throw,
                                  release_states)
 from throwctl.plan.trajectory import MotionLimits
 
@@ -87,10 +88,11 @@ class SerialArmPlanner:
 
     kind = "ur5e"
 
-    def __init__(self, rig, timing: Timing):
+    def __init__(self, rig, timing: Timing, residual: Residual | None = None):
         from drivers.ur5e import spec  # the UR5e's published limits and DH table
         a = rig.arm
         self.timing = timing
+        self.residual = residual
         self.arm = SerialArm.ur5e(base_position=a.base_position_m, tool_length=a.tool_length_m)
         self.velocity_limit = spec.VELOCITY_LIMIT_RAD_S.copy()
         t = rig.throw
@@ -125,9 +127,19 @@ class SerialArmPlanner:
         return settings
 
     def plan(self, target: Target, q_now, timing: Timing | None = None, *, prefer: str | None = None) -> ThrowPlan:
-        """With a robust map in force, a robust throw rides a release window fitted from the map's; where that
-        cannot be had, the throw the planner makes without one, its plan saying why (`robustness.note`)."""
-        settings, q_now = self._settings(timing, prefer), np.asarray(q_now, float)
+        """With a residual in force, a robust throw aims its physics where the residual says it lands on the
+        target (the plan's `aim`). With a robust map in force, it rides a release window fitted from the map's;
+        where that cannot be had, the throw the planner makes without one, its plan saying why
+        (`robustness.note`). Calibration throws (prefer="sensitive") use neither: they measure the physics."""
+        settings = self._settings(timing, prefer)
+        if self.residual is None or settings.prefer != "robust":
+            return self._plan(target, np.asarray(q_now, float), settings)
+        position, miss, sigma = self.residual.aim_for(target.position, target.normal)
+        plan = self._plan(dataclasses.replace(target, position=position), np.asarray(q_now, float), settings)
+        return dataclasses.replace(plan, target=target,
+                                   aim=Aim(f"residual {self.residual.source}", position, miss, sigma))
+
+    def _plan(self, target: Target, q_now: np.ndarray, settings: ThrowSettings) -> ThrowPlan:
         note = ""
         if self.robust_map is not None and settings.prefer == "robust":
             seed, where = self.robust_map.seed(target.position, target.normal, self.workspace.base_position)
@@ -221,11 +233,15 @@ def projectile_of(rig) -> Projectile:
 PLANNERS: dict[str, type] = {"ur5e": SerialArmPlanner, "delta": DeltaPlanner}
 
 
-def planner_for(rig, calibration: dict | None = None) -> Planner:
+def planner_for(rig, calibration: dict | None = None, residual: Residual | None = None) -> Planner:
     """The planner of the rig's robot kind, timed with `calibration` (the values in force; None: the rig
-    file's)."""
+    file's), its aim corrected by `residual` (the residual record in force; the UR5e's planner only)."""
     kind = robot_kind(rig.arm.type)
     if kind not in PLANNERS:
         raise ValueError(f"[arm] type {rig.arm.type!r}: no planner for robot kind {kind!r}; "
                          f"planners exist for {', '.join(sorted(PLANNERS))}")
+    if residual is not None:
+        if kind != "ur5e":
+            raise ValueError(f"a residual corrects the UR5e planner's aim; robot kind {kind!r} has none")
+        return PLANNERS[kind](rig, Timing.of(rig, calibration), residual)
     return PLANNERS[kind](rig, Timing.of(rig, calibration))

@@ -118,6 +118,24 @@ class Robustness:
 
 
 ROBUST_BY_RELEASE = Robustness("release candidate", "", None, None)
+
+
+@dataclass(frozen=True)
+class Aim:
+    """Where the plan aimed its physics: the target itself, or, with a residual in force, the point whose
+    physics landing plus the miss learned there is the target (throwctl.plan.residual)."""
+
+    source: str                   # "physics alone", or "residual RECORD"
+    position: np.ndarray | None   # the aim (None: the target's own position)
+    expected_miss_m: np.ndarray   # what the residual expects physics to miss by there (world, in the plane)
+    sigma_m: float | None         # the residual's σ there (None: physics alone)
+
+    def to_dict(self) -> dict:
+        return {"source": self.source, "position": None if self.position is None else self.position.tolist(),
+                "expected_miss_m": self.expected_miss_m.tolist(), "sigma_m": self.sigma_m}
+
+
+PHYSICS_AIM = Aim("physics alone", None, np.zeros(3), None)
 WINDOW_FIT_STEPS = 6          # Levenberg–Marquardt steps from a robust map's seed (a neighbour's window)
 WINDOW_ON_TIME_M = 0.002      # a window whose on-time landing is farther from the target is not used
 
@@ -136,6 +154,7 @@ class ThrowPlan:
     release_delay_s: float
     envelope: EnvelopeReport
     robustness: Robustness
+    aim: Aim
 
     @property
     def duration(self) -> float:
@@ -172,7 +191,7 @@ class ThrowPlan:
             "t_release": self.t_release, "t_release_measured": self.t_release_measured,
             "t_release_command": self.t_release_command,
             "tracking_lag_s": self.tracking_lag_s, "release_delay_s": self.release_delay_s,
-            "envelope": self.envelope.to_dict(), "robustness": self.robustness.to_dict(),
+            "envelope": self.envelope.to_dict(), "robustness": self.robustness.to_dict(), "aim": self.aim.to_dict(),
         }
 
 
@@ -597,7 +616,8 @@ def _throw_plan(target: Target, release: ReleaseState, flight, q_now, settings: 
     return ThrowPlan(target=target, release=release, predicted_landing=flight.landing, flight_time_s=flight.time_s,
                      q_start=np.asarray(q_now, float), q_windup=np.array(motion.q_windup),
                      trajectory=motion.trajectory, t_release=motion.t_release, tracking_lag_s=settings.tracking_lag_s,
-                     release_delay_s=settings.release_delay_s, envelope=motion.envelope, robustness=robustness)
+                     release_delay_s=settings.release_delay_s, envelope=motion.envelope, robustness=robustness,
+                     aim=PHYSICS_AIM)
 
 
 def plan_window_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: ThrowSettings,
