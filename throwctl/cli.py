@@ -204,6 +204,8 @@ def _parser() -> argparse.ArgumentParser:
     rm.add_argument("--out", metavar="FILE", type=_name, default="robust-map.json", help="the map (JSON)")
     rm.add_argument("--png", metavar="FILE", type=_name, help="a heat map of the worst landing error per target "
                     "(default: the map's name with .png)")
+    rm.add_argument("--rrd", metavar="FILE", type=_name, help="also the map as a Rerun recording (open it with "
+                    "`rerun FILE`): the grid's targets in 3D, coloured by the worst landing error")
     rm.add_argument("--grid", type=float, default=0.1, metavar="M", help="grid step (m; 0.05–0.5)")
     rm.add_argument("--distances", default="1.2,2.2", metavar="NEAR,FAR", help="target distances from the base "
                     "axis (m)")
@@ -651,8 +653,10 @@ def cmd_robust_map(a) -> int:
     digest = m.write(a.out)
     png = Path(a.png) if a.png else Path(a.out).with_suffix(".png")
     rmap.write_heat_map(m, png)
+    if a.rrd:
+        rmap.write_rerun(m, rig.arm.base_position_m, Path(a.rrd))
     summary = rmap.summary(m)
-    _emit({"map": str(a.out), "sha256": digest, "png": str(png), "surfaces": summary}, a.json)
+    _emit({"map": str(a.out), "sha256": digest, "png": str(png), "rrd": a.rrd, "surfaces": summary}, a.json)
     if not a.json:
         for surface, s in summary.items():
             med = s["median_sensitivity_mm_per_ms"]

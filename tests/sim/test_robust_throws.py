@@ -10,6 +10,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
+import rerun as rr
 
 from throwctl.record.reader import open_session
 
@@ -26,7 +27,8 @@ def run(*args, timeout=300):
 def rigs(tmp_path_factory):
     """A rig file with a robust map (floor and board around 1.6–1.8 m) and the same rig without it."""
     d = tmp_path_factory.mktemp("robust")
-    p = run("robust-map", "--distances", "1.6,1.8", "--heights", "0.6,0.7", "--out", str(d / "map.json"), "--json")
+    p = run("robust-map", "--distances", "1.6,1.8", "--heights", "0.6,0.7", "--out", str(d / "map.json"), "--rrd",
+            str(d / "map.rrd"), "--json")
     assert p.returncode == 0, p.stderr
     made = json.loads(p.stdout)
     plain = run("rig", "show").stdout
@@ -56,6 +58,18 @@ def test_robust_map_writes_the_map_its_heat_map_and_a_summary(rigs):
     assert (floor["points"], board["points"]) == (3, 6)
     assert floor["windows"] == 3 and board["windows"] >= 4
     assert floor["median_sensitivity_mm_per_ms"] < 0.1 and floor["worst_m"] < 0.002
+    # the same grid in Rerun: a point per target, labelled with what its window gives
+    reader = rr.chunk.RrdReader(made["rrd"])
+    (recording,) = reader.recordings()
+    points = {}
+    for chunk in reader.stream(store=recording):
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if name.endswith("positions"):
+                points[chunk.entity_path] = len(batch.column(name).to_pylist()[0])
+            if name.endswith("labels") and chunk.entity_path == "/robust_map/floor":
+                assert all(label.endswith("mm/ms") for label in batch.column(name).to_pylist()[0])
+    assert points == {"/robust_map/floor": 3, "/robust_map/board": 6}
 
 
 @pytest.mark.parametrize("target", [BOARD, FLOOR], ids=["board", "floor"])

@@ -66,13 +66,18 @@ def residual_targets(rig: Rig, n: int) -> list[Target]:
     return out
 
 
-def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = None) -> dict:
-    """Fit the residual of the throws in `paths` and write it as a record for `rig`; the report."""
+def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = None, *,
+                            first: int | None = None) -> dict:
+    """Fit the residual of the throws in `paths` (the `first` of them, in order: how many observations a
+    residual needs is measured this way) and write it as a record for `rig`; the report."""
     observations, sources = [], Counter()
     for p in paths:
         o, s = observations_from_session(p)
         observations += o
         sources += s
+    if first is not None:
+        observations = observations[:first]
+        sources = Counter({"of " + ", ".join(f"{n} {k}" for k, n in sources.items()): len(observations)})
     model = fit(observations, rig.arm.base_position_m)
     misses = [float(np.linalg.norm(o.landing - o.aim)) for o in observations]
     record = records.make("residual", rig=rig.name, gripper=rig.gripper, values={"model": model.to_dict()},

@@ -1,8 +1,9 @@
 """`throwctl robust-map`: release windows solved on a grid of targets (the seed deck's Method II), written as the
-map a rig names in `[throw] robust_map`, with a heat map of what each window gives."""
+map a rig names in `[throw] robust_map`, with what each window gives as a heat map (PNG) and in Rerun (.rrd)."""
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import cv2
@@ -69,6 +70,14 @@ def summary(m: RobustMap) -> dict:
 CELL_PX = 56
 
 
+def _colour(entry) -> tuple[int, int, int]:
+    """RGB: green at ≤ 2 mm worst landing error over the window … red at ≥ 2 cm (log scale); grey: no window."""
+    if entry.state is None:
+        return (170, 170, 170)
+    s = min(1.0, max(0.0, math.log10(max(entry.score.worst_m * 1e3, 1e-3) / 2.0)))
+    return (int(220 * s) + 30, int(200 * (1 - s)) + 40, 60)
+
+
 def heat_map(m: RobustMap) -> np.ndarray:
     """A BGR image: per surface a grid of cells (distance across, height up), each coloured by the worst landing
     error over the window (green ≤ 2 mm … red ≥ 2 cm, log scale; grey: no window) and labelled in mm."""
@@ -83,13 +92,8 @@ def heat_map(m: RobustMap) -> np.ndarray:
                     0.5, (0, 0, 0), 1, cv2.LINE_AA)
         for e in entries:
             x, y = (ds.index(e.distance_m) + 1) * CELL_PX, hs.index(e.height_m) * CELL_PX + 30
-            if e.state is None:
-                colour, label = (170, 170, 170), "-"
-            else:
-                worst_mm = e.score.worst_m * 1e3
-                s = min(1.0, max(0.0, math.log10(max(worst_mm, 1e-3) / 2.0)))       # 2 mm → 0, 20 mm → 1
-                colour, label = (60, int(200 * (1 - s)) + 40, int(220 * s) + 30), f"{worst_mm:.1f}"
-            cv2.rectangle(img, (x + 1, y + 1), (x + CELL_PX - 2, y + CELL_PX - 2), colour, -1)
+            label = "-" if e.state is None else f"{e.score.worst_m * 1e3:.1f}"
+            cv2.rectangle(img, (x + 1, y + 1), (x + CELL_PX - 2, y + CELL_PX - 2), _colour(e)[::-1], -1)   # BGR
             cv2.putText(img, label, (x + 6, y + CELL_PX // 2 + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1,
                         cv2.LINE_AA)
         for i, d in enumerate(ds):
@@ -106,3 +110,26 @@ def heat_map(m: RobustMap) -> np.ndarray:
 def write_heat_map(m: RobustMap, path: Path) -> None:
     if not cv2.imwrite(str(path), heat_map(m)):
         raise RobustMapError(f"cannot write the heat map {path}")
+
+
+def write_rerun(m: RobustMap, base, path: Path) -> None:
+    """The grid's targets in 3D (heading 0 from `base`), coloured as in the heat map and labelled with the worst
+    landing error and sensitivity, as a Rerun recording: written to a temporary file, renamed when complete."""
+    import rerun as rr
+
+    from throwctl.plan.robust_map import grid_target
+    tmp = path.with_name(path.name + ".part")
+    rec = rr.RecordingStream("throwctl", recording_id=f"robust-map-{path.stem}")
+    rec.save(tmp)
+    for surface in ("floor", "board"):
+        entries = [e for e in m.entries if e.surface == surface]
+        if not entries:
+            continue
+        points = [grid_target(surface, e.distance_m, e.height_m, base)[0] for e in entries]
+        labels = ["no window: " + e.why if e.state is None else
+                  f"{e.score.worst_m * 1e3:.1f} mm, {e.score.sensitivity_mm_per_ms:.3f} mm/ms" for e in entries]
+        rec.log(f"robust_map/{surface}", rr.Points3D(points, colors=[_colour(e) for e in entries], radii=0.02,
+                                                   labels=labels), static=True)
+    rec.flush()
+    rec.disconnect()
+    os.replace(tmp, path)
