@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from throwctl.plan.planner import planner_for
-from throwctl.plan.release_window import ReleaseWindow, WindowState, method_one, score
+from throwctl.plan.release_window import ReleaseWindow, method_one, score
 from throwctl.plan.robust_map import GridSpec, MapError, RobustMap
 from throwctl.plan.throw import Target
-from throwctl.plan.trajectory import ConstantAcceleration, JointTrajectory, MotionLimits, reach
+from throwctl.plan.trajectory import ConstantJerk, JointTrajectory, MotionLimits, reach
 from throwctl.rig import Rig, RigError, parse_rig
 
 FLOOR = Target(np.array([1.55, 0.3, 0.0]), np.array([0.0, 0.0, 1.0]), 0.1, sticky=False)    # off the grid below
@@ -49,21 +49,24 @@ def around_release(plan):
     return lambda tau: plan.sample(plan.t_release + tau)[:2]
 
 
-def test_a_constant_acceleration_segment_samples_as_its_closed_form():
-    q0, qd0, qdd = np.array([0.1, -0.2]), np.array([1.0, -2.0]), np.array([-8.0, 3.0])
-    seg = ConstantAcceleration(q0, qd0, qdd, 0.2)
+def test_a_constant_jerk_segment_samples_as_its_closed_form():
+    q0, qd0, qdd0, jerk = np.array([0.1, -0.2]), np.array([1.0, -2.0]), np.array([-8.0, 3.0]), np.array([0.0, 60.0])
+    seg = ConstantJerk(q0, qd0, qdd0, jerk, 0.2)
     limits = MotionLimits(np.full(2, 3.0), np.full(2, 20.0), np.full(2, 500.0))
-    lead = reach([0.0, 0.0], q0, qd0, qdd, limits)
+    lead = reach([0.0, 0.0], q0, qd0, qdd0, limits)
     traj = JointTrajectory([("swing", lead), ("window", seg)])
-    ts = traj.start_of("window") + np.array([0.0, 0.05, 0.125, 0.2])
-    want = [q0 + qd0 * t + 0.5 * qdd * t * t for t in ts - traj.start_of("window")]
+    local = np.array([0.0, 0.05, 0.125, 0.2])
+    ts = traj.start_of("window") + local
+    want = [q0 + t * (qd0 + t * (qdd0 / 2 + t * jerk / 6)) for t in local]
     q, qd = traj.sample_many(ts)
     np.testing.assert_allclose(q, want, atol=1e-9)
-    np.testing.assert_allclose(qd[1], qd0 + qdd * 0.05, atol=1e-9)
+    np.testing.assert_allclose(qd[1], qd0 + 0.05 * (qdd0 + 0.05 * jerk / 2), atol=1e-9)
     np.testing.assert_allclose(traj.sample(ts[2])[0], want[2], atol=1e-12)
+    np.testing.assert_allclose(traj.sample(ts[2])[2], qdd0 + 0.125 * jerk, atol=1e-12)
     lo, hi = traj.position_range()
     assert hi[0] == pytest.approx(0.1 + 1.0 ** 2 / 16.0)           # joint 1 turns back at t = 1/8 s inside
-    assert lo[1] <= 0.1 * -2.0 + -0.2 + 0.5 * 3.0 * 0.04 + 1e-9
+    # joint 2: -2 + 3t + 30t² = 0 at t ≈ 0.211 s, past the end: its lowest is at the end
+    assert lo[1] == pytest.approx(float(want[-1][1]))
 
 
 def test_a_fitted_window_lands_within_millimetres_where_todays_release_moves_by_decimetres(rig, home, mapped):
@@ -87,11 +90,11 @@ def test_the_window_is_a_segment_of_the_checked_trajectory_and_within_the_limits
     w = plan.robustness.window
     assert traj.start_of("window") == pytest.approx(plan.t_release - w.early_s - w.pad_s)
     assert traj.end_of("window") == pytest.approx(plan.t_release + w.late_s + w.pad_s)
-    state = WindowState(plan.release.q, plan.release.qd, plan.release.qdd)
+    state = plan.robustness.state
+    np.testing.assert_array_equal(state.qdd, plan.release.qdd)
     for tau in (-0.03, 0.0, 0.07):
-        q, qd, qdd = plan.sample(plan.t_release + tau)
-        np.testing.assert_allclose(q, state.at(tau)[0], atol=1e-9)
-        np.testing.assert_allclose(qdd, plan.release.qdd, atol=1e-9)
+        for got, want in zip(plan.sample(plan.t_release + tau), state.state(tau)):
+            np.testing.assert_allclose(got, want, atol=1e-9)
     ts = np.arange(0.0, plan.duration, 0.002)
     _, qd = traj.sample_many(ts)
     assert np.all(np.abs(qd) <= mapped.settings.motion.velocity * 1.0001)
@@ -106,7 +109,7 @@ def test_method_one_keeps_the_joint_speeds_constant_and_forgives_more_than_today
     r = plain.release
     m1 = method_one(today.arm, r.q + r.qd * window.start, FLOOR.position, FLOOR.plane, today.projectile,
                     r.elevation_rad, window, today.settings.motion.velocity)
-    assert m1 is not None and not np.any(m1.qdd)
+    assert m1 is not None and not np.any(m1.qdd) and not np.any(m1.jerk)
     got = score(today.arm, m1.at, FLOOR.position, FLOOR.plane, today.projectile, window)
     was = score(today.arm, around_release(plain), FLOOR.position, FLOOR.plane, today.projectile, window)
     assert got.worst_m < 0.5 * was.worst_m, (got, was)

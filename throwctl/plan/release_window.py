@@ -3,12 +3,15 @@ on the target.
 
 A gripper opens tens of milliseconds early or late, and releasing δt late changes the release velocity by
 (a_tcp − a_object)·δt: whatever the tool does besides following the object's own flight moves the landing. The
-window is the motion the arm makes while the gripper may open: every joint at constant acceleration (q, q̇ and q̈
-at the nominal release instant τ = 0), the simplest motion Ruckig can join at both ends (it reaches a state with
-velocity and acceleration, and brakes from one). Its 18 numbers are chosen so that an object let go anywhere in
-the window lands on the target: least squares on the landing errors at instants spread over the window, with
-the joint speed and acceleration limits as penalties (`fit`). The seed deck's Method I (`method_one`) is the same
-window with q̈ = 0, found by its own averaging iteration; both are scored the same way (`score`).
+window is the motion the arm makes while the gripper may open: every joint at constant jerk (q, q̇, q̈ and the
+jerk at the nominal release instant τ = 0), one phase of the profiles Ruckig joins at both ends (it reaches a
+state with velocity and acceleration, and brakes from one). Its 24 numbers are chosen so that an object let go
+anywhere in the window lands on the target: least squares on the landing errors at instants spread over the
+window, with the joint speed, acceleration and jerk limits as penalties (`fit`). Constant acceleration (the
+jerk held at 0) is not enough for far targets: where the joints are near their speed limit the window's ends
+need other accelerations than its middle (37–62 mm worst errors on boards 1.7–2.1 m out, 4–5 mm with the
+jerk). The seed deck's Method I (`method_one`) is the window with q̈ and the jerk at 0 (constant joint speed),
+found by its own averaging iteration; both are scored the same way (`score`).
 
 Pure: kinematics and the flight model in, arrays and dataclasses out.
 """
@@ -48,37 +51,59 @@ class ReleaseWindow:
 
 @dataclass(frozen=True)
 class WindowState:
-    """The arm at the nominal release: joint positions, speeds and the constant acceleration of the window."""
+    """The arm at the nominal release: joint positions, speeds and accelerations, and the window's constant jerk."""
 
     q: np.ndarray
     qd: np.ndarray
     qdd: np.ndarray
+    jerk: np.ndarray
 
     def at(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
         """(q, q̇) at `tau` seconds from the nominal release."""
-        return self.q + self.qd * tau + 0.5 * self.qdd * tau * tau, self.qd + self.qdd * tau
+        return self.state(tau)[:2]
+
+    def state(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, q̇, q̈) at `tau` seconds from the nominal release."""
+        j = self.jerk
+        return (self.q + tau * (self.qd + tau * (self.qdd / 2 + tau * j / 6)), self.qd + tau * (self.qdd + tau * j / 2),
+                self.qdd + tau * j)
+
+    def peak_speeds(self, t0: float, t1: float) -> np.ndarray:
+        """Per joint, the largest |q̇| over [t0, t1]: at an end, or inside where q̈ passes zero."""
+        peak = np.maximum(np.abs(self.state(t0)[1]), np.abs(self.state(t1)[1]))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(self.jerk != 0.0, -self.qdd / self.jerk, np.nan)
+        inside = (t > t0) & (t < t1)
+        inner = np.abs(self.qd + t * (self.qdd + t * self.jerk / 2))
+        return np.where(inside, np.maximum(peak, np.nan_to_num(inner)), peak)
 
     def vector(self) -> np.ndarray:
-        return np.concatenate([self.q, self.qd, self.qdd])
+        return np.concatenate([self.q, self.qd, self.qdd, self.jerk])
 
     @classmethod
     def of(cls, x) -> "WindowState":
         x = np.asarray(x, float)
-        n = len(x) // 3
-        return cls(x[:n].copy(), x[n:2 * n].copy(), x[2 * n:].copy())
+        n = len(x) // 4
+        return cls(*(x[i * n:(i + 1) * n].copy() for i in range(4)))
+
+    @classmethod
+    def accelerating(cls, q, qd, qdd) -> "WindowState":
+        """A window of constant acceleration through (q, q̇, q̈): where a fit starts from a single release state."""
+        q = np.asarray(q, float)
+        return cls(q.copy(), np.asarray(qd, float).copy(), np.asarray(qdd, float).copy(), np.zeros_like(q))
 
     def turned(self, yaw: float) -> "WindowState":
         """The same window about the base's vertical axis by `yaw` (joint 1 turned; an upright base)."""
         q = self.q.copy()
         q[0] += yaw
-        return WindowState(q, self.qd.copy(), self.qdd.copy())
+        return WindowState(q, self.qd.copy(), self.qdd.copy(), self.jerk.copy())
 
     def to_dict(self) -> dict:
-        return {"q": self.q.tolist(), "qd": self.qd.tolist(), "qdd": self.qdd.tolist()}
+        return {"q": self.q.tolist(), "qd": self.qd.tolist(), "qdd": self.qdd.tolist(), "jerk": self.jerk.tolist()}
 
     @classmethod
     def from_dict(cls, d: dict) -> "WindowState":
-        return cls(np.array(d["q"], float), np.array(d["qd"], float), np.array(d["qdd"], float))
+        return cls(*(np.array(d[k], float) for k in ("q", "qd", "qdd", "jerk")))
 
 
 MISSED = 10.0      # m: the error a release that never reaches the target's plane counts as
@@ -123,13 +148,15 @@ def score(arm: SerialArm, at: Sampler, target: np.ndarray, plane: Plane, project
 
 
 # --------------------------------------------------------------------------------------------- the fit
-SAMPLES = 9               # instants over the window the fit weighs the landing at, besides the nominal release
+SAMPLES = 11              # instants over the window the fit weighs the landing at, besides the nominal release
 ON_TIME_WEIGHT = 4.0      # the nominal release's landing counts this many times: where the limits do not allow
                           # the whole window, the throw still lands on time and the window's ends give way
-SPEED_SHARE = 0.98        # of the throw's joint speed limit, at the window's ends (the speed peaks at one of them)
+SPEED_SHARE = 0.98        # of the throw's joint speed limit
 ACCEL_SHARE = 0.95        # of the joint acceleration limit
+JERK_SHARE = 0.9          # of the joint jerk limit
 PENALTY_SPEED = 0.3       # m of landing error per rad/s over the limit: the fit treats an excess like a miss
 PENALTY_ACCEL = 0.03      # m per rad/s² over
+PENALTY_JERK = 3e-4       # m per rad/s³ over
 
 
 def _residuals(arm: SerialArm, x: np.ndarray, target: np.ndarray, plane: Plane, projectile: Projectile,
@@ -141,12 +168,15 @@ def _residuals(arm: SerialArm, x: np.ndarray, target: np.ndarray, plane: Plane, 
         out.append(np.full(3, MISSED) if land is None else land - target)
     out[-1] = out[-1] * ON_TIME_WEIGHT
     vmax, amax = motion.velocity * SPEED_SHARE, motion.acceleration * ACCEL_SHARE
-    # the speed peaks at an end of the window, or just beyond it: Ruckig's swing builds the acceleration up at
-    # the jerk limit before the start, its brake takes it down after the end (trajectory.arrival_problem)
-    ramp = s.qdd * np.abs(s.qdd) / (2.0 * motion.jerk)
-    ends = np.concatenate([s.at(taus[0])[1] - ramp, s.at(taus[-2])[1] + ramp])
-    out.append(np.maximum(0.0, np.abs(ends) - np.tile(vmax, 2)) * PENALTY_SPEED)
-    out.append(np.maximum(0.0, np.abs(s.qdd) - amax) * PENALTY_ACCEL)
+    t0, t1 = taus[0], taus[-2]
+    (_, qd0, a0), (_, qd1, a1) = s.state(t0), s.state(t1)
+    # the speed peaks inside the window or at an end, or just beyond one: Ruckig's swing builds the acceleration
+    # up at the jerk limit before the start, its brake takes it down after the end (trajectory.arrival_problem)
+    beyond = np.concatenate([qd0 - a0 * np.abs(a0) / (2.0 * motion.jerk), qd1 + a1 * np.abs(a1) / (2.0 * motion.jerk)])
+    out.append(np.maximum(0.0, np.abs(beyond) - np.tile(vmax, 2)) * PENALTY_SPEED)
+    out.append(np.maximum(0.0, s.peak_speeds(t0, t1) - vmax) * PENALTY_SPEED)
+    out.append(np.maximum(0.0, np.abs(np.concatenate([a0, a1])) - np.tile(amax, 2)) * PENALTY_ACCEL)
+    out.append(np.maximum(0.0, np.abs(s.jerk) - motion.jerk * JERK_SHARE) * PENALTY_JERK)
     return np.concatenate(out)
 
 
@@ -221,5 +251,5 @@ def method_one(arm: SerialArm, q: np.ndarray, target: np.ndarray, plane: Plane, 
         s = sum(MISSED if e is None else float(np.linalg.norm(e - target)) for e in ends)
         if s >= best_score:
             break
-        best, best_score = WindowState(q + qd_mean * -window.start, qd_mean, np.zeros_like(q)), s
+        best, best_score = WindowState.accelerating(q + qd_mean * -window.start, qd_mean, np.zeros_like(q)), s
     return best

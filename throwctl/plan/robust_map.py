@@ -24,7 +24,7 @@ import numpy as np
 
 from throwctl.plan.release_window import ReleaseWindow, WindowScore, WindowState
 
-FORMAT = 1
+FORMAT = 2         # 2: windows of constant jerk
 SURFACES = ("floor", "board")
 
 
@@ -207,8 +207,7 @@ def build(spec: GridSpec, base, floor_z: float, plan_window, release_states, win
                 continue
             got = plan.robustness.score
             if best is None or got.worst_m < best.score.worst_m:
-                best = Entry(surface, dist, height, WindowState(plan.release.q, plan.release.qd, plan.release.qdd),
-                             got)
+                best = Entry(surface, dist, height, plan.robustness.state, got)
             if got.worst_m <= 1e-3:
                 break
         return best or Entry(surface, dist, height, None, None, why)

@@ -30,7 +30,7 @@ from throwctl.plan.envelope import EnvelopeReport, Workspace
 from throwctl.plan.flight import G, Plane, Projectile, ReleaseVelocity, fly, solve_velocity
 from throwctl.plan.kinematics import SerialArm
 from throwctl.plan.release_window import ReleaseWindow, WindowScore, WindowState, fit, score
-from throwctl.plan.trajectory import (ConstantAcceleration, JointTrajectory, MotionLimits, TrajectoryError,
+from throwctl.plan.trajectory import (ConstantJerk, JointTrajectory, MotionLimits, TrajectoryError,
                                       arrival_problem, brake, reach)
 
 
@@ -105,19 +105,21 @@ class Robustness:
     source: str                       # "release candidate", or "robust map FILE"
     note: str                         # why a robust map in force was not used, else ""
     window: ReleaseWindow | None      # the window the release rides; None: one release state (see the module)
+    state: WindowState | None         # the arm's motion through it (at the nominal release)
     score: WindowScore | None         # what the window gives, over its whole length
 
     def noted(self, note: str) -> "Robustness":
-        return Robustness(self.source, note, self.window, self.score)
+        return Robustness(self.source, note, self.window, self.state, self.score)
 
     def to_dict(self) -> dict:
         w = self.window
         return {"source": self.source, "note": self.note,
                 "window_ms": None if w is None else [-w.early_s * 1e3, w.late_s * 1e3],
+                "state": None if self.state is None else self.state.to_dict(),
                 **({} if self.score is None else self.score.to_dict())}
 
 
-ROBUST_BY_RELEASE = Robustness("release candidate", "", None, None)
+ROBUST_BY_RELEASE = Robustness("release candidate", "", None, None, None)
 
 
 @dataclass(frozen=True)
@@ -519,7 +521,7 @@ def release_states(arm: SerialArm, target: Target, settings: ThrowSettings, proj
     ranked = _candidates(arm, settings, target, projectile.radius_m, CANDIDATES_SOLVED)
     out = []
     for option in _options(arm, settings, target, projectile, ranked):
-        out.append(WindowState(np.array(option.candidate.q), np.array(option.qd), np.array(option.qdd)))
+        out.append(WindowState.accelerating(option.candidate.q, option.qd, option.qdd))
         if len(out) == n:
             break
     return out
@@ -568,7 +570,7 @@ class _Motion:
 
 
 def _throw_motion(arm: SerialArm, q_now: np.ndarray, settings: ThrowSettings, ws: Workspace,
-                  joint_velocity_limit: np.ndarray, arrive: tuple, window: ConstantAcceleration | None,
+                  joint_velocity_limit: np.ndarray, arrive: tuple, window: ConstantJerk | None,
                   release_in_window_s: float) -> _Motion:
     """Wind-up, the swing to `arrive` = (q, q̇, q̈), `window` from there (None: the release is `arrive` itself),
     the brake from where it ends, a hold so the release command falls on a control cycle, and the envelope
@@ -634,22 +636,24 @@ def plan_window_throw(arm: SerialArm, target: Target, q_now: np.ndarray, setting
     got = score(arm, state.at, target.position, plane, projectile, window)
     if got.on_time_m > WINDOW_ON_TIME_M:
         raise PlanRefused(f"the release window's fit lands {got.on_time_m * 100:.1f} cm from the target on time")
-    start = state.at(window.start)
-    seg = ConstantAcceleration(*start, state.qdd, window.end - window.start)
-    for name, (q, qd) in (("start", start), ("end", state.at(window.end))):
-        over = [abs(v) / m for v, m in zip(qd.tolist(), settings.motion.velocity.tolist())]
-        if max(over) > 1.0:
-            raise PlanRefused(f"the release window's {name} needs joint {int(np.argmax(over)) + 1} at "
-                              f"{max(over):.0%} of its speed limit")
-    why = arrival_problem(start[1], state.qdd, settings.motion)
+    start, end = state.state(window.start), state.state(window.end)
+    seg = ConstantJerk(*start, state.jerk, window.end - window.start)
+    m = settings.motion
+    over = state.peak_speeds(window.start, window.end) / m.velocity
+    if over.max() > 1.0:
+        raise PlanRefused(f"the release window needs joint {int(np.argmax(over)) + 1} at {over.max():.0%} of its "
+                          f"speed limit")
+    why = arrival_problem(start[1], start[2], m)
     if why:
         raise PlanRefused(f"the release window's start: {why}")
-    if np.any(np.abs(state.qdd) > settings.motion.acceleration):
-        i = int(np.argmax(np.abs(state.qdd) / settings.motion.acceleration))
-        raise PlanRefused(f"the release window needs joint {i + 1} at {abs(state.qdd[i]):.1f} rad/s², above "
-                          f"{settings.motion.acceleration[i]:.1f}")
-    motion = _throw_motion(arm, q_now, settings, ws, joint_velocity_limit, (start[0], start[1], state.qdd), seg,
-                           -window.start)
+    for name, (value, limit, unit) in (("acceleration", (np.maximum(np.abs(start[2]), np.abs(end[2])),
+                                                         m.acceleration, "rad/s²")),
+                                       ("jerk", (np.abs(state.jerk), m.jerk, "rad/s³"))):
+        if np.any(value > limit):
+            i = int(np.argmax(value / limit))
+            raise PlanRefused(f"the release window needs joint {i + 1} at {value[i]:.1f} {unit} of {name}, above "
+                              f"{limit[i]:.1f}")
+    motion = _throw_motion(arm, q_now, settings, ws, joint_velocity_limit, start, seg, -window.start)
     p, v = arm.fk(state.q)[:3, 3], arm.tcp_velocity(state.q, state.qd)
     a_tcp = arm.tcp_acceleration(state.q, state.qd, state.qdd)
     speed = float(np.linalg.norm(v))
@@ -658,4 +662,4 @@ def plan_window_throw(arm: SerialArm, target: Target, q_now: np.ndarray, setting
                            elevation_rad=math.asin(max(-1.0, min(1.0, v[2] / speed))),
                            accel_match=float(min(1.0, max(0.0, -a_tcp[2] / G))),
                            timing_sensitivity_mm_per_ms=got.sensitivity_mm_per_ms)
-    return _throw_plan(target, release, flight, q_now, settings, motion, Robustness(source, "", window, got))
+    return _throw_plan(target, release, flight, q_now, settings, motion, Robustness(source, "", window, state, got))

@@ -1,11 +1,12 @@
 """Jerk-limited joint trajectories (Ruckig): reach a state *with velocity and acceleration*, brake to rest.
 
 A `JointTrajectory` is a sequence of segments (plus an optional leading hold) sampled on one time axis: Ruckig's,
-and `ConstantAcceleration` (a throw's release window, every joint at a constant acceleration, which Ruckig joins
-at both ends).
+and `ConstantJerk` (a throw's release window: every joint at a constant jerk, one phase of Ruckig's own form,
+which Ruckig joins at both ends).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from itertools import chain
 
@@ -105,45 +106,52 @@ def brake(q0, qd0, qdd0, limits: MotionLimits) -> ruckig.Trajectory:
     return _solve(inp, "to brake")
 
 
-class ConstantAcceleration:
-    """Every joint at constant acceleration for `duration` s from (q0, q̇0): what Ruckig's trajectories offer the
-    samplers below (duration, at_time, the phases as rows), for one phase of zero jerk."""
+class ConstantJerk:
+    """Every joint at constant jerk for `duration` s from (q0, q̇0, q̈0): what Ruckig's trajectories offer the
+    samplers below (duration, at_time, the phases as rows), for one phase."""
 
-    def __init__(self, q0, qd0, qdd, duration: float):
-        self.q0, self.qd0, self.qdd = (np.asarray(x, float) for x in (q0, qd0, qdd))
+    def __init__(self, q0, qd0, qdd0, jerk, duration: float):
+        self.q0, self.qd0, self.qdd0, self.jerk = (np.asarray(x, float) for x in (q0, qd0, qdd0, jerk))
         self.duration = float(duration)
 
     def at_time(self, t: float) -> tuple[list, list, list]:
-        q, qd, qdd = self.q0, self.qd0, self.qdd
-        return (q + qd * t + 0.5 * qdd * t * t).tolist(), (qd + qdd * t).tolist(), qdd.tolist()
+        q, v, a, j = self.q0, self.qd0, self.qdd0, self.jerk
+        return ((q + t * (v + t * (a / 2 + t * j / 6))).tolist(), (v + t * (a + t * j / 2)).tolist(),
+                (a + t * j).tolist())
 
     def rows(self) -> list[tuple]:
         """Per joint, the 40 numbers a Ruckig profile gives `_Profiles`: 0, seven phase durations, eight phase-start
         positions, speeds and accelerations, seven jerks, 0 (the one phase first, then the end state held)."""
-        q1, qd1, _ = self.at_time(self.duration)
-        return [(0.0, self.duration, *[0.0] * 6, p, *[p1] * 7, v, *[v1] * 7, *[a] * 8, *[0.0] * 8)
-                for p, v, a, p1, v1 in zip(self.q0.tolist(), self.qd0.tolist(), self.qdd.tolist(), q1, qd1)]
+        q1, qd1, qdd1 = self.at_time(self.duration)
+        return [(0.0, self.duration, *[0.0] * 6, p, *[p1] * 7, v, *[v1] * 7, a, *[a1] * 7, j, *[0.0] * 7)
+                for p, v, a, j, p1, v1, a1 in zip(self.q0.tolist(), self.qd0.tolist(), self.qdd0.tolist(),
+                                                  self.jerk.tolist(), q1, qd1, qdd1)]
 
     def extrema(self) -> tuple[list, list]:
         """Per joint, the lowest and highest position: at an end, or where the speed passes zero inside."""
-        ts = [0.0, self.duration]
         lo, hi = [], []
-        for p, v, a in zip(self.q0.tolist(), self.qd0.tolist(), self.qdd.tolist()):
-            stops = ts + ([-v / a] if a != 0.0 and 0.0 < -v / a < self.duration else [])
-            xs = [p + v * t + 0.5 * a * t * t for t in stops]
+        for p, v, a, j in zip(self.q0.tolist(), self.qd0.tolist(), self.qdd0.tolist(), self.jerk.tolist()):
+            stops = [0.0, self.duration]
+            if j != 0.0:                                  # v + a t + j t²/2 = 0
+                disc = a * a - 2.0 * j * v
+                if disc >= 0.0:
+                    stops += [(-a + sign * math.sqrt(disc)) / j for sign in (-1.0, 1.0)]
+            elif a != 0.0:
+                stops.append(-v / a)
+            xs = [p + t * (v + t * (a / 2 + t * j / 6)) for t in stops if 0.0 <= t <= self.duration]
             lo.append(min(xs))
             hi.append(max(xs))
         return lo, hi
 
 
 def _rows(traj) -> list[tuple]:
-    if isinstance(traj, ConstantAcceleration):
+    if isinstance(traj, ConstantJerk):
         return traj.rows()
     return [(0.0, *p.t, *p.p, *p.v, *p.a, *p.j, 0.0) for p in traj.profiles[0]]
 
 
 def _extrema(traj) -> tuple[list, list]:
-    if isinstance(traj, ConstantAcceleration):
+    if isinstance(traj, ConstantJerk):
         return traj.extrema()
     return [e.min for e in traj.position_extrema], [e.max for e in traj.position_extrema]
 
@@ -171,7 +179,7 @@ class _Profiles:
         self.field_offsets = np.arange(0, 40, 8)[:, None, None]
         self.trajs = trajs
         # Pre-braking phases (an initial state beyond the limits) are rare: those segments sample Ruckig itself.
-        self.exact = [i for i, traj in enumerate(trajs) if not isinstance(traj, ConstantAcceleration)
+        self.exact = [i for i, traj in enumerate(trajs) if not isinstance(traj, ConstantJerk)
                       and any(p.brake.duration > 0 or p.accel.duration > 0 for p in traj.profiles[0])]
 
     def __call__(self, seg: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -192,7 +200,7 @@ class _Profiles:
 class JointTrajectory:
     """Segments back to back; `hold_s` of standing still at the first segment's start comes first."""
 
-    def __init__(self, segments: list[tuple[str, "ruckig.Trajectory | ConstantAcceleration"]], hold_s: float = 0.0):
+    def __init__(self, segments: list[tuple[str, "ruckig.Trajectory | ConstantJerk"]], hold_s: float = 0.0):
         self.names = [name for name, _ in segments]
         self._trajs = [t for _, t in segments]
         self.hold_s = hold_s
