@@ -3,7 +3,9 @@ planners side by side on the same held-out targets.
 
 1. `today`: the planner without a robust map (its release state with the ballistic acceleration matched as far as
    the limits allow, then the brake); scored on its real trajectory around the release.
-2. `method_one`: the seed deck's Method I (constant joint speed over the window) from today's release.
+2. `method_one`: the seed deck's Method I (constant joint speed over the window) from today's release;
+   `method_one_random`: the same from 8 random configurations (the deck's start; joint 1 towards the target, the
+   others uniform within ±π/2 of the planner's release pose family), the best of them.
 3. `map`: the planner with a robust map built in this run (`throwctl robust-map`'s default grid, 10 cm, floor and
    boards 0.5–1.0 m up); the window fitted from the map's neighbours.
 The physics optimum (the tool riding the object's own flight through the window) is 0 mm/ms.
@@ -94,6 +96,19 @@ def main() -> int:
             if m1 is not None:
                 s1 = score(today.arm, m1.at, t.position, t.plane, today.projectile, window)
                 row["method_one"] = {"mm_per_ms": s1.sensitivity_mm_per_ms, "worst_m": s1.worst_m}
+            rng = np.random.default_rng(len(rows))
+            best = None
+            for _ in range(8):
+                q0 = np.asarray(today.settings.seed_q) + rng.uniform(-math.pi / 2, math.pi / 2, 6)
+                q0[0] = math.atan2(pos[1], pos[0])
+                m = method_one(today.arm, q0, t.position, t.plane, today.projectile, r.elevation_rad, window,
+                               today.settings.motion.velocity)
+                if m is not None:
+                    sm = score(today.arm, m.at, t.position, t.plane, today.projectile, window)
+                    if math.isfinite(sm.worst_m) and (best is None or sm.worst_m < best.worst_m):
+                        best = sm
+            if best is not None:
+                row["method_one_random"] = {"mm_per_ms": best.sensitivity_mm_per_ms, "worst_m": best.worst_m}
         except PlanRefused as e:
             row["today"] = {"refused": str(e)}
         t1 = time.perf_counter()
@@ -113,7 +128,7 @@ def main() -> int:
         return [r[kind].get(key) for r in rows if kind in r and (surface is None or r["surface"] == surface)]
 
     figures = {}
-    for kind in ("today", "method_one", "map"):
+    for kind in ("today", "method_one", "method_one_random", "map"):
         figures[kind] = {"mm_per_ms": stats(column(kind, "mm_per_ms")), "worst_m": stats(column(kind, "worst_m")),
                          **{f"{s}_mm_per_ms": stats(column(kind, "mm_per_ms", s)) for s in ("floor", "board")}}
     windows = sum(1 for r in rows if r.get("map", {}).get("window"))

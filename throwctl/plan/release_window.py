@@ -159,25 +159,77 @@ PENALTY_ACCEL = 0.03      # m per rad/s² over
 PENALTY_JERK = 3e-4       # m per rad/s³ over
 
 
-def _residuals(arm: SerialArm, x: np.ndarray, target: np.ndarray, plane: Plane, projectile: Projectile,
-               taus: np.ndarray, motion: MotionLimits) -> np.ndarray:
+def _penalties(x: np.ndarray, taus: np.ndarray, motion: MotionLimits) -> np.ndarray:
+    """The limits as residuals: 0 inside them, in metres of landing error per unit over (PENALTY_*)."""
     s = WindowState.of(x)
-    out = []
-    for t in taus.tolist():
-        land = landing_of(arm, *s.at(t), projectile, plane)
-        out.append(np.full(3, MISSED) if land is None else land - target)
-    out[-1] = out[-1] * ON_TIME_WEIGHT
     vmax, amax = motion.velocity * SPEED_SHARE, motion.acceleration * ACCEL_SHARE
     t0, t1 = taus[0], taus[-2]
     (_, qd0, a0), (_, qd1, a1) = s.state(t0), s.state(t1)
     # the speed peaks inside the window or at an end, or just beyond one: Ruckig's swing builds the acceleration
     # up at the jerk limit before the start, its brake takes it down after the end (trajectory.arrival_problem)
     beyond = np.concatenate([qd0 - a0 * np.abs(a0) / (2.0 * motion.jerk), qd1 + a1 * np.abs(a1) / (2.0 * motion.jerk)])
-    out.append(np.maximum(0.0, np.abs(beyond) - np.tile(vmax, 2)) * PENALTY_SPEED)
-    out.append(np.maximum(0.0, s.peak_speeds(t0, t1) - vmax) * PENALTY_SPEED)
-    out.append(np.maximum(0.0, np.abs(np.concatenate([a0, a1])) - np.tile(amax, 2)) * PENALTY_ACCEL)
-    out.append(np.maximum(0.0, np.abs(s.jerk) - motion.jerk * JERK_SHARE) * PENALTY_JERK)
-    return np.concatenate(out)
+    return np.concatenate([np.maximum(0.0, np.abs(beyond) - np.tile(vmax, 2)) * PENALTY_SPEED,
+                           np.maximum(0.0, s.peak_speeds(t0, t1) - vmax) * PENALTY_SPEED,
+                           np.maximum(0.0, np.abs(np.concatenate([a0, a1])) - np.tile(amax, 2)) * PENALTY_ACCEL,
+                           np.maximum(0.0, np.abs(s.jerk) - motion.jerk * JERK_SHARE) * PENALTY_JERK])
+
+
+EPS = 1e-6       # finite-difference step (m, m/s, rad)
+
+
+def _landings(arm: SerialArm, x: np.ndarray, target: np.ndarray, plane: Plane, projectile: Projectile,
+              taus: np.ndarray, with_jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """The landing errors at `taus` (the last weighted ON_TIME_WEIGHT), and with_jacobian their derivatives in x.
+
+    By the chain rule rather than by differencing the whole: per instant the landing's derivatives in the
+    release position and velocity (six flights), those in the joint state (the Jacobian; the velocity's
+    derivative in q by differences of the TCP velocity, no flight), and the joint state's in x (polynomial in τ).
+    A quarter of the flights of differencing all 24 numbers."""
+    s = WindowState.of(x)
+    n = len(s.q)
+    res = np.empty(3 * len(taus))
+    jac = np.zeros((3 * len(taus), len(x))) if with_jacobian else None
+    for k, t in enumerate(taus.tolist()):
+        w = ON_TIME_WEIGHT if k == len(taus) - 1 else 1.0
+        q, qd = s.at(t)
+        p, v = arm.fk(q)[:3, 3], arm.tcp_velocity(q, qd)
+        f = fly(p, v, projectile, plane)
+        if f is None:
+            res[3 * k:3 * k + 3] = MISSED * w
+            continue
+        res[3 * k:3 * k + 3] = (f.landing - target) * w
+        if not with_jacobian:
+            continue
+        sens = np.zeros((3, 6))                   # d landing / d (p, v)
+        for i in range(6):
+            dp, dv = p.copy(), v.copy()
+            (dp if i < 3 else dv)[i % 3] += EPS
+            g = fly(dp, dv, projectile, plane)
+            if g is not None:
+                sens[:, i] = (g.landing - f.landing) / EPS
+        jv = np.array(arm.jacobian_rows(q)[:3])
+        dv_dq = np.column_stack([(arm.tcp_velocity(q + EPS * e, qd) - v) / EPS for e in np.eye(n)])
+        eye = np.eye(n)
+        dq_dx = np.hstack([eye, t * eye, t * t / 2 * eye, t ** 3 / 6 * eye])
+        dqd_dx = np.hstack([0 * eye, eye, t * eye, t * t / 2 * eye])
+        jac[3 * k:3 * k + 3] = w * (sens[:, :3] @ (jv @ dq_dx) + sens[:, 3:] @ (dv_dq @ dq_dx + jv @ dqd_dx))
+    return res, jac
+
+
+def _residuals(arm: SerialArm, x: np.ndarray, target: np.ndarray, plane: Plane, projectile: Projectile,
+               taus: np.ndarray, motion: MotionLimits, with_jacobian: bool = False):
+    """The fit's residuals (landing errors, then penalties), and with_jacobian their Jacobian in x."""
+    land, jl = _landings(arm, x, target, plane, projectile, taus, with_jacobian)
+    pen = _penalties(x, taus, motion)
+    r = np.concatenate([land, pen])
+    if not with_jacobian:
+        return r
+    jp = np.empty((len(pen), len(x)))
+    for i in range(len(x)):                      # no flights: differences are cheap
+        dx = np.zeros(len(x))
+        dx[i] = EPS
+        jp[:, i] = (_penalties(x + dx, taus, motion) - pen) / EPS
+    return r, np.vstack([jl, jp])
 
 
 def fit(arm: SerialArm, start: WindowState, target: np.ndarray, plane: Plane, projectile: Projectile,
@@ -188,15 +240,11 @@ def fit(arm: SerialArm, start: WindowState, target: np.ndarray, plane: Plane, pr
     taus = np.append(np.linspace(window.start, window.end, SAMPLES), 0.0)     # the nominal release last
     x = start.vector()
     r = _residuals(arm, x, target, plane, projectile, taus, motion)
-    cost, damping, eps = float(r @ r), 1e-3, 1e-6
+    cost, damping = float(r @ r), 1e-3
     for _ in range(iterations):
         if np.max(np.abs(r[:3 * SAMPLES])) < tol_m / math.sqrt(3) and not np.any(r[3 * SAMPLES + 3:]):
             break
-        jac = np.empty((len(r), len(x)))
-        for i in range(len(x)):
-            dx = np.zeros(len(x))
-            dx[i] = eps
-            jac[:, i] = (_residuals(arm, x + dx, target, plane, projectile, taus, motion) - r) / eps
+        r, jac = _residuals(arm, x, target, plane, projectile, taus, motion, with_jacobian=True)
         a, g = jac.T @ jac, jac.T @ r
         while True:
             try:
