@@ -7,16 +7,18 @@ the loop as the object it is (a `ThrowPlan`, a replay's `ReplayMotion`): anythin
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
 import numpy as np
 
-from drivers.base import Camera, Landing
+from drivers.base import Camera, Frame, Landing
 from drivers.registry import Devices
 from throwctl.control.loop import Loop, LoopResult, Record, discard
 from throwctl.control.realtime import Realtime
-from throwctl.perception.capture import observe_landing
+from throwctl.perception.capture import burst_times, capture_burst, observe_landing
+from throwctl.perception.impact import arrival_velocity, detect_impact_for_throw
 from throwctl.perception.messages import AsRecorded
 from throwctl.plan.throw import Target
 from throwctl.record.topics import CALIBRATION_TOPIC, DETECTION_TOPIC, IMAGE_TOPIC
@@ -203,6 +205,7 @@ class Executor:
                             lag_s=motion.tracking_lag_s, on_cycle=observe, profile=self.profile, tag=index,
                             keep_states=keep_states)
         q_end = list(motion.sample(motion.duration)[0])
+        burst = [] if cam is None else self._burst(motion, res, target, q_end, index, observe)
         settle = self.rig.camera.settle_s if cam is not None else AFTER_LANDING_S
         t_landed = res.t_start + motion.t_release_measured + motion.flight_time_s + settle
 
@@ -224,8 +227,9 @@ class Executor:
         landing_truth = None if truth is None or truth.landing is None else truth.landing.point
         detection = landing_camera = None
         if cam is not None:
+            arrival = arrival_velocity(plan["release"]["velocity"], motion.flight_time_s)
             detection = self._detect_landing(lambda s: self.hold(q_end, s, index), reference, target, index,
-                                             landing_truth)
+                                             landing_truth, burst, arrival)
             landing_camera = detection.point_world if detection.found else None
         landing = landing_camera if cam is not None else landing_truth
         err = None if landing is None else plane_error(landing, target)
@@ -246,13 +250,38 @@ class Executor:
                                    "missed_deadlines": res.missed_deadlines, "max_late_s": res.max_late_s})
         return result
 
-    def _detect_landing(self, wait: Callable[[float], None], reference, target: Target, index: int, truth_point):
-        """Frames after the landing (the arm held and recorded between them), the detection, all recorded."""
+    def _burst(self, motion: Motion, res: LoopResult, target: Target, q_end, index: int, observe) -> list[Frame]:
+        """On a target that does not hold what lands on it, frames at the camera's burst rate round the predicted
+        touch-down, the arm held (and the object's flight recorded) between them. Timed as the real cell can: the
+        open command's time, the plan's release delay and flight time."""
+        cfg = self.rig.camera
+        if target.sticky or not cfg.burst_frames or res.t_open_command is None:
+            return []
+        t_touch = (res.t_open_command + (motion.t_release_measured - motion.t_release_command)
+                   + motion.flight_time_s)
+        return capture_burst(self.camera, lambda s: self.hold(q_end, s, index, on_cycle=observe),
+                             self.devices.clock.now, burst_times(t_touch, cfg.burst_frames, cfg.burst_rate))
+
+    def _detect_landing(self, wait: Callable[[float], None], reference, target: Target, index: int, truth_point,
+                        burst: list[Frame], arrival: np.ndarray):
+        """The touch-down from the burst when there is one; else, or when it shows none, frames after the landing
+        (the arm held and recorded between them) and where the object lies. The detection, all recorded."""
         rec, cam, cfg = self.record, self.camera, self.rig.camera
-        detection, cal, frames = observe_landing(cam, wait, reference, target, self.rig.projectile,
-                                                 n=cfg.frames_after, gap_s=cfg.frame_gap_s)
-        for f in frames:
-            rec(IMAGE_TOPIC, f.t, cam.message(f, index, "after"))
+        cal = impact = None
+        for f in burst:
+            rec(IMAGE_TOPIC, f.t, cam.message(f, index, "burst"))
+        if burst:
+            impact, cal = detect_impact_for_throw(cam, reference, burst, None, target, self.rig.projectile,
+                                                  arrival=arrival)
+        if impact is not None and impact.found:
+            detection = impact
+        else:
+            detection, cal, frames = observe_landing(cam, wait, reference, target, self.rig.projectile,
+                                                     calibration=cal, n=cfg.frames_after, gap_s=cfg.frame_gap_s)
+            for f in frames:
+                rec(IMAGE_TOPIC, f.t, cam.message(f, index, "after"))
+            if impact is not None:                     # where it rests, and why not where it touched
+                detection = dataclasses.replace(detection, impact={**(impact.impact or {}), "reason": impact.reason})
         if cal is not None:
             rec(CALIBRATION_TOPIC, reference.t, {"t": reference.t, "throw": index, "calibration": cal.to_dict()})
         t = self.devices.clock.now()

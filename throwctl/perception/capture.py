@@ -3,6 +3,10 @@
 Perception says which frames and how far apart; the caller says how the time between them passes (the throw
 executor holds the arm at rest through the control loop, recorded; `waiting_on(clock)` waits on a clock, which in
 lock-step simulation advances the physics). Each simulated capture renders for ~0.1 s of wall time.
+
+Two kinds: frames after the landing, where the object lies still (`observe_landing`: a target that holds what
+lands on it), and a burst at the camera's rate round the predicted touch-down (`burst_times`, `capture_burst`:
+on any target, for `perception.impact`, which finds where it touched before it bounced or rolled on).
 """
 from __future__ import annotations
 
@@ -53,3 +57,25 @@ def waiting_on(clock) -> Callable[[float], None]:
     """`wait` for observe_landing that lets time pass on `clock` (in lock-step simulation: steps the physics
     with the arm holding its last setpoint)."""
     return lambda s: clock.wait_until(clock.now() + s)
+
+
+def burst_times(t_touch: float, n: int, fps: float) -> list[float]:
+    """Device times of `n` frames at `fps`, centred on the predicted touch-down `t_touch`: as many coming down as
+    moving on, so a prediction off by up to ~1.5 frame gaps still leaves two on each side."""
+    gap = 1.0 / fps
+    return [t_touch + (k - (n - 1) / 2) * gap for k in range(n)]
+
+
+def capture_burst(camera: Camera, wait: Callable[[float], None], now: Callable[[], float],
+                  times: list[float]) -> list[Frame]:
+    """A frame at each of `times` (device clock, `now()`), `wait(s)` letting the time between pass; a time
+    already past when its turn comes is skipped (the frames' own stamps are what the fit uses)."""
+    frames = []
+    for t in times:
+        ahead = t - now()
+        if ahead < 0:
+            continue
+        if ahead > 0:
+            wait(ahead)
+        frames.append(camera.capture())
+    return frames

@@ -178,6 +178,8 @@ class LandingDetection:
     uncorrected_plane: np.ndarray | None = None         # the homography's point, no height correction
     calibration_rms_px: float | None = None
     timing_ms: dict = field(default_factory=dict)
+    method: str = "rest"                                # "rest": where it lies still; "impact": its touch-down
+    impact: dict | None = None                          # the touch-down fit (perception.impact), or why none
 
     def to_dict(self) -> dict:
         def arr(a):
@@ -188,7 +190,7 @@ class LandingDetection:
                 "area_px": self.area_px, "expected_area_px": self.expected_area_px, "shift_px": self.shift_px,
                 "candidates": self.candidates, "frames": self.frames,
                 "uncorrected_plane": arr(self.uncorrected_plane), "calibration_rms_px": self.calibration_rms_px,
-                "timing_ms": self.timing_ms}
+                "timing_ms": self.timing_ms, "method": self.method, "impact": self.impact}
 
 
 @dataclass(frozen=True)
@@ -206,9 +208,10 @@ class LandingDetector:
 
     def __init__(self, reference: np.ndarray, calibration: CameraCalibration, *,
                  object_radius: "float | ObjectShape", object_height: float | None = None,
-                 params: DetectorParams = DetectorParams()):
+                 params: DetectorParams = DetectorParams(), watch_px: np.ndarray | None = None):
         """`object_radius`: a ball's radius, or the object's shape (`ObjectShape.of`); `object_height` overrides
-        the shape's resting height."""
+        the shape's resting height; `watch_px`: the watched area as a convex polygon of pixels (default: the
+        layout's watched square of the plane)."""
         if reference.ndim != 3 or reference.shape[2] != 3 or reference.dtype != np.uint8:
             raise ValueError("reference must be a BGR uint8 image (H, W, 3)")
         self.cal, self.p = calibration, params
@@ -218,7 +221,8 @@ class LandingDetector:
         h, w = self.shape
         s = params.scale
         self._lut = np.log(np.arange(256, dtype=np.float32) + np.float32(params.k)).astype(np.float32)
-        poly = calibration.plane_polygon_px(calibration.layout.watch_half_size)
+        poly = (calibration.plane_polygon_px(calibration.layout.watch_half_size) if watch_px is None
+                else np.asarray(watch_px, float).reshape(-1, 2))
         x0, y0 = np.floor(poly.min(axis=0)).astype(int)
         x1, y1 = np.ceil(poly.max(axis=0)).astype(int)
         x0, y0 = max(0, x0 - x0 % s), max(0, y0 - y0 % s)
