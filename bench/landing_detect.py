@@ -18,7 +18,16 @@ Accuracy of the same detections against the sim truth (|camera − truth| in the
 too. `render_ms` is the wall time of the MuJoCo render alone, `capture_ms` the whole `capture()` (render,
 kinematics, colour/depth conversion); `capture_no_depth_ms` the same without depth.
 
-    /work/venv/bin/python bench/landing_detect.py [--quick]
+With `--thrown N` it measures instead the figure of landings *thrown* at floor bins that do not hold the ball
+(`sticky = false`: it hops and rolls on): N throws each at the three floor bins above and one 1.5 m out at
+−0.2 m, through `Session.throw` (plan, loop, release, MuJoCo's flight and bounce, recording on), once with the
+burst round the predicted touch-down (the rig's default, `[camera] burst_frames`) and once without it
+(`burst_frames = 0`: today's frames after the landing, where the ball lies still). Per mode: camera vs the
+simulation's touch-down (mean, max, unseen, how each was seen), the wall time of a throw and the frames
+rendered per throw; `burst_extra_ms` is the difference of the mean wall times. Prints one line,
+`landing_burst`.
+
+    /work/venv/bin/python bench/landing_detect.py [--quick] [--thrown N]
 """
 from __future__ import annotations
 
@@ -48,9 +57,77 @@ def _launch(world, position, velocity=(0.0, 0.0, 0.0)):
     assert not world.holding
 
 
+THROWN_BINS = [p for p, _n, sticky in PLACEMENTS if not sticky] + [(1.5, -0.2, 0.0)]
+
+
+def thrown(a) -> int:
+    """The `--thrown` figure: camera vs touch-down on non-sticky bins, with and without the burst."""
+    import tempfile
+
+    from throwctl.execute import target_from
+    from throwctl.rig import load_rig
+    from throwctl.session import Session
+
+    base = load_rig()
+    rigs = {"burst": base, "rest": base.model_copy(update={"camera": base.camera.model_copy(
+        update={"burst_frames": 0})})}
+    rows = {mode: {"errors": [], "unseen": 0, "seen": {}, "wall": [], "frames": [], "capture": [], "detect": []}
+            for mode in rigs}
+    with tempfile.TemporaryDirectory() as out:
+        # both modes in one process, throw by throw in turn, so that a change in the machine's load hits both
+        sessions = {mode: Session(rig, out_dir=out, verb="bench", seed=0) for mode, rig in rigs.items()}
+        try:
+            for k in range(a.thrown):
+                for position in THROWN_BINS:
+                    for mode, s in sessions.items():
+                        row, cam = rows[mode], s.devices.camera
+                        target = target_from(rigs[mode], position, (0.0, 0.0, 1.0), sticky=False)
+                        n0, t0 = len(cam.capture_s), time.perf_counter()
+                        r = s.throw(target)
+                        row["wall"].append(time.perf_counter() - t0)
+                        row["frames"].append(len(cam.capture_s) - n0)
+                        row["capture"].append(sum(cam.capture_s[n0:]))
+                        timing = r.camera["timing_ms"]
+                        row["detect"].append(1e-3 * (sum(timing.get("per_frame_ms", [])) + timing.get("fit_ms", 0.0)))
+                        if r.landing_camera is None or r.landing_truth is None:
+                            row["unseen"] += 1
+                            continue
+                        row["seen"][r.camera["method"]] = row["seen"].get(r.camera["method"], 0) + 1
+                        row["errors"].append(float(np.linalg.norm(r.landing_camera - r.landing_truth)))
+        finally:
+            for s in sessions.values():
+                s.close()
+    summary = {}
+    for mode, row in rows.items():
+        e = np.array(row["errors"])
+        summary[mode] = {"burst_frames": rigs[mode].camera.burst_frames, "throws": len(row["wall"]),
+                         "seen": row["seen"], "unseen": row["unseen"],
+                         "mean_mm": round(float(e.mean()) * 1e3, 3) if e.size else None,
+                         "max_mm": round(float(e.max()) * 1e3, 3) if e.size else None,
+                         "wall_ms": C.pct(row["wall"], 1e3, 1),
+                         "mean_wall_ms": round(1e3 * float(np.mean(row["wall"])), 1),
+                         "frames_per_throw": round(float(np.mean(row["frames"])), 2),
+                         "capture_ms_per_throw": round(1e3 * float(np.mean(row["capture"])), 1),
+                         "detect_ms_per_throw": round(1e3 * float(np.mean(row["detect"])), 1)}
+        C.log(f"landing_burst {mode}: {summary[mode]}")
+    b, r0 = summary["burst"], summary["rest"]
+    C.emit(C.result("landing_burst", a.quick, bins=[list(p) for p in THROWN_BINS], frame_size=[1280, 720],
+                    depth=base.camera.depth, burst_fps=base.camera.burst_rate, modes=summary,
+                    burst_extra_ms=round(b["mean_wall_ms"] - r0["mean_wall_ms"], 1),
+                    burst_extra_capture_ms=round(b["capture_ms_per_throw"] - r0["capture_ms_per_throw"], 1),
+                    target_mean_mm=5.0,
+                    meets_target=b["mean_mm"] is not None and b["mean_mm"] <= 5.0 and not b["unseen"]))
+    return 0
+
+
 def main() -> int:
-    a = C.parser(__doc__.splitlines()[0]).parse_args()
+    p = C.parser(__doc__.splitlines()[0])
+    p.add_argument("--thrown", type=int, default=0, metavar="N",
+                   help="instead: N throws at each non-sticky floor bin, with the burst and without")
+    a = p.parse_args()
     C.claim_stdout()
+    if a.thrown:
+        return thrown(a)
     from drivers.registry import open_devices
     from drivers.sim.camera import SimCamera
     from throwctl.perception.calibration import calibrate

@@ -146,6 +146,7 @@ class SimCamera(Camera):
         self._renderer: OffscreenRenderer | None = None
         self._count = 0
         self.render_s: list[float] = []        # wall time of each render, for the benchmark
+        self.capture_s: list[float] = []       # … and of each whole capture (kinematics, render, depth to mm)
 
     def connect(self) -> None:
         if self._renderer is None:
@@ -169,6 +170,7 @@ class SimCamera(Camera):
         return mujoco_camera_pose(self.world.model, self.world.data, self.camera_id)
 
     def capture(self) -> Frame:
+        start = time.perf_counter()
         self.connect()
         self._kinematics()
         d = self.world.data
@@ -181,9 +183,11 @@ class SimCamera(Camera):
             mm[~np.isfinite(mm) | (mm > 65535)] = 0
             depth = mm.astype(np.uint16)
         self._count += 1
-        return Frame(t=float(d.time), color=bgr, depth=depth, index=self._count,
-                     pose=mujoco_camera_pose(self.world.model, d, self.camera_id),
-                     meta={"source": "sim", "camera": self.camera_name})
+        frame = Frame(t=float(d.time), color=bgr, depth=depth, index=self._count,
+                      pose=mujoco_camera_pose(self.world.model, d, self.camera_id),
+                      meta={"source": "sim", "camera": self.camera_name})
+        self.capture_s.append(time.perf_counter() - start)
+        return frame
 
     def __enter__(self) -> "SimCamera":
         return self

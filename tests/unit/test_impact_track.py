@@ -254,3 +254,23 @@ def test_burst_settings_are_checked_with_clear_errors():
     times = burst_times(2.0, 7, 30.0)
     assert times[3] == pytest.approx(2.0) and np.allclose(np.diff(times), 1 / 30)
     assert burst_times(2.0, 6, 30.0)[:3] == pytest.approx([2.0 - 2.5 / 30, 2.0 - 1.5 / 30, 2.0 - 0.5 / 30])
+
+
+def test_capture_burst_waits_for_each_frame_and_skips_those_already_past():
+    from throwctl.perception.capture import capture_burst
+
+    class Clock:
+        t = 1.00
+
+    class Camera:
+        def capture(self):
+            return Frame(t=Clock.t, color=np.zeros((2, 2, 3), np.uint8))
+
+    waited = []
+
+    def wait(s):
+        waited.append(s)
+        Clock.t += s
+
+    frames = capture_burst(Camera(), wait, lambda: Clock.t, [0.95, 1.0, 1.05, 1.10])
+    assert [f.t for f in frames] == pytest.approx([1.0, 1.05, 1.10]) and waited == pytest.approx([0.05, 0.05])
