@@ -193,8 +193,8 @@ def ranged(p_touch, times, seed=0, range_sd=0.0015):
 
 def test_depth_gives_the_descent_and_the_frames_after_only_end_it():
     """Centres from depth (1.5 mm noise along the ray): the longest run of frames on one flight, followed down
-    to the plane, within 1.5 mm on average and 3 mm at worst over the phases, however the ball sinks or hops after; nothing after the touch
-    needed, and a burst that ends long before the touch refused."""
+    to the plane, within 1.5 mm on average and 3 mm at worst over the phases, however the ball sinks or hops
+    after; nothing after the touch needed, and a burst that ends long before the touch refused."""
     p_touch = np.array([0.05, -0.08])
     errors = []
     for i, phase in enumerate(np.linspace(-0.5 / FPS, 0.5 / FPS, 8)):
@@ -230,7 +230,12 @@ def test_detect_impact_on_drawn_frames(plate, cal):
     assert np.allclose(det.point_world, TARGET.position + [*p_touch, 0.0], atol=0.002)
     assert det.hit and abs(det.t - 2.0) < 1e-3 and 0 < det.confidence <= 1
     d = det.to_dict()
-    assert d["method"] == "impact" and d["impact"]["before"] == 3
+    assert d["method"] == "impact" and d["impact"]["before"] == 3 and d["impact"]["source"] == "colour"
+    # a depth stream with nothing in it where the ball is: the colour fit all the same
+    holes = [Frame(t=f.t, color=f.color, depth=np.zeros((H, W), np.uint16), index=f.index) for f in frames]
+    again = detect_impact(ref, holes, cal, object_radius=R, target=TARGET)
+    assert again.found and again.impact["source"] == "colour"
+    assert np.allclose(again.point_plane, det.point_plane, atol=1e-9)
     # nothing in the frames: no touch-down, said so
     none = detect_impact(ref, [Frame(t=2.0 + t, color=ref, index=i) for i, t in enumerate(times)], cal,
                          object_radius=R, target=TARGET)

@@ -18,7 +18,7 @@ ball's radius: the surface it shows the camera), along the centroid's viewing ra
 least squares: each centre precise across its ray, less so along it; linear in the flight's position and
 velocity) is the descent; where it comes down to the object's height over the plane is the touch. What the
 object does after (on the simulated cell it sinks ~14 mm into the soft plate for ~35 ms, then hops) only ends
-the run, so it needs no model.
+the run, so it needs no model. Where the depth shows no descent (holes, a fast object smeared), colour decides.
 
 **Colour alone** (`fit_touchdown`), in the target frame (x, y in the plane, z along its normal; g the gravity
 there), τ = t − tc:
@@ -425,16 +425,20 @@ def detect_impact(reference: Frame | np.ndarray, frames: list[Frame], calibratio
     t1 = time.perf_counter()
     axes = plane_axes(target.normal)
     gravity = axes.T @ np.asarray(gravity_world, float)
-    if track and all(p.position is not None for p in track):
-        fit = fit_descent(track, shape.height, gravity, calibration=calibration, params=impact)
-    else:
-        fit = fit_touchdown(track, calibration, shape.height, gravity,
-                            arrival=None if arrival is None else axes.T @ np.asarray(arrival, float), params=impact)
+    # depth where the frames have it; colour alone where they do not, or where the depth does not show a descent
+    # (holes, a smeared fast object)
+    ranged = (fit_descent(track, shape.height, gravity, calibration=calibration, params=impact)
+              if sum(p.position is not None for p in track) >= 2 else None)
+    fit = ranged if ranged is not None and ranged.found else fit_touchdown(
+        track, calibration, shape.height, gravity,
+        arrival=None if arrival is None else axes.T @ np.asarray(arrival, float), params=impact)
     timing = {"per_frame_ms": [round(x, 3) for x in det.timing_ms], "track_ms": round((t1 - t0) * 1e3, 3),
               "fit_ms": round((time.perf_counter() - t1) * 1e3, 3)}
-    info = {**fit.to_dict(), "track": [[p.t, *p.pixel] for p in track]}
+    depth_reason = None if ranged is None or ranged is fit else ranged.reason
+    info = {**fit.to_dict(), "track": [[p.t, *p.pixel] for p in track], "depth_reason": depth_reason}
     if not fit.found:
-        return LandingDetection(False, f"no touch-down seen: {fit.reason}", frames=len(frames), timing_ms=timing,
+        why = fit.reason if depth_reason is None else f"with depth, {depth_reason}; colour alone, {fit.reason}"
+        return LandingDetection(False, f"no touch-down seen: {why}", frames=len(frames), timing_ms=timing,
                                 method="impact", impact=info, calibration_rms_px=calibration.reprojection_rms_px)
     xy = fit.point_plane
     dist = float(np.linalg.norm(xy))
