@@ -5,10 +5,12 @@ Objects (the rig's [projectile] says drag-free; `[sim] drag_coefficient` is the 
 (2.7 g, 40 mm, Cd 0.5) and a foam dart taken as a point mass (1.3 g, 13 mm across, Cd 0.7). Per object: 30
 observation throws at `calibrate residual`'s targets (floor, 1.2–2.0 m, ±30°) in one recorded session; a record
 fitted from its first N throws (`throwctl.app.calibrate_residual`, the same code as the verb) written to a records
-folder; a new session (which puts the newest record in force) throwing at 10 held-out floor targets. Landings are
-the simulation's touch-down (no camera). Wall time of the fit is reported.
+folder; a new session (which puts the newest record in force) throwing at 10 held-out floor targets. The residual
+learns from the simulation's touch-down (no camera), or with `--camera` from where the simulated Kinect saw each
+throw touch (its burst round the predicted touch-down); the held-out errors are always the true touch-down's.
+Wall time of the fit is reported.
 
-    /work/venv/bin/python bench/residual.py [--quick]
+    /work/venv/bin/python bench/residual.py [--quick] [--camera]
 """
 from __future__ import annotations
 
@@ -38,7 +40,9 @@ def held_out(n: int) -> list[tuple[float, float, float]]:
 
 
 def main() -> int:
-    a = C.parser(__doc__.splitlines()[0]).parse_args()
+    p = C.parser(__doc__.splitlines()[0])
+    p.add_argument("--camera", action="store_true", help="learn from the simulated camera's landings")
+    a = p.parse_args()
     C.claim_stdout()
     from throwctl.app.calibrate_residual import calibrate_from_sessions, observations_from_session, residual_targets
     from throwctl.plan.residual import fit
@@ -54,8 +58,9 @@ def main() -> int:
             records_dir = Path(tmp) / name / "records"
 
             def rig_for() -> Rig:
-                return Rig.model_validate({"name": f"bench-{name}", "camera": {"type": "none"},
-                                           "projectile": projectile, "sim": {"drag_coefficient": true_cd},
+                camera = {"type": "kinect.sim" if a.camera else "none"}
+                return Rig.model_validate({"name": f"bench-{name}", "camera": camera, "projectile": projectile,
+                                           "sim": {"drag_coefficient": true_cd},
                                            "calibration": {"records_dir": str(records_dir)}})
 
             def errors(rig) -> list[float]:
@@ -99,7 +104,7 @@ def main() -> int:
                       **{f"after_{n}_max_m": round(max(r[f"after_{n}"]), 4) for n in counts},
                       "fit_ms_all": r["fit_ms_all"]} for name, r in out.items()}
     last = max(counts)
-    C.emit(C.result("residual", a.quick, held_out_targets=len(targets), observed_throws=list(counts),
+    C.emit(C.result("residual", a.quick, camera=a.camera, held_out_targets=len(targets), observed_throws=list(counts),
                     summary=summary, throws=out, target_mean_m=TARGET_MEAN_M,
                     meets_target=all(s[f"after_{last}_mean_m"] <= TARGET_MEAN_M for s in summary.values())))
     return 0

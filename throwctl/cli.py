@@ -923,8 +923,8 @@ def main(argv: list[str] | None = None) -> int:
     signals.install()                              # SIGTERM, SIGHUP: stop the arm, close the recording, leave
     handler = {"demo": cmd_demo, "throw": cmd_throw, "plan": cmd_plan, "rig": cmd_rig, "emulate": cmd_emulate,
                "doctor": cmd_doctor, "calibrate": cmd_calibrate, "replay": cmd_replay,
-               "session": cmd_session, "view": cmd_view, "sweep": cmd_sweep, "robust-map": cmd_robust_map, "probe": cmd_probe,
-               "train": cmd_train, "evaluate": cmd_evaluate}[a.verb]
+               "session": cmd_session, "view": cmd_view, "sweep": cmd_sweep, "robust-map": cmd_robust_map,
+               "probe": cmd_probe, "train": cmd_train, "evaluate": cmd_evaluate}[a.verb]
     as_json = getattr(a, "json", False)
     if as_json:
         _keep_stdout_for_json()

@@ -204,6 +204,10 @@ def replay_perception(log: SessionLog, index: int, rig: Rig) -> dict:
     after = [m for m in frames if m.get("role") == "after"]
     cal = [m for m in log.messages(CALIBRATION_TOPIC) if m["throw"] == index]
     logged = [m for m in log.messages(DETECTION_TOPIC) if m["throw"] == index]
+    if logged and logged[0]["detection"].get("method") == "impact":
+        raise ReplayError(f"{log.path}: throw {index}'s landing was seen in a burst of frames round its touch-down, "
+                          f"read with their depth; the recording keeps the colour frames only, so its perception "
+                          f"cannot be re-run (throws at targets that hold what lands can)")
     if not reference or not after or not cal or not logged:
         raise ReplayError(f"{log.path}: throw {index} has no logged camera frames, calibration and detection "
                           f"to re-run (reference {len(reference)}, after {len(after)}, calibration {len(cal)})")

@@ -61,11 +61,13 @@ def test_demo_prints_a_summary_and_the_session(tmp_path):
 
 @pytest.mark.timeout(120)
 def test_a_landing_the_camera_could_not_score_says_why_instead_of_a_miss(tmp_path):
-    """A target that does not hold what lands on it: the ball rolls on, the camera sees it still moving, so the
-    table shows no landing and no hit or miss, and a line says why."""
+    """A target that does not hold what lands on it, the camera's burst round the touch-down turned off: the ball
+    rolls on, the camera sees it still moving, so the table shows no landing and no hit or miss, and a line says
+    why."""
     rig = tmp_path / "rolling.toml"
-    rig.write_text(load_rig().to_toml().replace("sticky = true", "sticky = false"))
-    assert "sticky = false" in rig.read_text()
+    rig.write_text(load_rig().to_toml().replace("sticky = true", "sticky = false")
+                   .replace("burst_frames = 7", "burst_frames = 0"))
+    assert "sticky = false" in rig.read_text() and "burst_frames = 0" in rig.read_text()
     p = run("throw", "--target", "1.159111", "0.310583", "0", "--rig", str(rig), "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     assert "throw 0: no landing seen: object still moving" in p.stderr, p.stderr

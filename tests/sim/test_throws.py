@@ -118,10 +118,14 @@ def test_a_run_the_arm_cannot_follow_is_refused_before_it_moves_and_logged_as_re
 
 @pytest.mark.timeout(120)
 def test_the_summary_counts_hits_among_the_landings_seen(tmp_path, capsys):
-    """One throw at a board that holds the ball, one at a floor that does not (the camera sees it rolling): the
-    summary says 1 of the 1 landing seen, and why the other was not."""
+    """One throw at a board that holds the ball, one at a floor that does not, the camera's burst round the
+    touch-down turned off (it sees the ball rolling after): the summary says 1 of the 1 landing seen, and why the
+    other was not."""
     from throwctl.cli import _summary
-    rig = load_rig()
+    from throwctl.rig import parse_rig
+    data = load_rig().model_dump()
+    data["camera"]["burst_frames"] = 0
+    rig = parse_rig(data, "test")
     with Session(rig, out_dir=tmp_path, verb="test") as s:
         s.throw(target_from(rig, (1.7, 0.0, 0.75), (-1.0, 0.0, 0.0)))
         s.throw(target_from(rig, (1.7, 0.5, 0.0), (0.0, 0.0, 1.0), sticky=False))

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from camera_pose import look_at
 from drivers.base import Frame, Intrinsics
 from drivers.camera.markers import DEFAULT_LAYOUT, plate_texture
 from throwctl.perception.calibration import calibrate
@@ -24,16 +25,6 @@ DRAG = 0.018                                        # 1/m: the cell's ball, ½ρ
 CAM_C = np.array([0.0, -1.0, 1.2])
 FPS = 30.0
 TARGET = TargetPlane(position=np.array([1.7, 0.0, 0.0]), normal=np.array([0.0, 0.0, 1.0]), radius=0.15)
-
-
-def look_at(centre, up=(1.0, 0.0, 0.0)):
-    c = np.asarray(centre, float)
-    f = -c / np.linalg.norm(c)
-    u = np.asarray(up, float)
-    d = -(u - (u @ f) * f)
-    d /= np.linalg.norm(d)
-    rot = np.array([np.cross(d, f), d, f])
-    return rot, -rot @ c
 
 
 ROT, TVEC = look_at(CAM_C)

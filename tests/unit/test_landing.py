@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from camera_pose import look_at
 from drivers.base import Frame, Intrinsics
 from drivers.camera.markers import DEFAULT_LAYOUT, plate_texture
 from throwctl.app.calibrate_camera import load_record, write_record
@@ -19,18 +20,6 @@ PPM = 1000                                          # texture pixels per metre f
 BALL_R = 0.033
 BALL_BGR = (30, 215, 205)                            # yellow
 TARGET = TargetPlane(position=np.array([1.7, 0.0, 0.0]), normal=np.array([0.0, 0.0, 1.0]), radius=0.15)
-
-
-def look_at(centre, up=(1.0, 0.0, 0.0)):
-    """(R camera←target, t) for a camera at `centre` (target frame) looking at the origin, image up ≈ `up`."""
-    c = np.asarray(centre, float)
-    f = -c / np.linalg.norm(c)
-    u = np.asarray(up, float)
-    d = -(u - (u @ f) * f)
-    d /= np.linalg.norm(d)
-    r = np.cross(d, f)
-    rot = np.array([r, d, f])
-    return rot, -rot @ c
 
 
 CAM_C = np.array([0.1, -0.95, 1.25])

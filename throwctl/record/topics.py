@@ -148,7 +148,7 @@ _CAMERA_TOPICS = {
             "data": {"description": "the encoded image (bytes)"},
             "format": {"type": "string", "description": "jpeg"},
             "t": _T, "throw": _THROW,
-            "role": {"type": "string", "enum": ["reference", "after", "calibration"]},
+            "role": {"type": "string", "enum": ["reference", "after", "burst", "calibration"]},
             "index": {"type": "integer", "description": "the camera's capture counter"},
         },
         "required": ["frame_id", "data", "format", "t", "throw", "role"],
@@ -156,7 +156,7 @@ _CAMERA_TOPICS = {
     IMAGE_META_TOPIC: ("throwctl.ImageMeta", _object("throwctl.ImageMeta", {
         "t": {**_T, "description": "the frame's capture time (= its image's log time)"},
         "throw": _THROW,
-        "role": {"type": "string", "enum": ["reference", "after", "calibration"]},
+        "role": {"type": "string", "enum": ["reference", "after", "burst", "calibration"]},
         "index": {"type": "integer", "description": "the camera's capture counter"},
     })),
     CALIBRATION_TOPIC: ("throwctl.CameraCalibration", {
