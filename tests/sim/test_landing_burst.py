@@ -9,6 +9,9 @@ import numpy as np
 import pytest
 
 from throwctl.execute import target_from
+from throwctl.record.reader import open_session
+from throwctl.record.topics import IMAGE_TOPIC
+from throwctl.replay import ReplayError, replay_perception
 from throwctl.rig import load_rig
 from throwctl.session import Session
 
@@ -29,7 +32,7 @@ def floor_throws(rig, tmp_path_factory):
         for position in BINS:
             r = s.throw(target_from(rig, position, FLOOR, sticky=False))
             rest, _ = s.devices.truth.projectile_pose()
-            out.append((r, rest.copy()))
+            out.append((r, rest.copy(), s.path))
     return out
 
 
@@ -38,7 +41,7 @@ def test_touch_down_on_bins_that_do_not_hold_the_ball(floor_throws):
     """Four throws at floor bins 1.2–2.2 m out: every one seen by its touch-down, within 5 mm of the
     simulation's on average and 1 cm at worst, while the ball ended centimetres away from where it touched."""
     errors, moved = [], []
-    for r, rest in floor_throws:
+    for r, rest, _ in floor_throws:
         assert r.camera["method"] == "impact", r.camera["reason"]
         assert r.landing is not None and r.landing_truth is not None
         errors.append(float(np.linalg.norm(r.landing_camera - r.landing_truth)))
@@ -55,9 +58,15 @@ def test_touch_down_on_bins_that_do_not_hold_the_ball(floor_throws):
 
 
 def test_the_burst_is_recorded_and_frames_after_are_not_needed(floor_throws):
-    r, _ = floor_throws[0]
+    r, _, path = floor_throws[0]
     assert r.camera["frames"] == 7 and len(r.camera["impact"]["track"]) >= 5
     assert r.camera["timing_ms"]["fit_ms"] < 1000
+    log = open_session(path)
+    roles = [m["role"] for m in log.messages(IMAGE_TOPIC) if m["throw"] == r.index]
+    assert roles.count("burst") == 7 and "after" not in roles
+    # its perception cannot be re-run from the colour frames the recording keeps: said, not guessed
+    with pytest.raises(ReplayError, match="seen in a burst of frames round its touch-down"):
+        replay_perception(log, r.index, load_rig())
 
 
 @pytest.mark.timeout(120)
