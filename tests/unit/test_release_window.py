@@ -170,3 +170,18 @@ def test_the_window_setting_is_validated_and_the_rig_file_round_trips(rig, map_f
     data["throw"]["robust_map"] = str(map_file)
     text = parse_rig(data, "test").to_toml()
     assert f'robust_map = "{map_file}"' in text
+
+
+@pytest.mark.parametrize("position, normal", [
+    ((1.52, -0.35, 0.0), (0.0, 0.0, 1.0)), ((1.30, 0.95, 0.0), (0.0, 0.0, 1.0)), ((1.64, 0.05, 0.0), (0.0, 0.0, 1.0)),
+    ((1.56, -0.12, 0.62), (-1.0, 0.0, 0.0)), ((1.68, 0.2, 0.69), (-1.0, 0.0, 0.0)), ((1.61, 0.0, 0.66), (-0.96, -0.28, 0.0)),
+])
+def test_held_out_targets_land_within_2_cm_anywhere_in_the_window(mapped, home, position, normal):
+    """Targets between the grid's points, at other headings, one on a board turned off the radial: each rides a
+    window, and by the flight model every release from 30 ms early to 70 ms late lands within 2 cm."""
+    n = np.array(normal) / np.linalg.norm(normal)
+    target = Target(np.array(position), n, 0.1, sticky=n[2] == 0.0)
+    plan = mapped.plan(target, home)
+    assert plan.robustness.window is not None, plan.robustness.note
+    got = score(mapped.arm, around_release(plan), target.position, target.plane, mapped.projectile, mapped.window)
+    assert got.worst_m <= 0.02 and got.sensitivity_mm_per_ms <= 0.3, got

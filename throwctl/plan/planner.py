@@ -26,8 +26,8 @@ from throwctl.plan.moves import SettledMove, rest_to_rest
 from throwctl.plan.release_window import ReleaseWindow, WindowState
 from throwctl.plan.robust_map import GridSpec, MapError, RobustMap, build
 from throwctl.plan.residual import Residual
-from throwctl.plan.throw import (Aim, PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw, plan_window_throw,
-                                 release_states)
+from throwctl.plan.throw import (WINDOW_FIT_STEPS, Aim, PlanRefused, Target, ThrowPlan, ThrowSettings, plan_throw,
+                                 plan_window_throw, release_states)
 from throwctl.plan.trajectory import MotionLimits
 
 
@@ -80,6 +80,9 @@ class Planner(Protocol):
     def dart_throw(self, target: Target, action: DartAction) -> DartPlan:
         """DartBot's base throw with `action` applied (throwctl.plan.dart_throw), checked whole, or PlanRefused
         (a robot kind without one refuses)."""
+
+
+WINDOW_REFIT_STEPS = 24       # a map-seeded window the short fit leaves outside a limit gets this many more
 
 
 class SerialArmPlanner:
@@ -146,12 +149,13 @@ class SerialArmPlanner:
             if seed is None:
                 note = f"robust map not used: {where}"
             else:
-                try:
-                    return plan_window_throw(self.arm, target, q_now, settings, self.projectile, self.workspace,
-                                             self.velocity_limit, seed, self.robust_map.window,
-                                             f"robust map {self.robust_map.source} ({where})")
-                except PlanRefused as e:
-                    note = f"robust map not used: {e}"
+                for steps in (WINDOW_FIT_STEPS, WINDOW_REFIT_STEPS):    # a longer fit only where the short fails
+                    try:
+                        return plan_window_throw(self.arm, target, q_now, settings, self.projectile, self.workspace,
+                                                 self.velocity_limit, seed, self.robust_map.window,
+                                                 f"robust map {self.robust_map.source} ({where})", fit_steps=steps)
+                    except PlanRefused as e:
+                        note = f"robust map not used: {e}"
         plan = plan_throw(self.arm, target, q_now, settings, self.projectile, self.workspace, self.velocity_limit)
         return dataclasses.replace(plan, robustness=plan.robustness.noted(note)) if note else plan
 

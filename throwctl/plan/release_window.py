@@ -7,7 +7,8 @@ window is the motion the arm makes while the gripper may open: every joint at co
 jerk at the nominal release instant τ = 0), one phase of the profiles Ruckig joins at both ends (it reaches a
 state with velocity and acceleration, and brakes from one). Its 24 numbers are chosen so that an object let go
 anywhere in the window lands on the target: least squares on the landing errors at instants spread over the
-window, with the joint speed, acceleration and jerk limits as penalties (`fit`). Constant acceleration (the
+window, with the joint speed, acceleration and jerk limits as penalties, and the floor's clearance along an
+estimate of the swing into the window (`fit`: a hand rising through the window was lower before it). Constant acceleration (the
 jerk held at 0) is not enough for far targets: where the joints are near their speed limit the window's ends
 need other accelerations than its middle (37–62 mm worst errors on boards 1.7–2.1 m out, 4–5 mm with the
 jerk). The seed deck's Method I (`method_one`) is the window with q̈ and the jerk at 0 (constant joint speed),
@@ -157,10 +158,26 @@ JERK_SHARE = 0.9          # of the joint jerk limit
 PENALTY_SPEED = 0.3       # m of landing error per rad/s over the limit: the fit treats an excess like a miss
 PENALTY_ACCEL = 0.03      # m per rad/s² over
 PENALTY_JERK = 3e-4       # m per rad/s³ over
+PENALTY_CLEARANCE = 1.0   # m per m the swing's estimate comes nearer the floor than allowed
+SWING_MARGIN_M = 0.05     # what the swing's estimate keeps above the clearance (it is an estimate)
+
+Clearance = Callable[[np.ndarray], np.ndarray]    # joint positions (n, dof) -> height above what is allowed (n,)
 
 
-def _penalties(x: np.ndarray, taus: np.ndarray, motion: MotionLimits) -> np.ndarray:
-    """The limits as residuals: 0 inside them, in metres of landing error per unit over (PENALTY_*)."""
+def swing_path(state: WindowState, t_start: float, motion: MotionLimits) -> np.ndarray:
+    """Joint positions (4, dof) along an estimate of the swing into the window's start: every joint gathering
+    speed evenly from rest over the time the slowest needs (its speed over the acceleration limit, plus building
+    its acceleration up at the jerk limit), as Ruckig's time-synchronised swing does to first order. A window
+    whose hand rises through it was lower before it: this is where the arm comes nearest the floor."""
+    q, qd, qdd = state.state(t_start)
+    ramp = float(np.max(np.abs(qd) / motion.acceleration + np.abs(qdd) / motion.jerk))
+    ts = ramp * np.array([0.25, 0.5, 0.75, 1.0])[:, None]
+    return q - qd * ts + qd * ts * ts / (2.0 * max(ramp, 1e-9))
+
+
+def _penalties(x: np.ndarray, taus: np.ndarray, motion: MotionLimits, clearance: Clearance | None) -> np.ndarray:
+    """The limits as residuals: 0 inside them, in metres of landing error per unit over (PENALTY_*); with
+    `clearance`, how far the swing's estimate (swing_path) comes below what the workspace allows."""
     s = WindowState.of(x)
     vmax, amax = motion.velocity * SPEED_SHARE, motion.acceleration * ACCEL_SHARE
     t0, t1 = taus[0], taus[-2]
@@ -168,10 +185,12 @@ def _penalties(x: np.ndarray, taus: np.ndarray, motion: MotionLimits) -> np.ndar
     # the speed peaks inside the window or at an end, or just beyond one: Ruckig's swing builds the acceleration
     # up at the jerk limit before the start, its brake takes it down after the end (trajectory.arrival_problem)
     beyond = np.concatenate([qd0 - a0 * np.abs(a0) / (2.0 * motion.jerk), qd1 + a1 * np.abs(a1) / (2.0 * motion.jerk)])
+    low = (np.zeros(0) if clearance is None else
+           np.maximum(0.0, SWING_MARGIN_M - clearance(swing_path(s, t0, motion))) * PENALTY_CLEARANCE)
     return np.concatenate([np.maximum(0.0, np.abs(beyond) - np.tile(vmax, 2)) * PENALTY_SPEED,
                            np.maximum(0.0, s.peak_speeds(t0, t1) - vmax) * PENALTY_SPEED,
                            np.maximum(0.0, np.abs(np.concatenate([a0, a1])) - np.tile(amax, 2)) * PENALTY_ACCEL,
-                           np.maximum(0.0, np.abs(s.jerk) - motion.jerk * JERK_SHARE) * PENALTY_JERK])
+                           np.maximum(0.0, np.abs(s.jerk) - motion.jerk * JERK_SHARE) * PENALTY_JERK, low])
 
 
 EPS = 1e-6       # finite-difference step (m, m/s, rad)
@@ -217,10 +236,10 @@ def _landings(arm: SerialArm, x: np.ndarray, target: np.ndarray, plane: Plane, p
 
 
 def _residuals(arm: SerialArm, x: np.ndarray, target: np.ndarray, plane: Plane, projectile: Projectile,
-               taus: np.ndarray, motion: MotionLimits, with_jacobian: bool = False):
+               taus: np.ndarray, motion: MotionLimits, clearance: Clearance | None, with_jacobian: bool = False):
     """The fit's residuals (landing errors, then penalties), and with_jacobian their Jacobian in x."""
     land, jl = _landings(arm, x, target, plane, projectile, taus, with_jacobian)
-    pen = _penalties(x, taus, motion)
+    pen = _penalties(x, taus, motion, clearance)
     r = np.concatenate([land, pen])
     if not with_jacobian:
         return r
@@ -228,30 +247,32 @@ def _residuals(arm: SerialArm, x: np.ndarray, target: np.ndarray, plane: Plane, 
     for i in range(len(x)):                      # no flights: differences are cheap
         dx = np.zeros(len(x))
         dx[i] = EPS
-        jp[:, i] = (_penalties(x + dx, taus, motion) - pen) / EPS
+        jp[:, i] = (_penalties(x + dx, taus, motion, clearance) - pen) / EPS
     return r, np.vstack([jl, jp])
 
 
 def fit(arm: SerialArm, start: WindowState, target: np.ndarray, plane: Plane, projectile: Projectile,
-        motion: MotionLimits, window: ReleaseWindow, iterations: int = 30, tol_m: float = 2e-4) -> WindowState:
+        motion: MotionLimits, window: ReleaseWindow, iterations: int = 30, tol_m: float = 2e-4,
+        clearance: Clearance | None = None) -> WindowState:
     """The window near `start` whose releases land on `target` (Levenberg–Marquardt on the landing errors at
-    SAMPLES instants over the window, with the limits as penalties). Stops after `iterations`, when no step
-    lowers the cost, or when every sampled landing is within `tol_m`."""
+    SAMPLES instants over the window, with the limits as penalties, and with `clearance` the swing's estimated
+    height). Stops after `iterations`, when no step lowers the cost, or when every sampled landing is within
+    `tol_m` and no penalty is in force."""
     taus = np.append(np.linspace(window.start, window.end, SAMPLES), 0.0)     # the nominal release last
     x = start.vector()
-    r = _residuals(arm, x, target, plane, projectile, taus, motion)
+    r = _residuals(arm, x, target, plane, projectile, taus, motion, clearance)
     cost, damping = float(r @ r), 1e-3
     for _ in range(iterations):
         if np.max(np.abs(r[:3 * SAMPLES])) < tol_m / math.sqrt(3) and not np.any(r[3 * SAMPLES + 3:]):
             break
-        r, jac = _residuals(arm, x, target, plane, projectile, taus, motion, with_jacobian=True)
+        r, jac = _residuals(arm, x, target, plane, projectile, taus, motion, clearance, with_jacobian=True)
         a, g = jac.T @ jac, jac.T @ r
         while True:
             try:
                 step = -np.linalg.solve(a + damping * np.diag(np.diag(a) + 1e-12), g)
             except np.linalg.LinAlgError:           # a degenerate start (no landing anywhere): keep what there is
                 return WindowState.of(x)
-            r_new = _residuals(arm, x + step, target, plane, projectile, taus, motion)
+            r_new = _residuals(arm, x + step, target, plane, projectile, taus, motion, clearance)
             c_new = float(r_new @ r_new)
             if c_new < cost:
                 x, r, cost, damping = x + step, r_new, c_new, damping * 0.3

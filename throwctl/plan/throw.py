@@ -622,6 +622,15 @@ def _throw_plan(target: Target, release: ReleaseState, flight, q_now, settings: 
                      aim=PHYSICS_AIM)
 
 
+def _clearance(arm: SerialArm, ws: Workspace):
+    """Per row of joint positions, how far the lowest moving frame (elbow … TCP, as the envelope checks) is above
+    the floor's clearance: what a window's fit keeps its swing's estimate above."""
+    def above(q: np.ndarray) -> np.ndarray:
+        heights, _ = arm.heights_and_radii(q, ws.base_position[:2])
+        return heights[2:].min(axis=0) - (ws.floor_z + ws.min_clearance)
+    return above
+
+
 def plan_window_throw(arm: SerialArm, target: Target, q_now: np.ndarray, settings: ThrowSettings,
                       projectile: Projectile, ws: Workspace, joint_velocity_limit: np.ndarray, state: WindowState,
                       window: ReleaseWindow, source: str, fit_steps: int = WINDOW_FIT_STEPS) -> ThrowPlan:
@@ -632,7 +641,8 @@ def plan_window_throw(arm: SerialArm, target: Target, q_now: np.ndarray, setting
     if not all(map(math.isfinite, np.asarray(q_now, float).tolist())):
         raise PlanRefused(f"the arm's joint positions ({', '.join(f'{x:g}' for x in q_now)}) rad are not numbers")
     plane = target.plane
-    state = fit(arm, state, target.position, plane, projectile, settings.motion, window, iterations=fit_steps)
+    state = fit(arm, state, target.position, plane, projectile, settings.motion, window, iterations=fit_steps,
+                clearance=_clearance(arm, ws))
     got = score(arm, state.at, target.position, plane, projectile, window)
     if got.on_time_m > WINDOW_ON_TIME_M:
         raise PlanRefused(f"the release window's fit lands {got.on_time_m * 100:.1f} cm from the target on time")
