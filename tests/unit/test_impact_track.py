@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from camera_pose import look_at
+from synthetic_view import look_at, warp_plate
 from drivers.base import Frame, Intrinsics
 from drivers.camera.markers import DEFAULT_LAYOUT, plate_texture
 from throwctl.perception.calibration import calibrate
@@ -61,12 +61,7 @@ def plate():
 
 def render(tex, balls=()):
     """The plate as the camera sees it (drawn at 2× and area-averaged), with yellow balls at centres `balls`."""
-    t = np.array([[1 / PPM, 0, -0.6 + 0.5 / PPM], [0, -1 / PPM, 0.6 - 0.5 / PPM], [0, 0, 1]])
-    h_img = K.matrix @ np.c_[ROT[:, 0], ROT[:, 1], TVEC]
-    s = np.diag([2.0, 2.0, 1.0])
-    s[0, 2] = s[1, 2] = 0.5
-    img2 = cv2.warpPerspective(tex, s @ h_img @ t, (2 * W, 2 * H), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=(150, 150, 150))
+    img2 = warp_plate(tex, K, ROT, TVEC, W, H, PPM)
     for p in balls:
         uv = project(p)
         rad = K.fx * R / np.linalg.norm(p - CAM_C)

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from camera_pose import look_at
+from synthetic_view import look_at, warp_plate
 from drivers.base import Frame, Intrinsics
 from drivers.camera.markers import DEFAULT_LAYOUT, plate_texture
 from throwctl.app.calibrate_camera import load_record, write_record
@@ -50,12 +50,7 @@ def scene(*, objects=(), shadows=(), gain=(1.0, 1.0, 1.0), gamma=1.0, noise=0.0,
         cv2.rectangle(tex, (int((x0 + 0.6) * PPM), int((0.6 - y1) * PPM)),
                       (int((x1 + 0.6) * PPM), int((0.6 - y0) * PPM)), (90, 110, 120), -1)
     # texture pixel → plane → image, rendered at 2× and area-averaged (no aliasing)
-    t = np.array([[1 / PPM, 0, -0.6 + 0.5 / PPM], [0, -1 / PPM, 0.6 - 0.5 / PPM], [0, 0, 1]])
-    h_img = K.matrix @ np.c_[ROT[:, 0], ROT[:, 1], TVEC]
-    s = np.diag([2.0, 2.0, 1.0])
-    s[0, 2] = s[1, 2] = 0.5
-    img2 = cv2.warpPerspective(tex, s @ h_img @ t, (2 * W, 2 * H), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=(150, 150, 150))
+    img2 = warp_plate(tex, K, ROT, TVEC, W, H, PPM)
     for x, y, r, z, bgr in objects:
         uv, depth = project([x, y, z])
         rad = K.fx * r / np.linalg.norm(np.array([x, y, z]) - CAM_C)
