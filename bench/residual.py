@@ -84,7 +84,7 @@ def main() -> int:
                     s.throw(t)
                     s.move_to(rig.arm.home_q_rad, "home")
                 session = s.path
-            observations, _ = observations_from_session(session)
+            observations = [o for o, _ in observations_from_session(session)]
             t0 = time.perf_counter()
             fit(observations, rig.arm.base_position_m)
             row["fit_ms_all"] = round((time.perf_counter() - t0) * 1e3, 2)

@@ -33,22 +33,21 @@ DISTANCES_M = (1.2, 2.0)        # the floor the calibration throws cover (every 
 AZIMUTH_DEG = 30.0
 
 
-def observations_from_session(path: str | Path) -> tuple[list[Observation], Counter]:
-    """Every throw of a recorded session with a landing, as the residual sees it, and how many landings came
-    from each source ("camera", "simulation")."""
+def observations_from_session(path: str | Path) -> list[tuple[Observation, str]]:
+    """Every throw of a recorded session with a landing, as the residual sees it, with where its landing came
+    from (the camera's name, or "sim_truth")."""
     log = open_session(path)
     plans = {m["throw"]: m["plan"] for m in log.messages("/throw/plan")}
-    out, sources = [], Counter()
+    out = []
     for m in log.messages("/throw/result"):
         r, plan = m["result"], plans.get(m["throw"])
         if plan is None or r.get("landing") is None or "target" not in plan:
             continue
         aimed = (plan.get("aim") or {}).get("position")
         aim = np.array(aimed if aimed is not None else plan["target"]["position"], float)
-        out.append(Observation(aim=aim, normal=np.array(plan["target"]["normal"], float),
-                               landing=np.array(r["landing"], float)))
-        sources[r.get("landing_source", "unknown")] += 1
-    return out, sources
+        out.append((Observation(aim=aim, normal=np.array(plan["target"]["normal"], float),
+                                landing=np.array(r["landing"], float)), r.get("landing_source", "unknown")))
+    return out
 
 
 def residual_targets(rig: Rig, n: int) -> list[Target]:
@@ -70,14 +69,8 @@ def calibrate_from_sessions(paths, rig: Rig, records_dir: Path | str | None = No
                             first: int | None = None) -> dict:
     """Fit the residual of the throws in `paths` (the `first` of them, in order: how many observations a
     residual needs is measured this way) and write it as a record for `rig`; the report."""
-    observations, sources = [], Counter()
-    for p in paths:
-        o, s = observations_from_session(p)
-        observations += o
-        sources += s
-    if first is not None:
-        observations = observations[:first]
-        sources = Counter({"of " + ", ".join(f"{n} {k}" for k, n in sources.items()): len(observations)})
+    seen = [pair for p in paths for pair in observations_from_session(p)][:first]
+    observations, sources = [o for o, _ in seen], Counter(source for _, source in seen)
     model = fit(observations, rig.arm.base_position_m)
     misses = [float(np.linalg.norm(o.landing - o.aim)) for o in observations]
     record = records.make("residual", rig=rig.name, gripper=rig.gripper, values={"model": model.to_dict()},

@@ -45,10 +45,6 @@ class ReleaseWindow:
     def end(self) -> float:
         return self.late_s + self.pad_s
 
-    def instants(self, n: int) -> np.ndarray:
-        """`n` instants (s, from the nominal release) evenly over the window, its ends included."""
-        return np.linspace(-self.early_s, self.late_s, n)
-
 
 @dataclass(frozen=True)
 class WindowState:
