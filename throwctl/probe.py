@@ -88,11 +88,21 @@ def tilted(planner, q) -> np.ndarray:
 
 def flow_features(sensor: Tactile, reference: np.ndarray, name: str, frames: int = FRAMES) -> Attitude:
     """The marker flow from `reference`, the mean over `frames` consecutive frames (a 4 g dart moves the markers
-    by a tenth of a pixel, about what one frame's tracking noise is: the mean of 8 cuts that noise ~2.8×), and
-    its features. A marker counts when it was found in every frame."""
+    by a tenth of a pixel, a few times one frame's tracking noise: the mean of 8 cuts that noise ~2.8×), and its
+    features. A marker counts when it was found in every frame."""
     shots = [sensor.capture() for _ in range(frames)]
     flow = np.stack([track(reference, detect(f.color), MAX_FLOW_PX) - reference for f in shots]).mean(axis=0)
     return Attitude(name, features(reference, flow), flow, int(np.isfinite(flow).all(axis=1).sum()), shots[-1])
+
+
+def reference_markers(sensor: Tactile, frames: int = FRAMES) -> tuple[np.ndarray, Frame]:
+    """The reference markers, row by row, the mean over `frames` reference frames (the flow is measured from
+    them at both attitudes, so their noise would count as much as all of an attitude's frames together), and the
+    last of those frames."""
+    layout = sensor.markers
+    shots = [sensor.reference() for _ in range(frames)]
+    grids = [grid_order(detect(f.color), layout.rows, layout.cols) for f in shots]
+    return np.mean(grids, axis=0), shots[-1]
 
 
 def run_probe(devices, executor, planner, index: int, q_home) -> Probe:
@@ -112,9 +122,7 @@ def run_probe(devices, executor, planner, index: int, q_home) -> Probe:
         executor.grip("open", index)
         executor.hold(devices.arm.state().q, SETTLE_S, index)
     executor.grip("close", index)
-    layout = sensor.markers
-    reference_frame = sensor.reference()
-    reference = grid_order(detect(reference_frame.color), layout.rows, layout.cols)
+    reference, reference_frame = reference_markers(sensor)
     attitudes = []
     for label, q in (("0°", np.asarray(q_home, float)), ("90°", q_tilt)):
         go(q, f"the probe's move to {label}")
