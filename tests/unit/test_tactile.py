@@ -34,6 +34,23 @@ def test_every_marker_is_found_at_sub_pixel_precision_on_unloaded_frames():
     assert e.mean() <= 0.1 and e.max() <= 0.5, (e.mean(), e.max())
 
 
+def test_a_centre_is_steady_to_two_hundredths_of_a_pixel_wherever_the_marker_sits_on_its_pixel():
+    """Over 30 noisy frames of markers at random sub-pixel positions (and at the frame's edge), each coordinate's
+    error: the refinement's window takes no pixel in or out at a threshold, so the noise stays ≲ 0.016 px (the
+    blob's own weighted mean alone: ~0.03 px) and unbiased."""
+    rng = np.random.default_rng(3)
+    errors = []
+    for seed in range(30):
+        truth = TRUE + rng.uniform(-0.5, 0.5, TRUE.shape)
+        errors.append(track(truth, detect(render(truth, seed=seed)), PITCH_PX / 2) - truth)
+    e = np.concatenate(errors)
+    assert np.isfinite(e).all()
+    assert e.std() <= 0.02 and np.abs(e.mean(axis=0)).max() <= 0.003, (e.std(), e.mean(axis=0))
+    edge = np.array([[3.0, 60.0], [316.5, 120.2], [150.0, 2.5], [40.0, 237.0]])    # windows that would leave
+    found = detect(render(edge, seed=1))
+    assert len(found) == 4 and np.isfinite(found).all()
+
+
 def test_a_sheared_twisted_pressed_gel_is_tracked_and_its_features_follow():
     ref = reference()
     truth = field(shear=(1.5, -0.8), twist=0.02, press=3.0)

@@ -7,7 +7,7 @@ towards the corners), so what is left is how much darker than its surroundings e
 that, a small closing, connected components of 20–500 px. Each blob's darkness-weighted mean is only a start:
 its edge pixels come and go with the noise as they cross the threshold, which moves it by ~0.03 px a frame. The
 centre is then taken again from a fixed window round it, every pixel's darkness weighted by a Gaussian about
-the current estimate (twice): nothing enters or leaves at a threshold, so the noise halves (0.015 px a
+the current estimate (twice): nothing enters or leaves at a threshold, so the noise halves (0.016 px a
 coordinate, 0.06 px worst on simulated frames with noise), and the Gaussian keeps the window's edge from pulling
 the centre.
 
@@ -69,8 +69,9 @@ def _refined(darker: np.ndarray, centres: np.ndarray) -> np.ndarray:
               & (centres[:, 1] >= WINDOW_PX) & (centres[:, 1] < h - WINDOW_PX - 1))
     p = centres[inside]
     o = _OFFSETS
+    low, high = WINDOW_PX, np.array([w, h]) - WINDOW_PX - 1
     for _ in range(REFINE_STEPS):
-        c = np.rint(p).astype(int)
+        c = np.clip(np.rint(p).astype(int), low, high)            # the window stays on the frame
         patch = np.clip(darker[c[:, 1, None, None] + o[None, :, None], c[:, 0, None, None] + o[None, None, :]],
                         0.0, None)
         # the Gaussian about the estimate is separable: one factor along x, one along y
