@@ -5,6 +5,7 @@ import json
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -138,3 +139,36 @@ def test_a_missing_learn_extra_is_named_in_one_line(monkeypatch):
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)          # as if not installed
     with pytest.raises(LearnMissing, match=r"stable_baselines3 not installed: pip install -e '\.\[learn\]'"):
         require()
+
+
+def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(tmp_path):
+    import torch
+    from throwctl.learn.train import _model, _scaled_rewards
+    assert (TrainSettings().actor_init, TrainSettings().reward_scale, TrainSettings().actor_learning_rate) == \
+        ("random", 1.0, 0.0)
+    s = TrainSettings().with_overrides(["actor_init=base", "reward_scale=0.01", "actor_learning_rate=1e-4"])
+    assert (s.actor_init, s.reward_scale, s.actor_learning_rate, s.learning_rate) == ("base", 0.01, 1e-4, 1e-4)
+    with pytest.raises(TrainError, match="actor_init is one of random, base"):
+        TrainSettings().with_overrides(["actor_init=zero"])
+    env = DartEnv(DartCells(load_rig(cell="dartbot"), (1, 2), tmp_path, 1, "check"))
+    try:
+        obs = np.r_[np.linspace(0.3, 0.9, 20), 0.5, -0.5, 0.0, 1.0].astype(np.float32)
+        # the base start: the untrained actor (and its target) gives action 0, the base throw, whatever it sees
+        model = _model(env, s)
+        assert np.all(model.predict(obs, deterministic=True)[0] == 0.0)
+        assert torch.all(model.actor_target(torch.as_tensor(obs)[None]) == 0.0)
+        assert np.any(_model(env, TrainSettings()).predict(obs, deterministic=True)[0] != 0.0)
+        # the actor's own learning rate, set where SB3 sets both from one schedule
+        model._update_learning_rate([model.actor.optimizer, model.critic.optimizer])
+        assert [g["lr"] for g in model.actor.optimizer.param_groups] == [1e-4]
+        model = _model(env, replace(s, actor_learning_rate=0.0, learning_rate=3e-4))
+        model._update_learning_rate([model.actor.optimizer, model.critic.optimizer])
+        assert [g["lr"] for g in model.actor.optimizer.param_groups] == [3e-4]
+        # reward scaling is what TD3 sees; the environment's own rewards (and its info) are the paper's
+        scaled = _scaled_rewards(env, 0.01)
+        scaled.reset(seed=5)
+        _, r, *_ = scaled.step(np.zeros(4, np.float32))
+        assert r == pytest.approx(reward_of(env.last_result) * 0.01)
+        assert _scaled_rewards(env, 1.0) is env
+    finally:
+        env.close()

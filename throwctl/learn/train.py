@@ -27,6 +27,9 @@ BUFFER_FILE = "replay_buffer.pkl"
 META_FILE = "training.json"
 
 
+CHOICES = {"actor_init": ("random", "base")}
+
+
 @dataclass(frozen=True)
 class TrainSettings:
     """Table II of the paper; every value can be overridden (`throwctl train --set KEY=VALUE`)."""
@@ -45,6 +48,10 @@ class TrainSettings:
     buffer_size: int = 1_000_000
     net_arch: tuple[int, ...] = (256, 256)
     seed: int = 1
+    # Beyond Table II (its values leave them as the paper's TD3):
+    actor_init: str = "random"    # "base": the actor's last layer zeroed, so the untrained policy is the base throw
+    reward_scale: float = 1.0     # rewards as TD3 learns from them, times this (the env's rewards unchanged)
+    actor_learning_rate: float = 0.0   # the actor's own Adam step size; 0: learning_rate, as for the critic
 
     def with_overrides(self, pairs: list[str]) -> "TrainSettings":
         """KEY=VALUE pairs (net_arch as 256x256), each checked against the field's type."""
@@ -59,6 +66,10 @@ class TrainSettings:
                     value = tuple(int(x) for x in text.lower().split("x"))
                     if not value or min(value) < 1:
                         raise ValueError
+                elif key in CHOICES:
+                    if text not in CHOICES[key]:
+                        raise TrainError(f"--set {pair}: {key} is one of {', '.join(CHOICES[key])}")
+                    value = text
                 else:
                     value = (int if kinds[key] == "int" else float)(text)
             except ValueError:
@@ -124,16 +135,61 @@ def _callback(progress: Progress, total: int, report: Callable[[str], None] | No
     return _Watch()
 
 
-def _model(env, settings: TrainSettings):
+def _scaled_rewards(env, scale: float):
+    """`env` as TD3 sees it: its rewards times `scale` (1: `env` itself)."""
+    if scale == 1.0:
+        return env
+    import gymnasium as gym
+
+    class _Scaled(gym.RewardWrapper):
+        def reward(self, reward):
+            return reward * scale
+
+    return _Scaled(env)
+
+
+def _start_at_base(model) -> None:
+    """The actor's and target actor's last linear layer zeroed: the untrained policy's action is 0 whatever it
+    observes, the base throw unchanged; the first actor updates move the last layer off zero, and then the
+    layers before it."""
+    import torch as th
+    for actor in (model.actor, model.actor_target):
+        last = [m for m in actor.mu if isinstance(m, th.nn.Linear)][-1]
+        with th.no_grad():
+            last.weight.zero_()
+            last.bias.zero_()
+
+
+def _td3_class():
+    """SB3's TD3 with the actor's learning rate its own when `actor_learning_rate` is set (SB3 sets the actor's
+    and the critics' from one schedule before every training round; this sets the actor's after it)."""
     from stable_baselines3 import TD3
+
+    class TD3ActorRate(TD3):
+        actor_learning_rate: float = 0.0
+
+        def _update_learning_rate(self, optimizers) -> None:
+            super()._update_learning_rate(optimizers)
+            if self.actor_learning_rate:
+                for group in self.actor.optimizer.param_groups:
+                    group["lr"] = self.actor_learning_rate
+
+    return TD3ActorRate
+
+
+def _model(env, settings: TrainSettings):
     from stable_baselines3.common.noise import NormalActionNoise
     noise = NormalActionNoise(np.zeros(4), np.full(4, settings.action_noise))
-    return TD3("MlpPolicy", env, learning_rate=settings.learning_rate, buffer_size=settings.buffer_size,
+    model = _td3_class()("MlpPolicy", env, learning_rate=settings.learning_rate, buffer_size=settings.buffer_size,
                learning_starts=settings.learning_starts, batch_size=settings.batch_size, tau=settings.tau,
                gamma=settings.gamma, train_freq=(settings.train_freq_episodes, "episode"),
                gradient_steps=settings.gradient_steps, action_noise=noise, policy_delay=settings.policy_delay,
                target_policy_noise=settings.target_policy_noise, target_noise_clip=settings.target_noise_clip,
                policy_kwargs={"net_arch": list(settings.net_arch)}, seed=settings.seed, verbose=0, device="cpu")
+    model.actor_learning_rate = settings.actor_learning_rate
+    if settings.actor_init == "base":
+        _start_at_base(model)
+    return model
 
 
 def read_meta(folder: Path) -> dict:
@@ -152,7 +208,6 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
           report: Callable[[str], None] | None = None) -> tuple[Progress, Path]:
     """Train for `throws` more throws (from `resume`'s policy and buffer when given) into `out`; the progress and
     the saved policy's path."""
-    from stable_baselines3 import TD3
     out = Path(out)
     if why := make_folder(out):
         raise TrainError(f"cannot create {out}: {why}")
@@ -163,11 +218,12 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
         settings = TrainSettings(**{**meta["settings"], "net_arch": tuple(meta["settings"]["net_arch"])})
         darts = tuple(meta["darts"])
     cells = DartCells(rig, darts, out / "throws", settings.seed, "train")
-    env = DartEnv(cells)
+    env = _scaled_rewards(DartEnv(cells), settings.reward_scale)
     progress = Progress()
     try:
         if resume is not None:
-            model = TD3.load(Path(resume) / POLICY_FILE, env=env, device="cpu")
+            model = _td3_class().load(Path(resume) / POLICY_FILE, env=env, device="cpu")
+            model.actor_learning_rate = settings.actor_learning_rate
             model.load_replay_buffer(Path(resume) / BUFFER_FILE)
         else:
             model = _model(env, settings)
