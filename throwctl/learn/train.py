@@ -68,13 +68,14 @@ class TrainSettings:
                         raise ValueError
                 elif key in CHOICES:
                     if text not in CHOICES[key]:
-                        raise TrainError(f"--set {pair}: {key} is one of {', '.join(CHOICES[key])}")
+                        raise ValueError
                     value = text
                 else:
                     value = (int if kinds[key] == "int" else float)(text)
             except ValueError:
-                raise TrainError(f"--set {pair}: {key} takes {'e.g. 256x256' if key == 'net_arch' else kinds[key]}"
-                                 ) from None
+                takes = ("e.g. 256x256" if key == "net_arch" else
+                         f"one of {', '.join(CHOICES[key])}" if key in CHOICES else kinds[key])
+                raise TrainError(f"--set {pair}: {key} takes {takes}") from None
             changes[key] = value
         return replace(self, **changes)
 
