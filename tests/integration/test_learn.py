@@ -5,7 +5,6 @@ import json
 import shutil
 import subprocess
 import sys
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -90,6 +89,12 @@ def test_training_resumes_from_its_directory(trained, tmp_path):
     out, _, _ = trained
     progress, _ = train(load_rig(cell="dartbot"), (1, 2), 6, tmp_path, resume=out)
     assert progress.throws == 6 and read_meta(tmp_path)["throws"] == 46
+    # the resumed cells draw new grasps and gel noise, not the first run's from its throw 0 again
+    def first_probes(folder):
+        return {p.name.split("-train-")[1]: next(iter(open_session(p).messages("/tactile/probe")))["features"]
+                for p in sorted((folder / "throws").glob("*.mcap"))}
+    before, after = first_probes(out), first_probes(tmp_path)
+    assert after and all(np.abs(np.subtract(before[k], v)).max() > 1e-3 for k, v in after.items() if k in before)
     with pytest.raises(TrainError, match="not a training directory"):
         train(load_rig(cell="dartbot"), (1, 2), 6, tmp_path / "x", resume=tmp_path / "nothing")
 
@@ -143,13 +148,11 @@ def test_a_missing_learn_extra_is_named_in_one_line(monkeypatch):
 
 def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(tmp_path):
     import torch
-    from stable_baselines3.common.logger import configure
 
     from throwctl.learn.train import _model, _scaled_rewards
-    assert (TrainSettings().actor_init, TrainSettings().reward_scale, TrainSettings().actor_learning_rate) == \
-        ("random", 1.0, 0.0)
-    s = TrainSettings().with_overrides(["actor_init=base", "reward_scale=0.01", "actor_learning_rate=1e-4"])
-    assert (s.actor_init, s.reward_scale, s.actor_learning_rate, s.learning_rate) == ("base", 0.01, 1e-4, 1e-4)
+    assert (TrainSettings().actor_init, TrainSettings().reward_scale) == ("random", 1.0)
+    s = TrainSettings().with_overrides(["actor_init=base", "reward_scale=0.01"])
+    assert (s.actor_init, s.reward_scale, s.learning_rate) == ("base", 0.01, 1e-4)
     with pytest.raises(TrainError, match="actor_init takes one of random, base"):
         TrainSettings().with_overrides(["actor_init=zero"])
     env = DartEnv(DartCells(load_rig(cell="dartbot"), (1, 2), tmp_path, 1, "check"))
@@ -160,14 +163,6 @@ def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(t
         assert np.all(model.predict(obs, deterministic=True)[0] == 0.0)
         assert torch.all(model.actor_target(torch.as_tensor(obs)[None]) == 0.0)
         assert np.any(_model(env, TrainSettings()).predict(obs, deterministic=True)[0] != 0.0)
-        # the actor's own learning rate, set where SB3 sets both from one schedule (it logs them)
-        model.set_logger(configure(str(tmp_path / "log"), []))
-        model._update_learning_rate([model.actor.optimizer, model.critic.optimizer])
-        assert [g["lr"] for g in model.actor.optimizer.param_groups] == [1e-4]
-        model = _model(env, replace(s, actor_learning_rate=0.0, learning_rate=3e-4))
-        model.set_logger(configure(str(tmp_path / "log"), []))
-        model._update_learning_rate([model.actor.optimizer, model.critic.optimizer])
-        assert [g["lr"] for g in model.actor.optimizer.param_groups] == [3e-4]
         # reward scaling is what TD3 sees; the environment's own rewards (and its info) are the paper's
         scaled = _scaled_rewards(env, 0.01)
         scaled.reset(seed=5)

@@ -69,27 +69,32 @@ def reward_of(result: ThrowResult | None) -> float:
     return CENTRE_REWARD * (1.0 - result.error_m / result.target.radius)
 
 
-def dart_rig(rig: Rig, dart: int, seed: int) -> Rig:
-    """`rig` with dart `dart` in the fingers and the simulation seeded per dart (so each dart's grasps differ)."""
+def dart_rig(rig: Rig, dart: int, seed: int, after: int = 0) -> Rig:
+    """`rig` with dart `dart` in the fingers and the simulation seeded per dart (so each dart's grasps differ).
+    `after` throws already made (a resumed training): a seed of its own drawn from (seed, dart, after), so the
+    resumed cells' grasps, gel noise and releases are new rather than the first run's again."""
     data = rig.model_dump()
     data["projectile"] = {**data["projectile"], "dart": dart}
     for key in ("mass_kg", "radius_m", "drag_coefficient"):      # the dart's own (rig.py fills them in)
         data["projectile"].pop(key, None)
     if data.get("sim") is not None:
-        data["sim"]["seed"] = seed * 1000 + dart
+        data["sim"]["seed"] = (seed * 1000 + dart if not after else
+                               int(np.random.SeedSequence((seed, dart, after)).generate_state(1)[0]))
     return parse_rig(data, f"dart {dart}")
 
 
 class DartCells:
     """One recording session per dart (each dart is its own cell: its model differs), opened when first asked."""
 
-    def __init__(self, rig: Rig, darts: tuple[int, ...], out_dir: Path | str, seed: int, verb: str):
+    def __init__(self, rig: Rig, darts: tuple[int, ...], out_dir: Path | str, seed: int, verb: str, *,
+                 after: int = 0):
         self.rig, self.darts, self.out_dir, self.seed, self.verb = rig, tuple(darts), Path(out_dir), seed, verb
+        self.after = after                 # throws made before these cells' (a resumed training's): dart_rig
         self._sessions: dict = {}
 
     def session(self, dart: int) -> Session:
         if dart not in self._sessions:
-            self._sessions[dart] = Session(dart_rig(self.rig, dart, self.seed), out_dir=self.out_dir,
+            self._sessions[dart] = Session(dart_rig(self.rig, dart, self.seed, self.after), out_dir=self.out_dir,
                                            verb=f"{self.verb}-dart{dart}")
         return self._sessions[dart]
 

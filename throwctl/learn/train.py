@@ -51,7 +51,6 @@ class TrainSettings:
     # Beyond Table II (its values leave them as the paper's TD3):
     actor_init: str = "random"    # "base": the actor's last layer zeroed, so the untrained policy is the base throw
     reward_scale: float = 1.0     # rewards as TD3 learns from them, times this (the env's rewards unchanged)
-    actor_learning_rate: float = 0.0   # the actor's own Adam step size; 0: learning_rate, as for the critic
 
     def with_overrides(self, pairs: list[str]) -> "TrainSettings":
         """KEY=VALUE pairs (net_arch as 256x256), each checked against the field's type."""
@@ -161,33 +160,16 @@ def _start_at_base(model) -> None:
             last.bias.zero_()
 
 
-def _td3_class():
-    """SB3's TD3 with the actor's learning rate its own when `actor_learning_rate` is set (SB3 sets the actor's
-    and the critics' from one schedule before every training round; this sets the actor's after it)."""
-    from stable_baselines3 import TD3
-
-    class TD3ActorRate(TD3):
-        actor_learning_rate: float = 0.0
-
-        def _update_learning_rate(self, optimizers) -> None:
-            super()._update_learning_rate(optimizers)
-            if self.actor_learning_rate:
-                for group in self.actor.optimizer.param_groups:
-                    group["lr"] = self.actor_learning_rate
-
-    return TD3ActorRate
-
-
 def _model(env, settings: TrainSettings):
     from stable_baselines3.common.noise import NormalActionNoise
     noise = NormalActionNoise(np.zeros(4), np.full(4, settings.action_noise))
-    model = _td3_class()("MlpPolicy", env, learning_rate=settings.learning_rate, buffer_size=settings.buffer_size,
+    from stable_baselines3 import TD3
+    model = TD3("MlpPolicy", env, learning_rate=settings.learning_rate, buffer_size=settings.buffer_size,
                learning_starts=settings.learning_starts, batch_size=settings.batch_size, tau=settings.tau,
                gamma=settings.gamma, train_freq=(settings.train_freq_episodes, "episode"),
                gradient_steps=settings.gradient_steps, action_noise=noise, policy_delay=settings.policy_delay,
                target_policy_noise=settings.target_policy_noise, target_noise_clip=settings.target_noise_clip,
                policy_kwargs={"net_arch": list(settings.net_arch)}, seed=settings.seed, verbose=0, device="cpu")
-    model.actor_learning_rate = settings.actor_learning_rate
     if settings.actor_init == "base":
         _start_at_base(model)
     return model
@@ -218,13 +200,13 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
         before = int(meta["throws"])
         settings = TrainSettings(**{**meta["settings"], "net_arch": tuple(meta["settings"]["net_arch"])})
         darts = tuple(meta["darts"])
-    cells = DartCells(rig, darts, out / "throws", settings.seed, "train")
+    cells = DartCells(rig, darts, out / "throws", settings.seed, "train", after=before)
     env = _scaled_rewards(DartEnv(cells), settings.reward_scale)
     progress = Progress()
     try:
         if resume is not None:
-            model = _td3_class().load(Path(resume) / POLICY_FILE, env=env, device="cpu")
-            model.actor_learning_rate = settings.actor_learning_rate
+            from stable_baselines3 import TD3
+            model = TD3.load(Path(resume) / POLICY_FILE, env=env, device="cpu")
             model.load_replay_buffer(Path(resume) / BUFFER_FILE)
         else:
             model = _model(env, settings)
