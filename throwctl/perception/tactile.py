@@ -4,12 +4,12 @@ policy reads (pure: arrays in, arrays out; the same code for a real frame and a 
 Detection, as the sensor is usually read: the brightest channel per pixel (max over B, G, R: a marker is dark
 in all three, the gel's tint is not), taken from a wide Gaussian blur of it (the lighting, which falls off
 towards the corners), so what is left is how much darker than its surroundings each pixel is; a threshold on
-that, a small closing, connected components of 20–500 px. Each blob's darkness-weighted mean is only a start:
-its edge pixels come and go with the noise as they cross the threshold, which moves it by ~0.03 px a frame. The
-centre is then taken again from a fixed window round it, every pixel's darkness weighted by a Gaussian about
-the current estimate (twice): nothing enters or leaves at a threshold, so the noise halves (0.016 px a
-coordinate, 0.06 px worst on simulated frames with noise), and the Gaussian keeps the window's edge from pulling
-the centre.
+that, a small closing, connected components of 20–500 px. A blob's own centre is only a start: its edge pixels
+come and go with the noise as they cross the threshold. The centre is taken again from a fixed window round it,
+every pixel's darkness weighted by a Gaussian about the current estimate (three times): nothing enters or leaves
+at a threshold, so the noise is about half a darkness-weighted blob mean's (0.016 px a coordinate against
+0.030, 0.06 px worst on simulated frames with noise), and the Gaussian keeps the window's edge from pulling the
+centre.
 
 Tracking matches each reference marker to the nearest detection within half the marker pitch (a marker moves
 less than that between frames of a probe; one that cannot be matched is NaN, not guessed), so the field keeps
@@ -33,7 +33,7 @@ DARKER_BY = 18.0                # grey levels darker than the surroundings: a ma
 AREA_PX = (20, 500)
 WINDOW_PX = 5                   # the refinement's window reaches this far from the centre (a marker's σ ≈ 2.2 px)
 WEIGHT_SIGMA_PX = 3.0
-REFINE_STEPS = 2
+REFINE_STEPS = 3
 
 
 def detect(frame: np.ndarray) -> np.ndarray:
@@ -43,44 +43,36 @@ def detect(frame: np.ndarray) -> np.ndarray:
     darker = _surroundings(bright) - bright
     mask = (darker > DARKER_BY).astype(np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    keep = [k for k in range(1, n) if AREA_PX[0] <= stats[k, cv2.CC_STAT_AREA] <= AREA_PX[1]]
-    if not keep:
-        return np.zeros((0, 2))
-    weight = np.clip(darker, 0.0, None)
-    ys, xs = np.nonzero(np.isin(labels, keep))
-    lab, w = labels[ys, xs], weight[ys, xs].astype(float)
-    index = np.searchsorted(keep, lab)
-    total = np.bincount(index, w, len(keep))
-    cx = np.bincount(index, w * xs, len(keep)) / total
-    cy = np.bincount(index, w * ys, len(keep)) / total
-    return _refined(darker, np.stack([cx, cy], axis=1))
+    _, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    area = stats[1:, cv2.CC_STAT_AREA]
+    keep = 1 + np.flatnonzero((area >= AREA_PX[0]) & (area <= AREA_PX[1]))
+    return _refined(darker, centroids[keep].astype(float))
 
 
 _OFFSETS = np.arange(-WINDOW_PX, WINDOW_PX + 1)
 
 
 def _refined(darker: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """Each centre moved to the Gaussian-weighted darkness centroid of the window round it (centres whose window
-    would leave the frame are kept as they are)."""
+    """Each centre moved to the Gaussian-weighted darkness centroid of the window round it, REFINE_STEPS times
+    (the window stays where the blob put it: the centre moves well under a pixel; centres whose window would
+    leave the frame are kept as they are)."""
     h, w = darker.shape
     out = centres.copy()
     inside = ((centres[:, 0] >= WINDOW_PX) & (centres[:, 0] < w - WINDOW_PX - 1)
               & (centres[:, 1] >= WINDOW_PX) & (centres[:, 1] < h - WINDOW_PX - 1))
     p = centres[inside]
     o = _OFFSETS
-    low, high = WINDOW_PX, np.array([w, h]) - WINDOW_PX - 1
+    c = np.rint(p).astype(int)
+    patch = np.clip(darker[c[:, 1, None, None] + o[None, :, None], c[:, 0, None, None] + o[None, None, :]], 0.0, None)
+    x, y = c[:, 0, None] + o, c[:, 1, None] + o                    # the window's columns and rows, px
     for _ in range(REFINE_STEPS):
-        c = np.clip(np.rint(p).astype(int), low, high)            # the window stays on the frame
-        patch = np.clip(darker[c[:, 1, None, None] + o[None, :, None], c[:, 0, None, None] + o[None, None, :]],
-                        0.0, None)
         # the Gaussian about the estimate is separable: one factor along x, one along y
-        gx = np.exp(-(o[None, :] + (c[:, 0] - p[:, 0])[:, None]) ** 2 / (2 * WEIGHT_SIGMA_PX ** 2))
-        gy = np.exp(-(o[None, :] + (c[:, 1] - p[:, 1])[:, None]) ** 2 / (2 * WEIGHT_SIGMA_PX ** 2))
-        along_x = np.einsum("nyx,ny->nx", patch, gy) * gx          # the weights summed over y, per column
-        along_y = np.einsum("nyx,nx->ny", patch, gx) * gy          # over x, per row
-        total = along_x.sum(axis=1)
-        p = c + np.stack([along_x @ o, along_y @ o], axis=1) / total[:, None]
+        gx = np.exp(-(x - p[:, 0, None]) ** 2 / (2 * WEIGHT_SIGMA_PX ** 2))
+        gy = np.exp(-(y - p[:, 1, None]) ** 2 / (2 * WEIGHT_SIGMA_PX ** 2))
+        cols = (patch * gy[:, :, None]).sum(axis=1) * gx               # weight per column
+        rows = (patch * gx[:, None, :]).sum(axis=2) * gy               # weight per row
+        total = cols.sum(axis=1)
+        p = np.stack([(cols * x).sum(axis=1), (rows * y).sum(axis=1)], axis=1) / total[:, None]
     out[inside] = p
     return out
 
