@@ -154,3 +154,23 @@ def test_a_throw_can_probe_first_and_throws_the_grasp_it_probed(tmp_path):
     grasps = [m for m in log.messages("/gripper/command") if m["command"] == "close"]
     assert probed["throw"] == out["throw"] == 0
     assert len(grasps) == 1 and grasps[0]["t"] < probed["t"]        # the probe's: the throw kept that grasp
+
+
+def test_one_probe_tells_the_two_training_darts_apart():
+    """Darts 1 and 2 (3.81 and 4.39 g, the policy's training darts) with the grasp varied as in throwing: the
+    leave-one-out nearest neighbour on one probe's twenty values names each of 24 probes' dart, all but at most
+    one (the darts' loads differ by ~15 %, a probe's values spread ~6 %)."""
+    x, y = [], []
+    for dart in (1, 2):
+        rig, devices, executor, planner = cell(dart, seed=40 + dart)
+        try:
+            for index in range(12):
+                x.append(run_probe(devices, executor, planner, index, rig.arm.home_q_rad).vector())
+                y.append(dart)
+        finally:
+            devices.close()
+    x, y = np.array(x), np.array(y)
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    wrong = int((y[d.argmin(axis=1)] != y).sum())
+    assert wrong <= 1, wrong
