@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from throwctl.learn import LearnMissing, TrainError, require
-from throwctl.learn.env import DartCells, DartEnv, reward_of
+from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv, reward_of
 from throwctl.learn.policy import TactilePolicy
 from throwctl.learn.train import TrainSettings, read_meta, train
 from throwctl.plan.dart_throw import RANGES
@@ -153,6 +153,7 @@ def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(t
     assert (TrainSettings().actor_init, TrainSettings().reward_scale) == ("random", 1.0)
     s = TrainSettings().with_overrides(["actor_init=base", "reward_scale=0.01"])
     assert (s.actor_init, s.reward_scale, s.learning_rate) == ("base", 0.01, 1e-4)
+    assert TrainSettings().tactile_scale_px == TACTILE_SCALE_PX
     with pytest.raises(TrainError, match="actor_init takes one of random, base"):
         TrainSettings().with_overrides(["actor_init=zero"])
     env = DartEnv(DartCells(load_rig(cell="dartbot"), (1, 2), tmp_path, 1, "check"))

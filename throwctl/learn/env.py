@@ -32,7 +32,7 @@ from throwctl.rig import Rig, parse_rig
 from throwctl.session import Session, dart_throw_problem
 
 TACTILE_VALUES = 20
-TACTILE_SCALE_PX = 0.2         # the largest of the cell's dart displacements is ~0.15 px (bench/tactile_probe.py)
+TACTILE_SCALE_PX = 0.2         # the largest of the cell's dart displacements is ~0.11 px (bench/tactile_probe.py)
 TACTILE_CLIP = 10.0            # an observation's tactile value is at most this (a misread frame cannot blow it up)
 MISS_REWARD = -10.0
 CENTRE_REWARD = 150.0

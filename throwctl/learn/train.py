@@ -51,6 +51,7 @@ class TrainSettings:
     # Beyond Table II (its values leave them as the paper's TD3):
     actor_init: str = "random"    # "base": the actor's last layer zeroed, so the untrained policy is the base throw
     reward_scale: float = 1.0     # rewards as TD3 learns from them, times this (the env's rewards unchanged)
+    tactile_scale_px: float = TACTILE_SCALE_PX   # the policy sees each tactile value over this (throwctl.learn.env)
 
     def with_overrides(self, pairs: list[str]) -> "TrainSettings":
         """KEY=VALUE pairs (net_arch as 256x256), each checked against the field's type."""
@@ -201,7 +202,7 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
         settings = TrainSettings(**{**meta["settings"], "net_arch": tuple(meta["settings"]["net_arch"])})
         darts = tuple(meta["darts"])
     cells = DartCells(rig, darts, out / "throws", settings.seed, "train", after=before)
-    env = _scaled_rewards(DartEnv(cells), settings.reward_scale)
+    env = _scaled_rewards(DartEnv(cells, tactile_scale_px=settings.tactile_scale_px), settings.reward_scale)
     progress = Progress()
     try:
         if resume is not None:
@@ -217,7 +218,7 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
     finally:
         env.close()
     meta = {"darts": list(darts), "throws": before + progress.throws, "episodes": progress.episodes,
-            "settings": asdict(settings), "tactile_scale_px": TACTILE_SCALE_PX, "rig": rig.name,
+            "settings": asdict(settings), "tactile_scale_px": settings.tactile_scale_px, "rig": rig.name,
             "hit_rate": progress.hit_rate, "mean_error_m": progress.mean_error_m,
             "wall_s": time.perf_counter() - progress.started}
     (out / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
