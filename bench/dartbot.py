@@ -1,10 +1,11 @@
 """DartBot's tactile policy on the simulated dart cell: train within the paper's budget, evaluate by its protocol.
 
 Trains TD3 (Table II, `throwctl.learn.train`; `--set KEY=VALUE` as `throwctl train --set`, `--seed`) on darts 1
-and 2 for `--throws` throws (1254, the paper's budget; `--quick` 120), then evaluates the policy, the policy with its tactile input zeroed, the fixed base throw and the
-analytic planner (`throwctl.learn.evaluate`) with `--per-dart` throws on each of the five darts (40; `--quick`
-5). Reported: wall time per training throw and per 1000, per evaluation throw, and each mode's success and mean
-distance for the seen (1, 2) and unseen (3, 4, 5) darts, judged against the paper's Table III.
+and 2 for `--throws` throws (1254, the paper's budget; `--quick` 120), then evaluates the policy, the policy with
+its tactile input zeroed, the fixed base throw and the analytic planner (`throwctl.learn.evaluate`) with
+`--per-dart` throws on each of the five darts (40; `--quick` 5). Reported: wall time per training throw and per
+1000, per evaluation throw, and each mode's success and mean distance for the seen (1, 2) and unseen (3, 4, 5)
+darts, judged against the paper's Table III.
 
     /work/venv/bin/python bench/dartbot.py [--quick] [--throws N] [--per-dart N] [--seed N] [--set KEY=VALUE …]
 """
@@ -51,7 +52,8 @@ def main() -> int:
     rate, err, budget = GOAL["unseen"]
     goal = (policy["unseen"]["success_rate"] >= rate and policy["unseen"]["mean_error_m"] is not None
             and policy["unseen"]["mean_error_m"] <= err and progress.throws <= budget)
-    C.emit(C.result("dartbot", a.quick, settings=a.set, seed=a.seed, training_throws=progress.throws, training_episodes=progress.episodes,
+    C.emit(C.result("dartbot", a.quick, settings=a.set, seed=a.seed, training_throws=progress.throws,
+                    training_episodes=progress.episodes,
                     training_hit_rate=round(progress.hit_rate, 3),
                     train_s_per_throw=round(train_s / progress.throws, 4),
                     train_s_per_1000_throws=round(1000 * train_s / progress.throws, 1), per_dart=per_dart,

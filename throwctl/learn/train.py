@@ -162,9 +162,9 @@ def _start_at_base(model) -> None:
 
 
 def _model(env, settings: TrainSettings):
+    from stable_baselines3 import TD3
     from stable_baselines3.common.noise import NormalActionNoise
     noise = NormalActionNoise(np.zeros(4), np.full(4, settings.action_noise))
-    from stable_baselines3 import TD3
     model = TD3("MlpPolicy", env, learning_rate=settings.learning_rate, buffer_size=settings.buffer_size,
                learning_starts=settings.learning_starts, batch_size=settings.batch_size, tau=settings.tau,
                gamma=settings.gamma, train_freq=(settings.train_freq_episodes, "episode"),
