@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from throwctl.learn import LearnMissing, TrainError, require
-from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv, reward_of
+from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv, TactileScale, reward_of
 from throwctl.learn.policy import TactilePolicy
 from throwctl.learn.train import TrainSettings, read_meta, train
 from throwctl.plan.dart_throw import RANGES
@@ -80,9 +80,10 @@ def test_the_saved_policy_reloads_and_acts_deterministically_within_table_i(trai
     assert a == b
     for value, (lo, hi) in zip((a.psi_rad, a.height_m, a.angle_rad, a.release_s), RANGES):
         assert lo <= value <= hi
-    # its observation is the training's: the values over the tactile scale, then the previous action
+    # its observation is the training's: the values over Table II's fixed tactile scale, then the previous action
+    assert policy.scale == TactileScale.fixed(TACTILE_SCALE_PX)
     obs = policy.observation(touch, [0.1, 0.2, 0.3, 0.4])
-    np.testing.assert_allclose(obs, np.r_[touch / policy.tactile_scale_px, 0.1, 0.2, 0.3, 0.4], rtol=1e-6)
+    np.testing.assert_allclose(obs, np.r_[touch / TACTILE_SCALE_PX, 0.1, 0.2, 0.3, 0.4], rtol=1e-6)
 
 
 def test_training_resumes_from_its_directory(trained, tmp_path):
@@ -149,13 +150,16 @@ def test_a_missing_learn_extra_is_named_in_one_line(monkeypatch):
 def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(tmp_path):
     import torch
 
-    from throwctl.learn.train import _model, _scaled_rewards
-    assert (TrainSettings().actor_init, TrainSettings().reward_scale) == ("random", 1.0)
+    from throwctl.learn.train import _learned_rewards, _model
+    table_ii = TrainSettings()
+    assert (table_ii.actor_init, table_ii.reward_scale, table_ii.action_cost) == ("random", 1.0, 0.0)
     s = TrainSettings().with_overrides(["actor_init=base", "reward_scale=0.01"])
     assert (s.actor_init, s.reward_scale, s.learning_rate) == ("base", 0.01, 1e-4)
-    assert TrainSettings().tactile_scale_px == TACTILE_SCALE_PX
+    assert (TrainSettings().tactile_norm, TrainSettings().tactile_scale_px) == ("fixed", TACTILE_SCALE_PX)
     with pytest.raises(TrainError, match="actor_init takes one of random, base"):
         TrainSettings().with_overrides(["actor_init=zero"])
+    with pytest.raises(TrainError, match="tactile_norm takes one of fixed, standard"):
+        TrainSettings().with_overrides(["tactile_norm=z"])
     env = DartEnv(DartCells(load_rig(cell="dartbot"), (1, 2), tmp_path, 1, "check"))
     try:
         obs = np.r_[np.linspace(0.3, 0.9, 20), 0.5, -0.5, 0.0, 1.0].astype(np.float32)
@@ -164,11 +168,40 @@ def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(t
         assert np.all(model.predict(obs, deterministic=True)[0] == 0.0)
         assert torch.all(model.actor_target(torch.as_tensor(obs)[None]) == 0.0)
         assert np.any(_model(env, TrainSettings()).predict(obs, deterministic=True)[0] != 0.0)
+        # weight decay reaches both the actor's and the critics' optimisers (Table II: none)
+        decayed = _model(env, TrainSettings().with_overrides(["weight_decay=0.01"]))
+        assert [o.param_groups[0]["weight_decay"] for o in (decayed.actor.optimizer, decayed.critic.optimizer)] \
+            == [0.01, 0.01]
+        assert model.critic.optimizer.param_groups[0]["weight_decay"] == 0.0
         # reward scaling is what TD3 sees; the environment's own rewards (and its info) are the paper's
-        scaled = _scaled_rewards(env, 0.01)
+        scaled = _learned_rewards(env, 0.01)
         scaled.reset(seed=5)
         _, r, *_ = scaled.step(np.zeros(4, np.float32))
         assert r == pytest.approx(reward_of(env.last_result) * 0.01)
-        assert _scaled_rewards(env, 1.0) is env
+        # the action's price: its squared length times the cost, taken before the scale
+        priced = _learned_rewards(env, 0.5, action_cost=20.0)
+        priced.reset(seed=5)
+        _, r, *_ = priced.step(np.array([0.5, 0.0, -1.0, 0.0], np.float32))
+        assert r == pytest.approx((reward_of(env.last_result) - 20.0 * 1.25) * 0.5)
+        assert _learned_rewards(env, 1.0) is env
     finally:
         env.close()
+
+
+def test_a_standardised_tactile_scale_spreads_the_training_darts_apart(tmp_path):
+    from throwctl.learn.train import _tactile_scale
+    cells = DartCells(load_rig(cell="dartbot"), (1, 2), tmp_path, 1, "scale")
+    try:
+        scale = _tactile_scale(cells, TrainSettings().with_overrides(["tactile_norm=standard", "tactile_probes=3"]))
+        # over the fixed scale darts 1 and 2 (3.81 and 4.39 g) differ by a few hundredths of the inputs' range;
+        # standardised, the lighter dart reads below its mean and the heavier above, by order 1
+        one, two = (np.mean([scale.apply(cells.session(d).probe().vector()) for _ in range(2)]) for d in (1, 2))
+        assert one < -0.3 and two > 0.3
+        fixed = TactileScale.fixed()
+        assert abs(np.mean(fixed.apply(cells.session(2).probe().vector()) - fixed.apply(
+            cells.session(1).probe().vector()))) < 0.1
+        assert TactileScale.from_dict(scale.to_dict()) == scale and min(scale.spread) > 0.0
+        with pytest.raises(TrainError, match="tactile_probes=1: at least 2"):
+            _tactile_scale(cells, TrainSettings().with_overrides(["tactile_norm=standard", "tactile_probes=1"]))
+    finally:
+        cells.close()

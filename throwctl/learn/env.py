@@ -4,10 +4,13 @@ episode starts with the tactile probe, and everything is recorded.
 
 The paper's definitions (seed 001, §III-B), and what it leaves open decided here:
 
-- **Observation** R^24: the probe's ten largest marker displacements at 0° and at 90° (px), divided by
-  `tactile_scale_px` (the largest displacement the cell's darts give, so the values sit in ~[0, 1]; the paper
-  does not say how it normalised), then the four previous actions as the policy gave them, in [-1, 1] (all 0 before
-  an episode's first throw). With `tactile=False` the twenty tactile values are 0: the ablation the paper lacks.
+- **Observation** R^24: the probe's ten largest marker displacements at 0° and at 90° (px), each minus its
+  centre and over its spread (`TactileScale`; the paper does not say how it normalised), then the four previous
+  actions as the policy gave them, in [-1, 1] (all 0 before an episode's first throw). The default scale has
+  centre 0 and spread `TACTILE_SCALE_PX` (the largest displacement the cell's darts give, so the values sit in
+  ~[0, 1]); a standardised one takes each value's mean and spread over probes of the training darts, so that the
+  darts' few-percent differences reach the networks as differences of order 1. With `tactile=False` the twenty
+  tactile values are 0, the scale's centre: the ablation the paper lacks.
 - **Action** Box(-1, 1)^4 mapped linearly onto Table I (throwctl.plan.dart_throw.DartAction).
 - **Reward** 150·(1 − d/r) when the dart's face stuck to the board (d from the centre, r the board's radius), −10
   when it missed, bounced off, or the throw was refused before it moved.
@@ -33,7 +36,8 @@ from throwctl.session import Session, dart_throw_problem
 
 TACTILE_VALUES = 20
 TACTILE_SCALE_PX = 0.2         # the largest of the cell's dart displacements is ~0.11 px (bench/tactile_probe.py)
-TACTILE_CLIP = 10.0            # an observation's tactile value is at most this (a misread frame cannot blow it up)
+TACTILE_CLIP = 10.0            # an observation's tactile value is within ± this (a misread frame cannot blow it up)
+SPREAD_FLOOR_PX = 1e-3         # a standardised value's spread at least this: a tenth of one probe's noise or less
 MISS_REWARD = -10.0
 CENTRE_REWARD = 150.0
 
@@ -54,11 +58,38 @@ class EpisodeRule:
         return last >= self.good or last <= self.poor or abs(last - rewards[-2]) <= self.settled
 
 
-def observation(tactile_px, previous, scale_px: float, tactile: bool = True) -> np.ndarray:
-    """The policy's input: the probe's twenty values over `scale_px` (clipped to [0, TACTILE_CLIP]; all 0 when
-    `tactile` is off), then the previous action in [-1, 1]^4."""
-    touch = np.clip(np.asarray(tactile_px, float) / scale_px, 0.0, TACTILE_CLIP) if tactile else \
-        np.zeros(TACTILE_VALUES)
+@dataclass(frozen=True)
+class TactileScale:
+    """How the policy sees the probe's twenty values (px): each minus its centre, over its spread."""
+
+    centre: tuple[float, ...]
+    spread: tuple[float, ...]
+
+    @classmethod
+    def fixed(cls, scale_px: float = TACTILE_SCALE_PX) -> "TactileScale":
+        return cls((0.0,) * TACTILE_VALUES, (float(scale_px),) * TACTILE_VALUES)
+
+    @classmethod
+    def of_probes(cls, values) -> "TactileScale":
+        """Standardised over probes' values (n × 20): each value's mean and standard deviation."""
+        v = np.asarray(values, float).reshape(-1, TACTILE_VALUES)
+        return cls(tuple(v.mean(axis=0).tolist()), tuple(np.maximum(v.std(axis=0), SPREAD_FLOOR_PX).tolist()))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TactileScale":
+        return cls(tuple(map(float, d["centre"])), tuple(map(float, d["spread"])))
+
+    def to_dict(self) -> dict:
+        return {"centre": list(self.centre), "spread": list(self.spread)}
+
+    def apply(self, tactile_px) -> np.ndarray:
+        return (np.asarray(tactile_px, float) - self.centre) / self.spread
+
+
+def observation(tactile_px, previous, scale: TactileScale, tactile: bool = True) -> np.ndarray:
+    """The policy's input: the probe's twenty values on `scale` (clipped to ± TACTILE_CLIP; all 0 when `tactile`
+    is off), then the previous action in [-1, 1]^4."""
+    touch = np.clip(scale.apply(tactile_px), -TACTILE_CLIP, TACTILE_CLIP) if tactile else np.zeros(TACTILE_VALUES)
     return np.concatenate([touch, np.asarray(previous, float)]).astype(np.float32)
 
 
@@ -119,17 +150,16 @@ class DartEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, cells: DartCells, *, darts: tuple[int, ...] | None = None, tactile: bool = True,
-                 tactile_scale_px: float = TACTILE_SCALE_PX, rule: EpisodeRule = EpisodeRule()):
+                 scale: TactileScale = TactileScale.fixed(), rule: EpisodeRule = EpisodeRule()):
         super().__init__()
         if why := dart_throw_problem(cells.rig):
             raise PlanRefused(why)
         self.cells, self.darts = cells, tuple(darts or cells.darts)
-        self.tactile, self.tactile_scale_px, self.rule = tactile, tactile_scale_px, rule
+        self.tactile, self.scale, self.rule = tactile, scale, rule
         self.target = target_from(cells.rig)
         planner_for(cells.rig).dart_throw(self.target, CENTRE)    # a base throw that cannot run: refused now
-        low = np.concatenate([np.zeros(TACTILE_VALUES), -np.ones(4)]).astype(np.float32)
         high = np.concatenate([np.full(TACTILE_VALUES, TACTILE_CLIP), np.ones(4)]).astype(np.float32)
-        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-high, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.dart: int | None = None
         self._touch_px = np.zeros(TACTILE_VALUES)
@@ -138,7 +168,7 @@ class DartEnv(gym.Env):
         self.last_result: ThrowResult | None = None
 
     def _observation(self) -> np.ndarray:
-        return observation(self._touch_px, self._previous, self.tactile_scale_px, self.tactile)
+        return observation(self._touch_px, self._previous, self.scale, self.tactile)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

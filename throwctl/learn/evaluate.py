@@ -3,7 +3,8 @@ and spread of the stuck darts' distances from the centre; side by side with the 
 baselines run in the same call on the same cells:
 
 - `policy`: the trained policy, deterministic, episodes as in training (probe, then refine throw by throw);
-- `zeroed`: the same policy with its twenty tactile inputs set to 0 (what touch adds: the paper has no such test);
+- `zeroed`: the same policy with its twenty tactile inputs set to 0, its scale's centre (what touch adds: the
+  paper has no such test);
 - `fixed`: the base throw as it is (every action at the middle of Table I's ranges), no policy;
 - `analytic`: throwctl's own planner aiming the dart at the board's centre (no pivoting, no tactile); a throw it
   refuses before moving (the board out of its release candidates' reach) counts as a miss and is reported.
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from throwctl.execute import ThrowResult, target_from
-from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv
+from throwctl.learn.env import DartCells, DartEnv, TactileScale
 from throwctl.learn.policy import TactilePolicy
 from throwctl.plan.throw import PlanRefused
 from throwctl.rig import Rig
@@ -94,8 +95,7 @@ def evaluate(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, *, policy
     for mode in modes:
         cells = DartCells(rig, darts, Path(out) / mode, seed + EVALUATION_SEED_OFFSET, f"evaluate-{mode}")
         env = None if mode == "analytic" else DartEnv(
-            cells, tactile=mode != "zeroed",
-            tactile_scale_px=trained.tactile_scale_px if trained else TACTILE_SCALE_PX)
+            cells, tactile=mode != "zeroed", scale=trained.scale if trained else TactileScale.fixed())
         act = trained.act if mode in ("policy", "zeroed") else (lambda obs: np.zeros(4))
         w0 = time.perf_counter()
         scores = {}

@@ -1,6 +1,6 @@
 """A trained tactile policy as the cell uses it: the probe's twenty values in, DartBot's action out.
 
-The observation is built as in training (throwctl.learn.env: the values over the training's tactile scale, the
+The observation is built as in training (throwctl.learn.env: the values on the training's tactile scale, the
 previous action); the policy acts deterministically, so the same probe gives the same throw."""
 from __future__ import annotations
 
@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 
 from throwctl.learn import TrainError
-from throwctl.learn.env import observation
-from throwctl.learn.train import POLICY_FILE, read_meta
+from throwctl.learn.env import TactileScale, observation
+from throwctl.learn.train import POLICY_FILE, read_meta, tactile_scale_of
 from throwctl.plan.dart_throw import CENTRE, DartAction
 
 
 @dataclass
 class TactilePolicy:
     model: object                 # stable_baselines3's TD3
-    tactile_scale_px: float
+    scale: TactileScale           # the training's view of the probe
     darts: tuple[int, ...]        # what it was trained on
     centre: DartAction = CENTRE
 
@@ -33,10 +33,10 @@ class TactilePolicy:
             model = TD3.load(folder / POLICY_FILE, device="cpu")
         except (OSError, ValueError, KeyError) as e:
             raise TrainError(f"{folder / POLICY_FILE}: not a saved policy ({e})") from None
-        return cls(model, float(meta["tactile_scale_px"]), tuple(meta["darts"]))
+        return cls(model, tactile_scale_of(meta), tuple(meta["darts"]))
 
     def observation(self, tactile_px, previous=None) -> np.ndarray:
-        return observation(tactile_px, np.zeros(4) if previous is None else previous, self.tactile_scale_px)
+        return observation(tactile_px, np.zeros(4) if previous is None else previous, self.scale)
 
     def act(self, observation) -> np.ndarray:
         return self.model.predict(observation, deterministic=True)[0]

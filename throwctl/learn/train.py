@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 
 from throwctl.learn import TrainError
-from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv
+from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv, TactileScale
 from throwctl.paths import make_folder
 from throwctl.rig import Rig
 
@@ -27,7 +27,7 @@ BUFFER_FILE = "replay_buffer.pkl"
 META_FILE = "training.json"
 
 
-CHOICES = {"actor_init": ("random", "base")}
+CHOICES = {"actor_init": ("random", "base"), "tactile_norm": ("fixed", "standard")}
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,12 @@ class TrainSettings:
     # Beyond Table II (its values leave them as the paper's TD3):
     actor_init: str = "random"    # "base": the actor's last layer zeroed, so the untrained policy is the base throw
     reward_scale: float = 1.0     # rewards as TD3 learns from them, times this (the env's rewards unchanged)
-    tactile_scale_px: float = TACTILE_SCALE_PX   # the policy sees each tactile value over this (throwctl.learn.env)
+    action_cost: float = 0.0      # and less this times |action|² first (a trust region about the base throw)
+    weight_decay: float = 0.0     # L2 on the actor's and critics' weights (Adam's): a critic that cannot learn
+                                  # one throw's luck by heart, an actor drawn back to the base throw
+    tactile_norm: str = "fixed"   # the policy's view of the probe (throwctl.learn.env.TactileScale): "fixed", each
+    tactile_scale_px: float = TACTILE_SCALE_PX   # value over tactile_scale_px; "standard", standardised over
+    tactile_probes: int = 10                     # tactile_probes probes of each training dart before the first throw
 
     def with_overrides(self, pairs: list[str]) -> "TrainSettings":
         """KEY=VALUE pairs (net_arch as 256x256), each checked against the field's type."""
@@ -136,17 +141,21 @@ def _callback(progress: Progress, total: int, report: Callable[[str], None] | No
     return _Watch()
 
 
-def _scaled_rewards(env, scale: float):
-    """`env` as TD3 sees it: its rewards times `scale` (1: `env` itself)."""
-    if scale == 1.0:
+def _learned_rewards(env, scale: float, action_cost: float = 0.0):
+    """`env` as TD3 sees it: each reward less `action_cost` times the action's squared length in [-1, 1]^4 (a
+    price on leaving the base throw, which keeps the actor where the critic has data), then times `scale`
+    (`env` itself when neither changes anything)."""
+    if scale == 1.0 and action_cost == 0.0:
         return env
     import gymnasium as gym
 
-    class _Scaled(gym.RewardWrapper):
-        def reward(self, reward):
-            return reward * scale
+    class _Learned(gym.Wrapper):
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            cost = action_cost * float(np.sum(np.square(np.clip(action, -1.0, 1.0))))
+            return obs, (reward - cost) * scale, terminated, truncated, info
 
-    return _Scaled(env)
+    return _Learned(env)
 
 
 def _start_at_base(model) -> None:
@@ -170,10 +179,31 @@ def _model(env, settings: TrainSettings):
                gamma=settings.gamma, train_freq=(settings.train_freq_episodes, "episode"),
                gradient_steps=settings.gradient_steps, action_noise=noise, policy_delay=settings.policy_delay,
                target_policy_noise=settings.target_policy_noise, target_noise_clip=settings.target_noise_clip,
-               policy_kwargs={"net_arch": list(settings.net_arch)}, seed=settings.seed, verbose=0, device="cpu")
+               policy_kwargs={"net_arch": list(settings.net_arch),
+                              "optimizer_kwargs": {"weight_decay": settings.weight_decay}},
+               seed=settings.seed, verbose=0, device="cpu")
     if settings.actor_init == "base":
         _start_at_base(model)
     return model
+
+
+def _tactile_scale(cells: DartCells, settings: TrainSettings) -> TactileScale:
+    """The scale the policy will see the probe on: fixed, or standardised over probes of the training darts (as
+    the paper pre-recorded 75 probes an object), which are recorded in the training's sessions like any."""
+    if settings.tactile_norm == "fixed":
+        return TactileScale.fixed(settings.tactile_scale_px)
+    if settings.tactile_probes < 2:
+        raise TrainError(f"--set tactile_probes={settings.tactile_probes}: at least 2 to standardise over")
+    return TactileScale.of_probes([cells.session(d).probe().vector() for d in cells.darts
+                                   for _ in range(settings.tactile_probes)])
+
+
+def tactile_scale_of(meta: dict) -> TactileScale:
+    """The scale a training directory's policy was trained on (directories written before scales could be
+    standardised keep only their fixed scale's px)."""
+    if "tactile" in meta:
+        return TactileScale.from_dict(meta["tactile"])
+    return TactileScale.fixed(float(meta["tactile_scale_px"]))
 
 
 def read_meta(folder: Path) -> dict:
@@ -202,9 +232,10 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
         settings = TrainSettings(**{**meta["settings"], "net_arch": tuple(meta["settings"]["net_arch"])})
         darts = tuple(meta["darts"])
     cells = DartCells(rig, darts, out / "throws", settings.seed, "train", after=before)
-    env = _scaled_rewards(DartEnv(cells, tactile_scale_px=settings.tactile_scale_px), settings.reward_scale)
     progress = Progress()
     try:
+        scale = tactile_scale_of(meta) if resume is not None else _tactile_scale(cells, settings)
+        env = _learned_rewards(DartEnv(cells, scale=scale), settings.reward_scale, settings.action_cost)
         if resume is not None:
             from stable_baselines3 import TD3
             model = TD3.load(Path(resume) / POLICY_FILE, env=env, device="cpu")
@@ -216,9 +247,9 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
         model.save(out / POLICY_FILE)
         model.save_replay_buffer(out / BUFFER_FILE)
     finally:
-        env.close()
+        cells.close()
     meta = {"darts": list(darts), "throws": before + progress.throws, "episodes": progress.episodes,
-            "settings": asdict(settings), "tactile_scale_px": settings.tactile_scale_px, "rig": rig.name,
+            "settings": asdict(settings), "tactile": scale.to_dict(), "rig": rig.name,
             "hit_rate": progress.hit_rate, "mean_error_m": progress.mean_error_m,
             "wall_s": time.perf_counter() - progress.started}
     (out / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
