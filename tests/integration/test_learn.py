@@ -12,7 +12,7 @@ import pytest
 from throwctl.learn import LearnMissing, TrainError, require
 from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv, TactileScale, reward_of
 from throwctl.learn.policy import TactilePolicy
-from throwctl.learn.train import TrainSettings, read_meta, train
+from throwctl.learn.train import TrainSettings, read_meta, tactile_scale_of, train
 from throwctl.plan.dart_throw import RANGES
 from throwctl.record.reader import open_session
 from throwctl.rig import load_rig
@@ -201,6 +201,9 @@ def test_a_standardised_tactile_scale_spreads_the_training_darts_apart(tmp_path)
         assert abs(np.mean(fixed.apply(cells.session(2).probe().vector()) - fixed.apply(
             cells.session(1).probe().vector()))) < 0.1
         assert TactileScale.from_dict(scale.to_dict()) == scale and min(scale.spread) > 0.0
+        # a training directory written before scales could be standardised keeps its fixed scale's px only
+        assert tactile_scale_of({"tactile_scale_px": 0.1}) == TactileScale.fixed(0.1)
+        assert tactile_scale_of({"tactile": scale.to_dict(), "tactile_scale_px": 0.1}) == scale
         with pytest.raises(TrainError, match="tactile_probes=1: at least 2"):
             _tactile_scale(cells, TrainSettings().with_overrides(["tactile_norm=standard", "tactile_probes=1"]))
     finally:
