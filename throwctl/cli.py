@@ -253,6 +253,8 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--throws", type=_whole(1), default=40, help="throws per dart (default 40, the paper's)")
     ev.add_argument("--modes", help="comma-separated from policy, zeroed, fixed, analytic (default: all that "
                     "apply)")
+    ev.add_argument("--fixed-action", metavar="PSI,H,ALPHA,T", help="the fixed mode's action in Table I's units, "
+                    "ψ°,h_o mm,α_o°,t s (default 0,0,1.5,0.80: the base throw as it is)")
     ev.add_argument("--out", metavar="DIR", type=_name, default="logs", help="where the evaluation's sessions go")
     ev.add_argument("--seed", type=int, default=1, help="seeds the evaluation cells (apart from training's)")
     c = verb("calibrate", "calibrate the cell: camera (locate the landing camera against the target's markers), "
@@ -501,6 +503,7 @@ def cmd_evaluate(a) -> int:
     from throwctl.learn import require
     require()
     from throwctl.learn.evaluate import MODES, evaluate, table_rows
+    from throwctl.plan.dart_throw import CENTRE, DartAction
     rig = load_rig(a.rig, a.cell or ("dartbot" if a.rig is None else None))
     if not rig.simulated:
         raise Failed("evaluate: the protocol's 40 throws per dart run on the simulated cell")
@@ -511,8 +514,12 @@ def cmd_evaluate(a) -> int:
         raise Failed(f"--modes {a.modes}: comma-separated from {', '.join(MODES)}")
     if a.policy is None and any(m in ("policy", "zeroed") for m in modes):
         raise Failed("--modes policy and zeroed need --policy DIR (a training directory)")
+    try:
+        fixed = DartAction.parse(a.fixed_action) if a.fixed_action else CENTRE
+    except ValueError as e:
+        raise Failed(f"--fixed-action {e}") from None
     report = evaluate(rig, _darts(a.darts, "--darts"), a.throws, Path(a.out),
-                      policy=Path(a.policy) if a.policy else None, modes=modes, seed=a.seed)
+                      policy=Path(a.policy) if a.policy else None, modes=modes, seed=a.seed, fixed=fixed)
     if not a.json:
         table = Table(title=f"{a.throws} throws per dart: stuck, mean ± sd distance from the centre (cm)",
                       title_style="bold")

@@ -5,6 +5,7 @@ import json
 import shutil
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 import pytest
@@ -86,15 +87,19 @@ def test_the_saved_policy_reloads_and_acts_deterministically_within_table_i(trai
     np.testing.assert_allclose(obs, np.r_[touch / TACTILE_SCALE_PX, 0.1, 0.2, 0.3, 0.4], rtol=1e-6)
 
 
-def test_training_resumes_from_its_directory(trained, tmp_path):
+def test_training_resumes_from_its_directory(trained, tmp_path, monkeypatch):
     out, _, _ = trained
-    progress, _ = train(load_rig(cell="dartbot"), (1, 2), 6, tmp_path, resume=out)
-    assert progress.throws == 6 and read_meta(tmp_path)["throws"] == 46
+    scratch = tmp_path / "tempdir"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    progress, _ = train(load_rig(cell="dartbot"), (1, 2), 6, tmp_path / "resumed", resume=out)
+    assert progress.throws == 6 and read_meta(tmp_path / "resumed")["throws"] == 46
+    assert list(scratch.iterdir()) == []        # SB3's logger left no SB3-<time> folder behind
     # the resumed cells draw new grasps and gel noise, not the first run's from its throw 0 again
     def first_probes(folder):
         return {p.name.split("-train-")[1]: next(iter(open_session(p).messages("/tactile/probe")))["features"]
                 for p in sorted((folder / "throws").glob("*.mcap"))}
-    before, after = first_probes(out), first_probes(tmp_path)
+    before, after = first_probes(out), first_probes(tmp_path / "resumed")
     assert after and all(np.abs(np.subtract(before[k], v)).max() > 1e-3 for k, v in after.items() if k in before)
     with pytest.raises(TrainError, match="not a training directory"):
         train(load_rig(cell="dartbot"), (1, 2), 6, tmp_path / "x", resume=tmp_path / "nothing")
@@ -116,6 +121,21 @@ def test_evaluate_json_gives_each_mode_per_dart_beside_the_paper(trained, tmp_pa
             if d["stuck"]:
                 assert 0.0 <= d["mean_error_m"] <= 0.15 and d["sd_m"] >= 0.0
     assert report["paper"]["2"] == {"success_rate": 31 / 40, "mean_error_m": 0.025, "sd_m": 0.0138}
+    assert report["fixed_action"] == pytest.approx({"psi_deg": 0.0, "height_mm": 0.0, "angle_deg": 1.5,
+                                                    "release_s": 0.80})
+
+
+def test_evaluate_throws_a_fixed_action_written_in_table_is_units(tmp_path):
+    p = run("evaluate", "--modes", "fixed", "--fixed-action", "0.5,-1,0,0.794", "--darts", "1", "--throws", "2",
+            "--json", "--out", str(tmp_path), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    want = {"psi_deg": 0.5, "height_mm": -1.0, "angle_deg": 0.0, "release_s": 0.794}
+    assert json.loads(p.stdout)["fixed_action"] == pytest.approx(want)
+    (session,) = (tmp_path / "fixed").glob("*.mcap")
+    thrown = [m["plan"]["action"] for m in open_session(session).messages("/throw/plan")]
+    assert len(thrown) == 2 and all(a == pytest.approx(want) for a in thrown)
+    p = run("evaluate", "--modes", "fixed", "--fixed-action", "0,-2,1.5,0.8", cwd=tmp_path)
+    assert p.returncode == 2 and p.stderr == "throwctl: --fixed-action height_mm -2: outside Table I's -1 to 1\n"
 
 
 def test_throw_with_a_policy_probes_decides_and_throws_at_the_board(trained, tmp_path):

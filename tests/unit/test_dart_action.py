@@ -1,6 +1,7 @@
 """DartBot's action (Table I), the paper's reward and episode rule, and the blended waypoint path the base throw
 runs on."""
 import math
+import re
 
 import numpy as np
 import pytest
@@ -44,6 +45,19 @@ def test_the_episode_ends_by_the_papers_rule_from_the_third_throw(rewards, over)
 def _legs(traj):
     return [traj.start_of(n) for n in traj.names] + [traj.duration]
 
+
+
+def test_an_action_written_in_table_is_units_reads_back_and_refuses_what_is_outside():
+    a = DartAction.parse("0.5, -1, 0, 0.794")
+    assert a.to_dict() == pytest.approx({"psi_deg": 0.5, "height_mm": -1.0, "angle_deg": 0.0, "release_s": 0.794})
+    np.testing.assert_allclose(a.unit(), [0.25, -1.0, -1.0, -0.15], atol=1e-9)
+    np.testing.assert_allclose(DartAction.parse("0,0,1.5,0.80").unit(), CENTRE.unit(), atol=1e-12)
+    for text, why in (("0,0,1.5", "'0,0,1.5': four comma-separated values, psi_deg,height_mm,angle_deg,release_s"),
+                      ("0,x,1.5,0.8", "height_mm 'x': not a number"),
+                      ("0,-2,1.5,0.8", "height_mm -2: outside Table I's -1 to 1"),
+                      ("0,0,1.5,0.9", "release_s 0.9: outside Table I's 0.76 to 0.84")):
+        with pytest.raises(ValueError, match=f"^{re.escape(why)}$"):
+            DartAction.parse(text)
 
 def test_the_path_passes_every_waypoint_within_the_speed_and_rests_at_its_ends():
     w = np.array([[0.0, -1.0, 1.0, -1.2, 1.57, 0.0], [0.0, -1.3, 0.7, -1.1, 1.57, 0.0],

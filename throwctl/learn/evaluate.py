@@ -5,7 +5,8 @@ baselines run in the same call on the same cells:
 - `policy`: the trained policy, deterministic, episodes as in training (probe, then refine throw by throw);
 - `zeroed`: the same policy with its twenty tactile inputs set to 0, its scale's centre (what touch adds: the
   paper has no such test);
-- `fixed`: the base throw as it is (every action at the middle of Table I's ranges), no policy;
+- `fixed`: one action for every throw, no policy: the base throw as it is (every value at the middle of Table I's
+  ranges) unless another is given;
 - `analytic`: throwctl's own planner aiming the dart at the board's centre (no pivoting, no tactile); a throw it
   refuses before moving (the board out of its release candidates' reach) counts as a miss and is reported.
 
@@ -22,6 +23,7 @@ import numpy as np
 from throwctl.execute import ThrowResult, target_from
 from throwctl.learn.env import DartCells, DartEnv, TactileScale
 from throwctl.learn.policy import TactilePolicy
+from throwctl.plan.dart_throw import CENTRE, DartAction
 from throwctl.plan.throw import PlanRefused
 from throwctl.rig import Rig
 
@@ -82,21 +84,21 @@ def _analytic(cells: DartCells, dart: int, throws: int) -> list[ThrowResult | No
 
 
 def evaluate(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, *, policy: Path | None = None,
-             modes: tuple[str, ...] = MODES, seed: int = 1) -> dict:
+             modes: tuple[str, ...] = MODES, seed: int = 1, fixed: DartAction = CENTRE) -> dict:
     """Each mode's scores per dart, the wall time per throw, and the paper's Table III; `policy` is a training
-    directory (or its policy.zip) for the modes that need it. In the zeroed mode the environment gives the
-    policy zeros for its tactile values (the observation is otherwise the same)."""
+    directory (or its policy.zip) for the modes that need it, `fixed` the fixed mode's action. In the zeroed mode
+    the environment gives the policy zeros for its tactile values (the observation is otherwise the same)."""
     trained = TactilePolicy.load(Path(policy)) if any(m in ("policy", "zeroed") for m in modes) else None
     seen = trained.darts if trained else PAPER_SEEN
     report: dict = {"darts": list(darts), "throws_per_dart": throws,
-                    "trained_on": list(trained.darts) if trained else None,
+                    "trained_on": list(trained.darts) if trained else None, "fixed_action": fixed.to_dict(),
                     "modes": {}, "paper": {str(d): {"success_rate": s / 40, "mean_error_m": m / 100, "sd_m": sd / 100}
                                            for d, (s, m, sd) in PAPER.items()}}
     for mode in modes:
         cells = DartCells(rig, darts, Path(out) / mode, seed + EVALUATION_SEED_OFFSET, f"evaluate-{mode}")
         env = None if mode == "analytic" else DartEnv(
             cells, tactile=mode != "zeroed", scale=trained.scale if trained else TactileScale.fixed())
-        act = trained.act if mode in ("policy", "zeroed") else (lambda obs: np.zeros(4))
+        act = trained.act if mode in ("policy", "zeroed") else (lambda obs: fixed.unit())
         w0 = time.perf_counter()
         scores = {}
         try:

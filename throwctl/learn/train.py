@@ -170,6 +170,13 @@ def _start_at_base(model) -> None:
             last.bias.zero_()
 
 
+def _quiet(model) -> None:
+    """SB3's own logger silenced: without one set it makes an empty tempdir/SB3-<time> folder every training, and
+    the progress line and training.json already say what it would."""
+    from stable_baselines3.common.logger import Logger
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+
 def _model(env, settings: TrainSettings):
     from stable_baselines3 import TD3
     from stable_baselines3.common.noise import NormalActionNoise
@@ -242,6 +249,7 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
             model.load_replay_buffer(Path(resume) / BUFFER_FILE)
         else:
             model = _model(env, settings)
+        _quiet(model)
         model.learn(total_timesteps=throws, callback=_callback(progress, throws, report, checkpoint_every, out),
                     reset_num_timesteps=resume is None)
         model.save(out / POLICY_FILE)

@@ -31,6 +31,8 @@ HEIGHT_RANGE_M = (-0.001, 0.001)
 ANGLE_RANGE_RAD = (0.0, math.radians(3.0))
 RELEASE_RANGE_S = (0.76, 0.84)
 RANGES = (PSI_RANGE_RAD, HEIGHT_RANGE_M, ANGLE_RANGE_RAD, RELEASE_RANGE_S)
+TABLE_I_FIELDS = ("psi_deg", "height_mm", "angle_deg", "release_s")     # how people write an action
+TABLE_I_UNITS = (180.0 / math.pi, 1e3, 180.0 / math.pi, 1.0)              # each from SI
 NO_FLIGHT_S = 1.0              # the flight time a plan assumes when the hand's path misses the target's plane (the
 #                                executor still waits for the landing itself)
 ENVELOPE_STEP_S = 0.005        # the path is sampled this finely for the envelope check (≤ 0.3 mm between samples)
@@ -54,12 +56,31 @@ class DartAction:
 
     def unit(self) -> np.ndarray:
         """The policy's view of this action, in [-1, 1]^4."""
-        v = (self.psi_rad, self.height_m, self.angle_rad, self.release_s)
-        return np.array([2 * (x - lo) / (hi - lo) - 1.0 for x, (lo, hi) in zip(v, RANGES)])
+        return np.array([2 * (x - lo) / (hi - lo) - 1.0 for x, (lo, hi) in zip(self._values(), RANGES)])
 
     def to_dict(self) -> dict:
-        return {"psi_deg": math.degrees(self.psi_rad), "height_mm": self.height_m * 1e3,
-                "angle_deg": math.degrees(self.angle_rad), "release_s": self.release_s}
+        return dict(zip(TABLE_I_FIELDS, (x * k for x, k in zip(self._values(), TABLE_I_UNITS))))
+
+    def _values(self) -> tuple[float, float, float, float]:
+        return self.psi_rad, self.height_m, self.angle_rad, self.release_s
+
+    @classmethod
+    def parse(cls, text: str) -> "DartAction":
+        """An action written as Table I's four values in its units, `ψ°,h_o mm,α_o°,t s` (`0,0,1.5,0.80` is the
+        base throw); ValueError naming a value that is missing, not a number or outside its range."""
+        parts = [p.strip() for p in text.split(",")]
+        if len(parts) != 4:
+            raise ValueError(f"{text!r}: four comma-separated values, {','.join(TABLE_I_FIELDS)}")
+        values = []
+        for name, part, unit, (lo, hi) in zip(TABLE_I_FIELDS, parts, TABLE_I_UNITS, RANGES):
+            try:
+                x = float(part)
+            except ValueError:
+                raise ValueError(f"{name} {part!r}: not a number") from None
+            if not lo * unit - 1e-9 <= x <= hi * unit + 1e-9:
+                raise ValueError(f"{name} {x:g}: outside Table I's {lo * unit:g} to {hi * unit:g}")
+            values.append(min(max(x / unit, lo), hi))     # a range's end as written, exactly
+        return cls(*values)
 
 
 CENTRE = DartAction.from_unit(np.zeros(4))      # the middle of every range: the base throw as it is
