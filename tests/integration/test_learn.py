@@ -176,8 +176,11 @@ def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(t
     s = TrainSettings().with_overrides(["actor_init=base", "reward_scale=0.01"])
     assert (s.actor_init, s.reward_scale, s.learning_rate) == ("base", 0.01, 1e-4)
     assert (TrainSettings().tactile_norm, TrainSettings().tactile_scale_px) == ("fixed", TACTILE_SCALE_PX)
-    with pytest.raises(TrainError, match="actor_init takes one of random, base"):
+    with pytest.raises(TrainError, match=r"actor_init takes random, base or an action of Table I, .*'zero'"):
         TrainSettings().with_overrides(["actor_init=zero"])
+    with pytest.raises(TrainError, match=r"actor_init=0,-2,0,0.8: .*\(height_mm -2: outside Table I's -1 to 1\)"):
+        TrainSettings().with_overrides(["actor_init=0,-2,0,0.8"])
+    regrasped = TrainSettings().with_overrides(["actor_init=0,-1,0,0.79"])
     with pytest.raises(TrainError, match="tactile_norm takes one of fixed, standard"):
         TrainSettings().with_overrides(["tactile_norm=z"])
     env = DartEnv(DartCells(load_rig(cell="dartbot"), (1, 2), tmp_path, 1, "check"))
@@ -188,6 +191,9 @@ def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(t
         assert np.all(model.predict(obs, deterministic=True)[0] == 0.0)
         assert torch.all(model.actor_target(torch.as_tensor(obs)[None]) == 0.0)
         assert np.any(_model(env, TrainSettings()).predict(obs, deterministic=True)[0] != 0.0)
+        # a start at an action of Table I's: the untrained policy throws it (a range's end just inside it)
+        np.testing.assert_allclose(_model(env, regrasped).predict(obs, deterministic=True)[0],
+                                   [0.0, -0.98, -0.98, -0.25], atol=1e-6)
         # weight decay reaches both the actor's and the critics' optimisers (Table II: none)
         decayed = _model(env, TrainSettings().with_overrides(["weight_decay=0.01"]))
         assert [o.param_groups[0]["weight_decay"] for o in (decayed.actor.optimizer, decayed.critic.optimizer)] \
@@ -203,6 +209,11 @@ def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(t
         priced.reset(seed=5)
         _, r, *_ = priced.step(np.array([0.5, 0.0, -1.0, 0.0], np.float32))
         assert r == pytest.approx((reward_of(env.last_result) - 20.0 * 1.25) * 0.5)
+        # … and measured from where the actor starts
+        priced = _learned_rewards(env, 1.0, action_cost=20.0, start=regrasped.start())
+        priced.reset(seed=5)
+        _, r, *_ = priced.step(np.array([0.5, -0.98, -0.98, -0.25], np.float32))
+        assert r == pytest.approx(reward_of(env.last_result) - 20.0 * 0.25)
         assert _learned_rewards(env, 1.0) is env
     finally:
         env.close()

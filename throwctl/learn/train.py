@@ -20,6 +20,7 @@ import numpy as np
 from throwctl.learn import TrainError
 from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv, TactileScale
 from throwctl.paths import make_folder
+from throwctl.plan.dart_throw import DartAction
 from throwctl.rig import Rig
 
 POLICY_FILE = "policy.zip"
@@ -27,7 +28,9 @@ BUFFER_FILE = "replay_buffer.pkl"
 META_FILE = "training.json"
 
 
-CHOICES = {"actor_init": ("random", "base"), "tactile_norm": ("fixed", "standard")}
+CHOICES = {"tactile_norm": ("fixed", "standard")}
+ACTOR_STARTS = ("random", "base")     # or an action of Table I's
+START_INSET = 0.98     # a start at an end of Table I's range is taken this far in: tanh reaches ±1 only at infinity
 
 
 @dataclass(frozen=True)
@@ -49,9 +52,11 @@ class TrainSettings:
     net_arch: tuple[int, ...] = (256, 256)
     seed: int = 1
     # Beyond Table II (its values leave them as the paper's TD3):
-    actor_init: str = "random"    # "base": the actor's last layer zeroed, so the untrained policy is the base throw
+    actor_init: str = "random"    # "base": the actor's last layer zeroed, so the untrained policy is the base throw;
+                                  # or an action of Table I in its units, "ψ°,h_o mm,α_o°,t s": the policy throws it
     reward_scale: float = 1.0     # rewards as TD3 learns from them, times this (the env's rewards unchanged)
-    action_cost: float = 0.0      # and less this times |action|² first (a trust region about the base throw)
+    action_cost: float = 0.0      # and less this times |action − start|² first (a trust region about where the actor
+                                  # starts: the base throw unless actor_init is an action)
     weight_decay: float = 0.0     # L2 on the actor's and critics' weights (Adam's): a critic that cannot learn
                                   # one throw's luck by heart, an actor drawn back to the base throw
     tactile_norm: str = "fixed"   # the policy's view of the probe (throwctl.learn.env.TactileScale): "fixed", each
@@ -75,14 +80,28 @@ class TrainSettings:
                     if text not in CHOICES[key]:
                         raise ValueError
                     value = text
+                elif key == "actor_init":
+                    if text not in ACTOR_STARTS:
+                        DartAction.parse(text)
+                    value = text
                 else:
                     value = (int if kinds[key] == "int" else float)(text)
-            except ValueError:
+            except ValueError as e:
                 takes = ("e.g. 256x256" if key == "net_arch" else
-                         f"one of {', '.join(CHOICES[key])}" if key in CHOICES else kinds[key])
+                         f"one of {', '.join(CHOICES[key])}" if key in CHOICES else
+                         f"{', '.join(ACTOR_STARTS)} or an action of Table I, ψ°,h_o mm,α_o°,t s ({e})"
+                         if key == "actor_init" else kinds[key])
                 raise TrainError(f"--set {pair}: {key} takes {takes}") from None
             changes[key] = value
         return replace(self, **changes)
+
+    def start(self) -> np.ndarray | None:
+        """Where the untrained policy acts, in [-1, 1]^4 (None: wherever SB3's random initialisation puts it)."""
+        if self.actor_init == "random":
+            return None
+        if self.actor_init == "base":
+            return np.zeros(4)                  # the middle of every range of Table I's
+        return np.clip(DartAction.parse(self.actor_init).unit(), -START_INSET, START_INSET)
 
 
 @dataclass
@@ -141,33 +160,34 @@ def _callback(progress: Progress, total: int, report: Callable[[str], None] | No
     return _Watch()
 
 
-def _learned_rewards(env, scale: float, action_cost: float = 0.0):
-    """`env` as TD3 sees it: each reward less `action_cost` times the action's squared length in [-1, 1]^4 (a
-    price on leaving the base throw, which keeps the actor where the critic has data), then times `scale`
-    (`env` itself when neither changes anything)."""
+def _learned_rewards(env, scale: float, action_cost: float = 0.0, start=None):
+    """`env` as TD3 sees it: each reward less `action_cost` times the action's squared distance in [-1, 1]^4 from
+    `start` (0, the base throw, when None): a price on leaving where the actor starts, which keeps it where the
+    critic has data; then times `scale` (`env` itself when neither changes anything)."""
     if scale == 1.0 and action_cost == 0.0:
         return env
     import gymnasium as gym
+    start = np.zeros(4) if start is None else np.asarray(start, float)
 
     class _Learned(gym.Wrapper):
         def step(self, action):
             obs, reward, terminated, truncated, info = self.env.step(action)
-            cost = action_cost * float(np.sum(np.square(np.clip(action, -1.0, 1.0))))
+            cost = action_cost * float(np.sum(np.square(np.clip(action, -1.0, 1.0) - start)))
             return obs, (reward - cost) * scale, terminated, truncated, info
 
     return _Learned(env)
 
 
-def _start_at_base(model) -> None:
-    """The actor's and target actor's last linear layer zeroed: the untrained policy's action is 0 whatever it
-    observes, the base throw unchanged; the first actor updates move the last layer off zero, and then the
-    layers before it."""
+def _start_at(model, unit) -> None:
+    """The actor's and target actor's last linear layer set so that the untrained policy's action is `unit`
+    whatever it observes (no weights, the bias tanh's inverse of it); the first actor updates move the last layer
+    off it, and then the layers before it."""
     import torch as th
     for actor in (model.actor, model.actor_target):
         last = [m for m in actor.mu if isinstance(m, th.nn.Linear)][-1]
         with th.no_grad():
             last.weight.zero_()
-            last.bias.zero_()
+            last.bias.copy_(th.as_tensor(np.arctanh(unit), dtype=last.bias.dtype))
 
 
 def _quiet(model) -> None:
@@ -189,8 +209,8 @@ def _model(env, settings: TrainSettings):
                policy_kwargs={"net_arch": list(settings.net_arch),
                               "optimizer_kwargs": {"weight_decay": settings.weight_decay}},
                seed=settings.seed, verbose=0, device="cpu")
-    if settings.actor_init == "base":
-        _start_at_base(model)
+    if (start := settings.start()) is not None:
+        _start_at(model, start)
     return model
 
 
@@ -242,7 +262,8 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
     progress = Progress()
     try:
         scale = tactile_scale_of(meta) if resume is not None else _tactile_scale(cells, settings)
-        env = _learned_rewards(DartEnv(cells, scale=scale), settings.reward_scale, settings.action_cost)
+        env = _learned_rewards(DartEnv(cells, scale=scale), settings.reward_scale, settings.action_cost,
+                               settings.start())
         if resume is not None:
             from stable_baselines3 import TD3
             model = TD3.load(Path(resume) / POLICY_FILE, env=env, device="cpu")
