@@ -94,6 +94,7 @@ def test_training_resumes_from_its_directory(trained, tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     progress, _ = train(load_rig(cell="dartbot"), (1, 2), 6, tmp_path / "resumed", resume=out)
     assert progress.throws == 6 and read_meta(tmp_path / "resumed")["throws"] == 46
+    assert read_meta(tmp_path / "resumed")["settings"] == read_meta(out)["settings"]
     assert list(scratch.iterdir()) == []        # SB3's logger left no SB3-<time> folder behind
     # the resumed cells draw new grasps and gel noise, not the first run's from its throw 0 again
     def first_probes(folder):
@@ -209,11 +210,14 @@ def test_the_options_beyond_table_ii_leave_it_the_default_and_do_what_they_say(t
         priced.reset(seed=5)
         _, r, *_ = priced.step(np.array([0.5, 0.0, -1.0, 0.0], np.float32))
         assert r == pytest.approx((reward_of(env.last_result) - 20.0 * 1.25) * 0.5)
-        # … and measured from where the actor starts
-        priced = _learned_rewards(env, 1.0, action_cost=20.0, start=regrasped.start())
+        # … measured from where the actor starts, each value's square weighted
+        weights = TrainSettings().with_overrides(["action_weights=10,1,1,1"]).action_weights
+        priced = _learned_rewards(env, 1.0, action_cost=20.0, start=regrasped.start(), weights=weights)
         priced.reset(seed=5)
-        _, r, *_ = priced.step(np.array([0.5, -0.98, -0.98, -0.25], np.float32))
-        assert r == pytest.approx(reward_of(env.last_result) - 20.0 * 0.25)
+        _, r, *_ = priced.step(np.array([0.5, -0.98, -0.88, -0.25], np.float32))
+        assert r == pytest.approx(reward_of(env.last_result) - 20.0 * (10 * 0.25 + 0.01))
+        with pytest.raises(TrainError, match="action_weights takes four weights ≥ 0 for ψ, h_o, α_o, t"):
+            TrainSettings().with_overrides(["action_weights=10,1,1"])
         assert _learned_rewards(env, 1.0) is env
     finally:
         env.close()

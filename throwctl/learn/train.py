@@ -56,7 +56,8 @@ class TrainSettings:
                                   # or an action of Table I in its units, "ψ°,h_o mm,α_o°,t s": the policy throws it
     reward_scale: float = 1.0     # rewards as TD3 learns from them, times this (the env's rewards unchanged)
     action_cost: float = 0.0      # and less this times |action − start|² first (a trust region about where the actor
-                                  # starts: the base throw unless actor_init is an action)
+                                  # starts: the base throw unless actor_init is an action), each of ψ, h_o, α_o, t
+    action_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)     # weighted by these
     weight_decay: float = 0.0     # L2 on the actor's and critics' weights (Adam's): a critic that cannot learn
                                   # one throw's luck by heart, an actor drawn back to the base throw
     tactile_norm: str = "fixed"   # the policy's view of the probe (throwctl.learn.env.TactileScale): "fixed", each
@@ -64,7 +65,8 @@ class TrainSettings:
     tactile_probes: int = 10                     # tactile_probes probes of each training dart before the first throw
 
     def with_overrides(self, pairs: list[str]) -> "TrainSettings":
-        """KEY=VALUE pairs (net_arch as 256x256), each checked against the field's type."""
+        """KEY=VALUE pairs (net_arch as 256x256, action_weights as 10,1,1,1), each checked against the field's
+        type."""
         kinds = {f.name: f.type for f in fields(self)}
         changes = {}
         for pair in pairs:
@@ -75,6 +77,10 @@ class TrainSettings:
                 if key == "net_arch":
                     value = tuple(int(x) for x in text.lower().split("x"))
                     if not value or min(value) < 1:
+                        raise ValueError
+                elif key == "action_weights":
+                    value = tuple(float(x) for x in text.split(","))
+                    if len(value) != 4 or min(value) < 0:
                         raise ValueError
                 elif key in CHOICES:
                     if text not in CHOICES[key]:
@@ -88,6 +94,7 @@ class TrainSettings:
                     value = (int if kinds[key] == "int" else float)(text)
             except ValueError as e:
                 takes = ("e.g. 256x256" if key == "net_arch" else
+                         "four weights ≥ 0 for ψ, h_o, α_o, t, e.g. 10,1,1,1" if key == "action_weights" else
                          f"one of {', '.join(CHOICES[key])}" if key in CHOICES else
                          f"{', '.join(ACTOR_STARTS)} or an action of Table I, ψ°,h_o mm,α_o°,t s ({e})"
                          if key == "actor_init" else kinds[key])
@@ -160,19 +167,21 @@ def _callback(progress: Progress, total: int, report: Callable[[str], None] | No
     return _Watch()
 
 
-def _learned_rewards(env, scale: float, action_cost: float = 0.0, start=None):
+def _learned_rewards(env, scale: float, action_cost: float = 0.0, start=None, weights=(1.0, 1.0, 1.0, 1.0)):
     """`env` as TD3 sees it: each reward less `action_cost` times the action's squared distance in [-1, 1]^4 from
-    `start` (0, the base throw, when None): a price on leaving where the actor starts, which keeps it where the
-    critic has data; then times `scale` (`env` itself when neither changes anything)."""
+    `start` (0, the base throw, when None), each value's square times its weight: a price on leaving where the
+    actor starts, which keeps it where the critic has data; then times `scale` (`env` itself when neither changes
+    anything)."""
     if scale == 1.0 and action_cost == 0.0:
         return env
     import gymnasium as gym
     start = np.zeros(4) if start is None else np.asarray(start, float)
+    weights = np.asarray(weights, float)
 
     class _Learned(gym.Wrapper):
         def step(self, action):
             obs, reward, terminated, truncated, info = self.env.step(action)
-            cost = action_cost * float(np.sum(np.square(np.clip(action, -1.0, 1.0) - start)))
+            cost = action_cost * float(np.sum(weights * np.square(np.clip(action, -1.0, 1.0) - start)))
             return obs, (reward - cost) * scale, terminated, truncated, info
 
     return _Learned(env)
@@ -256,14 +265,16 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
     if resume is not None:
         meta = read_meta(resume)
         before = int(meta["throws"])
-        settings = TrainSettings(**{**meta["settings"], "net_arch": tuple(meta["settings"]["net_arch"])})
+        stored = meta["settings"]        # JSON's lists back to tuples; older directories have no action_weights
+        settings = TrainSettings(**{**stored, "net_arch": tuple(stored["net_arch"]),
+                                    "action_weights": tuple(stored.get("action_weights", (1.0,) * 4))})
         darts = tuple(meta["darts"])
     cells = DartCells(rig, darts, out / "throws", settings.seed, "train", after=before)
     progress = Progress()
     try:
         scale = tactile_scale_of(meta) if resume is not None else _tactile_scale(cells, settings)
         env = _learned_rewards(DartEnv(cells, scale=scale), settings.reward_scale, settings.action_cost,
-                               settings.start())
+                               settings.start(), settings.action_weights)
         if resume is not None:
             from stable_baselines3 import TD3
             model = TD3.load(Path(resume) / POLICY_FILE, env=env, device="cpu")
