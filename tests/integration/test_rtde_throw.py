@@ -63,7 +63,8 @@ def test_cli_throws_through_rtde_meet_the_landing_bar(tmp_path):
                                       "--target", *map(str, pos), "--normal", *map(str, normal),
                                       "--out", str(tmp_path), "--yes", "--json"],
                                capture_output=True, text=True, timeout=120)
-            assert p.returncode == 0, p.stderr
+            # a failure says whether the robot's side paused too (the whole machine stalled) or the client alone
+            assert p.returncode == 0, f"{p.stderr}emulator clock stalls: {emu.status()['clock_stall_log']}"
             results.append(json.loads(p.stdout))
     errors = [r["error_m"] for r in results]
     assert all(r["landing_source"] == "emulator_truth" for r in results)

@@ -31,6 +31,8 @@ META_FILE = "training.json"
 CHOICES = {"tactile_norm": ("fixed", "standard")}
 ACTOR_STARTS = ("random", "base")     # or an action of Table I's
 START_INSET = 0.98     # a start at an end of Table I's range is taken this far in: tanh reaches ±1 only at infinity
+TAKES = {"net_arch": "e.g. 256x256", "action_weights": "four weights ≥ 0 for ψ, h_o, α_o, t, e.g. 10,1,1,1",
+         "actor_init": f"{', '.join(ACTOR_STARTS)} or an action of Table I, ψ°,h_o mm,α_o°,t s"}
 
 
 @dataclass(frozen=True)
@@ -93,14 +95,17 @@ class TrainSettings:
                 else:
                     value = (int if kinds[key] == "int" else float)(text)
             except ValueError as e:
-                takes = ("e.g. 256x256" if key == "net_arch" else
-                         "four weights ≥ 0 for ψ, h_o, α_o, t, e.g. 10,1,1,1" if key == "action_weights" else
-                         f"one of {', '.join(CHOICES[key])}" if key in CHOICES else
-                         f"{', '.join(ACTOR_STARTS)} or an action of Table I, ψ°,h_o mm,α_o°,t s ({e})"
-                         if key == "actor_init" else kinds[key])
-                raise TrainError(f"--set {pair}: {key} takes {takes}") from None
+                takes = TAKES.get(key) or (f"one of {', '.join(CHOICES[key])}" if key in CHOICES else kinds[key])
+                why = f" ({e})" if key == "actor_init" else ""
+                raise TrainError(f"--set {pair}: {key} takes {takes}{why}") from None
             changes[key] = value
         return replace(self, **changes)
+
+    @classmethod
+    def stored(cls, values: dict) -> "TrainSettings":
+        """The settings as training.json keeps them: JSON's lists back to tuples; a setting that an older
+        directory lacks takes its default."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
     def start(self) -> np.ndarray | None:
         """Where the untrained policy acts, in [-1, 1]^4 (None: wherever SB3's random initialisation puts it)."""
@@ -265,9 +270,7 @@ def train(rig: Rig, darts: tuple[int, ...], throws: int, out: Path, settings: Tr
     if resume is not None:
         meta = read_meta(resume)
         before = int(meta["throws"])
-        stored = meta["settings"]        # JSON's lists back to tuples; older directories have no action_weights
-        settings = TrainSettings(**{**stored, "net_arch": tuple(stored["net_arch"]),
-                                    "action_weights": tuple(stored.get("action_weights", (1.0,) * 4))})
+        settings = TrainSettings.stored(meta["settings"])
         darts = tuple(meta["darts"])
     cells = DartCells(rig, darts, out / "throws", settings.seed, "train", after=before)
     progress = Progress()
