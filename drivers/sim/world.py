@@ -259,12 +259,22 @@ class SimWorld:
 
     # ------------------------------------------------------------------ target
     def set_target(self, position, normal, radius: float, sticky: bool) -> None:
-        d = self.data
+        """Move the target; an object stuck to it moves with it. Left behind, the weld would pull it to the
+        target's new place within its 2 ms time constant: a shock that spun a ball up to thousands of rad/s and,
+        seconds later, drove MuJoCo unstable (it then resets the whole state)."""
+        m, d = self.model, self.data
         d.mocap_pos[self._target_mocap] = position
         d.mocap_quat[self._target_mocap] = quat_z_to(normal)
-        self.model.geom_size[self._disc_geom, 0] = radius
+        m.geom_size[self._disc_geom, 0] = radius
         self.sticky = sticky
-        mujoco.mj_forward(self.model, d)
+        mujoco.mj_forward(m, d)
+        if d.eq_active[self._stick]:
+            a = self._ball_qpos
+            rt = d.xmat[self._target_body].reshape(3, 3)
+            d.qpos[a:a + 3] = d.xpos[self._target_body] + rt @ m.eq_data[self._stick, 3:6]
+            mujoco.mju_mulQuat(d.qpos[a + 3:a + 7], d.xquat[self._target_body], m.eq_data[self._stick, 6:10])
+            d.qvel[self._ball_qvel:self._ball_qvel + 6] = 0
+            mujoco.mj_forward(m, d)
 
     # ------------------------------------------------------------------ commands
     def push_setpoint(self, q, qd, qdd, t: float | None = None) -> None:

@@ -314,6 +314,30 @@ def test_stuck_ball_rests_at_the_touch_down_point(make_cell, releases):
     assert gaps.max() < 1e-3, f"stuck {np.round(gaps * 1e3, 2)} mm from the landing point"
 
 
+def test_a_stuck_ball_goes_with_its_target_when_the_target_moves(make_cell):
+    """The next throw's target is set while the last ball is still stuck to this one (the emulator steps on
+    between throws). Left behind on a bin's plate, the weld dragged the ball across the floor after the target:
+    spun to thousands of rad/s, and seconds later MuJoCo went unstable and reset its whole state, the arm's too,
+    re-simulated in one cycle of up to a second."""
+    world = make_cell().truth
+    bin_plate = np.array([1.7, 0.0, 0.0])
+    world.set_target(tuple(bin_plate), (0.0, 0.0, 1.0), 0.15, True)
+    launch(world, (1.75, 0.05, 0.5), (0.0, 0.0, -1.0))
+    assert step_to_landing(world).surface == "target"
+    world.step_until(world.time + 0.1)
+    offset = ball_qpos(world) - bin_plate
+    moved = bin_plate + np.array([0.5, -0.3, 0.0])
+    world.set_target(tuple(moved), (0.0, 0.0, 1.0), 0.15, True)
+    b = world.model.joint("projectile").dofadr[0]
+    spin = 0.0
+    for _ in range(500):
+        world.step_until(world.time + 0.002)
+        spin = max(spin, float(np.abs(world.data.qvel[b + 3:b + 6]).max()))
+    assert np.linalg.norm(ball_qpos(world) - (moved + offset)) < 2e-4, "not where it stuck on the moved plate"
+    assert spin < 1.0, f"spun up to {spin:.0f} rad/s"
+    assert np.linalg.norm(ball_qvel(world)) < 1e-3
+
+
 @pytest.mark.parametrize("surface, sticky", [("floor", False), ("floor", True), ("target", False)])
 def test_non_sticky_surface_lets_the_ball_bounce_or_roll(make_cell, surface, sticky):
     """A sticky board holds only what hits the board; the floor, and a board that is not sticky, let go."""
