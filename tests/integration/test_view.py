@@ -458,7 +458,14 @@ CHILD = textwrap.dedent("""
     print(s.path, flush=True)
     s.throw(target_from(rig, (1.7, 0.0, 0.0), (0.0, 0.0, 1.0)))
     def stuck_open():                     # the second throw never gets past its release command
-        print("RELEASE", json.dumps(s.recorded().messages), flush=True)   # what was written so far
+        # what was written so far: the counts are of what reached the writer, and the feeder ships the last image
+        # a moment after it was handed over: counts unchanged for 0.3 s
+        seen, still = None, 0
+        while still < 3:
+            now = s.recorded().messages
+            seen, still = now, still + 1 if now == seen else 0
+            time.sleep(0.1)
+        print("RELEASE", json.dumps(seen), flush=True)
         time.sleep(600)
     s.devices.gripper.release = stuck_open
     s.throw(target_from(rig, (1.45, 0.3, 0.0), (0.0, 0.0, 1.0)))
