@@ -23,13 +23,18 @@ import numpy as np
 # release then landed 5 cm long).
 from numpy.random import default_rng
 
-from drivers.base import Landing
+from drivers.base import DeviceError, Landing
 from drivers.sim.models import dart as darts
 from drivers.sim.models.cell import PLATE_HALF_SIZE_M, CellGeometry, cell_xml, quat_z_to
 from drivers.sim.models.twin import Twin
 
 TIME_EPS = 1e-9      # times this close are the same instant (the clock is a sum of physics steps)
 PIVOT_HALF_WIDTH_M = 0.005   # a loosened grip's hinge: two points this far either side of the grasp, on the tool's x
+# MuJoCo meets a non-finite or huge position, velocity or acceleration by resetting the whole state (the arm's
+# too) and stepping on from there; the world then says so instead of re-running from its start
+RESETS = {int(mujoco.mjtWarning.mjWARN_BADQPOS): "position", int(mujoco.mjtWarning.mjWARN_BADQVEL): "velocity",
+          int(mujoco.mjtWarning.mjWARN_BADQACC): "acceleration"}
+_QPOS, _QVEL, _QACC = RESETS          # read at every step: three indexings cost ~0.4 µs, a loop over the dict ~3
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,7 @@ class SimWorld:
         self._ball_qpos = m.joint("projectile").qposadr[0]
         self._ball_qvel = m.joint("projectile").dofadr[0]
         self._ball_v = self.data.qvel[self._ball_qvel:self._ball_qvel + 3]           # views
+        self._warnings = self.data.warning.number
         self._ball_force = self.data.xfrc_applied[self._ball_body, :3]
         self._plate_geom = m.geom("target_plate").id
         self._floor_geom = m.geom("floor").id
@@ -314,11 +320,17 @@ class SimWorld:
     def step_until(self, t: float) -> None:
         d = self.data
         while d.time < t - 1e-9:
+            before = float(d.time)
             steps = self._steps_on_one_ramp(t)
             if steps:
                 self._ramp(steps)
             else:
                 self._substep(min(self._dt, t - d.time))
+            if self._warnings[_QPOS] or self._warnings[_QVEL] or self._warnings[_QACC]:
+                kind = next(k for k in RESETS if self._warnings[k])
+                raise DeviceError(f"the simulation went unstable after {before:.3f} s (a non-finite or huge "
+                                  f"{RESETS[kind]} of degree of freedom {d.warning[kind].lastinfo}) and MuJoCo reset "
+                                  "its state: start the simulated cell again")
 
     def _steps_on_one_ramp(self, t: float) -> int:
         """The whole physics steps from now towards t over which the servo's input is one ramp: no setpoint, no

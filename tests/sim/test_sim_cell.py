@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from drivers.base import BackendUnavailable
+from drivers.base import BackendUnavailable, DeviceError
 from drivers.sim.world import SimWorld
 from drivers.ur5e import spec
 from throwctl.plan.flight import Plane, Projectile, fly
@@ -336,6 +336,18 @@ def test_a_stuck_ball_goes_with_its_target_when_the_target_moves(make_cell):
     assert np.linalg.norm(ball_qpos(world) - (moved + offset)) < 2e-4, "not where it stuck on the moved plate"
     assert spin < 1.0, f"spun up to {spin:.0f} rad/s"
     assert np.linalg.norm(ball_qvel(world)) < 1e-3
+
+
+def test_a_simulation_gone_unstable_is_an_error_not_a_silent_restart(make_cell, tmp_path, monkeypatch):
+    """MuJoCo resets a state whose velocity overflows and steps on from the model's start: the world raises."""
+    monkeypatch.chdir(tmp_path)                                # where MuJoCo writes its MUJOCO_LOG.TXT
+    world = make_cell().truth
+    world.step_until(0.5)
+    launch(world, (1.0, 0.0, 1.0), (1e160, 0.0, 0.0))          # its air drag overflows
+    with pytest.raises(DeviceError, match=r"the simulation went unstable after 0\.50\d s \(a non-finite or huge "
+                                          r"velocity of degree of freedom 6\) and MuJoCo reset its state"):
+        with np.errstate(over="ignore", invalid="ignore"):
+            world.step_until(0.6)
 
 
 @pytest.mark.parametrize("surface, sticky", [("floor", False), ("floor", True), ("target", False)])
