@@ -79,17 +79,18 @@ class ThrowConfig(_Section):
 # board's centre seen past the shoulder's 13 cm offset), the wrist's x along the hinge the loosened dart pivots on.
 # From the wound-up first waypoint (hand behind the shoulder) the seven lie on a gentle curve in joint space up,
 # over and forward to the last, where the arm has braked. Found on the simulated cell by a cross-entropy search
-# over such curves (end points, a bend, the release time) scoring darts 1 and 2 sticking face first near the
-# board's centre with the release 20 ms early or late; what it gives every dart over the release window:
-# docs/dartbot.md.
+# over such curves (end points, a bend, the release time; tools/search_base_throw.py) scoring darts 1 and 2
+# landing near the board's centre with the release up to 4 ms off and sticking face first 20 ms off, so that
+# the gripper's jitter hardly moves the landing (~1.7 mm per ms at the window's centre); what it gives every
+# dart over the release window: docs/dartbot.md.
 DART_WAYPOINTS: tuple[Vec6, ...] = (
-    (0.078, -0.705, 1.086, -1.16, 1.5708, 0.0),
-    (0.078, -1.0448, 0.7867, -1.1846, 1.5708, 0.0),
-    (0.078, -1.3587, 0.4833, -1.1714, 1.5708, 0.0),
-    (0.078, -1.6465, 0.176, -1.1205, 1.5708, 0.0),
-    (0.078, -1.9083, -0.1353, -1.0318, 1.5708, 0.0),
-    (0.078, -2.1442, -0.4507, -0.9053, 1.5708, 0.0),
-    (0.078, -2.354, -0.77, -0.741, 1.5708, 0.0),
+    (0.078, -0.7203, 0.9508, -0.9297, 1.5708, 0.0),
+    (0.078, -1.1, 0.6731, -0.9672, 1.5708, 0.0),
+    (0.078, -1.4435, 0.3851, -0.9863, 1.5708, 0.0),
+    (0.078, -1.7509, 0.0867, -0.9869, 1.5708, 0.0),
+    (0.078, -2.0221, -0.2221, -0.9689, 1.5708, 0.0),
+    (0.078, -2.2571, -0.5413, -0.9325, 1.5708, 0.0),
+    (0.078, -2.456, -0.8708, -0.8776, 1.5708, 0.0),
 )
 
 
@@ -101,7 +102,7 @@ class DartThrowConfig(_Section):
         DART_WAYPOINTS, description="the path's seven joint positions (rad), joint 1 at ψ = 0")
     joint_speed_rad_s: float = Field(3.14, gt=0.0, le=math.pi, description="the pace of the path (the paper's "
                                      "3.14 rad/s)")
-    settle_s: float = Field(0.45, ge=0.0, le=2.0, description="at the first waypoint with the grip loosened, before "
+    settle_s: float = Field(0.458, ge=0.0, le=2.0, description="at the first waypoint with the grip loosened, before "
                             "the path starts: the dart pivots to hang (the release time counts from the loosening)")
 
 

@@ -17,17 +17,17 @@ from throwctl.rig import load_rig, parse_rig
 from throwctl.session import Session
 
 
-def dart_cell(dart: int, seed: int):
+def dart_cell(dart: int, seed: int, **sim):
     data = load_rig(cell="dartbot").model_dump()
     data["projectile"] = {"shape": "dart", "dart": dart}
-    data["sim"]["seed"] = seed
+    data["sim"].update(seed=seed, **sim)
     rig = parse_rig(data)
     return rig, open_devices(rig.device_set())
 
 
-def throws(dart: int, actions, seed: int = 5):
+def throws(dart: int, actions, seed: int = 5, **sim):
     """Each action thrown once, each throw with a grasp of its own."""
-    rig, devices = dart_cell(dart, seed)
+    rig, devices = dart_cell(dart, seed, **sim)
     try:
         executor, planner, target = Executor(devices, rig), planner_for(rig), target_from(rig)
         out = []
@@ -52,14 +52,19 @@ def test_the_base_throw_sticks_every_dart_face_first_near_the_boards_centre(dart
     assert np.mean([r.error_m for r in stuck]) < 0.06
 
 
-def test_a_later_release_lands_lower_and_psi_aims_sideways():
-    later = dataclasses.replace(CENTRE, release_s=0.84)
+def test_the_landing_moves_little_with_the_release_instant_and_psi_aims_sideways():
+    """At the window's centre the landing falls ~1.7 mm per ms later: that is what keeps the gripper's 2 ms jitter
+    off a dart's error (the cell's own jitter is off here, so each throw is released where it was told)."""
+    at = [dataclasses.replace(CENTRE, release_s=t) for t in (0.798, 0.802, 0.810, 0.840)]
     left, right = (dataclasses.replace(CENTRE, psi_rad=math.radians(s)) for s in (2.0, -2.0))
-    r = throws(3, [CENTRE, later, left, right])
+    r = throws(3, [*at, left, right], release_jitter_s=0.0)
     assert all(x.impact.held for x in r)
-    assert r[0].landing[2] - r[1].landing[2] > 0.10               # 40 ms later: over 10 cm lower
+    z = [x.landing[2] for x in r[:4]]
+    assert 0.0 < z[0] - z[1] < 0.012                   # 4 ms later: lower, by under 1.2 cm
+    assert 0.01 < z[1] - z[2] < 0.04                   # 8 ms more: 1-4 cm lower
+    assert 0.05 < z[2] - z[3] < 0.12                   # the window's late end: 5-12 cm lower still
     # ±2° of joint 1 at ~1.7 m: ~6 cm to each side
-    assert 0.08 < r[2].landing[1] - r[3].landing[1] < 0.16
+    assert 0.08 < r[4].landing[1] - r[5].landing[1] < 0.16
 
 
 def test_a_regrasp_moves_the_dart_from_its_drawn_grasp_and_never_adds_up():

@@ -4,11 +4,13 @@ The throw is a fixed joint-space path, the same for every dart: seven waypoints 
 (throwctl.plan.waypoints), the base joint turned by ψ, the gripper told to open `t` after the grip was loosened.
 The path waits `settle_s` at its first waypoint with the grip loosened (the dart starts to pivot), then runs; its
 waypoints are the rig's ([dart_throw]). The built-in cell's are an overhand swing from a wound-up pose, the hand
-up, over the shoulder and forward, braking hard before the release window, so that a dart pivoting in the
-loosened fingers has swung round to lead with its head and spins little when let go. On it, t mostly sets the
-height on the board (≈ 6 cm lower per 10 ms later, past the window's middle) and decides whether a heavier dart
-has swung round yet; ψ aims sideways (±2° ≈ ±6 cm at 1.7 m); h_o and α_o move the dart in the fingers (the
-regrasp), which changes how it pivots.
+up, over the shoulder and forward, braking before the release window, so that a dart pivoting in the loosened
+fingers has swung round to lead with its head and spins little when let go. On it the landing's height over t
+peaks ~8 ms before the window's centre and falls gently past it: at the centre ±2 ms (the gripper's jitter) moves
+a dart ~3 mm, 10 ms later lowers it ~2 cm, the window's late end ~10 cm, and its early end is off the board. At one
+t the darts land within ~2 cm of each other in height, the heavier higher: t picks the height for the dart held
+and decides whether a heavier dart has swung round yet (the heaviest wants ~5 ms past the centre). ψ aims sideways
+(±2° ≈ ±6 cm at 1.7 m); h_o and α_o move the dart in the fingers (the regrasp), which changes how it pivots.
 
 Pure: the plan is checked against the arm's envelope by the caller's planner (`check`), and refused in one line.
 """
