@@ -9,7 +9,7 @@ fingers has swung round to lead with its head and spins little when let go. On i
 peaks ~8 ms before the window's centre and falls gently past it: at the centre ±2 ms (the gripper's jitter) moves
 a dart ~3 mm, 10 ms later lowers it ~2 cm, the window's late end ~10 cm, and its early end is off the board. At one
 t the darts land within ~2 cm of each other in height, the heavier higher: t picks the height for the dart held
-and decides whether a heavier dart has swung round yet (the heaviest wants ~5 ms past the centre). ψ aims sideways
+and decides whether a heavier dart has swung round yet (the heaviest wants ~6 ms past the centre). ψ aims sideways
 (±2° ≈ ±6 cm at 1.7 m); h_o and α_o move the dart in the fingers (the regrasp), which changes how it pivots.
 
 Pure: the plan is checked against the arm's envelope by the caller's planner (`check`), and refused in one line.
