@@ -243,3 +243,32 @@ def test_a_standardised_tactile_scale_spreads_the_training_darts_apart(tmp_path)
             _tactile_scale(cells, TrainSettings().with_overrides(["tactile_norm=standard", "tactile_probes=1"]))
     finally:
         cells.close()
+
+
+def test_a_scale_on_principal_axes_passes_the_darts_difference_and_drops_the_rest(tmp_path):
+    from throwctl.learn.train import _tactile_scale
+    cells = DartCells(load_rig(cell="dartbot"), (1, 2), tmp_path, 1, "axes")
+    try:
+        settings = TrainSettings().with_overrides(["tactile_norm=standard", "tactile_probes=4", "tactile_axes=1"])
+        scale = _tactile_scale(cells, settings)
+        axis = np.asarray(scale.axes[0])
+        assert len(scale.axes) == 1 and np.linalg.norm(axis) == pytest.approx(1.0)
+        # what reaches the policy lies on the one axis, and on it the lighter dart and the heavier fall apart
+        one, two = (np.mean([scale.apply(cells.session(d).probe().vector()) @ axis for _ in range(3)])
+                    for d in (1, 2))
+        assert abs(one - two) > 4.0 and one * two < 0.0
+        seen = scale.apply(cells.session(1).probe().vector())
+        np.testing.assert_allclose(seen, (seen @ axis) * axis, atol=1e-12)
+        # a reading off the axis (in the standardised values) is dropped whole: the centre, as zeroed touch
+        across = np.linalg.svd(axis[None, :])[2][1]
+        np.testing.assert_allclose(scale.apply(np.asarray(scale.centre) + 2.0 * across * scale.spread), 0.0,
+                                   atol=1e-12)
+        assert TactileScale.from_dict(scale.to_dict()) == scale
+        with pytest.raises(TrainError, match=r"tactile_axes=21: 0 \(all the values\) to 20"):
+            _tactile_scale(cells, settings.with_overrides(["tactile_axes=21"]))
+        with pytest.raises(TrainError, match=r"tactile_axes=9: at most the 8 probes' \(tactile_probes=4 of 2"):
+            _tactile_scale(cells, settings.with_overrides(["tactile_axes=9"]))
+        with pytest.raises(TrainError, match="tactile_axes=1: axes of standardised probes only"):
+            _tactile_scale(cells, settings.with_overrides(["tactile_norm=fixed"]))
+    finally:
+        cells.close()

@@ -9,8 +9,11 @@ The paper's definitions (seed 001, §III-B), and what it leaves open decided her
   actions as the policy gave them, in [-1, 1] (all 0 before an episode's first throw). The default scale has
   centre 0 and spread `TACTILE_SCALE_PX` (the largest displacement the cell's darts give, so the values sit in
   ~[0, 1]); a standardised one takes each value's mean and spread over probes of the training darts, so that the
-  darts' few-percent differences reach the networks as differences of order 1. With `tactile=False` the twenty
-  tactile values are 0, the scale's centre: the ablation the paper lacks.
+  darts' few-percent differences reach the networks as differences of order 1; projected onto the first of
+  those probes' principal axes (the way the twenty values move together from a lighter dart to a heavier), only
+  that difference does: the other nineteen directions are probe noise to a policy trained on two darts, and the
+  networks fit it. With `tactile=False` the twenty tactile values are 0, the scale's centre: the ablation the
+  paper lacks.
 - **Action** Box(-1, 1)^4 mapped linearly onto Table I (throwctl.plan.dart_throw.DartAction).
 - **Reward** 150·(1 − d/r) when the dart's face stuck to the board (d from the centre, r the board's radius), −10
   when it missed, bounced off, or the throw was refused before it moved.
@@ -60,30 +63,44 @@ class EpisodeRule:
 
 @dataclass(frozen=True)
 class TactileScale:
-    """How the policy sees the probe's twenty values (px): each minus its centre, over its spread."""
+    """How the policy sees the probe's twenty values (px): each minus its centre, over its spread; with `axes`
+    (orthonormal rows in the standardised values' space), then projected onto them: only what varies along the
+    training probes' main axes reaches the policy, the rest (noise, for darts that differ in mass and shape
+    alike) set to 0, the centre."""
 
     centre: tuple[float, ...]
     spread: tuple[float, ...]
+    axes: tuple[tuple[float, ...], ...] = ()
 
     @classmethod
     def fixed(cls, scale_px: float = TACTILE_SCALE_PX) -> "TactileScale":
         return cls((0.0,) * TACTILE_VALUES, (float(scale_px),) * TACTILE_VALUES)
 
     @classmethod
-    def of_probes(cls, values) -> "TactileScale":
-        """Standardised over probes' values (n × 20): each value's mean and standard deviation."""
+    def of_probes(cls, values, axes: int = 0) -> "TactileScale":
+        """Standardised over probes' values (n × 20): each value's mean and standard deviation; `axes` > 0: then
+        projected onto that many principal axes of the standardised probes."""
         v = np.asarray(values, float).reshape(-1, TACTILE_VALUES)
-        return cls(tuple(v.mean(axis=0).tolist()), tuple(np.maximum(v.std(axis=0), SPREAD_FLOOR_PX).tolist()))
+        centre, spread = v.mean(axis=0), np.maximum(v.std(axis=0), SPREAD_FLOOR_PX)
+        if not axes:
+            return cls(tuple(centre.tolist()), tuple(spread.tolist()))
+        main = np.linalg.svd((v - centre) / spread, full_matrices=False)[2][:axes]
+        return cls(tuple(centre.tolist()), tuple(spread.tolist()), tuple(tuple(row.tolist()) for row in main))
 
     @classmethod
     def from_dict(cls, d: dict) -> "TactileScale":
-        return cls(tuple(map(float, d["centre"])), tuple(map(float, d["spread"])))
+        return cls(tuple(map(float, d["centre"])), tuple(map(float, d["spread"])),
+                   tuple(tuple(map(float, row)) for row in d.get("axes", ())))
 
     def to_dict(self) -> dict:
-        return {"centre": list(self.centre), "spread": list(self.spread)}
+        return {"centre": list(self.centre), "spread": list(self.spread), "axes": [list(r) for r in self.axes]}
 
     def apply(self, tactile_px) -> np.ndarray:
-        return (np.asarray(tactile_px, float) - self.centre) / self.spread
+        z = (np.asarray(tactile_px, float) - self.centre) / self.spread
+        if not self.axes:
+            return z
+        a = np.asarray(self.axes)
+        return (z @ a.T) @ a
 
 
 def observation(tactile_px, previous, scale: TactileScale, tactile: bool = True) -> np.ndarray:

@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 
 from throwctl.learn import TrainError
-from throwctl.learn.env import TACTILE_SCALE_PX, DartCells, DartEnv, TactileScale
+from throwctl.learn.env import TACTILE_SCALE_PX, TACTILE_VALUES, DartCells, DartEnv, TactileScale
 from throwctl.paths import make_folder
 from throwctl.plan.dart_throw import DartAction
 from throwctl.rig import Rig
@@ -65,6 +65,7 @@ class TrainSettings:
     tactile_norm: str = "fixed"   # the policy's view of the probe (throwctl.learn.env.TactileScale): "fixed", each
     tactile_scale_px: float = TACTILE_SCALE_PX   # value over tactile_scale_px; "standard", standardised over
     tactile_probes: int = 10                     # tactile_probes probes of each training dart before the first throw
+    tactile_axes: int = 0                        # and > 0: projected onto that many of their principal axes
 
     def with_overrides(self, pairs: list[str]) -> "TrainSettings":
         """KEY=VALUE pairs (net_arch as 256x256, action_weights as 10,1,1,1), each checked against the field's
@@ -230,13 +231,22 @@ def _model(env, settings: TrainSettings):
 
 def _tactile_scale(cells: DartCells, settings: TrainSettings) -> TactileScale:
     """The scale the policy will see the probe on: fixed, or standardised over probes of the training darts (as
-    the paper pre-recorded 75 probes an object), which are recorded in the training's sessions like any."""
+    the paper pre-recorded 75 probes an object), which are recorded in the training's sessions like any, and
+    then perhaps projected onto their principal axes."""
+    if not 0 <= settings.tactile_axes <= TACTILE_VALUES:
+        raise TrainError(f"--set tactile_axes={settings.tactile_axes}: 0 (all the values) to {TACTILE_VALUES}")
     if settings.tactile_norm == "fixed":
+        if settings.tactile_axes:
+            raise TrainError(f"--set tactile_axes={settings.tactile_axes}: axes of standardised probes only "
+                             "(with tactile_norm=standard)")
         return TactileScale.fixed(settings.tactile_scale_px)
     if settings.tactile_probes < 2:
         raise TrainError(f"--set tactile_probes={settings.tactile_probes}: at least 2 to standardise over")
+    if settings.tactile_axes > (probes := settings.tactile_probes * len(cells.darts)):
+        raise TrainError(f"--set tactile_axes={settings.tactile_axes}: at most the {probes} probes' "
+                         f"(tactile_probes={settings.tactile_probes} of {len(cells.darts)} darts)")
     return TactileScale.of_probes([cells.session(d).probe().vector() for d in cells.darts
-                                   for _ in range(settings.tactile_probes)])
+                                   for _ in range(settings.tactile_probes)], settings.tactile_axes)
 
 
 def tactile_scale_of(meta: dict) -> TactileScale:
