@@ -1,6 +1,6 @@
-"""What the tactile input buys, on a policy trained by the recipe at the paper's 1254 throws (tests/data: training
-one takes ~10 minutes, beyond the suite). Real MuJoCo, the real probe and the real SB3 policy on the evaluation
-cells (seeded apart from training's)."""
+"""What the tactile input buys, on a policy trained by the recipe in the goal's 300 throws (tests/data: training
+one takes ~3 minutes, more than the suite should spend on one figure). Real MuJoCo, the real probe and the real
+SB3 policy on the evaluation cells (seeded apart from training's)."""
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +31,6 @@ def test_on_an_unseen_dart_the_zeroed_ablation_lands_measurably_further_out(tmp_
     report = evaluate(load_rig(cell="dartbot"), (5,), 20, tmp_path, policy=POLICY, modes=("policy", "zeroed"))
     policy, zeroed = (report["modes"][m]["per_dart"]["5"] for m in ("policy", "zeroed"))
     assert policy["stuck"] >= 19 and zeroed["stuck"] >= 19
-    # measured: 0.61 against 1.05 cm (40 throws: 0.55 against 1.00); the spread of a mean of 20 is ~0.06 cm
+    # measured: 0.73 against 1.29 cm (40 throws: 0.68 against 1.24); the spread of a mean of 20 is ~0.06 cm
     assert zeroed["mean_error_m"] - policy["mean_error_m"] > 0.002, (policy, zeroed)
     assert policy["mean_error_m"] < 0.008
