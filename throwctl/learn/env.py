@@ -9,10 +9,10 @@ The paper's definitions (seed 001, §III-B), and what it leaves open decided her
   actions as the policy gave them, in [-1, 1] (all 0 before an episode's first throw). The default scale has
   centre 0 and spread `TACTILE_SCALE_PX` (the largest displacement the cell's darts give, so the values sit in
   ~[0, 1]); a standardised one takes each value's mean and spread over probes of the training darts, so that the
-  darts' few-percent differences reach the networks as differences of order 1; projected onto the first of
-  those probes' principal axes (the way the twenty values move together from a lighter dart to a heavier), only
-  that difference does: the other nineteen directions are probe noise to a policy trained on two darts, and the
-  networks fit it. With `tactile=False` the twenty tactile values are 0, the scale's centre: the ablation the
+  darts' few-percent differences reach the networks as differences of order 1; projected onto those probes'
+  first principal axis (the way the twenty values move together from a lighter dart to a heavier), only that
+  difference does: the other nineteen directions are probe noise to a policy trained on two darts, and the
+  networks fit it (`tactile_axes` in throwctl.learn.train keeps one or more axes). With `tactile=False` the twenty tactile values are 0, the scale's centre: the ablation the
   paper lacks.
 - **Action** Box(-1, 1)^4 mapped linearly onto Table I (throwctl.plan.dart_throw.DartAction).
 - **Reward** 150·(1 − d/r) when the dart's face stuck to the board (d from the centre, r the board's radius), −10
@@ -64,9 +64,8 @@ class EpisodeRule:
 @dataclass(frozen=True)
 class TactileScale:
     """How the policy sees the probe's twenty values (px): each minus its centre, over its spread; with `axes`
-    (orthonormal rows in the standardised values' space), then projected onto them: only what varies along the
-    training probes' main axes reaches the policy, the rest (noise, for darts that differ in mass and shape
-    alike) set to 0, the centre."""
+    (orthonormal rows in the standardised values' space), then projected onto them, so that only what varies
+    along the training probes' main axes reaches the policy and the rest reads as the centre, 0."""
 
     centre: tuple[float, ...]
     spread: tuple[float, ...]
