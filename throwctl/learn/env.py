@@ -81,9 +81,7 @@ class TactileScale:
         projected onto that many principal axes of the standardised probes."""
         v = np.asarray(values, float).reshape(-1, TACTILE_VALUES)
         centre, spread = v.mean(axis=0), np.maximum(v.std(axis=0), SPREAD_FLOOR_PX)
-        if not axes:
-            return cls(tuple(centre.tolist()), tuple(spread.tolist()))
-        main = np.linalg.svd((v - centre) / spread, full_matrices=False)[2][:axes]
+        main = np.linalg.svd((v - centre) / spread, full_matrices=False)[2][:axes] if axes else []
         return cls(tuple(centre.tolist()), tuple(spread.tolist()), tuple(tuple(row.tolist()) for row in main))
 
     @classmethod
